@@ -1,0 +1,104 @@
+"""Common DEM benchmark workload ("settle" / dense "bed"), design.md section 5.
+
+    python benchmarks/settle.py --n 8000 --start random|bed [--positions FILE] --steps 20000 --threads 2
+
+N spheres, radii uniform in [3.0, 4.0] mm, density 2700 kg/m^3, in a vertical cylinder of
+diameter 150 mm on a flat floor; linear contacts kn = ks = 1e7 N/m, friction 0.5 ball-ball
+and 0.7 ball-wall, local damping 0.7, dt = 2e-6 s. ``--start random`` places the balls at
+random without overlap (seeded) and lets them fall; ``--start bed`` uses an already settled
+bed (``--positions`` file with lines ``x y z r`` in metres, ``#`` comments; the shared start
+states live in ../shared/bench/). The last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+
+def random_start(n: int, seed: int) -> np.ndarray:
+    from taichi_cbr.placement import place_random_nonoverlapping
+
+    rng = np.random.default_rng(seed)
+    radii = rng.uniform(3.0e-3, 4.0e-3, n)
+    solid = np.sum(4.0 / 3.0 * np.pi * radii**3)
+    height = solid / (0.25 * np.pi * 0.15**2) / 0.25  # generation packing fraction ~0.25
+    pos = place_random_nonoverlapping(radii, cylinder_radius_m=0.075, z_min_m=0.0, z_max_m=height, rng=rng,
+                                      label="settle benchmark")
+    return np.column_stack([pos, radii])
+
+
+def load_positions(path: str) -> np.ndarray:
+    data = np.loadtxt(path, comments="#", ndmin=2)
+    if data.shape[1] != 4:
+        raise SystemExit(f"{path}: expected lines 'x y z r' (4 columns), got {data.shape[1]}")
+    return data
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=2000, help="number of balls (ignored with --positions)")
+    ap.add_argument("--start", choices=("random", "bed"), default="random")
+    ap.add_argument("--positions", help="start state file: lines 'x y z r' [m]")
+    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--arch", default="cpu", choices=("cpu", "cuda"))
+    args = ap.parse_args(argv)
+
+    t_start = time.perf_counter()
+    from taichi_cbr import walls
+    from taichi_cbr.config import EngineConfig
+    from taichi_cbr.engine import Simulation
+
+    if args.positions:
+        data = load_positions(args.positions)
+    elif args.start == "bed":
+        path = os.path.join(HERE, "..", "..", "shared", "bench", f"bed_{args.n}_cyl.txt")
+        if not os.path.exists(path):
+            raise SystemExit(f"no bed start state for n={args.n}: pass --positions FILE")
+        data = load_positions(path)
+    else:
+        data = random_start(args.n, args.seed)
+    n = len(data)
+    top = float(np.max(data[:, 2] + data[:, 3]))
+    sim = Simulation(EngineConfig(dt_s=2e-6, local_damping=0.7, gravity_m_s2=(0.0, 0.0, -9.81)),
+                     ball_capacity=n, arch=args.arch, threads=args.threads)
+    sim.add_wall_body("base", walls.disc(0.0751 / np.cos(np.pi / 64), 0.0, 64), kn=1e7, ks=1e7, friction=0.7)
+    sim.add_wall_body("mould", walls.cylinder_side(0.075, -0.001, top + 0.01, 64), kn=1e7, ks=1e7, friction=0.7)
+    # wall stiffness 1e7 with the series rule would halve it; the workload asks for a 1e7 contact,
+    # so wall and ball both get 2e7 (series 1e7)
+    sim.remove_wall_body("base")
+    sim.remove_wall_body("mould")
+    sim.add_wall_body("base", walls.disc(0.0751 / np.cos(np.pi / 64), 0.0, 64), kn=1e15, ks=1e15, friction=0.7)
+    sim.add_wall_body("mould", walls.cylinder_side(0.075, -0.001, top + 0.01, 64), kn=1e15, ks=1e15, friction=0.7)
+    sim.add_balls(data[:, :3], data[:, 3], density_kg_m3=2700.0, kn=2e7, ks=2e7, friction=0.5)
+    t0 = time.perf_counter()
+    sim.run(1)
+    compile_s = time.perf_counter() - t0 + (t0 - t_start)
+    t0 = time.perf_counter()
+    sim.run(args.steps - 1)
+    wall_s = time.perf_counter() - t0
+    steps = args.steps - 1
+    result = {
+        "n": n, "start": "file" if args.positions else args.start, "steps": steps, "threads": args.threads,
+        "wall_s": round(wall_s, 3), "steps_per_s": round(steps / wall_s, 1),
+        "particle_steps_per_s": float(f"{n * steps / wall_s:.4g}"), "compile_s": round(compile_s, 2),
+        "contacts": sim.contact_count(), "ball_ball_contacts": sim.ball_ball_contacts(),
+        "ball_wall_contacts": sim.ball_wall_contacts(), "rebuilds": sim.rebuild_count,
+        "kinetic_energy_J": sim.kinetic_energy(),
+    }
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,89 @@
+"""Frozen, validated configuration of the DEM engine (units in every field name or docstring)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+CONTACT_MODELS = ("linear",)
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ValueError(message)
+
+
+def _finite(name: str, value: float) -> None:
+    _require(isinstance(value, (int, float)) and math.isfinite(value), f"{name} must be a finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """Settings of one :class:`~taichi_cbr.engine.Simulation`.
+
+    gravity_m_s2: gravitational acceleration vector [m/s^2].
+    local_damping: Cundall local (non-viscous) damping coefficient in [0, 1); 0.7 as PFC for
+        quasi-static work, 0 for energy-conserving tests.
+    normal_damping_ratio: optional viscous normal dashpot as a fraction of critical damping, [0, 1).
+    dt_s: time step [s]; ``None`` = ``dt_safety`` x the critical step estimate. A step above the
+        critical estimate is refused.
+    dt_safety: fraction of the critical step used when ``dt_s`` is None, (0, 1].
+    verlet_skin_m: extra search distance of the Verlet neighbour list [m]; ``None`` =
+        ``skin_fraction`` x the smallest ball radius.
+    skin_fraction: see ``verlet_skin_m``, (0, 2].
+    neighbours_per_ball: initial neighbour-list capacity per ball; the list grows on demand.
+    grow_buffers: grow full buffers (True) or raise :class:`~taichi_cbr.engine.BufferOverflowError`.
+    max_grid_cells: upper bound on the neighbour-search grid size (cells are enlarged above it).
+    contact_model: ball contact law; ``"linear"`` (paper eq. 1-4, 8-10).
+    parallel_threshold: models with fewer balls step on one thread (the CPU thread pool's
+        wake-up per parallel loop costs more than the work of a small model).
+    """
+
+    gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    local_damping: float = 0.7
+    normal_damping_ratio: float = 0.0
+    dt_s: float | None = None
+    dt_safety: float = 0.3
+    verlet_skin_m: float | None = None
+    skin_fraction: float = 0.3
+    neighbours_per_ball: int = 16
+    grow_buffers: bool = True
+    max_grid_cells: int = 4_000_000
+    contact_model: str = "linear"
+    parallel_threshold: int = 1500
+    extra: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        _require(len(self.gravity_m_s2) == 3, f"gravity_m_s2 must have 3 components, got {self.gravity_m_s2!r}")
+        for g in self.gravity_m_s2:
+            _finite("gravity_m_s2", g)
+        _finite("local_damping", self.local_damping)
+        _require(0.0 <= self.local_damping < 1.0, f"local_damping must be in [0, 1), got {self.local_damping}")
+        _finite("normal_damping_ratio", self.normal_damping_ratio)
+        _require(0.0 <= self.normal_damping_ratio < 1.0,
+                 f"normal_damping_ratio must be in [0, 1), got {self.normal_damping_ratio}")
+        if self.dt_s is not None:
+            _finite("dt_s", self.dt_s)
+            _require(self.dt_s > 0.0, f"dt_s must be > 0 s, got {self.dt_s}")
+        _finite("dt_safety", self.dt_safety)
+        _require(0.0 < self.dt_safety <= 1.0, f"dt_safety must be in (0, 1], got {self.dt_safety}")
+        if self.verlet_skin_m is not None:
+            _finite("verlet_skin_m", self.verlet_skin_m)
+            _require(self.verlet_skin_m > 0.0, f"verlet_skin_m must be > 0 m, got {self.verlet_skin_m}")
+        _require(0.0 < self.skin_fraction <= 2.0, f"skin_fraction must be in (0, 2], got {self.skin_fraction}")
+        _require(int(self.neighbours_per_ball) >= 1, f"neighbours_per_ball must be >= 1, got {self.neighbours_per_ball}")
+        _require(int(self.max_grid_cells) >= 1000, f"max_grid_cells must be >= 1000, got {self.max_grid_cells}")
+        _require(self.contact_model in CONTACT_MODELS,
+                 f"contact_model must be one of {CONTACT_MODELS}, got {self.contact_model!r}")
+
+    def to_dict(self) -> dict:
+        return {
+            "gravity_m_s2": list(self.gravity_m_s2),
+            "local_damping": self.local_damping,
+            "normal_damping_ratio": self.normal_damping_ratio,
+            "dt_s": self.dt_s,
+            "dt_safety": self.dt_safety,
+            "verlet_skin_m": self.verlet_skin_m,
+            "skin_fraction": self.skin_fraction,
+            "contact_model": self.contact_model,
+        }

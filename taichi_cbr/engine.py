@@ -1,0 +1,731 @@
+"""The DEM simulation: one owner of the Taichi state, with a small host-side API.
+
+>>> sim = Simulation(EngineConfig(), ball_capacity=1000)          # doctest: +SKIP
+>>> sim.add_wall_body("base", walls.disc((0, 0, 0), 0.075))        # doctest: +SKIP
+>>> sim.add_balls(positions, radii, density_kg_m3=2700, kn=1e7, ks=1e7, friction=0.5)
+>>> sim.run(10000)                                                 # doctest: +SKIP
+>>> snap = sim.snapshot()                                          # plain numpy
+
+Balls keep the stable id they got when added (their order in :meth:`snapshot`); in memory
+they are re-ordered by grid cell at every neighbour-list rebuild for cache locality.
+Wall bodies are addressed by role name ("mould", "base", "plate", "surcharge", "indenter").
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import EngineConfig
+from .runtime import ensure_taichi
+
+SNAPSHOT_FORMAT = "taichi_cbr.snapshot/1"
+
+
+class BufferOverflowError(RuntimeError):
+    """A fixed-size buffer is full and growing it is switched off (or impossible)."""
+
+
+class TimestepError(ValueError):
+    """The requested time step is above the stable limit."""
+
+
+@dataclass(frozen=True)
+class BodyInfo:
+    role: str
+    index: int
+    kn_N_per_m: float
+    ks_N_per_m: float
+    friction: float
+
+
+@dataclass(frozen=True)
+class BodyLoad:
+    """Force the balls exert on a wall body and its contact statistics."""
+
+    force_N: np.ndarray
+    contacts: int
+    mean_kn_N_per_m: float
+
+
+def _release(state, handles) -> None:
+    """Give a dead simulation's Taichi objects back to the pools (see state.acquire_state)."""
+    from . import state as _state
+
+    _state.release_state(state)
+    _state.release_lists(handles["lists"])
+
+
+def _as_points(array, name: str, n: int | None = None) -> np.ndarray:
+    a = np.asarray(array, dtype=np.float64)
+    if a.ndim == 1 and a.shape[0] == 3:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (n, 3), got {a.shape}")
+    if n is not None and a.shape[0] != n:
+        raise ValueError(f"{name} has {a.shape[0]} rows, expected {n}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains non-finite values")
+    return a
+
+
+def _per_ball(value, name: str, n: int, *, positive: bool = False, non_negative: bool = False) -> np.ndarray:
+    a = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,)).copy()
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains non-finite values")
+    if positive and np.any(a <= 0.0):
+        k = int(np.argmax(a <= 0.0))
+        raise ValueError(f"{name} must be > 0, got {a[k]!r} for ball {k} of the batch")
+    if non_negative and np.any(a < 0.0):
+        k = int(np.argmax(a < 0.0))
+        raise ValueError(f"{name} must be >= 0, got {a[k]!r} for ball {k} of the batch")
+    return a
+
+
+class Simulation:
+    """Owner of the Taichi fields of one DEM model (balls + facet wall bodies).
+
+    ``ball_capacity``: most balls this simulation will hold. ``facet_capacity``: most wall
+    facets. ``arch``: ``"cpu"`` (default) or ``"cuda"``; ``threads``: CPU threads.
+    """
+
+    def __init__(self, config: EngineConfig | None = None, *, ball_capacity: int, facet_capacity: int = 2048,
+                 arch: str = "cpu", threads: int | None = None):
+        if int(ball_capacity) < 1:
+            raise ValueError(f"ball_capacity must be >= 1, got {ball_capacity}")
+        if int(facet_capacity) < 1:
+            raise ValueError(f"facet_capacity must be >= 1, got {facet_capacity}")
+        self.config = config or EngineConfig()
+        ensure_taichi(arch, threads)
+        from . import state as _state
+
+        self._st = _state
+        self.MAX_BODIES = _state.MAX_BODIES
+        self.s = _state.acquire_state(int(ball_capacity), int(facet_capacity))
+        self._capacity = int(ball_capacity)
+        self.n = 0
+        self.time_s = 0.0
+        self.step_count = 0
+        self.rebuild_count = 0
+        self.buffer_growths = 0
+        self._dt: float | None = self.config.dt_s
+        self._bodies: list[dict | None] = [None] * self.MAX_BODIES
+        self._facets = np.zeros((0, 3, 3))      # host copy, valid when _facets_on_device is False
+        self._facet_body = np.zeros(0, dtype=np.int32)
+        self._nf = 0
+        self._body_velocity = np.zeros((self.MAX_BODIES, 3))
+        self._body_disp_since_build = 0.0
+        self._needs_rebuild = True
+        self._n_wall = 0
+        self._loads_valid = False
+        self._r_min = math.inf
+        self._r_max = 0.0
+        self._gravity = np.asarray(self.config.gravity_m_s2, dtype=np.float64)
+        cap = self._capacity
+        self.lb = _state.acquire_lists(cap * self.config.neighbours_per_ball, max(cap * 4, 64), 4096)
+        self._pool_handles = {"lists": self.lb}
+        weakref.finalize(self, _release, self.s, self._pool_handles)
+        s = self.s
+        s.nbr_start.fill(0)
+        s.wall_slot.fill(-1)
+        s.wall_shear.fill(0.0)
+        s.body_vel.fill(0.0)
+        s.body_out.fill(0.0)
+        s.ball_contacts.fill(0)
+        s.ball_force_sum.fill(0.0)
+        s.force.fill(0.0)
+        s.torque.fill(0.0)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def skin_m(self) -> float:
+        if self.config.verlet_skin_m is not None:
+            return self.config.verlet_skin_m
+        r = self._r_min if math.isfinite(self._r_min) else 1e-3
+        return self.config.skin_fraction * r
+
+    @property
+    def dt(self) -> float:
+        """Time step in use [s]: the configured one, or dt_safety x the critical estimate."""
+        if self._dt is not None:
+            return self._dt
+        crit = self.critical_timestep()
+        if not math.isfinite(crit):
+            raise TimestepError("no balls yet: the time step cannot be estimated; set EngineConfig.dt_s")
+        return self.config.dt_safety * crit
+
+    def critical_timestep(self) -> float:
+        """Critical time-step estimate [s] over all balls (inf if there are none).
+
+        dt_crit = min_i min( sqrt(m_i / kn_i), sqrt(I_i / (ks_i r_i^2)) ) x (sqrt(1 + b^2) - b)
+        for the translational and rotational spring of a ball on a rigid support (a ball-ball
+        contact in series is softer, so this is conservative), reduced for a viscous damping
+        ratio b. Central differences are stable up to about 2 x this for one contact; we refuse
+        steps above it to keep a margin for balls with several contacts.
+        """
+        if self.n == 0:
+            return math.inf
+        m = self.s.mass.to_numpy()[: self.n]
+        inertia = self.s.inertia.to_numpy()[: self.n]
+        kn = self.s.kn.to_numpy()[: self.n]
+        ks = self.s.ks.to_numpy()[: self.n]
+        r = self.s.radius.to_numpy()[: self.n]
+        t_trans = np.sqrt(m / kn)
+        t_rot = np.sqrt(inertia / (ks * r * r))
+        b = self.config.normal_damping_ratio
+        return float(min(t_trans.min(), t_rot.min()) * (math.sqrt(1.0 + b * b) - b))
+
+    def set_timestep(self, dt_s: float | None) -> None:
+        """Use ``dt_s`` [s] (None = automatic); refused above the critical estimate."""
+        if dt_s is not None:
+            if not (math.isfinite(dt_s) and dt_s > 0):
+                raise TimestepError(f"dt_s must be a positive number of seconds, got {dt_s!r}")
+            self._check_dt(dt_s)
+        self._dt = dt_s
+
+    def _check_dt(self, dt_s: float) -> None:
+        crit = self.critical_timestep()
+        if dt_s > crit:
+            raise TimestepError(
+                f"time step {dt_s:.3e} s is above the stable limit {crit:.3e} s for these balls "
+                f"(smallest sqrt(m/k)); use dt_s <= {crit:.3e} s or leave dt_s=None for {self.config.dt_safety} x limit"
+            )
+
+    # ------------------------------------------------------------------ balls
+    def add_balls(self, positions_m, radii_m, *, density_kg_m3=2700.0, kn=1e7, ks=1e7, friction=0.5,
+                  size_class=0, velocities_m_s=None, angular_velocities_rad_s=None, inertia_kg_m2=None,
+                  check_walls: bool = True) -> np.ndarray:
+        """Add balls; returns their stable ids. Every argument may be a scalar or per ball.
+
+        Units: positions [m], radii [m], density [kg/m^3], kn and ks [N/m], friction [-],
+        velocities [m/s], angular velocities [rad/s]. ``inertia_kg_m2`` overrides the solid-sphere
+        moment of inertia 2/5 m r^2 (a very large value blocks rotation).
+        Raises ValueError for a non-positive radius, density or stiffness, a negative
+        friction, or a ball created overlapping a wall facet.
+        """
+        pos = _as_points(positions_m, "positions_m")
+        k = pos.shape[0]
+        if k == 0:
+            return np.zeros(0, dtype=np.int32)
+        r = _per_ball(radii_m, "radius_m", k, positive=True)
+        rho = _per_ball(density_kg_m3, "density_kg_m3", k, positive=True)
+        kn_a = _per_ball(kn, "kn (normal stiffness, N/m)", k, positive=True)
+        ks_a = _per_ball(ks, "ks (shear stiffness, N/m)", k, positive=True)
+        mu_a = _per_ball(friction, "friction", k, non_negative=True)
+        cls = np.broadcast_to(np.asarray(size_class, dtype=np.int32), (k,)).copy()
+        vel = np.zeros((k, 3)) if velocities_m_s is None else _as_points(velocities_m_s, "velocities_m_s", k)
+        if self.n + k > self._capacity:
+            raise BufferOverflowError(
+                f"ball capacity {self._capacity} exceeded: {self.n} balls present, {k} more asked; "
+                f"create the Simulation with ball_capacity >= {self.n + k}"
+            )
+        omega = (np.zeros((k, 3)) if angular_velocities_rad_s is None
+                 else _as_points(angular_velocities_rad_s, "angular_velocities_rad_s", k))
+        mass = rho * (4.0 / 3.0) * math.pi * r**3
+        inertia = 0.4 * mass * r * r if inertia_kg_m2 is None else _per_ball(inertia_kg_m2, "inertia_kg_m2", k,
+                                                                                 positive=True)
+        first, last = self.n, self.n + k
+        ids = np.arange(first, last, dtype=np.int32)
+        self._write_rows(first, {
+            "pos": pos, "vel": vel, "omega": omega, "radius": r, "mass": mass, "inertia": inertia,
+            "kn": kn_a, "ks": ks_a, "mu": mu_a, "cls": cls, "ball_id": ids,
+        })
+        self.n = last
+        self.s.add_empty_lists(first, last)
+        if check_walls and self._nf > 0:
+            out = np.zeros(k)
+            self._sync_facets_to_device()
+            self.s.wall_clearance(first, last, self._nf, out)
+            bad = np.nonzero(out < -1e-3 * r)[0]  # touching (rounding-level overlap) is allowed
+            if bad.size:
+                b = int(bad[0])
+                self.n = first
+                raise ValueError(
+                    f"ball {b} of the batch (centre {pos[b].round(6).tolist()} m, radius {r[b]:.4g} m) is created "
+                    f"overlapping a wall facet by {-out[b]:.3g} m ({bad.size} balls overlap); move it or shrink it"
+                )
+        self._r_min = min(self._r_min, float(r.min()))
+        self._r_max = max(self._r_max, float(r.max()))
+        if self._dt is not None:
+            try:
+                self._check_dt(self._dt)
+            except TimestepError:
+                self.n = first
+                raise
+        self._needs_rebuild = True
+        return ids
+
+    def _write_rows(self, first: int, values: dict) -> None:
+        """Write host arrays into rows first.. of per-ball fields (read-modify-write)."""
+        for name, val in values.items():
+            field = getattr(self.s, name)
+            data = field.to_numpy()
+            data[first:first + len(val)] = val
+            field.from_numpy(data)
+
+    # ------------------------------------------------------------------ walls
+    def add_wall_body(self, role: str, facets_m, *, kn=1e10, ks=1e10, friction=0.7,
+                      velocity_m_s=(0.0, 0.0, 0.0)) -> int:
+        """Add a wall body made of triangle facets (array (F, 3, 3) [m]); returns its index.
+
+        Wall micro-parameters: kn, ks [N/m] (paper: 1e10) and friction [-] (paper: 0.7).
+        """
+        if not isinstance(role, str) or not role:
+            raise ValueError(f"role must be a non-empty string, got {role!r}")
+        if role in self.body_roles():
+            raise ValueError(f"a wall body with role {role!r} exists already; remove it first")
+        tri = np.asarray(facets_m, dtype=np.float64)
+        if tri.ndim != 3 or tri.shape[1:] != (3, 3) or tri.shape[0] == 0:
+            raise ValueError(f"facets_m of {role!r} must have shape (F, 3, 3) with F >= 1, got {tri.shape}")
+        if not np.all(np.isfinite(tri)):
+            raise ValueError(f"facets_m of {role!r} contains non-finite values")
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        scale = max(float(np.ptp(tri.reshape(-1, 3), axis=0).max()), 1e-12)
+        if np.any(area <= 1e-12 * scale * scale):
+            f = int(np.argmin(area))
+            raise ValueError(f"facet {f} of wall body {role!r} has zero area ({area[f]:.3g} m^2): its corners are collinear")
+        for name, v in (("kn", kn), ("ks", ks)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} of wall body {role!r} must be > 0 N/m, got {v!r}")
+        if not (math.isfinite(friction) and friction >= 0):
+            raise ValueError(f"friction of wall body {role!r} must be >= 0, got {friction!r}")
+        try:
+            b = self._bodies.index(None)
+        except ValueError:
+            raise BufferOverflowError(f"at most {self.MAX_BODIES} wall bodies at once; remove one first") from None
+        self._pull_facets()
+        if self._nf + tri.shape[0] > self.s.facet_capacity:
+            raise BufferOverflowError(
+                f"facet capacity {self.s.facet_capacity} exceeded by wall body {role!r} ({tri.shape[0]} facets, "
+                f"{self._nf} present); create the Simulation with a larger facet_capacity"
+            )
+        self._bodies[b] = {"role": role, "kn": float(kn), "ks": float(ks), "friction": float(friction)}
+        self._facets = np.concatenate([self._facets, tri])
+        self._facet_body = np.concatenate([self._facet_body, np.full(tri.shape[0], b, dtype=np.int32)])
+        self.s.body_kn[b] = float(kn)
+        self.s.body_ks[b] = float(ks)
+        self.s.body_mu[b] = float(friction)
+        self.s.clear_body_history(self.n, b)
+        self._body_velocity[b] = np.asarray(velocity_m_s, dtype=np.float64)
+        self._push_facets()
+        self._needs_rebuild = True
+        return b
+
+    def remove_wall_body(self, role: str) -> None:
+        b = self.body_index(role)
+        self._pull_facets()
+        keep = self._facet_body != b
+        self._facets = self._facets[keep]
+        self._facet_body = self._facet_body[keep]
+        self._bodies[b] = None
+        self._body_velocity[b] = 0.0
+        self.s.clear_body_history(self.n, b)
+        self._push_facets()
+        self._needs_rebuild = True
+
+    def body_roles(self) -> list[str]:
+        return [b["role"] for b in self._bodies if b is not None]
+
+    def body_index(self, role: str) -> int:
+        for i, b in enumerate(self._bodies):
+            if b is not None and b["role"] == role:
+                return i
+        raise KeyError(f"no wall body with role {role!r}; present: {self.body_roles()}")
+
+    def body_info(self, role: str) -> BodyInfo:
+        b = self.body_index(role)
+        d = self._bodies[b]
+        return BodyInfo(role, b, d["kn"], d["ks"], d["friction"])
+
+    def set_body_velocity(self, role: str, velocity_m_s) -> None:
+        """Prescribe the translational velocity [m/s] of a wall body from the next step on."""
+        v = np.asarray(velocity_m_s, dtype=np.float64)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"velocity_m_s of {role!r} must be 3 finite numbers, got {velocity_m_s!r}")
+        self._body_velocity[self.body_index(role)] = v
+
+    def body_velocity(self, role: str) -> np.ndarray:
+        return self._body_velocity[self.body_index(role)].copy()
+
+    def translate_body(self, role: str, displacement_m) -> None:
+        """Move a wall body at once by ``displacement_m`` [m] (no velocity is implied)."""
+        b = self.body_index(role)
+        self._pull_facets()
+        self._facets[self._facet_body == b] += np.asarray(displacement_m, dtype=np.float64)
+        self._push_facets()
+        self._needs_rebuild = True
+
+    def body_facets(self, role: str) -> np.ndarray:
+        """Current facet corners of a body, (F, 3, 3) [m]."""
+        b = self.body_index(role)
+        self._pull_facets()
+        return self._facets[self._facet_body == b].copy()
+
+    def body_load(self, role: str) -> BodyLoad:
+        """Force the balls exerted on a body in the last step [N], its contact count and mean kn."""
+        b = self.body_index(role)
+        out = self._body_out()
+        nc = int(round(out[b, 3]))
+        return BodyLoad(out[b, :3].copy(), nc, float(out[b, 4] / nc) if nc else 0.0)
+
+    def body_force(self, role: str) -> np.ndarray:
+        return self.body_load(role).force_N
+
+    def _body_out(self) -> np.ndarray:
+        if not self._loads_valid:
+            self.s.reduce_body_forces(self._n_wall)
+            self._loads_cache = self.s.body_out.to_numpy()
+            self._loads_valid = True
+        return self._loads_cache
+
+    def _pull_facets(self) -> None:
+        """Refresh the host copy of facet corners from the device (walls may have moved)."""
+        if self._nf:
+            v0 = self.s.fv0.to_numpy()[: self._nf]
+            v1 = self.s.fv1.to_numpy()[: self._nf]
+            v2 = self.s.fv2.to_numpy()[: self._nf]
+            self._facets = np.stack([v0, v1, v2], axis=1)
+
+    def _push_facets(self) -> None:
+        order = np.argsort(self._facet_body, kind="stable")  # facets grouped by body
+        self._facets = self._facets[order]
+        self._facet_body = self._facet_body[order]
+        self._nf = len(self._facet_body)
+        cap = self.s.facet_capacity
+        for c, field in enumerate((self.s.fv0, self.s.fv1, self.s.fv2)):
+            data = np.zeros((cap, 3))
+            data[: self._nf] = self._facets[:, c]
+            field.from_numpy(data)
+        fb = np.zeros(cap, dtype=np.int32)
+        fb[: self._nf] = self._facet_body
+        self.s.facet_body.from_numpy(fb)
+
+    def _sync_facets_to_device(self) -> None:
+        pass  # facets live on the device; the host copy is pulled on demand
+
+    # ------------------------------------------------------------------ stepping
+    def rebuild(self) -> None:
+        """Rebuild the neighbour list and the wall-candidate lists now."""
+        s = self.s
+        n = self.n
+        self._needs_rebuild = False
+        self._body_disp_since_build = 0.0
+        self.rebuild_count += 1
+        if n == 0:
+            return
+        skin = self.skin_m
+        s.bounding_box(n)
+        box = s.box.to_numpy()
+        lo = box[:3] - 1e-9
+        extent = np.maximum(box[3:] - lo, 1e-9)
+        h = 2.0 * self._r_max + skin
+        while True:
+            dims = np.maximum(np.floor(extent / h).astype(np.int64) + 1, 1)
+            if int(np.prod(dims)) <= self.config.max_grid_cells:
+                break
+            h *= 1.25
+        ncell = int(np.prod(dims))
+        if ncell > self.lb.cell_capacity:
+            self._grow_lists(cell_capacity=max(ncell, 2 * self.lb.cell_capacity))
+        origin = lo.tolist()
+        inv_h = 1.0 / h
+        dims_t = [int(d) for d in dims]
+        s.save_old_list(self.lb, n)
+        s.sort_by_cell(self.lb, n, ncell, origin, inv_h, dims_t)
+        s.permute_balls(n)
+        total = s.count_neighbours(self.lb, n, skin, origin, inv_h, dims_t)
+        if total > self.lb.pair_capacity:
+            self._grow_lists(pair_capacity=2 * total, what="neighbour pairs", needed=total)
+        s.fill_neighbours(self.lb, n, skin, origin, inv_h, dims_t)
+        self._n_wall = s.count_wall_candidates(n, self._nf, skin) if self._nf else 0
+        if self._nf == 0:
+            s.wall_slot.fill(-1)
+            s.wcand_start.fill(0)
+        total_w = s.wcand_start[self._n_wall] if self._n_wall else 0
+        if total_w > self.lb.wall_capacity:
+            self._grow_lists(wall_capacity=2 * total_w, what="ball-facet candidates", needed=total_w)
+        s.fill_wall_candidates(self.lb, n, self._n_wall, self._nf, skin)
+
+    def _grow_lists(self, pair_capacity=None, wall_capacity=None, cell_capacity=None, what="grid cells",
+                    needed=None) -> None:
+        old = self.lb
+        if not self.config.grow_buffers and (pair_capacity or wall_capacity):
+            raise BufferOverflowError(
+                f"{what} buffer overflow: {needed} entries needed, capacity "
+                f"{old.pair_capacity if pair_capacity else old.wall_capacity}; enable EngineConfig.grow_buffers "
+                f"or raise neighbours_per_ball"
+            )
+        new = self._st.acquire_lists(pair_capacity or old.pair_capacity, wall_capacity or old.wall_capacity,
+                                     cell_capacity or old.cell_capacity)
+        # everything already written this rebuild (the saved previous list, the grid) moves over
+        for name in ("old_index", "old_shear", "nbr_index", "nbr_shear", "nbr_kn", "nbr_ks", "nbr_mu",
+                     "wcand_facet", "cell_count", "cell_start"):
+            src = getattr(old, name).to_numpy()
+            dst = getattr(new, name).to_numpy()
+            k = min(len(src), len(dst))
+            dst[:k] = src[:k]
+            getattr(new, name).from_numpy(dst)
+        self.lb = new
+        self._pool_handles["lists"] = new
+        self._st.release_lists(old)
+        self.buffer_growths += 1
+
+    def run(self, n_steps: int, callback=None, callback_interval: int = 1) -> None:
+        """Advance ``n_steps`` time steps; ``callback(sim)`` every ``callback_interval`` steps."""
+        dt = self.dt
+        if self._dt is not None:
+            self._check_dt(dt)
+        s = self.s
+        cfg = self.config
+        g = self._gravity.tolist()
+        skin = self.skin_m
+        for k in range(int(n_steps)):
+            if self._needs_rebuild:
+                self.rebuild()
+            moving = bool(np.any(self._body_velocity != 0.0))
+            if moving:
+                s.body_vel.from_numpy(self._body_velocity)
+            elif self._velocity_dirty():
+                s.body_vel.from_numpy(self._body_velocity)
+            max_disp2 = s.step(self.lb, self.n, self._nf, dt, cfg.normal_damping_ratio, cfg.local_damping, g,
+                               int(moving), self.n >= cfg.parallel_threshold)
+            self._loads_valid = False
+            self.step_count += 1
+            self.time_s += dt
+            if moving:
+                self._body_disp_since_build += float(np.max(np.linalg.norm(self._body_velocity, axis=1))) * dt
+            max_disp = math.sqrt(max_disp2)
+            if 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin:
+                self._needs_rebuild = True
+            if callback is not None and (k + 1) % callback_interval == 0:
+                callback(self)
+
+    def _velocity_dirty(self) -> bool:
+        last = getattr(self, "_last_pushed_velocity", None)
+        if last is None or not np.array_equal(last, self._body_velocity):
+            self._last_pushed_velocity = self._body_velocity.copy()
+            return True
+        return False
+
+    # ------------------------------------------------------------------ reductions
+    def _field(self, name: str) -> np.ndarray:
+        """Per-ball field in stable-id order (host copy)."""
+        data = getattr(self.s, name).to_numpy()
+        idx = self.s.index_of_id.to_numpy()[: self.n]
+        return data[idx]
+
+    def kinetic_energy(self) -> float:
+        """Translational + rotational kinetic energy of all balls [J]."""
+        from .quantities import kinetic_energy
+
+        return kinetic_energy(self._field("mass"), self._field("vel"), self._field("inertia"), self._field("omega"))
+
+    def contact_count(self) -> int:
+        """Number of touching pairs: ball-ball + ball-wall (from the last step)."""
+        c = self._field("ball_contacts")
+        return int((c.sum() + self._wall_contact_total()) // 2) if self.n else 0
+
+    def _wall_contact_total(self) -> int:
+        out = self._body_out()
+        return int(round(out[:, 3].sum()))
+
+    def ball_ball_contacts(self) -> int:
+        return (int(self._field("ball_contacts").sum()) - self._wall_contact_total()) // 2 if self.n else 0
+
+    def ball_wall_contacts(self) -> int:
+        return self._wall_contact_total()
+
+    def coordination_number(self) -> float:
+        """Mean contacts per ball, ball-ball and ball-wall contacts both counted [-]."""
+        return float(self._field("ball_contacts").mean()) if self.n else 0.0
+
+    def unbalanced_force_ratio(self) -> float:
+        """Mean unbalanced force / mean contact force (PFC's ratio) [-]."""
+        from .quantities import unbalanced_force_ratio
+
+        return unbalanced_force_ratio(self._field("force"), self._field("mass"), self._gravity,
+                                      self._field("ball_force_sum"), self._field("ball_contacts"))
+
+    def max_speed(self) -> float:
+        return float(np.sqrt(self.s.max_speed2[None])) if self.n else 0.0
+
+    def porosity_in_cylinder(self, radius_m: float, z_min_m: float, z_max_m: float,
+                             centre_xy_m=(0.0, 0.0)) -> float:
+        """Porosity of the vertical cylinder (radius, z range) [-]; see :func:`quantities.porosity_in_cylinder`."""
+        from .quantities import porosity_in_cylinder
+
+        return porosity_in_cylinder(self._field("pos"), self._field("radius"), radius_m, z_min_m, z_max_m, centre_xy_m)
+
+    def positions(self) -> np.ndarray:
+        return self._field("pos")
+
+    def radii(self) -> np.ndarray:
+        return self._field("radius")
+
+    def velocities(self) -> np.ndarray:
+        return self._field("vel")
+
+    def neighbour_pairs(self) -> np.ndarray:
+        """Pairs (id_i < id_j) currently in the Verlet neighbour list, sorted, shape (P, 2)."""
+        if self._needs_rebuild:
+            self.rebuild()
+        n = self.n
+        start = self.s.nbr_start.to_numpy()[: n + 1]
+        total = int(start[n])
+        ids = self.s.ball_id.to_numpy()[:n]
+        nbr = self.lb.nbr_index.to_numpy()[:total]
+        owner = np.repeat(np.arange(n), np.diff(start))
+        a, b = ids[owner], ids[nbr]
+        keep = a < b
+        pairs = np.stack([a[keep], b[keep]], axis=1)
+        return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+    # ------------------------------------------------------------------ snapshot
+    def snapshot(self) -> dict:
+        """Full state as plain numpy (docs/snapshot-format.md); balls in stable-id order."""
+        n = self.n
+        idx = self.s.index_of_id.to_numpy()[:n]
+        get = lambda name: getattr(self.s, name).to_numpy()[idx]  # noqa: E731
+        snap = {
+            "format": SNAPSHOT_FORMAT,
+            "time": self.time_s,
+            "step": self.step_count,
+            "ball_position": get("pos"), "ball_velocity": get("vel"), "ball_angular_velocity": get("omega"),
+            "ball_radius": get("radius"), "ball_mass": get("mass"), "ball_inertia": get("inertia"),
+            "ball_kn": get("kn"), "ball_ks": get("ks"), "ball_friction": get("mu"), "ball_class": get("cls"),
+            "ball_contact_force_magnitude": get("ball_force_sum"),
+            "wall_contact_shear": self.s.wall_shear.to_numpy()[idx],
+        }
+        snap.update(self._contact_table(idx))
+        self._pull_facets()
+        snap["facet_vertices"] = self._facets.copy()
+        snap["facet_body"] = self._facet_body.copy()
+        snap["body_roles"] = [b["role"] if b is not None else "" for b in self._bodies]
+        snap["body_kn"] = np.array([b["kn"] if b else 0.0 for b in self._bodies])
+        snap["body_ks"] = np.array([b["ks"] if b else 0.0 for b in self._bodies])
+        snap["body_friction"] = np.array([b["friction"] if b else 0.0 for b in self._bodies])
+        snap["body_velocity"] = self._body_velocity.copy()
+        snap["body_force"] = self._body_out()[:, :3].copy() if self.step_count else np.zeros((self.MAX_BODIES, 3))
+        snap["gravity"] = self._gravity.copy()
+        snap["dt"] = self._dt
+        return snap
+
+    def _contact_table(self, idx: np.ndarray) -> dict:
+        n = self.n
+        empty = {"contact_pairs": np.zeros((0, 2), np.int32), "contact_shear_force": np.zeros((0, 3)),
+                 "contact_normal_force": np.zeros((0, 3))}
+        if n == 0:
+            return empty
+        start = self.s.nbr_start.to_numpy()[: n + 1]
+        total = int(start[n])
+        if total == 0:
+            return empty
+        nbr = self.lb.nbr_index.to_numpy()[:total]
+        shear = self.lb.nbr_shear.to_numpy()[:total]
+        owner = np.repeat(np.arange(n), np.diff(start))
+        ids = self.s.ball_id.to_numpy()[:n]
+        pos = self.s.pos.to_numpy()[:n]
+        rad = self.s.radius.to_numpy()[:n]
+        kn = self.s.kn.to_numpy()[:n]
+        d = pos[nbr] - pos[owner]
+        dist = np.linalg.norm(d, axis=1)
+        overlap = rad[owner] + rad[nbr] - dist
+        keep = (overlap > 0) & (ids[owner] < ids[nbr])
+        o, j = owner[keep], nbr[keep]
+        nrm = d[keep] / dist[keep, None]
+        kpair = kn[o] * kn[j] / (kn[o] + kn[j])
+        normal_force = -(kpair * overlap[keep])[:, None] * nrm
+        order = np.lexsort((ids[j], ids[o]))
+        return {
+            "contact_pairs": np.stack([ids[o], ids[j]], axis=1)[order].astype(np.int32),
+            "contact_shear_force": shear[keep][order],
+            "contact_normal_force": normal_force[order],
+        }
+
+    def restore(self, snap: dict) -> None:
+        """Replace the whole state by a snapshot (continuation is bit-for-bit identical)."""
+        if snap.get("format") != SNAPSHOT_FORMAT:
+            raise ValueError(f"not a taichi_cbr snapshot (format {snap.get('format')!r}, expected {SNAPSHOT_FORMAT!r})")
+        n = len(snap["ball_radius"])
+        if n > self._capacity:
+            raise BufferOverflowError(f"snapshot has {n} balls, capacity is {self._capacity}")
+        cap = self.s.ball_capacity
+        def pad(a, shape_tail=()):  # noqa: E306
+            out = np.zeros((cap,) + shape_tail, dtype=a.dtype)
+            out[:n] = a
+            return out
+        s = self.s
+        for field, key in (("pos", "ball_position"), ("vel", "ball_velocity"), ("omega", "ball_angular_velocity")):
+            getattr(s, field).from_numpy(pad(np.asarray(snap[key], dtype=np.float64), (3,)))
+        for field, key in (("radius", "ball_radius"), ("mass", "ball_mass"), ("inertia", "ball_inertia"),
+                           ("kn", "ball_kn"), ("ks", "ball_ks"), ("mu", "ball_friction")):
+            getattr(s, field).from_numpy(pad(np.asarray(snap[key], dtype=np.float64)))
+        s.cls.from_numpy(pad(np.asarray(snap["ball_class"], dtype=np.int32)))
+        s.ball_id.from_numpy(pad(np.arange(n, dtype=np.int32)))
+        s.index_of_id.from_numpy(pad(np.arange(n, dtype=np.int32)))
+        ws = np.asarray(snap["wall_contact_shear"], dtype=np.float64)
+        s.wall_shear.from_numpy(pad(ws, ws.shape[1:]))
+        s.ball_force_sum.fill(0.0)
+        s.ball_contacts.fill(0)
+        s.force.fill(0.0)
+        s.torque.fill(0.0)
+        self.n = n
+        self.time_s = float(snap["time"])
+        self.step_count = int(snap["step"])
+        self._dt = snap.get("dt")
+        self._gravity = np.asarray(snap["gravity"], dtype=np.float64)
+        r = np.asarray(snap["ball_radius"])
+        self._r_min = float(r.min()) if n else math.inf
+        self._r_max = float(r.max()) if n else 0.0
+        # contact history as a full neighbour list in id (= memory) order
+        pairs = np.asarray(snap["contact_pairs"], dtype=np.int64).reshape(-1, 2)
+        shear = np.asarray(snap["contact_shear_force"], dtype=np.float64).reshape(-1, 3)
+        owner = np.concatenate([pairs[:, 0], pairs[:, 1]])
+        partner = np.concatenate([pairs[:, 1], pairs[:, 0]])
+        sh = np.concatenate([shear, -shear])
+        order = np.lexsort((partner, owner))
+        owner, partner, sh = owner[order], partner[order], sh[order]
+        start = np.zeros(cap + 1, dtype=np.int32)
+        np.add.at(start, owner + 1, 1)
+        start = np.cumsum(start).astype(np.int32)
+        if len(owner) > self.lb.pair_capacity:
+            self._grow_lists(pair_capacity=int(len(owner) * 1.3) + 16, what="neighbour pairs", needed=len(owner))
+        s.nbr_start.from_numpy(start)
+        nbr = np.zeros(self.lb.pair_capacity, dtype=np.int32)
+        nbr[: len(partner)] = partner
+        self.lb.nbr_index.from_numpy(nbr)
+        shr = np.zeros((self.lb.pair_capacity, 3))
+        shr[: len(partner)] = sh
+        self.lb.nbr_shear.from_numpy(shr)
+        # walls
+        self._bodies = [None] * self.MAX_BODIES
+        roles = list(snap["body_roles"])
+        for b, role in enumerate(roles):
+            if role:
+                self._bodies[b] = {"role": role, "kn": float(snap["body_kn"][b]), "ks": float(snap["body_ks"][b]),
+                                   "friction": float(snap["body_friction"][b])}
+                s.body_kn[b] = float(snap["body_kn"][b])
+                s.body_ks[b] = float(snap["body_ks"][b])
+                s.body_mu[b] = float(snap["body_friction"][b])
+        self._facets = np.asarray(snap["facet_vertices"], dtype=np.float64).reshape(-1, 3, 3)
+        self._facet_body = np.asarray(snap["facet_body"], dtype=np.int32)
+        self._nf = len(self._facet_body)
+        self._push_facets()
+        self._body_velocity = np.asarray(snap["body_velocity"], dtype=np.float64).copy()
+        self._last_pushed_velocity = None
+        self.s.wall_slot.fill(-1)
+        self._n_wall = 0
+        self._loads_valid = False
+        self._needs_rebuild = True
+
+    @classmethod
+    def from_snapshot(cls, snap: dict, config: EngineConfig | None = None, *, ball_capacity: int | None = None,
+                      facet_capacity: int | None = None, **kwargs) -> "Simulation":
+        n = len(snap["ball_radius"])
+        sim = cls(config, ball_capacity=ball_capacity or max(n, 1),
+                  facet_capacity=facet_capacity or max(2048, len(snap["facet_body"]) + 512), **kwargs)
+        sim.restore(snap)
+        return sim

@@ -1,0 +1,596 @@
+"""Taichi state of the DEM engine: every field and every kernel, owned by one object.
+
+:class:`DemState` holds the per-ball, per-facet and per-body fields; :class:`ListBuffers`
+holds the buffers whose size is only known at a neighbour-list rebuild (neighbour pairs,
+ball-facet candidates, grid cells). When a list buffer is too small the host replaces the
+:class:`ListBuffers` object by a larger one (kernels take it as a template argument and are
+compiled again for the new size); nothing is ever dropped silently.
+
+Only :class:`~taichi_cbr.engine.Simulation` calls these kernels.
+
+Determinism: the force on a ball is summed over its neighbour list sorted by the partner's
+stable id, and wall-body forces over wall balls in id order, with no floating-point
+atomics, so a run is bit-for-bit reproducible whatever the thread count, the memory order
+of the balls or the moments at which the neighbour list is rebuilt.
+"""
+
+import taichi as ti
+
+from .laws import (
+    closest_point_on_triangle,
+    linear_slip_contact,
+    pair_friction,
+    series_stiffness,
+    viscous_damping_coefficient,
+)
+
+vec3 = ti.types.vector(3, ti.f64)
+ivec3 = ti.types.vector(3, ti.i32)
+
+MAX_BODIES = 8
+HUGE = 1.0e300
+
+# per-ball fields that follow a ball when the balls are re-ordered in memory
+PERSISTENT_VECTOR_FIELDS = ("pos", "vel", "omega")
+PERSISTENT_SCALAR_FIELDS = ("radius", "mass", "inertia", "kn", "ks", "mu")
+PERSISTENT_INT_FIELDS = ("cls", "ball_id")
+
+
+@ti.data_oriented
+class ListBuffers:
+    """Rebuild-sized buffers: neighbour pairs (current and previous), wall candidates, grid."""
+
+    def __init__(self, pair_capacity: int, wall_capacity: int, cell_capacity: int):
+        self.pair_capacity = int(pair_capacity)
+        self.wall_capacity = int(wall_capacity)
+        self.cell_capacity = int(cell_capacity)
+        self.nbr_index = ti.field(ti.i32, self.pair_capacity)
+        self.nbr_shear = ti.Vector.field(3, ti.f64, self.pair_capacity)
+        # pair micro-parameters (series kn, ks and pair friction), set at each rebuild
+        self.nbr_kn = ti.field(ti.f64, self.pair_capacity)
+        self.nbr_ks = ti.field(ti.f64, self.pair_capacity)
+        self.nbr_mu = ti.field(ti.f64, self.pair_capacity)
+        self.old_index = ti.field(ti.i32, self.pair_capacity)
+        self.old_shear = ti.Vector.field(3, ti.f64, self.pair_capacity)
+        self.wcand_facet = ti.field(ti.i32, self.wall_capacity)
+        self.cell_count = ti.field(ti.i32, self.cell_capacity)
+        self.cell_start = ti.field(ti.i32, self.cell_capacity + 1)
+
+
+@ti.func
+def _cell_coords(x, origin, inv_h, dims):
+    c = ti.cast(ti.floor((x - origin) * inv_h), ti.i32)
+    for k in ti.static(range(3)):
+        c[k] = ti.max(0, ti.min(dims[k] - 1, c[k]))
+    return c
+
+
+@ti.func
+def _facet_near(x, reach, a, b, c):
+    """True if triangle abc comes within ``reach`` [m] of point x (box test first)."""
+    lo = ti.min(a, ti.min(b, c)) - reach
+    hi = ti.max(a, ti.max(b, c)) + reach
+    inside = True
+    for k in ti.static(range(3)):
+        if x[k] < lo[k] or x[k] > hi[k]:
+            inside = False
+    near = False
+    if inside:
+        p = closest_point_on_triangle(x, a, b, c)
+        near = (p - x).norm() < reach
+    return near
+
+
+@ti.data_oriented
+class DemState:
+    """All Taichi fields of one simulation (capacities fixed at creation)."""
+
+    def __init__(self, ball_capacity: int, facet_capacity: int):
+        nb = self.ball_capacity = int(ball_capacity)
+        nf = self.facet_capacity = int(facet_capacity)
+        B = MAX_BODIES
+        V = lambda shape: ti.Vector.field(3, ti.f64, shape)  # noqa: E731
+        # persistent per-ball state (and its twin for re-ordering)
+        for name in PERSISTENT_VECTOR_FIELDS:
+            setattr(self, name, V(nb))
+            setattr(self, "_tmp_" + name, V(nb))
+        for name in PERSISTENT_SCALAR_FIELDS:
+            setattr(self, name, ti.field(ti.f64, nb))
+            setattr(self, "_tmp_" + name, ti.field(ti.f64, nb))
+        for name in PERSISTENT_INT_FIELDS:
+            setattr(self, name, ti.field(ti.i32, nb))
+            setattr(self, "_tmp_" + name, ti.field(ti.i32, nb))
+        self.wall_shear = V((nb, B))
+        self._tmp_wall_shear = V((nb, B))
+        self._persistent_pairs = [
+            (getattr(self, name), getattr(self, "_tmp_" + name))
+            for name in PERSISTENT_VECTOR_FIELDS + PERSISTENT_SCALAR_FIELDS + PERSISTENT_INT_FIELDS
+        ]
+        # per-ball work arrays
+        self.force = V(nb)
+        self.torque = V(nb)
+        self.ball_contacts = ti.field(ti.i32, nb)
+        self.ball_force_sum = ti.field(ti.f64, nb)
+        self.pos_at_build = V(nb)
+        self.index_of_id = ti.field(ti.i32, nb)
+        self.counts = ti.field(ti.i32, nb)
+        self.cell_of = ti.field(ti.i32, nb)
+        self.perm = ti.field(ti.i32, nb)
+        self.nbr_start = ti.field(ti.i32, nb + 1)
+        self.old_start = ti.field(ti.i32, nb + 1)
+        self.wall_slot = ti.field(ti.i32, nb)
+        self.wall_ball = ti.field(ti.i32, nb)
+        self.wcand_start = ti.field(ti.i32, nb + 1)
+        self.wb_force = V((nb, B))
+        self.wb_kn = ti.field(ti.f64, (nb, B))
+        # facets and wall bodies
+        self.fv0 = V(nf)
+        self.fv1 = V(nf)
+        self.fv2 = V(nf)
+        self.facet_body = ti.field(ti.i32, nf)
+        self.body_vel = V(B)
+        self.body_kn = ti.field(ti.f64, B)
+        self.body_ks = ti.field(ti.f64, B)
+        self.body_mu = ti.field(ti.f64, B)
+        self.body_out = ti.field(ti.f64, (B, 5))
+        # scalars (0-D fields, so Taichi reduces them thread-locally)
+        self.max_disp2 = ti.field(ti.f64, shape=())   # largest squared displacement since build [m^2]
+        self.max_speed2 = ti.field(ti.f64, shape=())  # largest squared speed in the last step [m^2/s^2]
+        self.box = ti.field(ti.f64, 6)
+
+    # ------------------------------------------------------------------ one time step
+    @ti.func
+    def _ball_wall_contact(self, i, w, b, best_d2, best_point, xi, vi, wi, ri, mi, kni, ksi, damping_ratio, dt):
+        """Force and moment on ball i from its nearest facet of wall body b (one contact per body)."""
+        f = vec3(0.0)
+        m = vec3(0.0)
+        touching = 0
+        fn_out = 0.0
+        if best_d2 < ri * ri and best_d2 > 1e-24:
+            dist = ti.sqrt(best_d2)
+            arm = best_point - xi
+            nrm = arm * (1.0 / dist)
+            overlap = ri - dist
+            vrel = self.body_vel[b] - (vi + wi.cross(arm))
+            kn_c = series_stiffness(kni, self.body_kn[b])
+            ks_c = series_stiffness(ksi, self.body_ks[b])
+            c = viscous_damping_coefficient(damping_ratio, mi, kn_c)
+            fc, s_new, fn = linear_slip_contact(overlap, nrm, vrel, kn_c, ks_c, self.body_mu[b], c,
+                                                self.wall_shear[i, b], dt)
+            self.wall_shear[i, b] = s_new
+            self.wb_force[w, b] = -fc
+            self.wb_kn[w, b] = kn_c
+            f = fc
+            m = arm.cross(fc)
+            fn_out = fn
+            touching = 1
+        else:
+            self.wall_shear[i, b] = vec3(0.0)
+        return f, m, touching, fn_out
+
+    @ti.func
+    def _contact_forces(self, lb: ti.template(), n, dt, damping_ratio, parallel: ti.template()):
+        """Contact forces and moments on every ball (ball-ball and ball-wall), paper eq. 1-10."""
+        ti.loop_config(serialize=not parallel)
+        for i in range(n):
+            xi = self.pos[i]
+            vi = self.vel[i]
+            wi = self.omega[i]
+            ri = self.radius[i]
+            mi = self.mass[i]
+            kni = self.kn[i]
+            ksi = self.ks[i]
+            mui = self.mu[i]
+            f = vec3(0.0)
+            m = vec3(0.0)
+            contacts = 0
+            fsum = 0.0
+            for k in range(self.nbr_start[i], self.nbr_start[i + 1]):
+                j = lb.nbr_index[k]
+                d = self.pos[j] - xi
+                dist2 = d.dot(d)
+                rj = self.radius[j]
+                rsum = ri + rj
+                if dist2 < rsum * rsum:
+                    dist = ti.sqrt(dist2)
+                    nrm = d * (1.0 / dist)
+                    overlap = rsum - dist
+                    arm_i = (ri - 0.5 * overlap) * nrm
+                    arm_j = -((rj - 0.5 * overlap) * nrm)
+                    vrel = (self.vel[j] + self.omega[j].cross(arm_j)) - (vi + wi.cross(arm_i))
+                    kn_c = lb.nbr_kn[k]
+                    c = 0.0
+                    if damping_ratio > 0.0:
+                        mj = self.mass[j]
+                        c = viscous_damping_coefficient(damping_ratio, mi * mj / (mi + mj), kn_c)
+                    fc, s_new, fn = linear_slip_contact(overlap, nrm, vrel, kn_c, lb.nbr_ks[k], lb.nbr_mu[k], c,
+                                                        lb.nbr_shear[k], dt)
+                    lb.nbr_shear[k] = s_new
+                    f += fc
+                    m += arm_i.cross(fc)
+                    contacts += 1
+                    fsum += fn
+                else:
+                    lb.nbr_shear[k] = vec3(0.0)
+            w = self.wall_slot[i]
+            if w >= 0:
+                for b in range(MAX_BODIES):
+                    self.wb_force[w, b] = vec3(0.0)
+                    self.wb_kn[w, b] = 0.0
+                current = -1
+                best_d2 = HUGE
+                best_point = vec3(0.0)
+                for k in range(self.wcand_start[w], self.wcand_start[w + 1]):
+                    fid = lb.wcand_facet[k]
+                    b = self.facet_body[fid]
+                    if b != current:
+                        if current >= 0:
+                            fw, mw, t, fnw = self._ball_wall_contact(i, w, current, best_d2, best_point, xi, vi,
+                                                                     wi, ri, mi, kni, ksi, damping_ratio, dt)
+                            f += fw
+                            m += mw
+                            contacts += t
+                            fsum += fnw
+                        current = b
+                        best_d2 = HUGE
+                    p = closest_point_on_triangle(xi, self.fv0[fid], self.fv1[fid], self.fv2[fid])
+                    dp = p - xi
+                    d2 = dp.dot(dp)
+                    if d2 < best_d2:
+                        best_d2 = d2
+                        best_point = p
+                if current >= 0:
+                    fw, mw, t, fnw = self._ball_wall_contact(i, w, current, best_d2, best_point, xi, vi, wi, ri,
+                                                             mi, kni, ksi, damping_ratio, dt)
+                    f += fw
+                    m += mw
+                    contacts += t
+                    fsum += fnw
+            self.force[i] = f
+            self.torque[i] = m
+            self.ball_contacts[i] = contacts
+            self.ball_force_sum[i] = fsum
+
+    @ti.func
+    def _integrate(self, n, dt, local_damping, gravity, parallel: ti.template()):
+        """Central-difference update with Cundall local damping (PFC's law of motion).
+
+        F_total = F_contact + m g; each component is damped by -alpha |F| sign(v);
+        v(t+dt/2) = v(t-dt/2) + F/m dt; x(t+dt) = x(t) + v(t+dt/2) dt; the same for rotation
+        with the moment and I = 2/5 m r^2. The largest squared displacement
+        since the last neighbour-list build [m^2] in max_disp2, the largest squared speed in max_speed2.
+        """
+        ti.loop_config(serialize=not parallel)
+        for i in range(n):
+            mi = self.mass[i]
+            v = self.vel[i]
+            w = self.omega[i]
+            ftot = self.force[i] + mi * gravity
+            mtot = self.torque[i]
+            for c in ti.static(range(3)):
+                ftot[c] -= local_damping * ti.abs(ftot[c]) * ti.math.sign(v[c])
+                mtot[c] -= local_damping * ti.abs(mtot[c]) * ti.math.sign(w[c])
+            v += ftot * (dt / mi)
+            w += mtot * (dt / self.inertia[i])
+            x = self.pos[i] + v * dt
+            self.vel[i] = v
+            self.omega[i] = w
+            self.pos[i] = x
+            dd = x - self.pos_at_build[i]
+            ti.atomic_max(self.max_disp2[None], dd.dot(dd))
+            ti.atomic_max(self.max_speed2[None], v.dot(v))
+
+    @ti.kernel
+    def step(self, lb: ti.template(), n: ti.i32, nf: ti.i32, dt: ti.f64, damping_ratio: ti.f64,
+             local_damping: ti.f64, gravity: vec3, move_walls: ti.i32, parallel: ti.template()) -> ti.f64:
+        """One time step: contact forces, law of motion, wall motion (one kernel launch).
+
+        ``parallel=False`` runs the loops on the calling thread: for small models the thread
+        pool's wake-up costs more than the work. Returns the largest squared displacement of a
+        ball since the last neighbour-list build [m^2].
+        """
+        self.max_speed2[None] = 0.0
+        self._contact_forces(lb, n, dt, damping_ratio, parallel)
+        self._integrate(n, dt, local_damping, gravity, parallel)
+        if move_walls != 0:
+            ti.loop_config(serialize=not parallel)
+            for f in range(nf):
+                dv = self.body_vel[self.facet_body[f]] * dt
+                self.fv0[f] += dv
+                self.fv1[f] += dv
+                self.fv2[f] += dv
+        return self.max_disp2[None]
+
+    @ti.kernel
+    def reduce_body_forces(self, n_wall: ti.i32):
+        """Per wall body: force the balls exert [N], contact count, sum of contact kn [N/m].
+
+        Summed over wall balls in stable-id order, one serial loop per body (deterministic).
+        body_out[b] = (Fx, Fy, Fz, contacts, sum kn).
+        """
+        for b in range(MAX_BODIES):
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            nc = 0.0
+            ksum = 0.0
+            for w in range(n_wall):
+                k = self.wb_kn[w, b]
+                if k > 0.0:
+                    fw = self.wb_force[w, b]
+                    fx += fw[0]
+                    fy += fw[1]
+                    fz += fw[2]
+                    nc += 1.0
+                    ksum += k
+            self.body_out[b, 0] = fx
+            self.body_out[b, 1] = fy
+            self.body_out[b, 2] = fz
+            self.body_out[b, 3] = nc
+            self.body_out[b, 4] = ksum
+
+    # ------------------------------------------------------------------ rebuild
+    @ti.kernel
+    def bounding_box(self, n: ti.i32):
+        """box = (xmin, ymin, zmin, xmax, ymax, zmax) of the ball centres [m]."""
+        for c in ti.static(range(3)):
+            self.box[c] = HUGE
+            self.box[c + 3] = -HUGE
+        for i in range(n):
+            x = self.pos[i]
+            for c in ti.static(range(3)):
+                ti.atomic_min(self.box[c], x[c])
+                ti.atomic_max(self.box[c + 3], x[c])
+
+    @ti.kernel
+    def sort_by_cell(self, lb: ti.template(), n: ti.i32, ncell: ti.i32, origin: vec3, inv_h: ti.f64,
+                     dims: ivec3):
+        """Stable counting sort of the balls by grid cell: perm[new_index] = old_index."""
+        for c in range(ncell):
+            lb.cell_count[c] = 0
+        for i in range(n):
+            c = _cell_coords(self.pos[i], origin, inv_h, dims)
+            lin = (c[2] * dims[1] + c[1]) * dims[0] + c[0]
+            self.cell_of[i] = lin
+            ti.atomic_add(lb.cell_count[lin], 1)
+        lb.cell_start[0] = 0
+        ti.loop_config(serialize=True)
+        for c in range(ncell):
+            lb.cell_start[c + 1] = lb.cell_start[c] + lb.cell_count[c]
+            lb.cell_count[c] = lb.cell_start[c]
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            lin = self.cell_of[i]
+            k = lb.cell_count[lin]
+            self.perm[k] = i
+            lb.cell_count[lin] = k + 1
+
+    @ti.kernel
+    def permute_balls(self, n: ti.i32):
+        """Re-order every persistent per-ball field by perm (new[k] = old[perm[k]])."""
+        for k in range(n):
+            o = self.perm[k]
+            for pair in ti.static(self._persistent_pairs):
+                pair[1][k] = pair[0][o]
+            for b in range(MAX_BODIES):
+                self._tmp_wall_shear[k, b] = self.wall_shear[o, b]
+        for k in range(n):
+            for pair in ti.static(self._persistent_pairs):
+                pair[0][k] = pair[1][k]
+            for b in range(MAX_BODIES):
+                self.wall_shear[k, b] = self._tmp_wall_shear[k, b]
+            self.index_of_id[self.ball_id[k]] = k
+
+    @ti.kernel
+    def save_old_list(self, lb: ti.template(), n: ti.i32):
+        """Keep the current neighbour list (in pre-permutation indices) for history transfer."""
+        for i in range(n + 1):
+            self.old_start[i] = self.nbr_start[i]
+        for k in range(self.nbr_start[n]):
+            lb.old_index[k] = lb.nbr_index[k]
+            lb.old_shear[k] = lb.nbr_shear[k]
+
+    @ti.kernel
+    def count_neighbours(self, lb: ti.template(), n: ti.i32, skin: ti.f64, origin: vec3, inv_h: ti.f64,
+                         dims: ivec3) -> ti.i32:
+        """Neighbours j != i with |xi - xj| < ri + rj + skin; returns the total (CSR offsets)."""
+        for i in range(n):
+            xi = self.pos[i]
+            ri = self.radius[i]
+            c = _cell_coords(xi, origin, inv_h, dims)
+            count = 0
+            for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
+                cz = c[2] + dz
+                cy = c[1] + dy
+                if 0 <= cz < dims[2] and 0 <= cy < dims[1]:
+                    x0 = ti.max(c[0] - 1, 0)
+                    x1 = ti.min(c[0] + 1, dims[0] - 1)
+                    row = (cz * dims[1] + cy) * dims[0]
+                    for j in range(lb.cell_start[row + x0], lb.cell_start[row + x1 + 1]):
+                        if j != i:
+                            d = self.pos[j] - xi
+                            cut = ri + self.radius[j] + skin
+                            if d.dot(d) < cut * cut:
+                                count += 1
+            self.counts[i] = count
+        self.nbr_start[0] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            self.nbr_start[i + 1] = self.nbr_start[i] + self.counts[i]
+        return self.nbr_start[n]
+
+    @ti.kernel
+    def fill_neighbours(self, lb: ti.template(), n: ti.i32, skin: ti.f64, origin: vec3, inv_h: ti.f64,
+                        dims: ivec3):
+        """Write each ball's neighbours sorted by partner id, and carry over shear history."""
+        for i in range(n):
+            xi = self.pos[i]
+            ri = self.radius[i]
+            c = _cell_coords(xi, origin, inv_h, dims)
+            k = self.nbr_start[i]
+            for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
+                cz = c[2] + dz
+                cy = c[1] + dy
+                if 0 <= cz < dims[2] and 0 <= cy < dims[1]:
+                    x0 = ti.max(c[0] - 1, 0)
+                    x1 = ti.min(c[0] + 1, dims[0] - 1)
+                    row = (cz * dims[1] + cy) * dims[0]
+                    for j in range(lb.cell_start[row + x0], lb.cell_start[row + x1 + 1]):
+                        if j != i:
+                            d = self.pos[j] - xi
+                            cut = ri + self.radius[j] + skin
+                            if d.dot(d) < cut * cut:
+                                lb.nbr_index[k] = j
+                                k += 1
+            s = self.nbr_start[i]
+            e = self.nbr_start[i + 1]
+            for a in range(s + 1, e):  # insertion sort by partner id (lists are short)
+                key = lb.nbr_index[a]
+                key_id = self.ball_id[key]
+                b = a - 1
+                while b >= s and self.ball_id[lb.nbr_index[b]] > key_id:
+                    lb.nbr_index[b + 1] = lb.nbr_index[b]
+                    b -= 1
+                lb.nbr_index[b + 1] = key
+            oi = self.perm[i]
+            for q in range(s, e):
+                j = lb.nbr_index[q]
+                lb.nbr_kn[q] = series_stiffness(self.kn[i], self.kn[j])
+                lb.nbr_ks[q] = series_stiffness(self.ks[i], self.ks[j])
+                lb.nbr_mu[q] = pair_friction(self.mu[i], self.mu[j])
+                oj = self.perm[j]
+                sh = vec3(0.0)
+                for r in range(self.old_start[oi], self.old_start[oi + 1]):
+                    if lb.old_index[r] == oj:
+                        sh = lb.old_shear[r]
+                lb.nbr_shear[q] = sh
+
+    @ti.kernel
+    def count_wall_candidates(self, n: ti.i32, nf: ti.i32, skin: ti.f64) -> ti.i32:
+        """Facets within r + skin of each ball; lists wall balls in stable-id order (serial)."""
+        for i in range(n):
+            xi = self.pos[i]
+            reach = self.radius[i] + skin
+            count = 0
+            for f in range(nf):
+                if _facet_near(xi, reach, self.fv0[f], self.fv1[f], self.fv2[f]):
+                    count += 1
+            self.counts[i] = count
+            self.wall_slot[i] = -1
+        w = 0
+        self.wcand_start[0] = 0
+        ti.loop_config(serialize=True)
+        for idx in range(n):
+            i = self.index_of_id[idx]
+            if self.counts[i] > 0:
+                self.wall_slot[i] = w
+                self.wall_ball[w] = i
+                self.wcand_start[w + 1] = self.wcand_start[w] + self.counts[i]
+                w += 1
+        return w
+
+    @ti.kernel
+    def fill_wall_candidates(self, lb: ti.template(), n: ti.i32, n_wall: ti.i32, nf: ti.i32, skin: ti.f64):
+        """Candidate facets per wall ball (facets are stored grouped by body); stale history zeroed."""
+        for w in range(n_wall):
+            i = self.wall_ball[w]
+            xi = self.pos[i]
+            reach = self.radius[i] + skin
+            k = self.wcand_start[w]
+            for f in range(nf):
+                if _facet_near(xi, reach, self.fv0[f], self.fv1[f], self.fv2[f]):
+                    lb.wcand_facet[k] = f
+                    k += 1
+        for i in range(n):
+            w = self.wall_slot[i]
+            for b in range(MAX_BODIES):
+                keep = False
+                if w >= 0:
+                    for k in range(self.wcand_start[w], self.wcand_start[w + 1]):
+                        if self.facet_body[lb.wcand_facet[k]] == b:
+                            keep = True
+                if not keep:
+                    self.wall_shear[i, b] = vec3(0.0)
+            self.pos_at_build[i] = self.pos[i]
+        self.max_disp2[None] = 0.0
+
+    @ti.kernel
+    def add_empty_lists(self, first: ti.i32, last: ti.i32):
+        """Balls first..last-1 (just added) get empty neighbour lists and no wall slot."""
+        base = self.nbr_start[first]
+        for i in range(first, last):
+            self.nbr_start[i + 1] = base
+            self.wall_slot[i] = -1
+            self.index_of_id[self.ball_id[i]] = i
+            for b in range(MAX_BODIES):
+                self.wall_shear[i, b] = vec3(0.0)
+
+    @ti.kernel
+    def clear_body_history(self, n: ti.i32, b: ti.i32):
+        for i in range(n):
+            self.wall_shear[i, b] = vec3(0.0)
+
+    @ti.kernel
+    def wall_clearance(self, first: ti.i32, last: ti.i32, nf: ti.i32, out: ti.types.ndarray()):
+        """out[i - first] = (distance to the nearest facet) - radius for balls first..last-1 [m]."""
+        for i in range(first, last):
+            xi = self.pos[i]
+            best = HUGE
+            for f in range(nf):
+                p = closest_point_on_triangle(xi, self.fv0[f], self.fv1[f], self.fv2[f])
+                best = ti.min(best, (p - xi).norm())
+            out[i - first] = best - self.radius[i]
+
+
+# --------------------------------------------------------------------------- pools
+# Taichi compiles the kernels of a data-oriented object once per object. Simulations created
+# one after another in a process (tests, calibration sweeps) therefore borrow their state and
+# list buffers from these pools instead of compiling everything again. Capacities are rounded
+# up to powers of two so objects are reusable.
+_STATE_POOL: dict = {}
+_LIST_POOL: dict = {}
+
+
+def round_capacity(value: int, minimum: int) -> int:
+    return 1 << max(int(minimum), int(value) - 1).bit_length() if value > minimum else int(minimum)
+
+
+def acquire_state(ball_capacity: int, facet_capacity: int) -> DemState:
+    key = (round_capacity(ball_capacity, 64), round_capacity(facet_capacity, 512))
+    free = _STATE_POOL.setdefault(key, [])
+    return free.pop() if free else DemState(*key)
+
+
+def release_state(state: DemState) -> None:
+    _STATE_POOL.setdefault((state.ball_capacity, state.facet_capacity), []).append(state)
+
+
+def acquire_lists(pair_capacity: int, wall_capacity: int, cell_capacity: int) -> ListBuffers:
+    key = (round_capacity(pair_capacity, 1024), round_capacity(wall_capacity, 256), round_capacity(cell_capacity, 4096))
+    free = _LIST_POOL.setdefault(key, [])
+    return free.pop() if free else ListBuffers(*key)
+
+
+def release_lists(lists: ListBuffers) -> None:
+    _LIST_POOL.setdefault((lists.pair_capacity, lists.wall_capacity, lists.cell_capacity), []).append(lists)
+
+
+# --------------------------------------------------------------------------- law test kernels
+@ti.kernel
+def eval_closest_point(p: vec3, a: vec3, b: vec3, c: vec3) -> vec3:
+    """Test entry point for :func:`~taichi_cbr.laws.closest_point_on_triangle`."""
+    return closest_point_on_triangle(p, a, b, c)
+
+
+@ti.kernel
+def eval_pair_rules(k_a: ti.f64, k_b: ti.f64, mu_a: ti.f64, mu_b: ti.f64) -> vec3:
+    """Test entry point: (series stiffness, pair friction, 0)."""
+    return vec3(series_stiffness(k_a, k_b), pair_friction(mu_a, mu_b), 0.0)
+
+
+@ti.kernel
+def eval_linear_slip_contact(overlap: ti.f64, normal: vec3, relative_velocity: vec3, kn: ti.f64, ks: ti.f64,
+                             friction: ti.f64, damping: ti.f64, shear_old: vec3, dt: ti.f64) -> ti.types.matrix(2, 3, ti.f64):
+    """Test entry point for :func:`~taichi_cbr.laws.linear_slip_contact`: rows (force, shear)."""
+    f, s, fn = linear_slip_contact(overlap, normal, relative_velocity, kn, ks, friction, damping, shear_old, dt)
+    return ti.Matrix.rows([f, s])
