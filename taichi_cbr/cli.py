@@ -20,7 +20,8 @@ discrete element method (DEM) on Taichi: a specimen of spheres (D 150 mm, H 120 
 is formed in three compacted layers in a virtual mould, loaded with the surcharge
 and penetrated by a 50 mm piston, giving a force-depth curve like a lab test.
 
-The 'cbr' subcommand computes the CBR of a lab or virtual force-depth recording
+'run' runs the virtual test and writes the curve, the CBR value and pictures; 'render'
+draws a saved specimen. The 'cbr' subcommand computes the CBR of a lab or virtual force-depth recording
 (CSV: depth in mm, force in kN) per GB/T 50123-2019 or ASTM D1883, with the
 seating correction of a concave-upward start."""
 
@@ -110,6 +111,140 @@ def _cmd_cbr(args) -> int:
 
 
 # ---------------------------------------------------------------------------
+# run
+# ---------------------------------------------------------------------------
+
+
+def _add_run_parser(subparsers) -> None:
+    from .gradation import NAMED_SPECIMENS  # pure numpy, cheap
+
+    p = subparsers.add_parser(
+        "run",
+        help="run a virtual CBR test (form a specimen, surcharge, penetrate to 8 mm)",
+        description=(
+            "Run the virtual CBR test of the paper: the gradation gives the number of balls per "
+            "size class (eq. 11-17); the specimen is formed in three layers (gravity, vibration at "
+            "5 Hz, plate compaction by servo to 40/80/120 mm at most 0.85 MPa); the 5 kg surcharge "
+            "ring is held by servo; the 50 mm indenter penetrates 8 mm at constant speed. Writes "
+            "curve.csv, result.json, curve.png, specimen.npz (and snapshots) into --out."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--specimen", default="gradation-one", choices=NAMED_SPECIMENS,
+                     help="built-in specimen: the paper's Table 1 gradations or a single size class")
+    src.add_argument("--gradation-file", metavar="FILE",
+                     help="your own gradation: TOML/JSON (name, sieve_mm, passing_percent) or CSV (sieve_mm,passing_percent)")
+    src.add_argument("--specimen-file", metavar="CHECKPOINT",
+                     help="reuse a formed specimen (specimen.npz of an earlier run): penetration only")
+    p.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"),
+                   help="forming protocol: paper (as written), fast (fewer vibration cycles, mass scaling), "
+                        "tiny (half-diameter mould, seconds; not a prediction)")
+    p.add_argument("--seed", type=int, default=1, help="random seed of particle sizes and placement")
+    p.add_argument("--out", default="runs/cbr", help="output folder")
+    p.add_argument("--porosity", type=float, help="target porosity of the specimen (default: the specimen's own)")
+    p.add_argument("--stiffness", type=float, metavar="N_PER_M",
+                   help="ball normal = shear stiffness for every class (default: paper Table 3 per class)")
+    p.add_argument("--friction", type=float, default=0.5, help="ball friction coefficient")
+    p.add_argument("--wall-stiffness", type=float, default=1e10, metavar="N_PER_M", help="wall kn = ks")
+    p.add_argument("--wall-friction", type=float, default=0.7, help="wall friction coefficient")
+    p.add_argument("--density", type=float, default=2700.0, metavar="KG_PER_M3", help="particle density")
+    p.add_argument("--speed", type=float, default=50.0, metavar="MM_PER_S",
+                   help="indenter penetration speed (the paper's 2 mm/min = 0.033 mm/s is accepted but very slow)")
+    p.add_argument("--surcharge-mass", type=float, default=5.0, metavar="KG", help="mass of the surcharge load blocks")
+    p.add_argument("--standard", choices=("gbt50123", "astm-d1883"), default="gbt50123",
+                   help="standard depths and pressures of the CBR value")
+    p.add_argument("--no-snapshots", action="store_true", help="do not render PNG stills and GIF animations")
+    p.add_argument("--snapshot-interval", type=float, default=0.02, metavar="S",
+                   help="simulated seconds between animation frames")
+    p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="Taichi backend")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(handler=_cmd_run)
+
+
+def _cmd_run(args) -> int:
+    import warnings
+
+    from .gradation import SpecimenSpec, load_gradation, named_specimen
+    from .params import MicroParameters
+    from .penetration import PenetrationConfig
+
+    try:
+        if args.specimen_file:
+            spec = None
+        elif args.gradation_file:
+            gradation = load_gradation(args.gradation_file)
+            spec = SpecimenSpec(name=gradation.name, gradation=gradation,
+                                porosity=args.porosity if args.porosity is not None else 0.40)
+        else:
+            spec = named_specimen(args.specimen, porosity=args.porosity)
+        params = MicroParameters(ball_stiffness_N_per_m=args.stiffness, ball_friction=args.friction,
+                                 wall_stiffness_N_per_m=args.wall_stiffness, wall_friction=args.wall_friction,
+                                 density_kg_m3=args.density)
+        if spec is not None and args.density != spec.density_kg_m3:
+            from dataclasses import replace
+
+            spec = replace(spec, density_kg_m3=args.density)
+        speed = args.speed * 1e-3
+        if speed < 1e-3:
+            warnings.warn(f"penetration speed {args.speed} mm/s: quasi-static but costly "
+                          f"(~{8e-3 / speed:.0f} s of simulated time, millions of steps)", stacklevel=1)
+        penetration = PenetrationConfig(speed_m_s=speed, surcharge_mass_kg=args.surcharge_mass)
+    except ValueError as exc:
+        raise _CLIError(str(exc)) from None
+    from .checkpoint import CheckpointError
+    from .specimen import FormingError
+    from .virtual_test import run_virtual_cbr, summary_lines
+
+    try:
+        outcome = run_virtual_cbr(spec, preset=args.preset, params=params, seed=args.seed, out_dir=args.out,
+                                  penetration=penetration, specimen_file=args.specimen_file,
+                                  snapshots=not args.no_snapshots, snapshot_interval_s=args.snapshot_interval,
+                                  standard=args.standard, progress=not args.quiet, arch=args.arch,
+                                  threads=args.threads)
+    except (FormingError, CheckpointError, ValueError) as exc:
+        raise _CLIError(str(exc)) from None
+    print("\n".join(summary_lines(outcome)))
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# render
+# ---------------------------------------------------------------------------
+
+
+def _add_render_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "render",
+        help="render a saved specimen checkpoint to PNG (iso view and vertical section)",
+        description="Render specimen.npz (or any checkpoint) off-screen: specimen.png and section.png.",
+    )
+    p.add_argument("checkpoint", metavar="CHECKPOINT", help="checkpoint file (.npz) written by 'taichi-cbr run'")
+    p.add_argument("--out", default=".", help="output folder")
+    p.add_argument("--color-by", default="size_class", choices=("size_class", "speed", "contact_force"),
+                   help="ball colour")
+    p.add_argument("--size", default="800x600", help="frame size WIDTHxHEIGHT in pixels")
+    p.set_defaults(handler=_cmd_render)
+
+
+def _cmd_render(args) -> int:
+    from .checkpoint import CheckpointError, load_checkpoint
+    from .render import RenderingUnavailable, RenderOptions, render_checkpoint
+
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+        options = RenderOptions(window_size=(w, h), color_by=args.color_by)
+        snap, _ = load_checkpoint(args.checkpoint)
+        paths = render_checkpoint(snap, args.out, options)
+    except (ValueError, CheckpointError, RenderingUnavailable) as exc:
+        raise _CLIError(str(exc)) from None
+    for path in paths:
+        print(path)
+    return 0
+
+
+# ---------------------------------------------------------------------------
 # parser and entry point
 # ---------------------------------------------------------------------------
 
@@ -122,7 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_run_parser(subparsers)
     _add_cbr_parser(subparsers)
+    _add_render_parser(subparsers)
     return parser
 
 

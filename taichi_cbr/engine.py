@@ -371,6 +371,13 @@ class Simulation:
         nc = int(round(out[b, 3]))
         return BodyLoad(out[b, :3].copy(), nc, float(out[b, 4] / nc) if nc else 0.0)
 
+    def body_load_fast(self, role_index: int) -> np.ndarray:
+        """(Fx, Fy, Fz, contacts, sum of contact kn) of body ``role_index`` from the last step,
+        with a single kernel launch (for per-step recording)."""
+        if self.step_count == 0:
+            return np.zeros(5)
+        return self.s.body_load_of(self._n_wall, int(role_index)).to_numpy()
+
     def body_force(self, role: str) -> np.ndarray:
         return self.body_load(role).force_N
 

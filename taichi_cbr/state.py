@@ -329,6 +329,18 @@ class DemState:
             self.body_out[b, 3] = nc
             self.body_out[b, 4] = ksum
 
+    @ti.kernel
+    def body_load_of(self, n_wall: ti.i32, b: ti.i32) -> ti.types.vector(5, ti.f64):
+        """(Fx, Fy, Fz, contacts, sum kn) of one wall body, as reduce_body_forces (one launch)."""
+        out = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0], dt=ti.f64)
+        ti.loop_config(serialize=True)
+        for w in range(n_wall):
+            k = self.wb_kn[w, b]
+            if k > 0.0:
+                fw = self.wb_force[w, b]
+                out += ti.Vector([fw[0], fw[1], fw[2], 1.0, k], dt=ti.f64)
+        return out
+
     # ------------------------------------------------------------------ rebuild
     @ti.kernel
     def bounding_box(self, n: ti.i32):

@@ -1,0 +1,67 @@
+"""Find, by trial, the lowest default porosity each named specimen reaches with a preset.
+
+    python benchmarks/find_porosity.py --preset fast [--specimens gradation-one single-19] [--seed 1]
+
+Starts from a guess; when a layer's compaction stalls at the stress cap the forming stage
+reports the porosity it reached, and the next trial asks for that plus a margin. Prints one
+JSON line per specimen (target asked, porosity achieved, trials, time) and a final summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def main(argv=None) -> int:
+    from taichi_cbr.gradation import DEFAULT_POROSITY, NAMED_SPECIMENS, named_specimen
+    from taichi_cbr.specimen import FormingError, form_specimen, get_protocol
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="fast")
+    ap.add_argument("--specimens", nargs="*", default=list(NAMED_SPECIMENS))
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--start", type=float, default=None, help="first guess (default: the current default)")
+    ap.add_argument("--margin", type=float, default=0.01)
+    ap.add_argument("--max-trials", type=int, default=6)
+    ap.add_argument("--threads", type=int, default=None)
+    args = ap.parse_args(argv)
+    summary = {}
+    for name in args.specimens:
+        guess = args.start if args.start is not None else DEFAULT_POROSITY[name]
+        t0 = time.perf_counter()
+        for trial in range(1, args.max_trials + 1):
+            try:
+                _, res = form_specimen(named_specimen(name, porosity=guess), get_protocol(args.preset), seed=args.seed,
+                                       progress=False, threads=args.threads)
+            except FormingError as exc:
+                m = re.search(r"porosity reached ([0-9.]+)", str(exc))
+                if not m:
+                    raise
+                reached = float(m.group(1))
+                print(json.dumps({"specimen": name, "trial": trial, "asked": guess, "stalled_at_porosity": reached}),
+                      flush=True)
+                guess = round(max(reached, guess) + args.margin, 3)
+                continue
+            line = {"specimen": name, "preset": args.preset, "seed": args.seed, "porosity_target": guess,
+                    "porosity_achieved": round(res.porosity, 4), "n_balls": res.n_balls, "trials": trial,
+                    "wall_s": round(time.perf_counter() - t0, 1), "forming_wall_s": round(res.wall_time_s, 1),
+                    "layers_mm": [[round(L.compacted_height_m * 1e3, 1), round(L.rebound_height_m * 1e3, 1)]
+                                  for L in res.layers]}
+            print(json.dumps(line), flush=True)
+            summary[name] = line
+            break
+        else:
+            print(json.dumps({"specimen": name, "failed_after_trials": args.max_trials}), flush=True)
+    print(json.dumps({"preset": args.preset, "summary": summary}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

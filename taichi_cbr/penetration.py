@@ -1,0 +1,224 @@
+"""Stage 2: the CBR penetration test on a formed specimen (paper 3.4, design.md section 1).
+
+An annular surcharge plate (outer D 150 mm, hole D 52 mm, 36 segments) is put on the
+specimen and held by the servo at the stress of its 5 kg of load blocks (49.05 N on
+0.01555 m^2 = 3.15 kPa). A closed-cylinder indenter (D 50 mm, H 50 mm) is lowered onto the
+centre, and from its first contact with the specimen it is pushed at constant speed to 8 mm
+penetration. The force the balls exert on it is recorded every step.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from . import walls
+from .progress import Progress
+from .servo import ServoConfig, StressServo
+
+G = 9.81
+
+
+@dataclass(frozen=True)
+class PenetrationConfig:
+    """Settings of the penetration stage (lengths in m, speeds in m/s, mass in kg).
+
+    speed_m_s: constant indenter speed once it touches the specimen. The default 0.05 m/s
+        keeps the test quasi-static (inertial number reported, well below 1e-3); the paper's
+        2 mm/min (3.3e-5 m/s) is accepted but costs ~1500 times more steps.
+    scale: diameter scale of mould, surcharge and indenter (the forming preset's diameter_scale).
+    record_interval_steps: steps between force records (1 = every step).
+    """
+
+    surcharge_mass_kg: float = 5.0
+    surcharge_outer_diameter_m: float = 0.150
+    surcharge_hole_diameter_m: float = 0.052
+    surcharge_segments: int = 36
+    indenter_diameter_m: float = 0.050
+    indenter_height_m: float = 0.050
+    indenter_resolution: int = 36
+    speed_m_s: float = 0.05
+    approach_speed_m_s: float = 0.05
+    max_depth_mm: float = 8.0
+    surcharge_settle_time_s: float = 0.01
+    servo_update_steps: int = 10
+    record_interval_steps: int = 1
+    scale: float = 1.0
+
+    def __post_init__(self):
+        for name in ("surcharge_outer_diameter_m", "surcharge_hole_diameter_m", "indenter_diameter_m",
+                     "indenter_height_m", "speed_m_s", "approach_speed_m_s", "max_depth_mm", "scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v!r}")
+        if self.surcharge_mass_kg < 0:
+            raise ValueError(f"surcharge_mass_kg must be >= 0 kg, got {self.surcharge_mass_kg}")
+        if self.surcharge_hole_diameter_m >= self.surcharge_outer_diameter_m:
+            raise ValueError("surcharge_hole_diameter_m must be smaller than surcharge_outer_diameter_m")
+        if self.indenter_diameter_m >= self.surcharge_hole_diameter_m:
+            raise ValueError("indenter_diameter_m must be smaller than the surcharge hole")
+        if self.max_depth_mm < 5.0:
+            raise ValueError(f"max_depth_mm must be >= 5 mm (the CBR needs the 5 mm point), got {self.max_depth_mm}")
+        if int(self.record_interval_steps) < 1:
+            raise ValueError("record_interval_steps must be >= 1")
+
+    @property
+    def surcharge_area_m2(self) -> float:
+        """Nominal area of the surcharge ring (paper: 0.01555 m^2 at full scale)."""
+        s = self.scale
+        return math.pi / 4.0 * ((self.surcharge_outer_diameter_m * s) ** 2 - (self.surcharge_hole_diameter_m * s) ** 2)
+
+    @property
+    def surcharge_stress_Pa(self) -> float:
+        """Stress of the load blocks on the ring: m g / A (paper: 3.15 kPa)."""
+        return self.surcharge_mass_kg * G / (math.pi / 4.0 * (self.surcharge_outer_diameter_m ** 2
+                                                              - self.surcharge_hole_diameter_m ** 2))
+
+
+@dataclass
+class PenetrationResult:
+    depth_mm: np.ndarray
+    force_kN: np.ndarray
+    time_s: np.ndarray
+    surcharge_stress_Pa: np.ndarray
+    contact_height_m: float
+    speed_m_s: float
+    inertial_number: float
+    sim_time_s: float
+    wall_time_s: float
+    steps: int
+    stages: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        d = asdict(self)
+        for key in ("depth_mm", "force_kN", "time_s", "surcharge_stress_Pa"):
+            d.pop(key)
+        d["records"] = int(len(self.depth_mm))
+        d["mean_surcharge_stress_Pa"] = float(np.mean(self.surcharge_stress_Pa)) if len(self.surcharge_stress_Pa) else 0.0
+        return d
+
+
+def force_at_depth(depth_mm: np.ndarray, force_kN: np.ndarray, at_mm: float, window_mm: float = 0.1) -> float:
+    """Mean force in a window around ``at_mm`` [kN] (smooths the per-step record)."""
+    sel = np.abs(depth_mm - at_mm) <= window_mm / 2
+    if not np.any(sel):
+        return float(np.interp(at_mm, depth_mm, force_kN))
+    return float(np.mean(force_kN[sel]))
+
+
+def binned_curve(depth_mm: np.ndarray, force_kN: np.ndarray, step_mm: float = 0.02):
+    """Average the per-step record in bins of ``step_mm``; returns (depth_mm, force_kN) from (0, 0)."""
+    edges = np.arange(0.0, float(depth_mm.max()) + step_mm, step_mm)
+    idx = np.digitize(depth_mm, edges) - 1
+    d, f = [0.0], [0.0]
+    for k in range(len(edges) - 1):
+        sel = idx == k
+        if np.any(sel):
+            d.append(float(np.mean(depth_mm[sel])))
+            f.append(max(float(np.mean(force_kN[sel])), 0.0))
+    d = np.asarray(d)
+    f = np.asarray(f)
+    keep = np.concatenate([[True], np.diff(d) > 0])
+    return d[keep], f[keep]
+
+
+def _highest_top(sim, r_min: float, r_max: float) -> float:
+    pos = sim.positions()
+    rad = sim.radii()
+    rxy = np.hypot(pos[:, 0], pos[:, 1])
+    sel = (rxy + rad >= r_min) & (rxy - rad <= r_max)
+    return float(np.max(pos[sel, 2] + rad[sel])) if np.any(sel) else float(np.max(pos[:, 2] + rad))
+
+
+def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wall_params: dict,
+                    observer=None, progress: bool = True) -> PenetrationResult:
+    """Surcharge + indenter penetration on the specimen held by ``sim``."""
+    t_wall = time.perf_counter()
+    t_sim0 = sim.time_s
+    bar = Progress(progress)
+    s = config.scale
+    ro = min(config.surcharge_outer_diameter_m * s / 2.0, mould_radius_m - 5e-4)
+    ri = config.surcharge_hole_diameter_m * s / 2.0
+    rind = config.indenter_diameter_m * s / 2.0
+    stages = []
+
+    def observe(stage, caption):
+        if observer is not None:
+            observer.observe(stage, sim.time_s, sim.snapshot, caption, movie="penetration")
+
+    # surcharge ring, held by the servo at m g / A
+    z_ring = _highest_top(sim, ri, ro) + 5e-4
+    sim.add_wall_body("surcharge", walls.annulus(ro, ri, z_ring, config.surcharge_segments), **wall_params)
+    servo = StressServo(sim, "surcharge", ServoConfig(
+        target_stress_Pa=config.surcharge_stress_Pa, area_m2=config.surcharge_area_m2, alpha=0.5,
+        tolerance=0.1, max_speed_m_s=0.05, update_interval=config.servo_update_steps))
+    t0 = sim.time_s
+    bar.stage("surcharge", config.surcharge_settle_time_s)
+    while True:
+        st = servo.run(config.servo_update_steps)
+        bar.advance_to(sim.time_s - t0)
+        held_long = st.held and sim.time_s - t0 >= config.surcharge_settle_time_s
+        if held_long or sim.time_s - t0 > 20 * config.surcharge_settle_time_s + 0.2:
+            break
+    stages.append({"stage": "surcharge", "sim_time_s": sim.time_s - t0, "stress_Pa": st.measured_stress_Pa})
+    observe("surcharge", f"surcharge · {st.measured_stress_Pa / 1e3:.2f} kPa")
+
+    # indenter: approach, then constant speed from first contact
+    z_ind = _highest_top(sim, 0.0, rind) + 5e-4
+    sim.add_wall_body("indenter", walls.closed_cylinder(rind, z_ind, config.indenter_height_m * s,
+                                                        config.indenter_resolution), **wall_params)
+    b_ind = sim.body_index("indenter")
+    dt = sim.dt
+    z_bottom = z_ind
+    sim.set_body_velocity("indenter", (0.0, 0.0, -config.approach_speed_m_s))
+    t0 = sim.time_s
+    bar.stage("indenter approach", None)
+    while True:
+        servo.run(config.servo_update_steps)
+        z_bottom -= config.approach_speed_m_s * dt * config.servo_update_steps
+        if sim.body_load_fast(b_ind)[3] > 0:
+            break
+        if z_ind - z_bottom > 0.05:
+            raise RuntimeError("the indenter found no specimen surface within 50 mm")
+    contact_z = z_bottom
+    stages.append({"stage": "approach", "sim_time_s": sim.time_s - t0})
+
+    # penetration at constant speed
+    v = config.speed_m_s
+    sim.set_body_velocity("indenter", (0.0, 0.0, -v))
+    n_steps = int(math.ceil(config.max_depth_mm * 1e-3 / (v * dt)))
+    depth, force, times, surcharge = [], [], [], []
+    bar.stage(f"penetration at {v * 1000:.0f} mm/s", n_steps * dt)
+    t0 = sim.time_s
+    rec = int(config.record_interval_steps)
+    done = 0
+    while done < n_steps:
+        k = min(rec, n_steps - done)
+        sim.run(k)
+        done += k
+        z_bottom -= v * dt * k
+        load = sim.body_load_fast(b_ind)
+        depth.append((contact_z - z_bottom) * 1e3)
+        force.append(load[2] / 1e3)
+        times.append(sim.time_s)
+        if done % config.servo_update_steps < k:
+            st = servo.update()
+            surcharge.append(st.measured_stress_Pa)
+        if done % 2000 < k:
+            bar.advance_to(sim.time_s - t0, depth_mm=f"{depth[-1]:.2f}", force_kN=f"{force[-1]:.3f}")
+            observe("penetration", f"penetration · depth {depth[-1]:.2f} mm · F = {force[-1]:.2f} kN")
+    bar.close()
+    servo.stop()
+    sim.set_body_velocity("indenter", (0.0, 0.0, 0.0))
+    depth_a, force_a = np.asarray(depth), np.asarray(force)
+    stages.append({"stage": "penetration", "sim_time_s": sim.time_s - t0})
+    # inertial number I = (v / (D/2)) d_mean sqrt(rho / p) at 5 mm
+    snap_r = sim.radii()
+    rho = float(np.mean(sim._field("mass") / (4.0 / 3.0 * math.pi * snap_r**3)))
+    p5 = max(force_at_depth(depth_a, force_a, 5.0), 1e-9) * 1e3 / (math.pi * rind**2)
+    inertial = (v / rind) * 2.0 * float(np.mean(snap_r)) * math.sqrt(rho / p5)
+    return PenetrationResult(depth_a, force_a, np.asarray(times), np.asarray(surcharge), contact_z, v, inertial,
+                             sim.time_s - t_sim0, time.perf_counter() - t_wall, done, stages)

@@ -1,0 +1,113 @@
+"""Stress servo for a wall body (paper section 3.3, eq. 18-23).
+
+The wall velocity is u = G (sigma_required - sigma_measured) along the loading axis, with
+G = alpha A / (kn_avg N_c dt_update) recomputed from the current wall contacts, so that one
+update changes the wall stress by at most alpha times the error (eq. 21-23). The paper
+writes u = G (sigma_measured - sigma_required) with the velocity counted away from the
+balls; here the axis points into the balls.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """target_stress_Pa: stress to hold [Pa]; area_m2: loaded area A [m^2];
+    axis: unit direction in which the wall moves to load the balls (default down, -z);
+    alpha: safety factor of eq. 21, in (0, 1); tolerance: relative stress error at which
+    the stress counts as held, (0, 1); max_speed_m_s: speed limit (also the approach speed
+    while the wall touches nothing) [m/s]; update_interval: steps between velocity updates
+    (G uses dt x update_interval)."""
+
+    target_stress_Pa: float
+    area_m2: float
+    axis: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    alpha: float = 0.5
+    tolerance: float = 0.02
+    max_speed_m_s: float = 0.1
+    update_interval: int = 1
+
+    def __post_init__(self):
+        if not (math.isfinite(self.target_stress_Pa) and self.target_stress_Pa >= 0):
+            raise ValueError(f"target_stress_Pa must be >= 0 Pa, got {self.target_stress_Pa!r}")
+        if not (math.isfinite(self.area_m2) and self.area_m2 > 0):
+            raise ValueError(f"area_m2 must be > 0 m^2, got {self.area_m2!r}")
+        if not 0.0 < self.alpha < 1.0:
+            raise ValueError(f"alpha must be in (0, 1) (paper eq. 21), got {self.alpha!r}")
+        if not 0.0 < self.tolerance < 1.0:
+            raise ValueError(f"tolerance must be in (0, 1), got {self.tolerance!r}")
+        if not (math.isfinite(self.max_speed_m_s) and self.max_speed_m_s > 0):
+            raise ValueError(f"max_speed_m_s must be > 0 m/s, got {self.max_speed_m_s!r}")
+        if int(self.update_interval) < 1:
+            raise ValueError(f"update_interval must be >= 1 step, got {self.update_interval!r}")
+        a = np.asarray(self.axis, dtype=float)
+        if a.shape != (3,) or not np.isclose(np.linalg.norm(a), 1.0):
+            raise ValueError(f"axis must be a unit 3-vector, got {self.axis!r}")
+
+
+@dataclass(frozen=True)
+class ServoState:
+    measured_stress_Pa: float
+    target_stress_Pa: float
+    velocity_m_s: float          # along the axis (positive = loading)
+    contacts: int
+    held: bool
+
+
+class StressServo:
+    """Drives the wall body ``role`` of ``sim`` toward ``config.target_stress_Pa``."""
+
+    def __init__(self, sim, role: str, config: ServoConfig):
+        self.sim = sim
+        self.role = role
+        self.config = config
+        self.axis = np.asarray(config.axis, dtype=float)
+        self.target_stress_Pa = float(config.target_stress_Pa)
+        self.state = ServoState(0.0, self.target_stress_Pa, 0.0, 0, False)
+        self.speed_limit_m_s = config.max_speed_m_s
+        sim.body_index(role)  # fail early on an unknown role
+
+    def measured_stress(self) -> tuple[float, int, float]:
+        """(stress the balls exert against the axis [Pa], contacts, mean contact kn [N/m])."""
+        load = self.sim.body_load(self.role)
+        return float(-load.force_N @ self.axis) / self.config.area_m2, load.contacts, load.mean_kn_N_per_m
+
+    def gain(self, contacts: int, mean_kn: float) -> float:
+        """G = alpha A / (kn_avg N_c dt_update), eq. 23 [m^3/(N s)]; inf without contacts."""
+        if contacts == 0 or mean_kn <= 0:
+            return math.inf
+        dt_update = self.sim.dt * self.config.update_interval
+        return self.config.alpha * self.config.area_m2 / (mean_kn * contacts * dt_update)
+
+    def update(self) -> ServoState:
+        """Read the wall stress and set the wall velocity for the next steps."""
+        sigma, nc, kn = self.measured_stress()
+        error = self.target_stress_Pa - sigma
+        g = self.gain(nc, kn)
+        speed = self.speed_limit_m_s if math.isinf(g) else g * error
+        speed = float(np.clip(speed, -self.speed_limit_m_s, self.speed_limit_m_s))
+        self.sim.set_body_velocity(self.role, speed * self.axis)
+        held = nc > 0 and abs(error) <= self.config.tolerance * max(self.target_stress_Pa, 1e-12)
+        self.state = ServoState(sigma, self.target_stress_Pa, speed, nc, held)
+        return self.state
+
+    def stop(self) -> None:
+        self.sim.set_body_velocity(self.role, (0.0, 0.0, 0.0))
+
+    def run(self, n_steps: int, callback=None) -> ServoState:
+        """Advance ``n_steps`` steps under servo control (update every ``update_interval``)."""
+        k = self.config.update_interval
+        done = 0
+        while done < n_steps:
+            chunk = min(k, n_steps - done)
+            self.sim.run(chunk)
+            done += chunk
+            self.update()
+            if callback is not None:
+                callback(self.state)
+        return self.state

@@ -1,0 +1,418 @@
+"""Stage 1: the virtual specimen (paper 3.1-3.3, design.md section 1).
+
+Gradation -> particle counts (eq. 11-17) -> three layers, each generated at random in its
+zone of the mould, settled under gravity, vibrated (5 Hz; 5 cm/s in z with 1 cm/s in x,
+then in y), compacted by a servo-controlled plate to its target height (40, 80, 120 mm)
+with the stress capped at the lab's 15 kN on 150 mm (0.85 MPa), and released by lifting
+the plate slowly until it no longer touches.
+
+``form_specimen(spec, protocol, params, seed)`` returns the :class:`Simulation` holding the
+formed specimen and a :class:`FormingResult`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from . import walls
+from .config import EngineConfig
+from .gradation import SpecimenSpec, layer_split, particle_counts, sample_radii
+from .params import MicroParameters
+from .placement import place_random_nonoverlapping
+from .progress import Progress
+from .servo import ServoConfig, StressServo
+
+LAB_COMPACTION_STRESS_PA = 15e3 / (math.pi * 0.075**2)  # 15 kN on the 150 mm face, paper 4.1.2
+PAPER_MOULD_HEIGHT_M = 0.194  # paper 3.1 (1.6 x the 120 mm specimen, rounded up by the authors)
+
+
+class FormingError(RuntimeError):
+    """The specimen cannot be formed as asked (placement, or the compaction stalls)."""
+
+
+@dataclass(frozen=True)
+class FormingProtocol:
+    """How a specimen is formed; presets in :data:`PRESETS`. Times in s, speeds in m/s.
+
+    diameter_scale / height_scale: geometric scale of the mould and specimen diameter and
+        height (particles keep their size); 1 = the paper.
+    mould_resolution: facets around the mould side wall (2 triangles each).
+    mould_height_factor: mould height / specimen height (paper: 194 / 120).
+    generation_tops: top of each layer's generation zone as a fraction of the mould height.
+    settle_max_time_s / settle_speed_m_s: gravity stage ends when the fastest ball is slower
+        than settle_speed_m_s, or after settle_max_time_s.
+    vibration_*: sinusoidal velocity of mould and base; cycles per direction (x, then y).
+    compaction_stress_cap_Pa: the servo's stress limit (lab: 15 kN on the 150 mm face).
+    compaction_speed_m_s: fastest plate speed; hold_time_s: time held at the target height;
+    stall_time_s: compaction fails when the plate sits at the stress cap this long without
+        progress; lift_speed_m_s: speed at which the plate is lifted off.
+    density_scaling: multiplies the particle density (mass scaling, larger stable time step,
+        quasi-static stages only; 1 = none).
+    servo_update_steps: steps between servo velocity updates.
+    """
+
+    name: str = "custom"
+    diameter_scale: float = 1.0
+    height_scale: float = 1.0
+    mould_resolution: int = 48
+    mould_height_factor: float = PAPER_MOULD_HEIGHT_M / 0.12
+    generation_tops: tuple[float, float, float] = (0.5, 0.75, 1.0)
+    placement_tries: int = 2000
+    settle_max_time_s: float = 0.4
+    settle_min_time_s: float = 0.05
+    settle_speed_m_s: float = 0.02
+    vibration_frequency_hz: float = 5.0
+    vibration_vertical_m_s: float = 0.05
+    vibration_lateral_m_s: float = 0.01
+    vibration_cycles: int = 2
+    compaction_stress_cap_Pa: float = LAB_COMPACTION_STRESS_PA
+    compaction_speed_m_s: float = 0.1
+    servo_alpha: float = 0.5
+    hold_time_s: float = 0.01
+    stall_time_s: float = 0.03
+    lift_speed_m_s: float = 0.02
+    density_scaling: float = 1.0
+    dt_safety: float = 0.3
+    local_damping: float = 0.7
+    servo_update_steps: int = 10
+
+    def __post_init__(self):
+        def positive(name):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v!r}")
+
+        for name in ("diameter_scale", "height_scale", "mould_height_factor", "settle_max_time_s", "settle_speed_m_s",
+                     "vibration_frequency_hz", "compaction_stress_cap_Pa", "compaction_speed_m_s", "hold_time_s",
+                     "stall_time_s", "lift_speed_m_s", "density_scaling", "dt_safety"):
+            positive(name)
+        if self.mould_height_factor <= 1.0:
+            raise ValueError(f"mould_height_factor must be > 1, got {self.mould_height_factor}")
+        tops = self.generation_tops
+        if len(tops) != 3 or not (0 < tops[0] < tops[1] < tops[2] <= 1):
+            raise ValueError(f"generation_tops must be 3 increasing fractions of the mould height in (0, 1], got {tops}")
+        if int(self.vibration_cycles) != self.vibration_cycles or self.vibration_cycles < 0:
+            raise ValueError(f"vibration_cycles must be an integer >= 0, got {self.vibration_cycles!r}")
+        if not 0 < self.servo_alpha < 1:
+            raise ValueError(f"servo_alpha must be in (0, 1), got {self.servo_alpha}")
+        if not 0 <= self.local_damping < 1:
+            raise ValueError(f"local_damping must be in [0, 1), got {self.local_damping}")
+
+
+PRESETS = {
+    # the protocol as written in the paper (3.2.2): two cycles of vibration per direction
+    "paper": FormingProtocol(name="paper", vibration_cycles=2, settle_max_time_s=0.5, compaction_speed_m_s=0.05,
+                             hold_time_s=0.02, lift_speed_m_s=0.01),
+    # fewer vibration cycles, settled-state criteria, mass scaling x10 for the quasi-static stages
+    "fast": FormingProtocol(name="fast", vibration_cycles=1, settle_max_time_s=0.3, settle_speed_m_s=0.05,
+                            compaction_speed_m_s=0.1, density_scaling=10.0, hold_time_s=0.01, stall_time_s=0.02),
+    # tests and demos: mould of half the diameter, no vibration, mass scaling x100 (its CBR is not a prediction)
+    "tiny": FormingProtocol(name="tiny", diameter_scale=0.5, mould_resolution=24, vibration_cycles=0, settle_max_time_s=0.2,
+                            settle_speed_m_s=0.05, compaction_speed_m_s=0.2, density_scaling=100.0,
+                            hold_time_s=0.005, stall_time_s=0.02, lift_speed_m_s=0.05),
+}
+
+
+def get_protocol(preset: str, **overrides) -> FormingProtocol:
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    return replace(PRESETS[preset], **overrides) if overrides else PRESETS[preset]
+
+
+@dataclass
+class StageRecord:
+    layer: int
+    stage: str
+    sim_time_s: float
+    wall_time_s: float
+    note: str = ""
+
+
+@dataclass
+class LayerResult:
+    layer: int
+    balls_placed: int
+    generation_zone_m: tuple[float, float]
+    target_height_m: float
+    compacted_height_m: float
+    rebound_height_m: float
+    peak_plate_stress_Pa: float
+    porosity: float
+
+
+@dataclass
+class FormingResult:
+    specimen: str
+    preset: str
+    seed: int
+    mould_radius_m: float
+    mould_height_m: float
+    specimen_height_m: float
+    target_porosity: float
+    classes: list[str]
+    counts_planned: list[int]
+    counts_placed: list[int]
+    layers: list[LayerResult] = field(default_factory=list)
+    stages: list[StageRecord] = field(default_factory=list)
+    porosity: float = float("nan")
+    coordination_number: float = float("nan")
+    n_balls: int = 0
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    dt_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def scaled_spec(spec: SpecimenSpec, protocol: FormingProtocol) -> SpecimenSpec:
+    """The specimen at the protocol's geometric scale (particles keep their size)."""
+    if protocol.diameter_scale == 1.0 and protocol.height_scale == 1.0:
+        return spec
+    return replace(spec, diameter_m=spec.diameter_m * protocol.diameter_scale,
+                   height_m=spec.height_m * protocol.height_scale)
+
+
+class _Former:
+    def __init__(self, spec, protocol, params, seed, observer, progress, arch, threads):
+        self.spec = scaled_spec(spec, protocol)
+        self.protocol = protocol
+        self.params = params
+        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        self.observer = observer
+        self.progress = Progress(progress)
+        self.radius = self.spec.diameter_m / 2.0
+        self.mould_height = self.spec.height_m * protocol.mould_height_factor
+        self.classes = self.spec.size_classes(stiffness=params.ball_stiffness_N_per_m, friction=params.ball_friction)
+        self.counts = list(particle_counts(self.spec))
+        n_total = sum(self.counts)
+        res = protocol.mould_resolution
+        cfg = EngineConfig(local_damping=protocol.local_damping, dt_safety=protocol.dt_safety,
+                           gravity_m_s2=(0.0, 0.0, -9.8), neighbours_per_ball=24)
+        self.sim = Simulation(cfg, ball_capacity=max(n_total, 1), facet_capacity=6 * res + 400, arch=arch,
+                              threads=threads)
+        wall = dict(kn=params.wall_stiffness_N_per_m, ks=params.wall_stiffness_N_per_m, friction=params.wall_friction)
+        self.wall = wall
+        corner = self.radius / walls.polygon_inradius_factor(res)
+        self.sim.add_wall_body("base", walls.disc(corner * 1.02, 0.0, res), **wall)
+        self.sim.add_wall_body("mould", walls.cylinder_side(self.radius, -0.002, self.mould_height, res), **wall)
+        self.result = FormingResult(
+            specimen=spec.name, preset=protocol.name, seed=seed, mould_radius_m=self.radius,
+            mould_height_m=self.mould_height, specimen_height_m=self.spec.height_m, target_porosity=spec.porosity,
+            classes=[c.label for c in self.classes], counts_planned=self.counts, counts_placed=[0] * len(self.counts),
+        )
+
+    # -------------------------------------------------------------- helpers
+    def observe(self, stage: str, layer: int, extra: str = ""):
+        if self.observer is not None:
+            caption = f"layer {layer} · {stage} · t = {self.sim.time_s:.3f} s" + (f" · {extra}" if extra else "")
+            self.observer.observe(f"layer {layer} {stage}", self.sim.time_s, self.sim.snapshot, caption,
+                                  movie="forming")
+
+    def record(self, layer, stage, t0_sim, t0_wall, note=""):
+        self.result.stages.append(StageRecord(layer, stage, self.sim.time_s - t0_sim, time.perf_counter() - t0_wall,
+                                              note))
+
+    def top_of_balls(self) -> float:
+        if self.sim.n == 0:
+            return 0.0
+        return float(np.max(self.sim.positions()[:, 2] + self.sim.radii()))
+
+    def steps_for(self, seconds: float) -> int:
+        return max(1, int(math.ceil(seconds / self.sim.dt)))
+
+    # -------------------------------------------------------------- stages
+    def generate(self, layer: int, per_layer: tuple[int, ...]):
+        t0s, t0w = self.sim.time_s, time.perf_counter()
+        p = self.protocol
+        bottom = 0.0 if layer == 1 else self.top_of_balls()
+        top = p.generation_tops[layer - 1] * self.mould_height
+        radii, cls, kn, ks, mu = [], [], [], [], []
+        for c, (sc, n) in enumerate(zip(self.classes, per_layer)):
+            radii.append(sample_radii(sc, n, self.rng))
+            cls.append(np.full(n, c))
+            kn.append(np.full(n, sc.kn_N_per_m))
+            ks.append(np.full(n, sc.kn_N_per_m * self.params.ball_shear_ratio))
+            mu.append(np.full(n, sc.friction))
+        radii, cls = np.concatenate(radii), np.concatenate(cls)
+        existing = (self.sim.positions(), self.sim.radii()) if self.sim.n else (None, None)
+        try:
+            pos = place_random_nonoverlapping(
+                radii, cylinder_radius_m=self.radius, z_min_m=bottom, z_max_m=top, rng=self.rng,
+                existing_positions_m=existing[0], existing_radii_m=existing[1],
+                max_tries_per_ball=p.placement_tries, wall_gap_m=1e-4, label=f"layer {layer}", class_indices=cls)
+        except ValueError as exc:
+            raise FormingError(f"{self.spec.name}: {exc}") from exc
+        self.sim.add_balls(pos, radii, density_kg_m3=self.params.density_kg_m3 * p.density_scaling,
+                           kn=np.concatenate(kn), ks=np.concatenate(ks), friction=np.concatenate(mu), size_class=cls)
+        for c, n in enumerate(per_layer):
+            self.result.counts_placed[c] += int(n)
+        self.record(layer, "generation", t0s, t0w, f"{len(radii)} balls in z {bottom:.4f}-{top:.4f} m")
+        self.observe("generation", layer)
+        return bottom, top
+
+    def settle(self, layer: int, label: str = "gravity"):
+        t0s, t0w = self.sim.time_s, time.perf_counter()
+        p = self.protocol
+        chunk = self.steps_for(0.005)
+        self.progress.stage(f"layer {layer} · {label}", p.settle_max_time_s)
+        while True:
+            self.sim.run(chunk)
+            elapsed = self.sim.time_s - t0s
+            vmax = self.sim.max_speed()
+            self.progress.advance_to(elapsed, v_max=f"{vmax:.3f} m/s")
+            self.observe(label, layer, f"v_max {vmax:.3f} m/s")
+            if (elapsed >= p.settle_min_time_s and vmax < p.settle_speed_m_s) or elapsed >= p.settle_max_time_s:
+                break
+        self.record(layer, label, t0s, t0w, f"max speed {vmax:.4f} m/s")
+
+    def vibrate(self, layer: int):
+        p = self.protocol
+        if p.vibration_cycles == 0:
+            return
+        period = 1.0 / p.vibration_frequency_hz
+        for axis, name in ((0, "x"), (1, "y")):
+            t0s, t0w = self.sim.time_s, time.perf_counter()
+            duration = p.vibration_cycles * period
+            self.progress.stage(f"layer {layer} · vibration z+{name}", duration)
+            n_steps = self.steps_for(duration)
+            dt = self.sim.dt
+            update = max(1, n_steps // max(1, int(200 * p.vibration_cycles)))  # 200 velocity updates per cycle
+            done = 0
+            while done < n_steps:
+                k = min(update, n_steps - done)
+                t_mid = (done + 0.5 * k) * dt
+                phase = math.sin(2.0 * math.pi * p.vibration_frequency_hz * t_mid)
+                v = np.zeros(3)
+                v[2] = p.vibration_vertical_m_s * phase
+                v[axis] = p.vibration_lateral_m_s * phase
+                self.sim.set_body_velocity("mould", v)
+                self.sim.set_body_velocity("base", v)
+                self.sim.run(k)
+                done += k
+                if done % (20 * update) < update:
+                    self.progress.advance_to(done * dt)
+                    self.observe(f"vibration z+{name}", layer)
+            self.sim.set_body_velocity("mould", (0, 0, 0))
+            self.sim.set_body_velocity("base", (0, 0, 0))
+            self.record(layer, f"vibration z+{name}", t0s, t0w)
+        # the mould returns to its start (whole cycles); put it back exactly
+        self._reset_mould()
+
+    def _reset_mould(self):
+        res = self.protocol.mould_resolution
+        for role, facets in (("base", walls.disc(self.radius / walls.polygon_inradius_factor(res) * 1.02, 0.0, res)),
+                             ("mould", walls.cylinder_side(self.radius, -0.002, self.mould_height, res))):
+            shift = facets[0, 0] - self.sim.body_facets(role)[0, 0]
+            if np.any(shift != 0):
+                self.sim.translate_body(role, shift)
+
+    def compact(self, layer: int) -> LayerResult:
+        p = self.protocol
+        sim = self.sim
+        target = self.spec.height_m * layer / 3.0
+        t0s, t0w = sim.time_s, time.perf_counter()
+        plate_z = self.top_of_balls() + 1e-3
+        plate_radius = self.radius - 5e-4
+        sim.add_wall_body("plate", walls.disc(plate_radius, plate_z, self.protocol.mould_resolution), **self.wall)
+        area = math.pi * self.radius**2
+        servo = StressServo(sim, "plate", ServoConfig(target_stress_Pa=p.compaction_stress_cap_Pa, area_m2=area,
+                                                      alpha=p.servo_alpha, max_speed_m_s=p.compaction_speed_m_s,
+                                                      update_interval=p.servo_update_steps))
+        dt_update = sim.dt * p.servo_update_steps
+        self.progress.stage(f"layer {layer} · compaction to {target * 1000:.0f} mm", None)
+        best_z, stall_since, peak = plate_z, sim.time_s, 0.0
+        at_target_since = None
+        while True:
+            state = servo.update()
+            peak = max(peak, state.measured_stress_Pa)
+            speed = state.velocity_m_s  # downwards positive
+            if plate_z - speed * dt_update <= target:  # land exactly on the target height
+                speed = max((plate_z - target) / dt_update, 0.0)
+                sim.set_body_velocity("plate", (0.0, 0.0, -speed))
+            sim.run(p.servo_update_steps)
+            plate_z -= speed * dt_update
+            if plate_z <= target + 1e-9:
+                at_target_since = at_target_since if at_target_since is not None else sim.time_s
+                if sim.time_s - at_target_since >= p.hold_time_s:
+                    break
+            if plate_z < best_z - 1e-5:
+                best_z, stall_since = plate_z, sim.time_s
+            elif state.held and sim.time_s - stall_since > p.stall_time_s:
+                porosity = sim.porosity_in_cylinder(self.radius, 0.0, plate_z)
+                raise FormingError(
+                    f"{self.spec.name}, layer {layer}: compaction stalled at {plate_z * 1000:.1f} mm (target "
+                    f"{target * 1000:.1f} mm) with the plate at the stress cap {p.compaction_stress_cap_Pa / 1e6:.3f} MPa; "
+                    f"porosity reached {porosity:.3f} (target {self.spec.porosity:.3f}). The packing cannot reach "
+                    f"this porosity: choose a higher --porosity, more vibration or a higher stress cap"
+                )
+            self.progress.advance_to(sim.time_s - t0s, plate_mm=f"{plate_z * 1000:.1f}",
+                                     stress_kPa=f"{state.measured_stress_Pa / 1e3:.0f}")
+            self.observe("compaction", layer, f"plate {plate_z * 1000:.1f} mm")
+        self.record(layer, "compaction", t0s, t0w, f"peak stress {peak / 1e6:.3f} MPa")
+        compacted = plate_z
+        # lift slowly until the plate no longer touches, then remove it
+        t0s, t0w = sim.time_s, time.perf_counter()
+        sim.set_body_velocity("plate", (0.0, 0.0, p.lift_speed_m_s))
+        chunk = p.servo_update_steps
+        while True:
+            sim.run(chunk)
+            plate_z += p.lift_speed_m_s * sim.dt * chunk
+            if sim.body_load("plate").contacts == 0:
+                break
+            if plate_z > compacted + 0.02:
+                raise FormingError(f"layer {layer}: the plate still touches balls 20 mm above the compacted height")
+        rebound = plate_z
+        sim.remove_wall_body("plate")
+        self.record(layer, "plate removal", t0s, t0w, f"released at {rebound * 1000:.2f} mm")
+        self.observe("plate removal", layer)
+        porosity = sim.porosity_in_cylinder(self.radius, 0.0, rebound)
+        return LayerResult(layer, 0, (0.0, 0.0), target, compacted, rebound, peak, porosity)
+
+    def run(self):
+        t_start = time.perf_counter()
+        per_layer = layer_split(self.counts, 3)
+        try:
+            for layer in (1, 2, 3):
+                zone = self.generate(layer, per_layer[layer - 1])
+                self.settle(layer)
+                if self.protocol.vibration_cycles:
+                    self.vibrate(layer)
+                    self.settle(layer, "settling after vibration")
+                res = self.compact(layer)
+                res.balls_placed = int(sum(per_layer[layer - 1]))
+                res.generation_zone_m = zone
+                self.result.layers.append(res)
+        finally:
+            self.progress.close()
+        r = self.result
+        r.n_balls = self.sim.n
+        r.porosity = self.sim.porosity_in_cylinder(self.radius, 0.0, self.spec.height_m)
+        self.sim.run(1)
+        r.coordination_number = self.sim.coordination_number()
+        r.sim_time_s = self.sim.time_s
+        r.wall_time_s = time.perf_counter() - t_start
+        r.dt_s = self.sim.dt
+        return self.sim, r
+
+
+def form_specimen(spec: SpecimenSpec, protocol: FormingProtocol | str = "fast", params: MicroParameters | None = None,
+                  seed: int = 1, *, observer=None, progress: bool = True, arch: str = "cpu",
+                  threads: int | None = None):
+    """Form the three-layer specimen; returns ``(simulation, FormingResult)``.
+
+    Raises :class:`FormingError` when a layer's balls do not fit in their generation zone or
+    the compaction stalls above the target height (porosity too low for the packing).
+    """
+    if isinstance(protocol, str):
+        protocol = get_protocol(protocol)
+    params = params or MicroParameters()
+    return _Former(spec, protocol, params, seed, observer, progress, arch, threads).run()
+
+
+from .engine import Simulation  # noqa: E402  (kept last: engine imports nothing from here)

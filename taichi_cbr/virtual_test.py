@@ -1,0 +1,229 @@
+"""The whole virtual CBR test: form (or load) a specimen, penetrate it, write the outputs.
+
+``run_virtual_cbr(...)`` writes into ``out_dir``:
+
+* ``specimen.npz`` - checkpoint of the formed specimen (reusable with ``--specimen-file``),
+* ``curve.csv``    - ``depth_mm,force_kN`` (binned every 0.02 mm; parameters as # comments),
+* ``result.json``  - CBR values and forces, specimen summary, every parameter, seed, version,
+* ``curve.png``    - force-depth plot with the 2.5 / 5 mm points and the standard curve,
+* ``forming.gif``, ``penetration.gif``, ``specimen.png``, ``section.png`` unless snapshots are off.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .cbr import STANDARDS, compute_cbr
+from .checkpoint import load_checkpoint, save_checkpoint
+from .gradation import SpecimenSpec
+from .params import MicroParameters
+from .penetration import PenetrationConfig, binned_curve, force_at_depth, run_penetration
+from .recording import write_curve_csv
+from .specimen import FormingProtocol, form_specimen, get_protocol, scaled_spec
+
+NOT_A_PREDICTION = ("preset 'tiny' uses a mould of half the diameter, no vibration and mass scaling x100: "
+                    "its CBR is a smoke test, not a prediction")
+
+
+@dataclass
+class VirtualTestOutcome:
+    out_dir: Path
+    result: dict
+    curve_depth_mm: np.ndarray
+    curve_force_kN: np.ndarray
+    files: dict
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(data, fh, indent=2, default=_json_default)
+        fh.write("\n")
+    os.replace(tmp, path)
+
+
+def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = "gbt50123") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    std = STANDARDS[standard]
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
+    ax.plot(depth_mm, force_kN, color="#1f4e79", lw=1.4, label="virtual test")
+    if cbr.seating_applied:
+        ax.plot(cbr.corrected_depth_mm + cbr.seating_offset_mm, cbr.corrected_force_kN, ":", color="#1f4e79",
+                lw=1, label=f"seating-corrected (offset {cbr.seating_offset_mm:.2f} mm)")
+    std_force = [p * 1e3 * std.piston_area_m2 / 1e3 for p in std.standard_pressures_kPa]
+    ax.plot([0.0] + list(std.depths_mm), [0.0] + std_force, "--", color="#999999",
+            label=f"standard (CBR 100 %, {std.name})")
+    for d, f, c in ((std.depths_mm[0], cbr.force_2_5_kN, cbr.cbr_2_5_percent),
+                    (std.depths_mm[1], cbr.force_5_0_kN, cbr.cbr_5_0_percent)):
+        if f is not None:
+            ax.plot([d + cbr.seating_offset_mm], [f], "o", color="#c0392b")
+            ax.annotate(f"{d:g} mm: {f:.2f} kN, CBR {c:.1f} %", (d + cbr.seating_offset_mm, f),
+                        textcoords="offset points", xytext=(6, -12), fontsize=8)
+    ax.set_xlabel("penetration depth (mm)")
+    ax.set_ylabel("penetration force (kN)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    ax.set_xlim(left=0)
+    ax.set_ylim(bottom=0)
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".png")
+    os.close(fd)
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol = "fast",
+                    params: MicroParameters | None = None, seed: int = 1, out_dir="runs/cbr",
+                    penetration: PenetrationConfig | None = None, specimen_file=None, snapshots: bool = True,
+                    snapshot_interval_s: float | None = None, standard: str = "gbt50123", progress: bool = True,
+                    arch: str = "cpu", threads: int | None = None) -> VirtualTestOutcome:
+    """Run the virtual CBR test and write its outputs; see the module docstring."""
+    from .engine import Simulation
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    protocol = get_protocol(preset) if isinstance(preset, str) else preset
+    params = params or MicroParameters()
+    t_start = time.perf_counter()
+    observer = None
+    if snapshots:
+        from .render import RenderingUnavailable, SnapshotObserver, check_rendering_available
+
+        try:
+            check_rendering_available()
+            observer = SnapshotObserver(out, snapshot_interval_s or 0.02)
+        except RenderingUnavailable as exc:
+            print(f"taichi-cbr: warning: snapshots off: {exc}")
+    files = {}
+    if specimen_file is not None:
+        snap, meta = load_checkpoint(specimen_file)
+        forming = meta["forming"]
+        protocol_dict = meta["protocol"]
+        protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in protocol_dict.items()})
+        params_dict = meta["params"]
+        if params.to_dict() == MicroParameters().to_dict():
+            params = MicroParameters(**params_dict)
+        spec_info = meta["specimen"]
+        sim = Simulation.from_snapshot(snap, arch=arch, threads=threads,
+                                       facet_capacity=len(snap["facet_body"]) + 600)
+        seed = meta.get("seed", seed)
+        files["specimen_checkpoint"] = str(specimen_file)
+        forming_wall = 0.0
+    else:
+        if spec is None:
+            raise ValueError("give a specimen (spec) or a specimen_file")
+        sim, forming_result = form_specimen(spec, protocol, params, seed, observer=observer, progress=progress,
+                                            arch=arch, threads=threads)
+        forming = forming_result.to_dict()
+        forming_wall = forming_result.wall_time_s
+        sspec = scaled_spec(spec, protocol)
+        spec_info = {"name": spec.name, "gradation": {"name": spec.gradation.name, "sieve_mm": list(spec.gradation.sieve_mm),
+                                                     "passing_percent": list(spec.gradation.passing_percent)},
+                     "porosity_target": spec.porosity, "diameter_m": sspec.diameter_m, "height_m": sspec.height_m,
+                     "density_kg_m3": spec.density_kg_m3}
+        meta = {"forming": forming, "protocol": asdict(protocol), "params": params.to_dict(), "specimen": spec_info,
+                "seed": seed, "package_version": __version__}
+        path = save_checkpoint(out / "specimen.npz", sim.snapshot(), meta)
+        files["specimen_checkpoint"] = str(path)
+    pen_cfg = penetration or PenetrationConfig()
+    pen_cfg = replace(pen_cfg, scale=protocol.diameter_scale)
+    wall = dict(kn=params.wall_stiffness_N_per_m, ks=params.wall_stiffness_N_per_m, friction=params.wall_friction)
+    if observer is not None:
+        observer.still("specimen", sim.snapshot(), caption=f"{spec_info['name']} · formed specimen")
+    reference = sim.positions().copy()
+    pen = run_penetration(sim, pen_cfg, mould_radius_m=forming["mould_radius_m"], wall_params=wall,
+                          observer=observer, progress=progress)
+    depth, force = binned_curve(pen.depth_mm, pen.force_kN, 0.02)
+    cbr = compute_cbr(depth, force, standard=standard)
+    notes = list(cbr.notes)
+    if protocol.name == "tiny":
+        notes.append(NOT_A_PREDICTION)
+    if protocol.density_scaling != 1.0:
+        notes.append(f"particle masses scaled x{protocol.density_scaling:g} (quasi-static mass scaling)")
+    if pen.inertial_number > 1e-3:
+        notes.append(f"inertial number {pen.inertial_number:.2e} > 1e-3: the test is not quasi-static; lower the speed")
+    render_seconds = None
+    if observer is not None:
+        from .render import RenderOptions
+
+        snap = sim.snapshot()
+        observer.still("section_8mm", snap, options=RenderOptions(section=True, color_by="displacement", camera="side"),
+                       caption=f"section at {pen_cfg.max_depth_mm:g} mm · displacement", reference_positions=reference)
+        for p in observer.finish():
+            files[Path(p).stem + "_movie"] = str(p)
+        render_seconds = observer.seconds_per_frame
+    forces = {f"force_at_{d:g}_mm_kN": force_at_depth(pen.depth_mm, pen.force_kN, d) for d in (2.5, 5.0, 8.0)}
+    result = {
+        "package": "taichi_cbr", "package_version": __version__,
+        "specimen": spec_info, "preset": protocol.name, "seed": seed,
+        "cbr": {k: v for k, v in cbr.to_dict().items() if k not in ("corrected_depth_mm", "corrected_force_kN")},
+        "forces": forces,
+        "penetration": pen.summary(),
+        "forming": forming,
+        "parameters": {"protocol": asdict(protocol), "micro": params.to_dict(), "penetration": asdict(pen_cfg),
+                       "engine": sim.config.to_dict(), "dt_s": sim.dt, "standard": standard,
+                       "arch": arch, "threads": threads},
+        "times": {"forming_wall_s": forming_wall, "penetration_wall_s": pen.wall_time_s,
+                  "total_wall_s": time.perf_counter() - t_start, "render_s_per_frame": render_seconds},
+        "notes": notes,
+    }
+    comments = {"package": f"taichi_cbr {__version__}", "specimen": spec_info["name"], "preset": protocol.name,
+                "seed": seed, "cbr_percent": f"{cbr.cbr_percent:.2f}", "standard": standard}
+    write_curve_csv(out / "curve.csv", depth, force, header_comments=comments)
+    files["curve_csv"] = str(out / "curve.csv")
+    plot_curve(out / "curve.png", depth, force, cbr,
+               f"{spec_info['name']} · preset {protocol.name} · seed {seed} · CBR {cbr.cbr_percent:.1f} %", standard)
+    files["curve_png"] = str(out / "curve.png")
+    result["files"] = files
+    write_json_atomic(out / "result.json", result)
+    return VirtualTestOutcome(out, result, depth, force, files)
+
+
+def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
+    r = outcome.result
+    c = r["cbr"]
+    f = r["forces"]
+    fm = r["forming"]
+    t = r["times"]
+    lines = [
+        f"taichi-cbr {r['package_version']} · {r['specimen']['name']} · preset {r['preset']} · seed {r['seed']}",
+        f"  CBR {c['cbr_percent']:.1f} % (at 2.5 mm {c['cbr_2_5_percent']:.1f} %, at 5 mm "
+        + (f"{c['cbr_5_0_percent']:.1f} %" if c['cbr_5_0_percent'] is not None else "n/a")
+        + f"; governing {c['governing_depth_mm']:g} mm; seating offset {c['seating_offset_mm']:.2f} mm)",
+        f"  force at 2.5 / 5 / 8 mm: {f['force_at_2.5_mm_kN']:.3f} / {f['force_at_5_mm_kN']:.3f} / "
+        f"{f['force_at_8_mm_kN']:.3f} kN",
+        f"  specimen: {fm['n_balls']} balls, porosity {fm['porosity']:.3f} (target {fm['target_porosity']:.3f}), "
+        f"coordination {fm['coordination_number']:.2f}",
+        f"  inertial number {r['penetration']['inertial_number']:.1e}; time step {r['parameters']['dt_s']:.2e} s",
+        f"  wall time: forming {t['forming_wall_s']:.1f} s, penetration {t['penetration_wall_s']:.1f} s, "
+        f"total {t['total_wall_s']:.1f} s" + (f", {t['render_s_per_frame']:.2f} s per frame"
+                                               if t.get("render_s_per_frame") else ""),
+    ]
+    lines += [f"  note: {n}" for n in r["notes"]]
+    lines.append(f"  outputs in {outcome.out_dir}/")
+    return lines

@@ -1,0 +1,69 @@
+"""The stress servo (paper eq. 18-23) on a plate resting on a ball bed."""
+
+import math
+
+import numpy as np
+import pytest
+
+from taichi_cbr import walls
+from taichi_cbr.config import EngineConfig
+from taichi_cbr.engine import Simulation
+from taichi_cbr.placement import place_random_nonoverlapping
+from taichi_cbr.servo import ServoConfig, StressServo
+
+
+def settled_bed(n=150, radius=0.03, seed=2):
+    rng = np.random.default_rng(seed)
+    r = rng.uniform(2.5e-3, 3.5e-3, n)
+    pos = place_random_nonoverlapping(r, cylinder_radius_m=radius, z_min_m=0.0, z_max_m=0.08, rng=rng)
+    sim = Simulation(EngineConfig(), ball_capacity=n)
+    sim.add_wall_body("base", walls.disc(radius * 1.05, 0.0, 24), kn=1e9, ks=1e9)
+    sim.add_wall_body("mould", walls.cylinder_side(radius, -1e-3, 0.12, 24), kn=1e9, ks=1e9)
+    sim.add_balls(pos, r, kn=1e6, ks=1e6, friction=0.5, density_kg_m3=2700 * 50)  # mass scaling: quasi-static
+    for _ in range(40):
+        sim.run(1000)
+        if sim.max_speed() < 0.02:
+            break
+    return sim, radius
+
+
+def test_servo_plate_converges_to_target_stress_without_oscillating():
+    sim, radius = settled_bed()
+    top = float(np.max(sim.positions()[:, 2] + sim.radii()))
+    sim.add_wall_body("plate", walls.disc(radius - 5e-4, top + 2e-3, 24), kn=1e9, ks=1e9)
+    area = math.pi * radius**2
+    target = 40e3
+    servo = StressServo(sim, "plate", ServoConfig(target_stress_Pa=target, area_m2=area, alpha=0.5,
+                                                  tolerance=0.02, max_speed_m_s=0.05, update_interval=5))
+    history = []
+    for _ in range(4000):
+        history.append(servo.run(5).measured_stress_Pa)
+    h = np.asarray(history)
+    first_contact = int(np.argmax(h > 0))
+    assert first_contact > 0  # it approached at max speed first
+    tail = h[-200:]
+    assert np.all(np.abs(tail - target) <= 0.05 * target)   # converged and stays there
+    assert abs(tail.mean() - target) <= 0.02 * target
+    assert servo.state.held
+    assert h.max() < 2.0 * target                          # no blow-up
+    assert abs(servo.state.velocity_m_s) < 1e-3             # the plate comes to rest
+
+
+def test_servo_gain_is_eq_23():
+    sim, radius = settled_bed(n=40)
+    sim.add_wall_body("plate", walls.disc(radius - 5e-4, 0.1, 12))
+    servo = StressServo(sim, "plate", ServoConfig(target_stress_Pa=1e3, area_m2=0.01, alpha=0.4, update_interval=3))
+    g = servo.gain(contacts=10, mean_kn=2e6)
+    assert g == pytest.approx(0.4 * 0.01 / (2e6 * 10 * sim.dt * 3))
+    assert math.isinf(servo.gain(0, 0.0))
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(alpha=1.0), "alpha"), (dict(area_m2=0.0), "area_m2"), (dict(target_stress_Pa=-1.0), "target_stress_Pa"),
+    (dict(tolerance=0.0), "tolerance"), (dict(axis=(0.0, 0.0, 2.0)), "axis"),
+])
+def test_servo_config_errors(kwargs, message):
+    args = dict(target_stress_Pa=1e3, area_m2=0.01)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=message):
+        ServoConfig(**args)
