@@ -481,33 +481,60 @@ class Simulation:
         self.buffer_growths += 1
 
     def run(self, n_steps: int, callback=None, callback_interval: int = 1) -> None:
-        """Advance ``n_steps`` time steps; ``callback(sim)`` every ``callback_interval`` steps."""
+        """Advance ``n_steps`` time steps; ``callback(sim)`` every ``callback_interval`` steps.
+
+        Models below ``EngineConfig.parallel_threshold`` balls run several steps per kernel
+        launch on one thread; larger ones one parallel launch per step.
+        """
+        n_steps = int(n_steps)
+        if n_steps <= 0:
+            return
         dt = self.dt
         if self._dt is not None:
             self._check_dt(dt)
         s = self.s
         cfg = self.config
-        g = self._gravity.tolist()
+        params = (dt, cfg.normal_damping_ratio, cfg.local_damping, *self._gravity.tolist())
+        if params != getattr(self, "_params_on_device", None):
+            data = np.zeros(8)
+            data[: len(params)] = params
+            s.params.from_numpy(data)
+            self._params_on_device = params
         skin = self.skin_m
-        for k in range(int(n_steps)):
+        moving = bool(np.any(self._body_velocity != 0.0))
+        if self._velocity_dirty():
+            s.body_vel.from_numpy(self._body_velocity)
+        body_speed = float(np.max(np.linalg.norm(self._body_velocity, axis=1))) if moving else 0.0
+        serial = self.n < cfg.parallel_threshold
+        interval = int(callback_interval) if callback is not None else n_steps
+        done = 0
+        while done < n_steps:
             if self._needs_rebuild:
                 self.rebuild()
-            moving = bool(np.any(self._body_velocity != 0.0))
-            if moving:
-                s.body_vel.from_numpy(self._body_velocity)
-            elif self._velocity_dirty():
-                s.body_vel.from_numpy(self._body_velocity)
-            max_disp2 = s.step(self.lb, self.n, self._nf, dt, cfg.normal_damping_ratio, cfg.local_damping, g,
-                               int(moving), self.n >= cfg.parallel_threshold)
+            next_stop = min(n_steps, (done // interval + 1) * interval)
+            if serial:
+                k = s.step_serial(self.lb, self.n, self._nf, int(moving), next_stop - done, skin,
+                                  self._body_disp_since_build, body_speed * dt)
+                self._body_disp_since_build += body_speed * dt * k
+                max_disp = math.sqrt(s.max_disp2[None]) if k < next_stop - done else None
+                stale = k < next_stop - done
+            else:
+                k = 1
+                max_disp = math.sqrt(s.step(self.lb, self.n, self._nf, int(moving)))
+                self._body_disp_since_build += body_speed * dt
+                stale = False
+            done += k
+            self.step_count += k
+            self.time_s += dt * k
             self._loads_valid = False
-            self.step_count += 1
-            self.time_s += dt
-            if moving:
-                self._body_disp_since_build += float(np.max(np.linalg.norm(self._body_velocity, axis=1))) * dt
-            max_disp = math.sqrt(max_disp2)
-            if 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin:
+            if stale or (max_disp is not None and (2.0 * max_disp >= skin
+                                                   or max_disp + self._body_disp_since_build >= skin)):
                 self._needs_rebuild = True
-            if callback is not None and (k + 1) % callback_interval == 0:
+            elif serial and max_disp is None:
+                d = math.sqrt(s.max_disp2[None])
+                if 2.0 * d >= skin or d + self._body_disp_since_build >= skin:
+                    self._needs_rebuild = True
+            if callback is not None and done % interval == 0:
                 callback(self)
 
     def _velocity_dirty(self) -> bool:

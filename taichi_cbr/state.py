@@ -136,6 +136,8 @@ class DemState:
         # scalars (0-D fields, so Taichi reduces them thread-locally)
         self.max_disp2 = ti.field(ti.f64, shape=())   # largest squared displacement since build [m^2]
         self.max_speed2 = ti.field(ti.f64, shape=())  # largest squared speed in the last step [m^2/s^2]
+        # step parameters: dt [s], normal damping ratio, local damping, gravity x, y, z [m/s^2]
+        self.params = ti.field(ti.f64, 8)
         self.box = ti.field(ti.f64, 6)
 
     # ------------------------------------------------------------------ one time step
@@ -169,9 +171,8 @@ class DemState:
         return f, m, touching, fn_out
 
     @ti.func
-    def _contact_forces(self, lb: ti.template(), n, dt, damping_ratio, parallel: ti.template()):
+    def _contact_forces(self, lb: ti.template(), n, dt, damping_ratio):
         """Contact forces and moments on every ball (ball-ball and ball-wall), paper eq. 1-10."""
-        ti.loop_config(serialize=not parallel)
         for i in range(n):
             xi = self.pos[i]
             vi = self.vel[i]
@@ -252,7 +253,7 @@ class DemState:
             self.ball_force_sum[i] = fsum
 
     @ti.func
-    def _integrate(self, n, dt, local_damping, gravity, parallel: ti.template()):
+    def _integrate(self, n, dt, local_damping, gravity):
         """Central-difference update with Cundall local damping (PFC's law of motion).
 
         F_total = F_contact + m g; each component is damped by -alpha |F| sign(v);
@@ -260,7 +261,6 @@ class DemState:
         with the moment and I = 2/5 m r^2. The largest squared displacement
         since the last neighbour-list build [m^2] in max_disp2, the largest squared speed in max_speed2.
         """
-        ti.loop_config(serialize=not parallel)
         for i in range(n):
             mi = self.mass[i]
             v = self.vel[i]
@@ -280,26 +280,53 @@ class DemState:
             ti.atomic_max(self.max_disp2[None], dd.dot(dd))
             ti.atomic_max(self.max_speed2[None], v.dot(v))
 
-    @ti.kernel
-    def step(self, lb: ti.template(), n: ti.i32, nf: ti.i32, dt: ti.f64, damping_ratio: ti.f64,
-             local_damping: ti.f64, gravity: vec3, move_walls: ti.i32, parallel: ti.template()) -> ti.f64:
-        """One time step: contact forces, law of motion, wall motion (one kernel launch).
+    @ti.func
+    def _move_facets(self, nf, dt):
+        for f in range(nf):
+            dv = self.body_vel[self.facet_body[f]] * dt
+            self.fv0[f] += dv
+            self.fv1[f] += dv
+            self.fv2[f] += dv
 
-        ``parallel=False`` runs the loops on the calling thread: for small models the thread
-        pool's wake-up costs more than the work. Returns the largest squared displacement of a
-        ball since the last neighbour-list build [m^2].
-        """
+    @ti.func
+    def _one_step(self, lb: ti.template(), n, nf, move_walls):
+        dt = self.params[0]
+        gravity = vec3(self.params[3], self.params[4], self.params[5])
         self.max_speed2[None] = 0.0
-        self._contact_forces(lb, n, dt, damping_ratio, parallel)
-        self._integrate(n, dt, local_damping, gravity, parallel)
+        self._contact_forces(lb, n, dt, self.params[1])
+        self._integrate(n, dt, self.params[2], gravity)
         if move_walls != 0:
-            ti.loop_config(serialize=not parallel)
-            for f in range(nf):
-                dv = self.body_vel[self.facet_body[f]] * dt
-                self.fv0[f] += dv
-                self.fv1[f] += dv
-                self.fv2[f] += dv
+            self._move_facets(nf, dt)
+
+    @ti.kernel
+    def step(self, lb: ti.template(), n: ti.i32, nf: ti.i32, move_walls: ti.i32) -> ti.f64:
+        """One time step on all threads: contact forces, law of motion, wall motion.
+
+        Time step, damping and gravity come from ``params`` (set by the host when they
+        change). Returns the largest squared displacement of a ball since the last
+        neighbour-list build [m^2].
+        """
+        self._one_step(lb, n, nf, move_walls)
         return self.max_disp2[None]
+
+    @ti.kernel
+    def step_serial(self, lb: ti.template(), n: ti.i32, nf: ti.i32, move_walls: ti.i32, max_steps: ti.i32,
+                    disp_limit: ti.f64, body_disp0: ti.f64, body_disp_per_step: ti.f64) -> ti.i32:
+        """Up to ``max_steps`` steps on the calling thread in one launch (small models).
+
+        Stops early, after the step that made the neighbour list stale (2 d_ball >= skin or
+        d_ball + d_wall >= skin, with ``disp_limit`` = skin [m]); returns the steps done. For a
+        small model the thread pool's wake-up and Python's launch cost exceed the work.
+        """
+        done = 0
+        stale = False
+        while done < max_steps and not stale:
+            self._one_step(lb, n, nf, move_walls)
+            done += 1
+            d = ti.sqrt(self.max_disp2[None])
+            if 2.0 * d >= disp_limit or d + body_disp0 + body_disp_per_step * done >= disp_limit:
+                stale = True
+        return done
 
     @ti.kernel
     def reduce_body_forces(self, n_wall: ti.i32):
