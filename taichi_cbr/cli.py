@@ -142,7 +142,9 @@ def _add_run_parser(subparsers) -> None:
                         "tiny (half-diameter mould, seconds; not a prediction)")
     p.add_argument("--seed", type=int, default=1, help="random seed of particle sizes and placement")
     p.add_argument("--out", default="runs/cbr", help="output folder")
-    p.add_argument("--porosity", type=float, help="target porosity of the specimen (default: the specimen's own)")
+    p.add_argument("--porosity", type=float,
+                   help="target porosity of the specimen, the input of eq. 17 (default: the specimen's own for the "
+                        "preset, see the README)")
     p.add_argument("--stiffness", type=float, metavar="N_PER_M",
                    help="ball normal = shear stiffness for every class (default: paper Table 3 per class)")
     p.add_argument("--friction", type=float, default=0.5, help="ball friction coefficient")
@@ -178,7 +180,10 @@ def _cmd_run(args) -> int:
             spec = SpecimenSpec(name=gradation.name, gradation=gradation,
                                 porosity=args.porosity if args.porosity is not None else 0.40)
         else:
-            spec = named_specimen(args.specimen, porosity=args.porosity)
+            from .specimen import default_porosity
+
+            porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
+            spec = named_specimen(args.specimen, porosity=porosity)
         params = MicroParameters(ball_stiffness_N_per_m=args.stiffness, ball_friction=args.friction,
                                  wall_stiffness_N_per_m=args.wall_stiffness, wall_friction=args.wall_friction,
                                  density_kg_m3=args.density)

@@ -168,6 +168,9 @@ class Simulation:
         """
         if self.n == 0:
             return math.inf
+        cached = getattr(self, "_critical_cache", None)
+        if cached is not None and cached[0] == self.n:
+            return cached[1]
         m = self.s.mass.to_numpy()[: self.n]
         inertia = self.s.inertia.to_numpy()[: self.n]
         kn = self.s.kn.to_numpy()[: self.n]
@@ -176,7 +179,9 @@ class Simulation:
         t_trans = np.sqrt(m / kn)
         t_rot = np.sqrt(inertia / (ks * r * r))
         b = self.config.normal_damping_ratio
-        return float(min(t_trans.min(), t_rot.min()) * (math.sqrt(1.0 + b * b) - b))
+        crit = float(min(t_trans.min(), t_rot.min()) * (math.sqrt(1.0 + b * b) - b))
+        self._critical_cache = (self.n, crit)
+        return crit
 
     def set_timestep(self, dt_s: float | None) -> None:
         """Use ``dt_s`` [s] (None = automatic); refused above the critical estimate."""
@@ -707,6 +712,7 @@ class Simulation:
         s.force.fill(0.0)
         s.torque.fill(0.0)
         self.n = n
+        self._critical_cache = None
         self.time_s = float(snap["time"])
         self.step_count = int(snap["step"])
         self._dt = snap.get("dt")

@@ -29,7 +29,8 @@ class PenetrationConfig:
     speed_m_s: constant indenter speed once it touches the specimen. The default 0.05 m/s
         keeps the test quasi-static (inertial number reported, well below 1e-3); the paper's
         2 mm/min (3.3e-5 m/s) is accepted but costs ~1500 times more steps.
-    scale: diameter scale of mould, surcharge and indenter (the forming preset's diameter_scale).
+    scale: diameter scale of the mould (the forming preset's diameter_scale); the surcharge ring's
+        outer diameter follows it, the hole and the 50 mm indenter keep their size.
     record_interval_steps: steps between force records (1 = every step).
     """
 
@@ -58,6 +59,8 @@ class PenetrationConfig:
             raise ValueError(f"surcharge_mass_kg must be >= 0 kg, got {self.surcharge_mass_kg}")
         if self.surcharge_hole_diameter_m >= self.surcharge_outer_diameter_m:
             raise ValueError("surcharge_hole_diameter_m must be smaller than surcharge_outer_diameter_m")
+        if self.surcharge_hole_diameter_m >= self.surcharge_outer_diameter_m * self.scale:
+            raise ValueError("the surcharge hole must be smaller than the (scaled) mould")
         if self.indenter_diameter_m >= self.surcharge_hole_diameter_m:
             raise ValueError("indenter_diameter_m must be smaller than the surcharge hole")
         if self.max_depth_mm < 5.0:
@@ -68,8 +71,7 @@ class PenetrationConfig:
     @property
     def surcharge_area_m2(self) -> float:
         """Nominal area of the surcharge ring (paper: 0.01555 m^2 at full scale)."""
-        s = self.scale
-        return math.pi / 4.0 * ((self.surcharge_outer_diameter_m * s) ** 2 - (self.surcharge_hole_diameter_m * s) ** 2)
+        return math.pi / 4.0 * ((self.surcharge_outer_diameter_m * self.scale) ** 2 - self.surcharge_hole_diameter_m ** 2)
 
     @property
     def surcharge_stress_Pa(self) -> float:
@@ -141,8 +143,8 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     bar = Progress(progress)
     s = config.scale
     ro = min(config.surcharge_outer_diameter_m * s / 2.0, mould_radius_m - 5e-4)
-    ri = config.surcharge_hole_diameter_m * s / 2.0
-    rind = config.indenter_diameter_m * s / 2.0
+    ri = config.surcharge_hole_diameter_m / 2.0
+    rind = config.indenter_diameter_m / 2.0
     stages = []
 
     def observe(stage, caption):
@@ -168,7 +170,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
 
     # indenter: approach, then constant speed from first contact
     z_ind = _highest_top(sim, 0.0, rind) + 5e-4
-    sim.add_wall_body("indenter", walls.closed_cylinder(rind, z_ind, config.indenter_height_m * s,
+    sim.add_wall_body("indenter", walls.closed_cylinder(rind, z_ind, config.indenter_height_m,
                                                         config.indenter_resolution), **wall_params)
     b_ind = sim.body_index("indenter")
     dt = sim.dt

@@ -1,0 +1,82 @@
+"""Specimen forming (paper 3.2): three layers reach their target heights on a tiny specimen."""
+
+import numpy as np
+import pytest
+
+from taichi_cbr.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from taichi_cbr.gradation import named_specimen, particle_counts
+from taichi_cbr.specimen import FormingError, FormingProtocol, form_specimen, get_protocol, scaled_spec
+
+
+@pytest.fixture(scope="module")
+def tiny_specimen():
+    spec = named_specimen("single-9.5", porosity=0.60)
+    sim, result = form_specimen(spec, "tiny", seed=3, progress=False)
+    return spec, sim, result
+
+
+def test_tiny_specimen_forms_three_layers_at_their_target_heights(tiny_specimen):
+    spec, sim, result = tiny_specimen
+    r_max = 13.2e-3 / 2
+    assert [round(L.target_height_m, 4) for L in result.layers] == [0.04, 0.08, 0.12]
+    for layer in result.layers:
+        assert abs(layer.compacted_height_m - layer.target_height_m) < r_max
+        assert abs(layer.rebound_height_m - layer.target_height_m) < r_max
+        assert layer.peak_plate_stress_Pa <= get_protocol("tiny").compaction_stress_cap_Pa * 1.05
+    # counts by eq. 17 on the tiny mould, all placed
+    planned = particle_counts(scaled_spec(spec, get_protocol("tiny")))
+    assert result.counts_planned == list(planned) == result.counts_placed
+    assert sim.n == sum(planned)
+    # every ball is inside the mould and below the specimen top
+    pos, rad = sim.positions(), sim.radii()
+    corner = result.mould_radius_m / np.cos(np.pi / get_protocol("tiny").mould_resolution)  # polygon corners
+    assert np.all(np.hypot(pos[:, 0], pos[:, 1]) + rad <= corner + 1e-4)
+    assert np.all(pos[:, 2] - rad >= -1e-4)
+    assert np.all(pos[:, 2] + rad <= 0.12 + r_max)
+    assert 0.4 < result.porosity < 0.75
+    assert result.coordination_number > 1.0
+    # stages are recorded with their simulated and wall times
+    stages = {s.stage for s in result.stages}
+    assert {"generation", "gravity", "compaction", "plate removal"} <= stages
+    assert all(s.sim_time_s >= 0 and s.wall_time_s >= 0 for s in result.stages)
+
+
+def test_formed_specimen_checkpoint_round_trip(tiny_specimen, tmp_path):
+    _, sim, result = tiny_specimen
+    path = save_checkpoint(tmp_path / "spec.npz", sim.snapshot(), {"forming": result.to_dict()})
+    snap, meta = load_checkpoint(path)
+    assert meta["forming"]["n_balls"] == sim.n
+    assert np.array_equal(snap["ball_position"], sim.positions())
+    assert snap["body_roles"][:2] == ["base", "mould"]
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(CheckpointError, match="not a readable"):
+        load_checkpoint(tmp_path / "bad.npz")
+    with pytest.raises(CheckpointError, match="no such"):
+        load_checkpoint(tmp_path / "missing.npz")
+
+
+def test_porosity_the_packing_cannot_reach_stops_with_height_and_porosity():
+    spec = named_specimen("single-13.2", porosity=0.30)
+    with pytest.raises(FormingError, match=r"layer 1: compaction stalled at [0-9.]+ mm \(target 40.0 mm\).*porosity reached"):
+        form_specimen(spec, "tiny", seed=1, progress=False)
+
+
+def test_balls_that_do_not_fit_their_zone_name_the_layer():
+    spec = named_specimen("single-4.75", porosity=0.05)
+    with pytest.raises(FormingError, match="layer 1"):
+        form_specimen(spec, get_protocol("tiny", placement_tries=50), seed=1, progress=False)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(vibration_cycles=-1), "vibration_cycles"), (dict(compaction_stress_cap_Pa=0.0), "compaction_stress_cap_Pa"),
+    (dict(generation_tops=(0.5, 0.4, 1.0)), "generation_tops"), (dict(servo_alpha=1.5), "servo_alpha"),
+    (dict(mould_height_factor=0.9), "mould_height_factor"),
+])
+def test_protocol_validation(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        FormingProtocol(**kwargs)
+
+
+def test_unknown_preset():
+    with pytest.raises(ValueError, match="paper, fast, tiny"):
+        get_protocol("huge")
