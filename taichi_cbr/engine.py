@@ -263,6 +263,29 @@ class Simulation:
         self._needs_rebuild = True
         return ids
 
+    def set_ball_parameters(self, *, kn=None, ks=None, friction=None) -> None:
+        """Change ball micro-parameters of every ball (scalar or per ball in stable-id order).
+
+        kn, ks [N/m] > 0, friction >= 0. Pair parameters are recomputed at the next step (the
+        contact histories are kept) and the time step is checked again.
+        """
+        if self.n == 0:
+            return
+        idx = self.s.index_of_id.to_numpy()[: self.n]
+        for name, field, value, rule in (("kn (normal stiffness, N/m)", "kn", kn, "positive"),
+                                         ("ks (shear stiffness, N/m)", "ks", ks, "positive"),
+                                         ("friction", "mu", friction, "non_negative")):
+            if value is None:
+                continue
+            per_id = _per_ball(value, name, self.n, **{rule: True})
+            data = getattr(self.s, field).to_numpy()
+            data[idx] = per_id
+            getattr(self.s, field).from_numpy(data)
+        self._critical_cache = None
+        if self._dt is not None:
+            self._check_dt(self._dt)
+        self._needs_rebuild = True
+
     def _write_rows(self, first: int, values: dict) -> None:
         """Write host arrays into rows first.. of per-ball fields (read-modify-write)."""
         for name, val in values.items():

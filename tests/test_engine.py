@@ -374,3 +374,23 @@ def test_bad_wall_input_and_ball_overlapping_a_wall():
         sim.add_balls([[0.0, 0.0, 1e-3]], 2e-3)
     with pytest.raises(ValueError, match="must be in"):
         EngineConfig(local_damping=1.5)
+
+
+def test_set_ball_parameters_changes_the_contact_stiffness():
+    cfg = EngineConfig(gravity_m_s2=NO_GRAVITY, local_damping=0.0, dt_safety=0.05)
+    sim = Simulation(cfg, ball_capacity=2)
+    r = 5e-3
+    sim.add_balls([[-r - 1e-4, 0, 0], [r + 1e-4, 0, 0]], r, kn=1e6, ks=1e6,
+                  velocities_m_s=[[0.05, 0, 0], [-0.05, 0, 0]])
+    sim.set_ball_parameters(kn=4e6, ks=4e6)
+    sim.set_timestep(0.05 * sim.critical_timestep())
+    steps = 0
+    for _ in range(20000):
+        sim.run(1)
+        c = sim.contact_count()
+        steps += c
+        if steps and c == 0:
+            break
+    assert steps * sim.dt == pytest.approx(math.pi * math.sqrt(ball_mass(r) / 2 / 2e6), abs=2 * sim.dt)
+    with pytest.raises(ValueError, match="kn"):
+        sim.set_ball_parameters(kn=0.0)
