@@ -41,13 +41,14 @@ def main(argv=None) -> int:
                 _, res = form_specimen(named_specimen(name, porosity=guess), get_protocol(args.preset), seed=args.seed,
                                        progress=False, threads=args.threads)
             except FormingError as exc:
-                m = re.search(r"porosity reached ([0-9.]+)", str(exc))
+                m = re.search(r"stalled at ([0-9.]+) mm \(target ([0-9.]+) mm\)", str(exc))
                 if not m:
                     raise
-                reached = float(m.group(1))
-                print(json.dumps({"specimen": name, "trial": trial, "asked": guess, "stalled_at_porosity": reached}),
-                      flush=True)
-                guess = round(max(reached, guess) + args.margin, 3)
+                stalled, target = float(m.group(1)), float(m.group(2))
+                print(json.dumps({"specimen": name, "trial": trial, "asked": guess, "stalled_mm": stalled,
+                                  "target_mm": target}), flush=True)
+                # fewer balls in proportion to the height the layer jammed at, plus a margin
+                guess = round(1.0 - (1.0 - guess) * target / stalled + args.margin, 3)
                 continue
             line = {"specimen": name, "preset": args.preset, "seed": args.seed, "porosity_target": guess,
                     "porosity_achieved": round(res.porosity, 4), "n_balls": res.n_balls, "trials": trial,

@@ -97,6 +97,25 @@ def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = 
     os.replace(tmp, path)
 
 
+def _apply_ball_parameters(sim, snap, class_labels, params: MicroParameters, stored: MicroParameters) -> None:
+    """Give a loaded specimen other ball stiffness / friction (the penetration-stage calibration)."""
+    from .gradation import table3_stiffness
+
+    lower_mm = [float(label.split("-")[0]) for label in class_labels]
+    k = params.ball_stiffness_N_per_m
+    if k != stored.ball_stiffness_N_per_m or params.ball_shear_ratio != stored.ball_shear_ratio:
+        if k is None:
+            per_class = [table3_stiffness(d) for d in lower_mm]
+        elif isinstance(k, (int, float)):
+            per_class = [float(k)] * len(lower_mm)
+        else:
+            per_class = [float(k.get(d, k.get(str(d), table3_stiffness(d)))) for d in lower_mm]
+        kn = np.asarray(per_class)[np.asarray(snap["ball_class"], dtype=int)]
+        sim.set_ball_parameters(kn=kn, ks=kn * params.ball_shear_ratio)
+    if params.ball_friction != stored.ball_friction:
+        sim.set_ball_parameters(friction=params.ball_friction)
+
+
 def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol = "fast",
                     params: MicroParameters | None = None, seed: int = 1, out_dir="runs/cbr",
                     penetration: PenetrationConfig | None = None, specimen_file=None, snapshots: bool = True,
@@ -125,12 +144,14 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         forming = meta["forming"]
         protocol_dict = meta["protocol"]
         protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in protocol_dict.items()})
-        params_dict = meta["params"]
-        if params.to_dict() == MicroParameters().to_dict():
-            params = MicroParameters(**params_dict)
+        stored = MicroParameters(**meta["params"])
         spec_info = meta["specimen"]
         sim = Simulation.from_snapshot(snap, arch=arch, threads=threads,
                                        facet_capacity=len(snap["facet_body"]) + 600)
+        if params.to_dict() == MicroParameters().to_dict():
+            params = stored
+        else:
+            _apply_ball_parameters(sim, snap, forming["classes"], params, stored)
         seed = meta.get("seed", seed)
         files["specimen_checkpoint"] = str(specimen_file)
         forming_wall = 0.0

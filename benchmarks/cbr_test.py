@@ -1,0 +1,57 @@
+"""Time one whole virtual CBR test: forming and penetration separately.
+
+    python benchmarks/cbr_test.py --specimen gradation-one --preset fast [--seed 1] [--threads 2]
+
+Prints progress on stderr and, as its last line, one JSON object with the wall times of
+forming and penetration, the particle count, the CBR and the forces at 2.5 / 5 mm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--specimen", default="gradation-one")
+    ap.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"))
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--porosity", type=float, default=None)
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--out", default=None, help="keep the run's outputs here (default: a temporary folder)")
+    args = ap.parse_args(argv)
+
+    t0 = time.perf_counter()
+    from taichi_cbr.gradation import named_specimen
+    from taichi_cbr.specimen import default_porosity
+    from taichi_cbr.virtual_test import run_virtual_cbr
+
+    porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
+    out = args.out or tempfile.mkdtemp(prefix="cbr_bench_")
+    outcome = run_virtual_cbr(named_specimen(args.specimen, porosity=porosity), preset=args.preset, seed=args.seed,
+                              out_dir=out, snapshots=False, progress=True, threads=args.threads)
+    r = outcome.result
+    print(json.dumps({
+        "specimen": args.specimen, "preset": args.preset, "seed": args.seed, "porosity_target": porosity,
+        "n_balls": r["forming"]["n_balls"], "porosity_achieved": round(r["forming"]["porosity"], 4),
+        "forming_wall_s": round(r["times"]["forming_wall_s"], 1),
+        "penetration_wall_s": round(r["times"]["penetration_wall_s"], 1),
+        "total_wall_s": round(time.perf_counter() - t0, 1),
+        "forming_sim_s": round(r["forming"]["sim_time_s"], 3), "dt_s": r["parameters"]["dt_s"],
+        "cbr_percent": round(r["cbr"]["cbr_percent"], 2),
+        "force_2_5_kN": round(r["forces"]["force_at_2.5_mm_kN"], 3),
+        "force_5_kN": round(r["forces"]["force_at_5_mm_kN"], 3),
+        "threads": args.threads, "out": out,
+    }))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
