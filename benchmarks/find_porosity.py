@@ -29,26 +29,39 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--start", type=float, default=None, help="first guess (default: the current default)")
     ap.add_argument("--margin", type=float, default=0.01)
-    ap.add_argument("--max-trials", type=int, default=6)
+    ap.add_argument("--max-trials", type=int, default=8)
     ap.add_argument("--threads", type=int, default=None)
     args = ap.parse_args(argv)
     summary = {}
     for name in args.specimens:
         guess = args.start if args.start is not None else DEFAULT_POROSITY[name]
+        lo, hi = 0.0, 1.0  # porosity too low (layers jam) / too high (layers fall short)
         t0 = time.perf_counter()
         for trial in range(1, args.max_trials + 1):
             try:
                 _, res = form_specimen(named_specimen(name, porosity=guess), get_protocol(args.preset), seed=args.seed,
                                        progress=False, threads=args.threads)
             except FormingError as exc:
-                m = re.search(r"stalled at ([0-9.]+) mm \(target ([0-9.]+) mm\)", str(exc))
-                if not m:
+                stall = re.search(r"stalled at ([0-9.]+) mm \(target ([0-9.]+) mm\)", str(exc))
+                short = "too few balls" in str(exc)
+                if not (stall or short):
                     raise
-                stalled, target = float(m.group(1)), float(m.group(2))
-                print(json.dumps({"specimen": name, "trial": trial, "asked": guess, "stalled_mm": stalled,
-                                  "target_mm": target}), flush=True)
-                # fewer balls in proportion to the height the layer jammed at, plus a margin
-                guess = round(1.0 - (1.0 - guess) * target / stalled + args.margin, 3)
+                if stall:
+                    lo = guess
+                    stalled, target = float(stall.group(1)), float(stall.group(2))
+                    # fewer balls in proportion to the height the layer jammed at, plus a margin
+                    nxt = 1.0 - (1.0 - guess) * target / stalled + args.margin
+                else:
+                    hi = guess
+                    nxt = guess - 2 * args.margin
+                if lo > 0 and hi < 1:
+                    nxt = 0.5 * (lo + hi)
+                print(json.dumps({"specimen": name, "trial": trial, "asked": guess,
+                                  "failure": "stall" if stall else "short", "message": str(exc)[:200]}), flush=True)
+                if hi - lo < 0.004:
+                    print(json.dumps({"specimen": name, "no_feasible_porosity_between": [lo, hi]}), flush=True)
+                    break
+                guess = round(min(max(nxt, lo + 0.002), hi - 0.002), 3)
                 continue
             line = {"specimen": name, "preset": args.preset, "seed": args.seed, "porosity_target": guess,
                     "porosity_achieved": round(res.porosity, 4), "n_balls": res.n_balls, "trials": trial,

@@ -376,6 +376,13 @@ class _Former:
             self.observe("compaction", layer, f"plate {plate_z * 1000:.1f} mm")
         self.record(layer, "compaction", t0s, t0w, f"peak stress {peak / 1e6:.3f} MPa")
         compacted = plate_z
+        if sim.body_load("plate").contacts == 0:
+            top = self.top_of_balls()
+            raise FormingError(
+                f"{self.spec.name}, layer {layer}: too few balls to reach the target height {target * 1000:.1f} mm "
+                f"(the layer's surface is at {top * 1000:.1f} mm and the plate touches nothing there); the target "
+                f"porosity {self.spec.porosity:.3f} is too high for this packing: choose a lower --porosity"
+            )
         # lift slowly until the plate no longer touches, then remove it
         t0s, t0w = sim.time_s, time.perf_counter()
         sim.set_body_velocity("plate", (0.0, 0.0, p.lift_speed_m_s))
