@@ -211,8 +211,8 @@ class DemState:
                     m += arm_i.cross(fc)
                     contacts += 1
                     fsum += fn
-                else:
-                    lb.nbr_shear[k] = vec3(0.0)
+                elif lb.nbr_shear[k][0] != 0.0 or lb.nbr_shear[k][1] != 0.0 or lb.nbr_shear[k][2] != 0.0:
+                    lb.nbr_shear[k] = vec3(0.0)  # contact just ended: forget its history
             w = self.wall_slot[i]
             if w >= 0:
                 for b in range(MAX_BODIES):
