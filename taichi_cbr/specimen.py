@@ -53,6 +53,9 @@ class FormingProtocol:
     density_scaling: multiplies the particle density (mass scaling, larger stable time step,
         quasi-static stages only; 1 = none).
     servo_update_steps: steps between servo velocity updates.
+    height_tolerance_m: a layer counts as formed when the plate jams at most this far above
+        its target height, or the layer's surface lies at most this far below it [m];
+        None = the smallest ball radius of the specimen ("within a ball radius").
     """
 
     name: str = "custom"
@@ -79,6 +82,7 @@ class FormingProtocol:
     dt_safety: float = 0.3
     local_damping: float = 0.7
     servo_update_steps: int = 10
+    height_tolerance_m: float | None = None
 
     def __post_init__(self):
         def positive(name):
@@ -86,6 +90,8 @@ class FormingProtocol:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
 
+        if self.height_tolerance_m is not None and not self.height_tolerance_m >= 0:
+            raise ValueError(f"height_tolerance_m must be >= 0 m, got {self.height_tolerance_m!r}")
         for name in ("diameter_scale", "height_scale", "mould_height_factor", "settle_max_time_s", "settle_speed_m_s",
                      "vibration_frequency_hz", "compaction_stress_cap_Pa", "compaction_speed_m_s", "hold_time_s",
                      "stall_time_s", "lift_speed_m_s", "density_scaling", "dt_safety"):
@@ -210,6 +216,8 @@ class _Former:
         self.mould_height = self.spec.height_m * protocol.mould_height_factor
         self.classes = self.spec.size_classes(stiffness=params.ball_stiffness_N_per_m, friction=params.ball_friction)
         self.counts = list(particle_counts(self.spec))
+        self.height_tolerance = (protocol.height_tolerance_m if protocol.height_tolerance_m is not None
+                                 else min(c.r_min_m for c in self.classes))
         n_total = sum(self.counts)
         res = protocol.mould_resolution
         cfg = EngineConfig(local_damping=protocol.local_damping, dt_safety=protocol.dt_safety,
@@ -364,6 +372,8 @@ class _Former:
             if plate_z < best_z - 1e-5:
                 best_z, stall_since = plate_z, sim.time_s
             elif state.held and sim.time_s - stall_since > p.stall_time_s:
+                if plate_z - target <= self.height_tolerance:
+                    break  # jammed within the tolerance: the layer is formed at plate_z
                 porosity = sim.porosity_in_cylinder(self.radius, 0.0, plate_z)
                 raise FormingError(
                     f"{self.spec.name}, layer {layer}: compaction stalled at {plate_z * 1000:.1f} mm (target "
@@ -376,25 +386,28 @@ class _Former:
             self.observe("compaction", layer, f"plate {plate_z * 1000:.1f} mm")
         self.record(layer, "compaction", t0s, t0w, f"peak stress {peak / 1e6:.3f} MPa")
         compacted = plate_z
-        if sim.body_load("plate").contacts == 0:
-            top = self.top_of_balls()
+        top = self.top_of_balls()
+        if sim.body_load("plate").contacts == 0 and target - top > self.height_tolerance:
             raise FormingError(
                 f"{self.spec.name}, layer {layer}: too few balls to reach the target height {target * 1000:.1f} mm "
                 f"(the layer's surface is at {top * 1000:.1f} mm and the plate touches nothing there); the target "
                 f"porosity {self.spec.porosity:.3f} is too high for this packing: choose a lower --porosity"
             )
+        touching = sim.body_load("plate").contacts > 0
+        if not touching:  # the surface lies within the tolerance below the target
+            compacted = top
         # lift slowly until the plate no longer touches, then remove it
         t0s, t0w = sim.time_s, time.perf_counter()
         sim.set_body_velocity("plate", (0.0, 0.0, p.lift_speed_m_s))
         chunk = p.servo_update_steps
-        while True:
+        while touching:
             sim.run(chunk)
             plate_z += p.lift_speed_m_s * sim.dt * chunk
             if sim.body_load("plate").contacts == 0:
                 break
             if plate_z > compacted + 0.02:
                 raise FormingError(f"layer {layer}: the plate still touches balls 20 mm above the compacted height")
-        rebound = plate_z
+        rebound = plate_z if touching else top
         sim.remove_wall_body("plate")
         self.record(layer, "plate removal", t0s, t0w, f"released at {rebound * 1000:.2f} mm")
         self.observe("plate removal", layer)
