@@ -51,6 +51,14 @@ def row_of(label, outcome, wall_s, stiffness=None):
     }
 
 
+def _load_outcome(folder: Path):
+    from taichi_cbr.recording import read_recording
+    from taichi_cbr.virtual_test import VirtualTestOutcome
+
+    rec = read_recording(folder / "curve.csv")
+    return VirtualTestOutcome(folder, json.loads((folder / "result.json").read_text()), rec.depth_mm, rec.force_kN, {})
+
+
 def main(argv=None) -> int:
     from taichi_cbr.gradation import named_specimen
     from taichi_cbr.params import MicroParameters
@@ -63,18 +71,27 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--only", choices=("singles", "gradations", "sweep"), default=None)
     ap.add_argument("--sweep-specimen", default="single-9.5")
+    ap.add_argument("--specimens", nargs="*", default=None, help="only these specimens (default: all eight)")
     ap.add_argument("--threads", type=int, default=None)
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows, curves = [], {}
     names = {"singles": SINGLES, "gradations": GRADATIONS, "sweep": []}.get(args.only, SINGLES + GRADATIONS)
+    if args.specimens:
+        names = args.specimens
     for name in names:
         t = time.perf_counter()
-        spec = named_specimen(name, porosity=default_porosity(name, args.preset))
-        o = run_virtual_cbr(spec, preset=args.preset, seed=args.seed, out_dir=out / name, snapshots=False,
-                            progress=False, threads=args.threads)
-        rows.append(row_of(name, o, time.perf_counter() - t))
+        done = out / name / "result.json"
+        if done.exists():  # resume: a finished test is read back, not run again
+            o = _load_outcome(out / name)
+            wall = json.loads(done.read_text())["times"]["total_wall_s"]
+        else:
+            spec = named_specimen(name, porosity=default_porosity(name, args.preset))
+            o = run_virtual_cbr(spec, preset=args.preset, seed=args.seed, out_dir=out / name, snapshots=False,
+                                progress=False, threads=args.threads)
+            wall = time.perf_counter() - t
+        rows.append(row_of(name, o, wall))
         curves[name] = (o.curve_depth_mm, o.curve_force_kN)
         print(json.dumps(rows[-1]), flush=True)
     if args.only in (None, "sweep"):
@@ -85,9 +102,13 @@ def main(argv=None) -> int:
                             threads=args.threads)
         for k in SWEEP:
             t = time.perf_counter()
-            o = run_virtual_cbr(None, specimen_file=base / "specimen.npz", out_dir=out / f"sweep_{k:.0e}",
-                                params=MicroParameters(ball_stiffness_N_per_m=k), snapshots=False, progress=False,
-                                threads=args.threads)
+            folder = out / f"sweep_{k:.0e}"
+            if (folder / "result.json").exists():
+                o = _load_outcome(folder)
+            else:
+                o = run_virtual_cbr(None, specimen_file=base / "specimen.npz", out_dir=folder,
+                                    params=MicroParameters(ball_stiffness_N_per_m=k), snapshots=False,
+                                    progress=False, threads=args.threads)
             label = f"{args.sweep_specimen} k={k:.0e}"
             rows.append(row_of(label, o, time.perf_counter() - t, k))
             curves[label] = (o.curve_depth_mm, o.curve_force_kN)

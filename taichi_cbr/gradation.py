@@ -350,17 +350,20 @@ _NAMED_GRADATIONS: dict[str, Gradation] = {
     **{f"single-{key}": g for key, g in SINGLE_SIZE_GRADATIONS.items()},
 }
 
-#: Default porosity of each named specimen (-). ONE table, to be tuned by trial:
-#: coarse single sizes jam at a higher porosity in the mould, so they start looser.
+#: Default target porosity (the input of eq. 17) of each named specimen for the full-size
+#: presets (paper, fast), found by trial with benchmarks/find_porosity.py --preset fast, seed 1:
+#: the lowest tried value whose three layers reach 40 / 80 / 120 mm within a ball radius at
+#: the 0.85 MPa cap. Frictional spheres jam loose, and the coarse classes looser (wall effect,
+#: 40 mm layers only ~2 particles thick). The README lists the porosity each one achieved.
 DEFAULT_POROSITY: dict[str, float] = {
-    "gradation-one": 0.40,
-    "gradation-two": 0.40,
-    "gradation-three": 0.40,
-    "single-4.75": 0.40,
-    "single-9.5": 0.40,
-    "single-13.2": 0.42,
-    "single-16": 0.44,
-    "single-19": 0.46,
+    "gradation-one": 0.50,
+    "gradation-two": 0.50,
+    "gradation-three": 0.52,
+    "single-4.75": 0.48,
+    "single-9.5": 0.50,
+    "single-13.2": 0.54,
+    "single-16": 0.54,
+    "single-19": 0.60,
 }
 
 #: Names accepted by :func:`named_specimen`.
