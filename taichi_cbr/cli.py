@@ -20,8 +20,9 @@ discrete element method (DEM) on Taichi: a specimen of spheres (D 150 mm, H 120 
 is formed in three compacted layers in a virtual mould, loaded with the surcharge
 and penetrated by a 50 mm piston, giving a force-depth curve like a lab test.
 
-'run' runs the virtual test and writes the curve, the CBR value and pictures; 'render'
-draws a saved specimen. The 'cbr' subcommand computes the CBR of a lab or virtual force-depth recording
+'run' runs the virtual test and writes the curve, the CBR value and pictures (and, with
+--export vtk, ParaView time series and pandas tables); 'render' draws a saved specimen and
+'export' writes it for ParaView and pandas. The 'cbr' subcommand computes the CBR of a lab or virtual force-depth recording
 (CSV: depth in mm, force in kN) per GB/T 50123-2019 or ASTM D1883, with the
 seating correction of a concave-upward start."""
 
@@ -162,6 +163,10 @@ def _add_run_parser(subparsers) -> None:
     p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="Taichi backend")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--export", choices=("vtk", "tables"), default=None,
+                   help="also write, at the snapshot interval, VTK time series for ParaView (vtk/*.pvd: balls, "
+                        "contact force chains, walls) and the tables steps.csv, balls_final.csv/.npz; "
+                        "'tables' writes the tables only")
     p.set_defaults(handler=_cmd_run)
 
 
@@ -207,7 +212,7 @@ def _cmd_run(args) -> int:
                                   penetration=penetration, specimen_file=args.specimen_file,
                                   snapshots=not args.no_snapshots, snapshot_interval_s=args.snapshot_interval,
                                   standard=args.standard, progress=not args.quiet, arch=args.arch,
-                                  threads=args.threads)
+                                  threads=args.threads, export=args.export)
     except (FormingError, CheckpointError, ValueError) as exc:
         raise _CLIError(str(exc)) from None
     print("\n".join(summary_lines(outcome)))
@@ -250,6 +255,45 @@ def _cmd_render(args) -> int:
 
 
 # ---------------------------------------------------------------------------
+# export
+# ---------------------------------------------------------------------------
+
+
+def _add_export_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "export",
+        help="export a saved checkpoint for ParaView (VTK) and pandas/NumPy (CSV, npz)",
+        description=(
+            "Export a checkpoint (specimen.npz of 'taichi-cbr run'): vtk/checkpoint.pvd (balls, contact force "
+            "chains, walls as .vtp files), balls_checkpoint.csv / .npz (per-ball state) and "
+            "export_checkpoint.json (package version, checkpoint metadata). See taichi_cbr.export for the arrays."
+        ),
+    )
+    p.add_argument("checkpoint", metavar="CHECKPOINT", help="checkpoint file (.npz) written by 'taichi-cbr run'")
+    p.add_argument("--out", default=".", help="output folder")
+    p.set_defaults(handler=_cmd_export)
+
+
+def _cmd_export(args) -> int:
+    from pathlib import Path
+
+    from .checkpoint import CheckpointError, load_checkpoint
+    from .export import export_snapshot
+
+    try:
+        snap, meta = load_checkpoint(args.checkpoint)
+        ex = export_snapshot(snap, args.out, metadata={"checkpoint": str(Path(args.checkpoint)), **meta})
+    except (ValueError, CheckpointError, OSError) as exc:
+        raise _CLIError(str(exc)) from None
+    for path in ex.finish():
+        print(path)
+    for name in ex.tables:
+        print(Path(args.out) / name)
+    print(ex.index_path)
+    return 0
+
+
+# ---------------------------------------------------------------------------
 # parser and entry point
 # ---------------------------------------------------------------------------
 
@@ -265,6 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_parser(subparsers)
     _add_cbr_parser(subparsers)
     _add_render_parser(subparsers)
+    _add_export_parser(subparsers)
     return parser
 
 

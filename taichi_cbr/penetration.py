@@ -32,6 +32,10 @@ class PenetrationConfig:
     scale: diameter scale of the mould (the forming preset's diameter_scale); the surcharge ring's
         outer diameter follows it, the hole and the 50 mm indenter keep their size.
     record_interval_steps: steps between force records (1 = every step).
+    diagnostics_interval_steps: steps between the costlier columns of the per-step table
+        (kinetic energy, contact count, unbalanced-force ratio; NaN in the rows between).
+    observe_interval_steps: steps between calls of the observer during the penetration (the
+        observer itself decides whether a frame is due, by simulated time).
     """
 
     surcharge_mass_kg: float = 5.0
@@ -48,6 +52,8 @@ class PenetrationConfig:
     servo_update_steps: int = 10
     record_interval_steps: int = 1
     scale: float = 1.0
+    diagnostics_interval_steps: int = 100
+    observe_interval_steps: int = 100
 
     def __post_init__(self):
         for name in ("surcharge_outer_diameter_m", "surcharge_hole_diameter_m", "indenter_diameter_m",
@@ -67,6 +73,9 @@ class PenetrationConfig:
             raise ValueError(f"max_depth_mm must be >= 5 mm (the CBR needs the 5 mm point), got {self.max_depth_mm}")
         if int(self.record_interval_steps) < 1:
             raise ValueError("record_interval_steps must be >= 1")
+        for name in ("diagnostics_interval_steps", "observe_interval_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1")
 
     @property
     def surcharge_area_m2(self) -> float:
@@ -93,10 +102,12 @@ class PenetrationResult:
     wall_time_s: float
     steps: int
     stages: list = field(default_factory=list)
+    # per-step record, one array per column (names with units, see taichi_cbr.export.STEP_COLUMNS)
+    table: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         d = asdict(self)
-        for key in ("depth_mm", "force_kN", "time_s", "surcharge_stress_Pa"):
+        for key in ("depth_mm", "force_kN", "time_s", "surcharge_stress_Pa", "table"):
             d.pop(key)
         d["records"] = int(len(self.depth_mm))
         d["mean_surcharge_stress_Pa"] = float(np.mean(self.surcharge_stress_Pa)) if len(self.surcharge_stress_Pa) else 0.0
@@ -196,6 +207,9 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     bar.stage(f"penetration at {v * 1000:.0f} mm/s", n_steps * dt)
     t0 = sim.time_s
     rec = int(config.record_interval_steps)
+    diag_every, observe_every = int(config.diagnostics_interval_steps), int(config.observe_interval_steps)
+    extra = {"surcharge_stress_kPa": [], "servo_velocity_mm_s": [], "servo_held": [], "kinetic_energy_J": [],
+             "contact_count": [], "unbalanced_force_ratio": []}
     done = 0
     while done < n_steps:
         k = min(rec, n_steps - done)
@@ -209,8 +223,17 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         if done % config.servo_update_steps < k:
             st = servo.update()
             surcharge.append(st.measured_stress_Pa)
+        sv = servo.state
+        extra["surcharge_stress_kPa"].append(sv.measured_stress_Pa / 1e3)
+        extra["servo_velocity_mm_s"].append(sv.velocity_m_s * 1e3)
+        extra["servo_held"].append(int(sv.held))
+        diag = done % diag_every < k
+        extra["kinetic_energy_J"].append(sim.kinetic_energy() if diag else math.nan)
+        extra["contact_count"].append(sim.contact_count() if diag else math.nan)
+        extra["unbalanced_force_ratio"].append(sim.unbalanced_force_ratio() if diag else math.nan)
         if done % 2000 < k:
             bar.advance_to(sim.time_s - t0, depth_mm=f"{depth[-1]:.2f}", force_kN=f"{force[-1]:.3f}")
+        if done % observe_every < k:
             observe("penetration", f"penetration · depth {depth[-1]:.2f} mm · F = {force[-1]:.2f} kN")
     bar.close()
     servo.stop()
@@ -222,5 +245,8 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     rho = float(np.mean(sim._field("mass") / (4.0 / 3.0 * math.pi * snap_r**3)))
     p5 = max(force_at_depth(depth_a, force_a, 5.0), 1e-9) * 1e3 / (math.pi * rind**2)
     inertial = (v / rind) * 2.0 * float(np.mean(snap_r)) * math.sqrt(rho / p5)
+    table = {"time_s": np.asarray(times), "depth_mm": depth_a, "force_kN": force_a,
+             **{key: np.asarray(val, dtype=np.int32 if key == "servo_held" else np.float64)
+                for key, val in extra.items()}}
     return PenetrationResult(depth_a, force_a, np.asarray(times), np.asarray(surcharge), contact_z, v, inertial,
-                             sim.time_s - t_sim0, time.perf_counter() - t_wall, done, stages)
+                             sim.time_s - t_sim0, time.perf_counter() - t_wall, done, stages, table)

@@ -6,7 +6,10 @@
 * ``curve.csv``    - ``depth_mm,force_kN`` (binned every 0.02 mm; parameters as # comments),
 * ``result.json``  - CBR values and forces, specimen summary, every parameter, seed, version,
 * ``curve.png``    - force-depth plot with the 2.5 / 5 mm points and the standard curve,
-* ``forming.gif``, ``penetration.gif``, ``specimen.png``, ``section.png`` unless snapshots are off.
+* ``forming.gif``, ``penetration.gif``, ``specimen.png``, ``section.png`` unless snapshots are off,
+* with ``export="vtk"``: ``vtk/*.pvd`` time series for ParaView and the tables below; with
+  ``export="tables"`` only ``steps.csv``, ``balls_final.csv`` / ``.npz`` and ``export.json``
+  (see :mod:`taichi_cbr.export`).
 """
 
 from __future__ import annotations
@@ -120,7 +123,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                     params: MicroParameters | None = None, seed: int = 1, out_dir="runs/cbr",
                     penetration: PenetrationConfig | None = None, specimen_file=None, snapshots: bool = True,
                     snapshot_interval_s: float | None = None, standard: str = "gbt50123", progress: bool = True,
-                    arch: str = "cpu", threads: int | None = None) -> VirtualTestOutcome:
+                    arch: str = "cpu", threads: int | None = None, export: str | None = None) -> VirtualTestOutcome:
     """Run the virtual CBR test and write its outputs; see the module docstring."""
     from .engine import Simulation
 
@@ -138,6 +141,17 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
             observer = SnapshotObserver(out, snapshot_interval_s or 0.02)
         except RenderingUnavailable as exc:
             print(f"taichi-cbr: warning: snapshots off: {exc}")
+    exporter = None
+    if export is not None:
+        from .export import EXPORT_CHOICES, Exporter
+
+        if export not in EXPORT_CHOICES:
+            raise ValueError(f"export must be one of {EXPORT_CHOICES} or None, got {export!r}")
+        exporter = Exporter(out, snapshot_interval_s or 0.02, vtk=export == "vtk",  # completed at the end
+                            metadata={"preset": protocol.name, "seed": seed, "parameters": {"micro": params.to_dict()}})
+    from .export import combine_observers
+
+    stage_observer = combine_observers(observer, exporter)
     files = {}
     if specimen_file is not None:
         snap, meta = load_checkpoint(specimen_file)
@@ -158,7 +172,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     else:
         if spec is None:
             raise ValueError("give a specimen (spec) or a specimen_file")
-        sim, forming_result = form_specimen(spec, protocol, params, seed, observer=observer, progress=progress,
+        sim, forming_result = form_specimen(spec, protocol, params, seed, observer=stage_observer, progress=progress,
                                             arch=arch, threads=threads)
         forming = forming_result.to_dict()
         forming_wall = forming_result.wall_time_s
@@ -177,8 +191,17 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     if observer is not None:
         observer.still("specimen", sim.snapshot(), caption=f"{spec_info['name']} · formed specimen")
     reference = sim.positions().copy()
+    if exporter is not None:
+        exporter.set_reference(reference)
     pen = run_penetration(sim, pen_cfg, mould_radius_m=forming["mould_radius_m"], wall_params=wall,
-                          observer=observer, progress=progress)
+                          observer=stage_observer, progress=progress)
+    if exporter is not None:
+        snap_end = sim.snapshot()
+        if exporter.vtk:
+            exporter.write_frame(snap_end, movie="penetration", stage="penetration",
+                                 caption=f"penetration · depth {pen.depth_mm[-1]:.2f} mm · end")
+        files["steps_csv"] = str(exporter.write_steps(pen.table))
+        files["balls_final_csv"], files["balls_final_npz"] = (str(p) for p in exporter.write_balls(snap_end))
     depth, force = binned_curve(pen.depth_mm, pen.force_kN, 0.02)
     cbr = compute_cbr(depth, force, standard=standard)
     notes = list(cbr.notes)
@@ -220,6 +243,10 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     plot_curve(out / "curve.png", depth, force, cbr,
                f"{spec_info['name']} · preset {protocol.name} · seed {seed} · CBR {cbr.cbr_percent:.1f} %", standard)
     files["curve_png"] = str(out / "curve.png")
+    if exporter is not None:
+        for p in exporter.finish({k: result[k] for k in ("specimen", "preset", "seed", "parameters")}):
+            files[f"{p.stem}_pvd"] = str(p)
+        files["export_json"] = str(out / "export.json")
     result["files"] = files
     write_json_atomic(out / "result.json", result)
     return VirtualTestOutcome(out, result, depth, force, files)
