@@ -356,10 +356,10 @@ _NAMED_GRADATIONS: dict[str, Gradation] = {
 #: the 0.85 MPa cap. Frictional spheres jam loose, and the coarse classes looser (wall effect,
 #: 40 mm layers only ~2 particles thick). The README lists the porosity each one achieved.
 DEFAULT_POROSITY: dict[str, float] = {
-    "gradation-one": 0.50,
-    "gradation-two": 0.50,
+    "gradation-one": 0.49,
+    "gradation-two": 0.52,
     "gradation-three": 0.52,
-    "single-4.75": 0.48,
+    "single-4.75": 0.53,
     "single-9.5": 0.50,
     "single-13.2": 0.54,
     "single-16": 0.54,
