@@ -294,6 +294,250 @@ def _cmd_export(args) -> int:
 
 
 # ---------------------------------------------------------------------------
+# calibrate / validate / sweep (taichi_cbr.calibration, taichi_cbr.sweep)
+# ---------------------------------------------------------------------------
+
+
+def _add_executor_args(p) -> None:
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the simulations on a Dask cluster (tcp://host:8786; default: $DASK_SCHEDULER_ADDRESS, "
+                        "else a local process pool); needs pip install 'taichi_cbr[cluster]'")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local pool size (default: CPU cores); 0 runs the simulations in this process")
+
+
+def _add_specimen_args(p, default: str | None) -> None:
+    from .gradation import NAMED_SPECIMENS  # pure numpy, cheap
+
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--specimen", default=default, choices=NAMED_SPECIMENS, help="built-in specimen")
+    src.add_argument("--gradation-file", metavar="FILE", help="your own gradation (TOML/JSON/CSV, see 'run')")
+    p.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"), help="forming protocol")
+    p.add_argument("--porosity", type=float, help="target porosity (default: the specimen's own for the preset)")
+
+
+def _add_lab_args(p) -> None:
+    p.add_argument("--recording", action="append", required=True, metavar="CSV",
+                   help="lab recording (depth_mm, force_kN; typically every 0.5 mm); repeat for replicates, "
+                        "which are averaged and their spread reported")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1],
+                   help="replicate seeds of the virtual specimen (several give an error band)")
+    p.add_argument("--window", type=float, default=0.5, metavar="MM",
+                   help="the virtual force at a recorded depth is its mean over depth +- window/2")
+    p.add_argument("--depth-range", type=float, nargs=2, default=(1.0, 8.0), metavar=("FROM", "TO"),
+                   help="recorded depths that count in the error (mm)")
+    p.add_argument("--speed", type=float, default=50.0, metavar="MM_PER_S", help="indenter penetration speed")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _spec_from_args(args):
+    from .gradation import SpecimenSpec, load_gradation, named_specimen
+
+    if args.gradation_file:
+        gradation = load_gradation(args.gradation_file)
+        return SpecimenSpec(name=gradation.name, gradation=gradation,
+                            porosity=args.porosity if args.porosity is not None else 0.40)
+    if not args.specimen:
+        raise _CLIError("give --specimen or --gradation-file")
+    from .specimen import default_porosity
+
+    porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
+    return named_specimen(args.specimen, porosity=porosity)
+
+
+def _add_calibrate_parser(subparsers) -> None:
+    from .calibration import PARAMETERS
+
+    p = subparsers.add_parser(
+        "calibrate",
+        help="calibrate a micro-parameter (ball stiffness by default) against a lab penetration curve",
+        description=(
+            "Calibrate micro-parameters against a recorded force-depth curve as in the paper's section 4.2: a "
+            "coarse sweep (ball stiffness 2e5, 2e6, 2e7, 2e8 N/m), a bracket where the virtual curve crosses the lab "
+            "curve, then bisection (steps of 0.05e7 N/m for the 16 and 19 mm classes) until the virtual curve is "
+            "within the tolerance. Error: relative force difference at every recorded depth in [1, 8] mm, the "
+            "virtual force averaged over depth +- 0.25 mm; a fit has max error <= 5 %. Writes calibration.json "
+            "and calibration.png into --out; simulations and formed specimens are kept under --out so an "
+            "interrupted calibration resumes. Exit status: 0 fit, 1 no fit (the best found is reported), 2 bad input."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    _add_lab_args(p)
+    _add_specimen_args(p, "single-9.5")
+    p.add_argument("--out", default="runs/calibration", help="output folder")
+    p.add_argument("--cache", metavar="DIR",
+                   help="folder of simulations and formed specimens shared between calibrations (default: --out)")
+    p.add_argument("--parameter", action="append", choices=tuple(PARAMETERS), default=None,
+                   help="parameter to calibrate (default ball_stiffness); repeat to calibrate several jointly "
+                        "(cyclic coordinate search)")
+    p.add_argument("--values", type=float, nargs="+", help="coarse sweep values of the (first) parameter")
+    p.add_argument("--range", type=float, nargs=2, metavar=("FROM", "TO"), help="search range of the (first) parameter")
+    p.add_argument("--method", choices=("auto", "bisection", "steps"), default="auto",
+                   help="refinement: auto = steps for the 16 and 19 mm classes, bisection otherwise")
+    p.add_argument("--step", type=float, help="step of the steps method (default 0.05e7 N/m for the stiffness)")
+    p.add_argument("--tolerance", type=float, default=5.0, metavar="PERCENT", help="max relative error of a fit")
+    p.add_argument("--resolution", type=float, default=0.01, help="stop when the bracket is this narrow (relative)")
+    p.add_argument("--max-trials", type=int, help="trial budget per parameter (default 12; 44 for steps)")
+    p.add_argument("--objective", choices=("max", "mean"), default="max", help="error that ranks the trials")
+    p.add_argument("--reform", action="store_true",
+                   help="form a specimen for every trial stiffness instead of reusing one per seed")
+    p.add_argument("--forming-stiffness", type=float, metavar="N_PER_M",
+                   help="ball stiffness the reused specimens are formed at (default: --stiffness, else Table 3)")
+    p.add_argument("--no-confirm", action="store_true",
+                   help="skip the confirmation run on specimens formed at the calibrated stiffness")
+    p.add_argument("--cycles", type=int, default=2, help="coordinate-search cycles for several parameters")
+    p.add_argument("--stiffness", type=float, metavar="N_PER_M", help="ball stiffness while it is not calibrated")
+    p.add_argument("--friction", type=float, default=0.5, help="ball friction while it is not calibrated")
+    p.add_argument("--wall-stiffness", type=float, default=1e10, metavar="N_PER_M", help="wall kn = ks")
+    p.add_argument("--wall-friction", type=float, default=0.7, help="wall friction")
+    _add_executor_args(p)
+    p.set_defaults(handler=_cmd_calibrate)
+
+
+def _cmd_calibrate(args) -> int:
+    from .calibration import CalibrationError, NoFitInRange, calibrate
+    from .executor import ExecutorError, get_executor
+    from .params import MicroParameters
+    from .penetration import PenetrationConfig
+
+    try:
+        spec = _spec_from_args(args)
+        base = MicroParameters(ball_stiffness_N_per_m=args.stiffness, ball_friction=args.friction,
+                               wall_stiffness_N_per_m=args.wall_stiffness, wall_friction=args.wall_friction)
+        pen = PenetrationConfig(speed_m_s=args.speed * 1e-3)
+        executor = get_executor(args.scheduler, args.workers)
+    except (ValueError, ExecutorError) as exc:
+        raise _CLIError(str(exc)) from None
+    try:
+        result = calibrate(args.recording, spec, preset=args.preset, parameters=args.parameter or ["ball_stiffness"],
+                           base_params=base, seeds=args.seeds, values=args.values, value_range=args.range,
+                           method=args.method, step=args.step, tolerance_percent=args.tolerance,
+                           resolution=args.resolution, max_trials=args.max_trials, window_mm=args.window,
+                           depth_range_mm=tuple(args.depth_range), objective=args.objective,
+                           reuse_specimens=not args.reform, forming_stiffness=args.forming_stiffness,
+                           confirm=not args.no_confirm, cycles=args.cycles, penetration=pen, executor=executor,
+                           out_dir=args.out, cache_dir=args.cache, progress=not args.quiet)
+    except NoFitInRange as exc:
+        print(f"{PROG}: no fit: {exc}\n  outputs in {args.out}/", file=sys.stderr)
+        return 1
+    except ValueError as exc:  # CalibrationError, RecordingError
+        raise _CLIError(str(exc)) from None
+    finally:
+        executor.close()
+    lines = [f"{result.status}: {result.message}", f"  stopped: {result.stopping_reason}"]
+    lines += [f"  note: {n}" for n in result.data["notes"]]
+    c = result.counts
+    lines.append(f"  {c['simulations_run']} simulations run, {c['simulations_from_disk']} read from disk, "
+                 f"{c['specimens_formed']} specimens formed; {result.wall_s:.1f} s")
+    lines.append(f"  outputs in {args.out}/ (calibration.json, calibration.png)")
+    print("\n".join(lines))
+    return 0 if result.status == "fit" else 1
+
+
+def _add_validate_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "validate",
+        help="run a specimen with calibrated parameters and compare it with a lab curve",
+        description=(
+            "Run a gradation with calibrated per-class parameters (calibration.json files of 'calibrate', or a JSON "
+            "of MicroParameters fields) and report the error against a recording, measured as in 'calibrate', "
+            "against a tolerance (default: the paper's, gradation one 5 %, two 15 %, three 10 %; else 5 %). "
+            "Writes validation.json and validation.png. Exit status: 0 within, 1 outside the tolerance, 2 bad input."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    _add_lab_args(p)
+    _add_specimen_args(p, "gradation-one")
+    p.add_argument("--params", nargs="+", required=True, metavar="JSON",
+                   help="calibration.json files (one per size class) or a parameters JSON")
+    p.add_argument("--tolerance", type=float, metavar="PERCENT", help="max relative error (default: the paper's)")
+    p.add_argument("--out", default="runs/validation", help="output folder")
+    _add_executor_args(p)
+    p.set_defaults(handler=_cmd_validate)
+
+
+def _cmd_validate(args) -> int:
+    from .calibration import load_calibrated_params, validate
+    from .executor import ExecutorError, get_executor
+    from .penetration import PenetrationConfig
+
+    try:
+        spec = _spec_from_args(args)
+        params = load_calibrated_params(args.params)
+        pen = PenetrationConfig(speed_m_s=args.speed * 1e-3)
+        executor = get_executor(args.scheduler, args.workers)
+    except (ValueError, ExecutorError) as exc:
+        raise _CLIError(str(exc)) from None
+    try:
+        data = validate(args.recording, spec, params, preset=args.preset, seeds=args.seeds,
+                        tolerance_percent=args.tolerance, window_mm=args.window,
+                        depth_range_mm=tuple(args.depth_range), penetration=pen, executor=executor, out_dir=args.out,
+                        progress=not args.quiet)
+    except ValueError as exc:
+        raise _CLIError(str(exc)) from None
+    finally:
+        executor.close()
+    print(data["message"])
+    print(f"  outputs in {args.out}/ (validation.json, validation.png)")
+    return 0 if data["within_tolerance"] else 1
+
+
+def _add_sweep_parser(subparsers) -> None:
+    from .gradation import NAMED_SPECIMENS
+
+    p = subparsers.add_parser(
+        "sweep",
+        help="run a grid of virtual tests (e.g. the paper's stiffness sweep) into one CSV table",
+        description=(
+            "Run every combination of the given values as independent virtual CBR tests on a local process pool or "
+            "a Dask cluster (--scheduler), and write sweep.csv (one row per test: parameters, CBR, forces at 2.5 / "
+            "5 / 8 mm, errors against --recording if given). Each finished test is a file in OUT/tasks/: a sweep "
+            "run again into the same folder skips the finished ones. Default: the paper's sweep, ball stiffness "
+            "2e5, 2e6, 2e7, 2e8 N/m for the five single sizes."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--specimen", nargs="+", choices=NAMED_SPECIMENS,
+                   default=["single-4.75", "single-9.5", "single-13.2", "single-16", "single-19"])
+    p.add_argument("--stiffness", type=float, nargs="+", default=[2e5, 2e6, 2e7, 2e8], metavar="N_PER_M")
+    p.add_argument("--friction", type=float, nargs="+", default=[0.5])
+    p.add_argument("--wall-stiffness", type=float, nargs="+", default=[1e10], metavar="N_PER_M")
+    p.add_argument("--wall-friction", type=float, nargs="+", default=[0.7])
+    p.add_argument("--seeds", type=int, nargs="+", default=[1])
+    p.add_argument("--porosity", type=float, nargs="+", help="target porosities (default: each specimen's own)")
+    p.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"))
+    p.add_argument("--speed", type=float, default=50.0, metavar="MM_PER_S")
+    p.add_argument("--recording", action="append", metavar="CSV", help="rank the tests by their error against it")
+    p.add_argument("--out", default="runs/sweep", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    _add_executor_args(p)
+    p.set_defaults(handler=_cmd_sweep)
+
+
+def _cmd_sweep(args) -> int:
+    from .executor import ExecutorError, get_executor
+    from .sweep import build_grid, run_sweep
+
+    axes = {"specimen": args.specimen, "porosity": args.porosity or [None], "seed": args.seeds,
+            "ball_stiffness": args.stiffness, "ball_friction": args.friction, "wall_stiffness": args.wall_stiffness,
+            "wall_friction": args.wall_friction}
+    try:
+        tasks = build_grid(axes, {"preset": args.preset, "speed_mm_s": args.speed})
+        executor = get_executor(args.scheduler, args.workers)
+    except (ValueError, ExecutorError) as exc:
+        raise _CLIError(str(exc)) from None
+    try:
+        result = run_sweep(tasks, args.out, executor, recording=args.recording, progress=not args.quiet)
+    except ValueError as exc:
+        raise _CLIError(str(exc)) from None
+    finally:
+        executor.close()
+    print(f"sweep: {len(tasks)} tasks ({result.executed} run, {result.from_disk} from disk, {result.failed} failed) "
+          f"in {result.wall_s:.1f} s; table {result.table_path}")
+    return 0 if result.failed == 0 else 1
+
+
+# ---------------------------------------------------------------------------
 # parser and entry point
 # ---------------------------------------------------------------------------
 
@@ -310,6 +554,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_cbr_parser(subparsers)
     _add_render_parser(subparsers)
     _add_export_parser(subparsers)
+    _add_calibrate_parser(subparsers)
+    _add_validate_parser(subparsers)
+    _add_sweep_parser(subparsers)
     return parser
 
 

@@ -1,0 +1,427 @@
+"""Parameter sweeps: a grid of virtual CBR tests run as independent tasks, one CSV table.
+
+Each point of the grid (specimen x porosity x seed x micro-parameters x speed) is one
+independent simulation task (form the specimen, surcharge, penetrate to 8 mm), submitted
+through an :class:`~taichi_cbr.executor.Executor`: a local process pool by default, a Dask
+cluster with ``scheduler="tcp://host:8786"`` (or ``$DASK_SCHEDULER_ADDRESS``).
+
+Outputs in ``out_dir``:
+
+* ``tasks/<key>.json`` - one file per finished task, written atomically when it finishes:
+  the task's parameters, its result (forces, CBR, curve binned every 0.02 mm, times) or the
+  error it raised. ``key`` is a hash of the task's parameters.
+* ``sweep.csv`` - one row per task in grid order (parameters, status, CBR, forces at
+  2.5 / 5 / 8 mm, and the error against a recording when one is given), rewritten from the
+  task files at the end.
+
+Resume: a sweep that is killed (or interrupted) keeps every task file written so far; run
+the same sweep again into the same folder and the finished tasks are read back instead of
+run (tasks that *failed* are run again). :func:`run_sweep` reports how many tasks it ran
+and how many it found on disk.
+
+The task functions here (``form_specimen_task``, ``penetrate_task``, ``virtual_test_task``,
+``sweep_task``) are module-level so that every executor can ship them to its workers; they
+return plain Python data (lists, dicts, bytes).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import __version__
+
+__all__ = [
+    "SWEEP_AXES",
+    "SweepResult",
+    "build_grid",
+    "task_key",
+    "run_sweep",
+    "sweep_task",
+    "form_specimen_task",
+    "penetrate_task",
+    "virtual_test_task",
+    "checkpoint_to_bytes",
+    "checkpoint_from_bytes",
+]
+
+#: Parameters a sweep task takes (name -> default). ``porosity`` None = the specimen's default
+#: for the preset; ``ball_stiffness`` None = paper Table 3 per class.
+SWEEP_AXES = {
+    "specimen": "single-9.5",
+    "preset": "fast",
+    "porosity": None,
+    "seed": 1,
+    "ball_stiffness": None,
+    "ball_friction": 0.5,
+    "wall_stiffness": 1e10,
+    "wall_friction": 0.7,
+    "speed_mm_s": 50.0,
+}
+
+RESULT_COLUMNS = ("status", "cbr_percent", "cbr_2_5_percent", "cbr_5_0_percent", "force_2_5_kN", "force_5_kN",
+                  "force_8_kN", "n_balls", "porosity_formed", "inertial_number", "forming_wall_s",
+                  "penetration_wall_s", "error")
+
+
+# ----------------------------------------------------------------------------- checkpoints as bytes
+def checkpoint_to_bytes(snapshot: dict, metadata: dict | None = None) -> bytes:
+    """A checkpoint file (see :mod:`taichi_cbr.checkpoint`) as bytes, to ship between processes."""
+    from .checkpoint import save_checkpoint
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = save_checkpoint(Path(tmp) / "specimen.npz", snapshot, metadata)
+        return path.read_bytes()
+
+
+def checkpoint_from_bytes(data: bytes) -> tuple[dict, dict]:
+    """``(snapshot, metadata)`` from :func:`checkpoint_to_bytes` output (or a checkpoint file's bytes)."""
+    from .checkpoint import load_checkpoint
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "specimen.npz"
+        path.write_bytes(data)
+        return load_checkpoint(path)
+
+
+# ----------------------------------------------------------------------------- task functions
+def _protocol(preset):
+    from .specimen import get_protocol
+
+    return get_protocol(preset) if isinstance(preset, str) else preset
+
+
+def form_specimen_task(spec, preset, params, seed: int) -> dict:
+    """Form one specimen; returns ``{"checkpoint": bytes, "forming": dict, "wall_s": float}``."""
+    from .specimen import form_specimen, scaled_spec
+
+    t0 = time.perf_counter()
+    protocol = _protocol(preset)
+    sim, result = form_specimen(spec, protocol, params, seed, progress=False)
+    sspec = scaled_spec(spec, protocol)
+    meta = {"forming": result.to_dict(), "protocol": asdict(protocol), "params": params.to_dict(),
+            "specimen": {"name": spec.name, "porosity_target": spec.porosity, "diameter_m": sspec.diameter_m,
+                         "height_m": sspec.height_m, "density_kg_m3": spec.density_kg_m3},
+            "seed": seed, "package_version": __version__}
+    return {"checkpoint": checkpoint_to_bytes(sim.snapshot(), meta), "forming": result.to_dict(),
+            "wall_s": time.perf_counter() - t0}
+
+
+def _penetrate(sim, spec, protocol, params, mould_radius_m: float, penetration, set_balls: bool) -> dict:
+    from .penetration import PenetrationConfig, binned_curve, force_at_depth, run_penetration
+
+    t0 = time.perf_counter()
+    if set_balls:
+        classes = spec.size_classes(stiffness=params.ball_stiffness_N_per_m, friction=params.ball_friction)
+        cls = np.asarray(sim.snapshot()["ball_class"], dtype=int)
+        kn = np.array([c.kn_N_per_m for c in classes])[cls]
+        sim.set_ball_parameters(kn=kn, ks=kn * params.ball_shear_ratio, friction=params.ball_friction)
+    cfg = replace(penetration or PenetrationConfig(), scale=protocol.diameter_scale)
+    wall = dict(kn=params.wall_stiffness_N_per_m, ks=params.wall_stiffness_N_per_m, friction=params.wall_friction)
+    pen = run_penetration(sim, cfg, mould_radius_m=mould_radius_m, wall_params=wall, progress=False)
+    depth, force = binned_curve(pen.depth_mm, pen.force_kN, 0.02)
+    forces = {f"{d:g}": force_at_depth(pen.depth_mm, pen.force_kN, d) for d in (2.5, 5.0, 8.0)}
+    cbr = None
+    try:
+        from .cbr import compute_cbr
+
+        cbr = {k: v for k, v in compute_cbr(depth, force).to_dict().items()
+               if k not in ("corrected_depth_mm", "corrected_force_kN")}
+    except ValueError as exc:  # a curve the CBR rules refuse (e.g. zero force): report, do not fail
+        cbr = {"error": str(exc)}
+    return {"depth_mm": depth.tolist(), "force_kN": force.tolist(), "forces_kN": forces, "cbr": cbr,
+            "penetration": pen.summary(), "dt_s": sim.dt, "wall_s": time.perf_counter() - t0}
+
+
+def penetrate_task(checkpoint: bytes, spec, preset, params, penetration=None) -> dict:
+    """Surcharge + penetration on a formed specimen (checkpoint bytes) with ``params``.
+
+    The balls' kn, ks and friction are set from ``params`` before the surcharge (per size class
+    for a stiffness mapping), so one formed specimen serves every trial stiffness.
+    """
+    from .engine import Simulation
+
+    snap, meta = checkpoint_from_bytes(checkpoint)
+    sim = Simulation.from_snapshot(snap, facet_capacity=len(snap["facet_body"]) + 600)
+    out = _penetrate(sim, spec, _protocol(preset), params, meta["forming"]["mould_radius_m"], penetration, True)
+    out["forming"] = {k: meta["forming"][k] for k in ("n_balls", "porosity", "coordination_number", "wall_time_s")}
+    return out
+
+
+def virtual_test_task(spec, preset, params, seed: int, penetration=None) -> dict:
+    """Form a specimen and penetrate it (no files); returns the penetration result and forming summary."""
+    from .specimen import form_specimen
+
+    protocol = _protocol(preset)
+    sim, result = form_specimen(spec, protocol, params, seed, progress=False)
+    out = _penetrate(sim, spec, protocol, params, result.mould_radius_m, penetration, False)
+    out["forming"] = {"n_balls": result.n_balls, "porosity": result.porosity,
+                      "coordination_number": result.coordination_number, "wall_time_s": result.wall_time_s}
+    return out
+
+
+def task_inputs(task: dict):
+    """(spec, preset, params, seed, penetration) of a sweep task dict (see :data:`SWEEP_AXES`)."""
+    from .gradation import named_specimen
+    from .params import MicroParameters
+    from .penetration import PenetrationConfig
+    from .specimen import default_porosity
+
+    t = {**SWEEP_AXES, **task}
+    porosity = t["porosity"] if t["porosity"] is not None else default_porosity(t["specimen"], t["preset"])
+    spec = named_specimen(t["specimen"], porosity=porosity)
+    params = MicroParameters(ball_stiffness_N_per_m=t["ball_stiffness"], ball_friction=t["ball_friction"],
+                             wall_stiffness_N_per_m=t["wall_stiffness"], wall_friction=t["wall_friction"])
+    pen = PenetrationConfig(speed_m_s=float(t["speed_mm_s"]) * 1e-3)
+    return spec, t["preset"], params, int(t["seed"]), pen
+
+
+def sweep_task(task: dict) -> dict:
+    """One sweep point: a whole virtual test described by a task dict (see :data:`SWEEP_AXES`)."""
+    return virtual_test_task(*task_inputs(task))
+
+
+# ----------------------------------------------------------------------------- grid and keys
+def build_grid(axes: dict, base: dict | None = None) -> list[dict]:
+    """Every combination of ``axes`` (name -> list of values) over ``base``; names from SWEEP_AXES.
+
+    The order is that of :func:`itertools.product` over the axes in the order given.
+    """
+    unknown = [k for k in list(axes) + list(base or {}) if k not in SWEEP_AXES]
+    if unknown:
+        raise ValueError(f"unknown sweep parameter(s) {', '.join(unknown)}; known: {', '.join(SWEEP_AXES)}")
+    lists = {}
+    for name, values in axes.items():
+        values = list(values) if isinstance(values, (list, tuple)) else [values]
+        if not values:
+            raise ValueError(f"sweep parameter {name!r} has no values")
+        lists[name] = values
+    tasks = []
+    for combo in itertools.product(*lists.values()):
+        t = dict(SWEEP_AXES)
+        t.update(base or {})
+        t.update(dict(zip(lists, combo)))
+        tasks.append(t)
+    return tasks
+
+
+def _canonical(obj):
+    if isinstance(obj, float):
+        return repr(obj)
+    if isinstance(obj, dict):
+        return {str(k): _canonical(v) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(obj, (list, tuple)):
+        return [_canonical(v) for v in obj]
+    return obj
+
+
+def task_key(task: dict) -> str:
+    """Stable 16-hex-digit key of a task's parameters (numbers compared by value: 2e7 == 20000000.0)."""
+    norm = {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "seed" else v)
+            for k, v in task.items()}
+    text = json.dumps(_canonical(norm), sort_keys=True)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def write_json_atomic(path: Path, data) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=1, default=_json_default)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_task_file(path: Path) -> dict | None:
+    """A task file's content, or None when it is missing or unreadable (then the task reruns)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and "task" in data else None
+
+
+# ----------------------------------------------------------------------------- sweep
+@dataclass
+class SweepResult:
+    out_dir: Path
+    table_path: Path
+    rows: list[dict]
+    executed: int
+    from_disk: int
+    failed: int
+    wall_s: float
+    records: list[dict] = field(default_factory=list, repr=False)
+
+
+def _row(task: dict, record: dict | None, lab=None, window_mm: float = 0.5) -> dict:
+    row = {k: task.get(k) for k in SWEEP_AXES}
+    row.update({c: None for c in RESULT_COLUMNS})
+    if lab is not None:
+        row.update(max_error_percent=None, mean_error_percent=None, bias_percent=None)
+    if record is None:
+        row["status"] = "missing"
+        return row
+    row["status"] = record.get("status")
+    if record.get("status") != "ok":
+        row["error"] = record.get("error")
+        return row
+    r = record["result"]
+    cbr = r.get("cbr") or {}
+    row.update(cbr_percent=cbr.get("cbr_percent"), cbr_2_5_percent=cbr.get("cbr_2_5_percent"),
+               cbr_5_0_percent=cbr.get("cbr_5_0_percent"), force_2_5_kN=r["forces_kN"]["2.5"],
+               force_5_kN=r["forces_kN"]["5"], force_8_kN=r["forces_kN"]["8"], n_balls=r["forming"]["n_balls"],
+               porosity_formed=r["forming"]["porosity"], inertial_number=r["penetration"]["inertial_number"],
+               forming_wall_s=r["forming"]["wall_time_s"], penetration_wall_s=r["penetration"]["wall_time_s"],
+               error=cbr.get("error"))
+    if lab is not None:
+        from .calibration import curve_error
+
+        err = curve_error(lab, np.asarray(r["depth_mm"]), np.asarray(r["force_kN"]), window_mm)
+        row.update(max_error_percent=err.max_percent, mean_error_percent=err.mean_percent,
+                   bias_percent=err.bias_percent)
+    return row
+
+
+def _write_table(path: Path, rows: list[dict]) -> None:
+    columns = list(rows[0]) if rows else list(SWEEP_AXES) + list(RESULT_COLUMNS)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
+    with os.fdopen(fd, "w", newline="") as fh:
+        fh.write(f"# taichi_cbr {__version__} sweep: one row per task; task files in tasks/\n")
+        w = csv.DictWriter(fh, fieldnames=columns)
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: ("" if v is None else (repr(v) if isinstance(v, float) else v)) for k, v in row.items()})
+    os.replace(tmp, path)
+
+
+def _default_progress(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, window_mm: float = 0.5,
+              progress: Callable[[str], None] | bool | None = True, task_fn: Callable = sweep_task) -> SweepResult:
+    """Run every task not already finished in ``out_dir/tasks`` and write ``out_dir/sweep.csv``.
+
+    ``executor``: an :class:`~taichi_cbr.executor.Executor` (default: a local process pool,
+    closed at the end). ``recording``: a :class:`~taichi_cbr.calibration.LabCurve` (or a
+    recording path / list of paths) to rank the results by their error against it (columns
+    max/mean/bias error; progress shows the best so far). ``progress``: True (lines on stderr),
+    False, or a callable taking one line. ``task_fn``: the function run per task (tests).
+    A task that raises is recorded as failed (and rerun next time); an interruption
+    (KeyboardInterrupt, a killed process) leaves the finished task files in place.
+    """
+    from .executor import get_executor
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    (out / "tasks").mkdir(parents=True, exist_ok=True)
+    say = _default_progress if progress is True else (progress or (lambda _m: None))
+    lab = None
+    if recording is not None:
+        from .calibration import LabCurve, load_lab_curve
+
+        lab = recording if isinstance(recording, LabCurve) else load_lab_curve(recording)
+    keys = [task_key(t) for t in tasks]
+    if len(set(keys)) != len(keys):
+        raise ValueError("the sweep holds the same task twice")
+    records: dict[str, dict] = {}
+    for key in keys:
+        rec = read_task_file(out / "tasks" / f"{key}.json")
+        if rec is not None and rec.get("status") == "ok":
+            records[key] = rec
+    from_disk = len(records)
+    pending = [(k, t) for k, t in zip(keys, tasks) if k not in records]
+    total = len(tasks)
+    best = {"text": "none yet", "error": math.inf}
+
+    def report(done):
+        line = f"sweep: {done}/{total} tasks done ({from_disk} from disk)"
+        if lab is not None:
+            line += "; best so far: " + best["text"]
+        say(line)
+
+    def consider(task, rec):
+        if lab is None or rec.get("status") != "ok":
+            return
+        err = _row(task, rec, lab, window_mm)["max_error_percent"]
+        if err < best["error"]:
+            best.update(text=_describe(task) + f" (max error {err:.1f} %)", error=err)
+
+    for k, t in zip(keys, tasks):
+        if k in records:
+            consider(t, records[k])
+    executed = failed = 0
+    if pending:
+        own = executor is None
+        executor = executor or get_executor()
+        try:
+            say(f"sweep: {len(pending)} of {total} tasks to run on {executor.describe()}")
+            futures = {}
+            for key, task in pending:
+                futures[executor.submit(task_fn, task)] = (key, task)
+            report(from_disk)
+            done = from_disk
+            for fut in executor.as_completed(list(futures)):
+                key, task = futures[fut]
+                try:
+                    result = fut.result()
+                    rec = {"task": task, "key": key, "status": "ok", "result": result,
+                           "package_version": __version__}
+                except Exception as exc:  # the task failed: record it, go on with the others
+                    rec = {"task": task, "key": key, "status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                           "package_version": __version__}
+                    failed += 1
+                write_json_atomic(out / "tasks" / f"{key}.json", rec)
+                records[key] = rec
+                executed += 1
+                done += 1
+                consider(task, rec)
+                report(done)
+        finally:
+            if own:
+                executor.close()
+    rows = [_row(t, records.get(k), lab, window_mm) for k, t in zip(keys, tasks)]
+    table = out / "sweep.csv"
+    _write_table(table, rows)
+    return SweepResult(out, table, rows, executed, from_disk, failed, time.perf_counter() - t0,
+                       [records.get(k) for k in keys])
+
+
+def _describe(task: dict) -> str:
+    parts = [str(task.get("specimen")), f"seed {task.get('seed')}"]
+    for name, unit in (("ball_stiffness", "N/m"), ("ball_friction", ""), ("wall_stiffness", "N/m"),
+                       ("wall_friction", "")):
+        v = task.get(name)
+        if v is not None and v != SWEEP_AXES[name]:
+            parts.append(f"{name} {v:g}{(' ' + unit) if unit else ''}")
+    return ", ".join(parts)
