@@ -79,6 +79,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from . import __version__
+from .files import publish
 
 __all__ = [
     "TOLERANCE_PERCENT",
@@ -350,7 +351,7 @@ def _write_json(path: Path, data) -> None:
         with os.fdopen(fd, "w") as fh:
             json.dump(data, fh, indent=1, default=_json_default)
             fh.write("\n")
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -503,7 +504,7 @@ class _Runner:
                     path.parent.mkdir(parents=True, exist_ok=True)
                     tmp = path.with_suffix(".tmp")
                     tmp.write_bytes(res["checkpoint"])
-                    os.replace(tmp, path)
+                    publish(tmp, path)
         futures = {}
         for j in todo:
             if j["fkey"] is not None:
@@ -1014,7 +1015,7 @@ def _plot(path: Path, lab: LabCurve, trials, best, confirmation, title: str, inf
     os.close(fd)
     fig.savefig(tmp)
     plt.close(fig)
-    os.replace(tmp, path)
+    publish(tmp, path)
 
 
 # ----------------------------------------------------------------------------- validation

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .files import publish
 
 CHECKPOINT_FORMAT = "taichi_cbr.checkpoint/1"
 
@@ -37,7 +38,7 @@ def save_checkpoint(path, snapshot: dict, metadata: dict | None = None) -> Path:
     try:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -160,6 +160,7 @@ def _add_run_parser(subparsers) -> None:
     p.add_argument("--no-snapshots", action="store_true", help="do not render PNG stills and GIF animations")
     p.add_argument("--snapshot-interval", type=float, default=0.02, metavar="S",
                    help="simulated seconds between animation frames")
+    p.add_argument("--frame-size", default="800x600", metavar="WxH", help="size of stills and animation frames, pixels")
     p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="Taichi backend")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -168,6 +169,14 @@ def _add_run_parser(subparsers) -> None:
                         "contact force chains, walls) and the tables steps.csv, balls_final.csv/.npz; "
                         "'tables' writes the tables only")
     p.set_defaults(handler=_cmd_run)
+
+
+def _frame_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise _CLIError(f"--frame-size must look like 800x600 (width x height in pixels), got {text!r}") from None
+    return w, h
 
 
 def _cmd_run(args) -> int:
@@ -211,6 +220,7 @@ def _cmd_run(args) -> int:
         outcome = run_virtual_cbr(spec, preset=args.preset, params=params, seed=args.seed, out_dir=args.out,
                                   penetration=penetration, specimen_file=args.specimen_file,
                                   snapshots=not args.no_snapshots, snapshot_interval_s=args.snapshot_interval,
+                                  frame_size=_frame_size(args.frame_size),
                                   standard=args.standard, progress=not args.quiet, arch=args.arch,
                                   threads=args.threads, export=args.export)
     except (FormingError, CheckpointError, ValueError) as exc:
@@ -395,7 +405,7 @@ def _add_calibrate_parser(subparsers) -> None:
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibration import CalibrationError, NoFitInRange, calibrate
+    from .calibration import NoFitInRange, calibrate
     from .executor import ExecutorError, get_executor
     from .params import MicroParameters
     from .penetration import PenetrationConfig

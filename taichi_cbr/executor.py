@@ -34,7 +34,7 @@ import multiprocessing
 import os
 import threading
 from abc import ABC, abstractmethod
-from typing import Any, Callable, Iterable, Iterator
+from typing import Callable, Iterable, Iterator
 
 __all__ = [
     "DASK_ADDRESS_ENV",

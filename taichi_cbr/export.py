@@ -64,7 +64,6 @@ import json
 import math
 import os
 import re
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -72,6 +71,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from . import __version__
+from .files import write_atomically
 
 __all__ = [
     "EXPORT_FORMAT",
@@ -132,27 +132,9 @@ _INT_COLUMNS = {"id", "size_class", "contacts", "servo_held"}
 # --------------------------------------------------------------------------- files
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def _atomic(path: Path, write: Callable[[str], None]) -> Path:
-    """Call ``write(tmp)`` on a temporary file beside ``path`` (same suffix), then rename it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix or ".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; exports are for other tools
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
+    """Write ``path`` atomically (see :func:`taichi_cbr.files.write_atomically`)."""
+    return write_atomically(path, write)
 
 
 def _json_default(obj):

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cbr import format_number, validate_curve
+from .files import publish
 
 __all__ = [
     "DEPTH_COLUMNS",
@@ -264,7 +265,7 @@ def write_curve_csv(path, depth_mm, force_kN, header_comments: dict | None = Non
             fh.writelines(lines)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         try:
             os.unlink(tmp)

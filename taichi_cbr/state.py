@@ -181,7 +181,6 @@ class DemState:
             mi = self.mass[i]
             kni = self.kn[i]
             ksi = self.ks[i]
-            mui = self.mu[i]
             f = vec3(0.0)
             m = vec3(0.0)
             contacts = 0

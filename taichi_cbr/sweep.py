@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import io
 import itertools
 import json
 import math
@@ -43,6 +42,7 @@ from typing import Callable
 import numpy as np
 
 from . import __version__
+from .files import publish
 
 __all__ = [
     "SWEEP_AXES",
@@ -254,7 +254,7 @@ def write_json_atomic(path: Path, data) -> None:
         with os.fdopen(fd, "w") as fh:
             json.dump(data, fh, indent=1, default=_json_default)
             fh.write("\n")
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -321,7 +321,7 @@ def _write_table(path: Path, rows: list[dict]) -> None:
         w.writeheader()
         for row in rows:
             w.writerow({k: ("" if v is None else (repr(v) if isinstance(v, float) else v)) for k, v in row.items()})
-    os.replace(tmp, path)
+    publish(tmp, path)
 
 
 def _default_progress(message: str) -> None:

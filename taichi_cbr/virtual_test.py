@@ -15,7 +15,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
 import time
@@ -32,6 +31,7 @@ from .params import MicroParameters
 from .penetration import PenetrationConfig, binned_curve, force_at_depth, run_penetration
 from .recording import write_curve_csv
 from .specimen import FormingProtocol, form_specimen, get_protocol, scaled_spec
+from .files import publish
 
 NOT_A_PREDICTION = ("preset 'tiny' uses a mould of half the diameter, no vibration and mass scaling x100: "
                     "its CBR is a smoke test, not a prediction")
@@ -61,7 +61,7 @@ def write_json_atomic(path: Path, data: dict) -> None:
     with os.fdopen(fd, "w") as fh:
         json.dump(data, fh, indent=2, default=_json_default)
         fh.write("\n")
-    os.replace(tmp, path)
+    publish(tmp, path)
 
 
 def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = "gbt50123") -> None:
@@ -97,7 +97,7 @@ def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = 
     os.close(fd)
     fig.savefig(tmp)
     plt.close(fig)
-    os.replace(tmp, path)
+    publish(tmp, path)
 
 
 def _apply_ball_parameters(sim, snap, class_labels, params: MicroParameters, stored: MicroParameters) -> None:
@@ -122,7 +122,8 @@ def _apply_ball_parameters(sim, snap, class_labels, params: MicroParameters, sto
 def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol = "fast",
                     params: MicroParameters | None = None, seed: int = 1, out_dir="runs/cbr",
                     penetration: PenetrationConfig | None = None, specimen_file=None, snapshots: bool = True,
-                    snapshot_interval_s: float | None = None, standard: str = "gbt50123", progress: bool = True,
+                    snapshot_interval_s: float | None = None, frame_size: tuple[int, int] = (800, 600),
+                    standard: str = "gbt50123", progress: bool = True,
                     arch: str = "cpu", threads: int | None = None, export: str | None = None) -> VirtualTestOutcome:
     """Run the virtual CBR test and write its outputs; see the module docstring."""
     from .engine import Simulation
@@ -138,7 +139,10 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
 
         try:
             check_rendering_available()
-            observer = SnapshotObserver(out, snapshot_interval_s or 0.02)
+            from .render import RenderOptions
+
+            observer = SnapshotObserver(out, snapshot_interval_s or 0.02,
+                                        options=RenderOptions(window_size=tuple(frame_size)))
         except RenderingUnavailable as exc:
             print(f"taichi-cbr: warning: snapshots off: {exc}")
     exporter = None
@@ -216,7 +220,8 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         from .render import RenderOptions
 
         snap = sim.snapshot()
-        observer.still("section_8mm", snap, options=RenderOptions(section=True, color_by="displacement", camera="side"),
+        observer.still("section_8mm", snap, options=RenderOptions(section=True, color_by="displacement", camera="side",
+                                                                window_size=tuple(frame_size)),
                        caption=f"section at {pen_cfg.max_depth_mm:g} mm · displacement", reference_positions=reference)
         for p in observer.finish():
             files[Path(p).stem + "_movie"] = str(p)

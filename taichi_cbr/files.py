@@ -1,0 +1,48 @@
+"""Atomic output files: write to a temporary file in the target folder, then rename it.
+
+Readers never see half a file, and a stopped run leaves only complete files behind.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def publish(tmp_path, path) -> Path:
+    """Give ``tmp_path`` the usual file permissions (0666 minus the umask) and rename it to ``path``."""
+    os.chmod(tmp_path, 0o666 & ~_umask())
+    os.replace(tmp_path, path)
+    return Path(path)
+
+
+@contextmanager
+def atomic_path(path, suffix: str = ".tmp"):
+    """Yield a temporary path next to ``path``; on success it replaces ``path``, else it is removed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=suffix)
+    os.close(fd)
+    try:
+        yield tmp
+        publish(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_atomically(path, write) -> Path:
+    """Call ``write(tmp)`` on a temporary file beside ``path`` (same suffix, so writers that
+    pick the format from the name work), then publish it as ``path``."""
+    path = Path(path)
+    with atomic_path(path, suffix=path.suffix or ".tmp") as tmp:
+        write(tmp)
+    return path
