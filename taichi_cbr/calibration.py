@@ -79,7 +79,9 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from . import __version__
+from .files import json_default as _json_default
 from .files import publish
+from .files import write_json as _write_json
 
 __all__ = [
     "TOLERANCE_PERCENT",
@@ -327,35 +329,9 @@ def lab_like_recording(depth_mm, force_kN, step_mm: float = 0.5, max_depth_mm: f
 
 
 # ----------------------------------------------------------------------------- helpers
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, Mapping):
-        return dict(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
 def _hash(obj) -> str:
     text = json.dumps(obj, sort_keys=True, default=_json_default)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
-
-
-def _write_json(path: Path, data) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=1, default=_json_default)
-            fh.write("\n")
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _params_dict(p) -> dict:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .files import json_default as _json_default
 from .files import publish
 
 CHECKPOINT_FORMAT = "taichi_cbr.checkpoint/1"
@@ -62,11 +63,3 @@ def load_checkpoint(path) -> tuple[dict, dict]:
     if "body_roles" in snap:
         snap["body_roles"] = [str(r) for r in snap["body_roles"]]
     return snap, meta["metadata"]
-
-
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

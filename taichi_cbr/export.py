@@ -71,7 +71,9 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from . import __version__
+from .files import json_default as _json_default
 from .files import write_atomically
+from .files import write_json as _write_json
 
 __all__ = [
     "EXPORT_FORMAT",
@@ -135,25 +137,6 @@ _INT_COLUMNS = {"id", "size_class", "contacts", "servo_held"}
 def _atomic(path: Path, write: Callable[[str], None]) -> Path:
     """Write ``path`` atomically (see :func:`taichi_cbr.files.write_atomically`)."""
     return write_atomically(path, write)
-
-
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-def _write_json(path: Path, data: dict) -> Path:
-    def write(tmp):
-        with open(tmp, "w") as fh:
-            json.dump(data, fh, indent=2, default=_json_default, allow_nan=True)
-            fh.write("\n")
-
-    return _atomic(path, write)
 
 
 def _safe_name(name: str) -> str:

@@ -5,8 +5,10 @@ Readers never see half a file, and a stopped run leaves only complete files behi
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
+from collections.abc import Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -46,3 +48,28 @@ def write_atomically(path, write) -> Path:
     with atomic_path(path, suffix=path.suffix or ".tmp") as tmp:
         write(tmp)
     return path
+
+
+def json_default(obj):
+    """JSON encoder fallback for numpy scalars and arrays, paths and mappings."""
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, Mapping):
+        return dict(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def write_json(path, data, indent: int = 1) -> Path:
+    """Write ``data`` as JSON to ``path`` atomically (numpy values allowed)."""
+    def write(tmp):
+        with open(tmp, "w") as fh:
+            json.dump(data, fh, indent=indent, default=json_default)
+            fh.write("\n")
+
+    return write_atomically(path, write)

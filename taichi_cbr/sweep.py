@@ -43,6 +43,7 @@ import numpy as np
 
 from . import __version__
 from .files import publish
+from .files import write_json as write_json_atomic
 
 __all__ = [
     "SWEEP_AXES",
@@ -234,31 +235,6 @@ def task_key(task: dict) -> str:
             for k, v in task.items()}
     text = json.dumps(_canonical(norm), sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
-
-
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-def write_json_atomic(path: Path, data) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=1, default=_json_default)
-            fh.write("\n")
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def read_task_file(path: Path) -> dict | None:

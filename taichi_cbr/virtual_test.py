@@ -14,7 +14,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import tempfile
 import time
@@ -32,6 +31,7 @@ from .penetration import PenetrationConfig, binned_curve, force_at_depth, run_pe
 from .recording import write_curve_csv
 from .specimen import FormingProtocol, form_specimen, get_protocol, scaled_spec
 from .files import publish
+from .files import write_json
 
 NOT_A_PREDICTION = ("preset 'tiny' uses a mould of half the diameter, no vibration and mass scaling x100: "
                     "its CBR is a smoke test, not a prediction")
@@ -44,24 +44,6 @@ class VirtualTestOutcome:
     curve_depth_mm: np.ndarray
     curve_force_kN: np.ndarray
     files: dict
-
-
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=2, default=_json_default)
-        fh.write("\n")
-    publish(tmp, path)
 
 
 def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = "gbt50123") -> None:
@@ -253,7 +235,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
             files[f"{p.stem}_pvd"] = str(p)
         files["export_json"] = str(out / "export.json")
     result["files"] = files
-    write_json_atomic(out / "result.json", result)
+    write_json(out / "result.json", result, indent=2)
     return VirtualTestOutcome(out, result, depth, force, files)
 
 
