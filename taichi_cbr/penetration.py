@@ -169,14 +169,16 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         target_stress_Pa=config.surcharge_stress_Pa, area_m2=config.surcharge_area_m2, alpha=0.5,
         tolerance=0.1, max_speed_m_s=0.05, update_interval=config.servo_update_steps))
     t0 = sim.time_s
-    bar.stage("surcharge", config.surcharge_settle_time_s)
+    max_wait = max(5.0 * config.surcharge_settle_time_s, 0.05)
+    bar.stage("surcharge", max_wait)
     while True:
         st = servo.run(config.servo_update_steps)
         bar.advance_to(sim.time_s - t0)
         held_long = st.held and sim.time_s - t0 >= config.surcharge_settle_time_s
-        if held_long or sim.time_s - t0 > 20 * config.surcharge_settle_time_s + 0.2:
+        if held_long or sim.time_s - t0 >= max_wait:
             break
-    stages.append({"stage": "surcharge", "sim_time_s": sim.time_s - t0, "stress_Pa": st.measured_stress_Pa})
+    stages.append({"stage": "surcharge", "sim_time_s": sim.time_s - t0, "stress_Pa": st.measured_stress_Pa,
+                   "held": bool(st.held)})
     observe("surcharge", f"surcharge · {st.measured_stress_Pa / 1e3:.2f} kPa")
 
     # indenter: approach, then constant speed from first contact

@@ -17,6 +17,18 @@ def ball_mass(r):
     return RHO * 4.0 / 3.0 * math.pi * r**3
 
 
+def steps_in_contact(sim, max_steps=20000):
+    """Step until a collision of two balls is over; returns the number of steps in contact."""
+    steps = 0
+    for _ in range(max_steps):
+        sim.run(1)
+        c = sim.contact_count()
+        steps += c
+        if steps and c == 0:
+            break
+    return steps
+
+
 def two_ball_collision(kn=1e6, damping_ratio=0.0, speed=0.05, r=5e-3):
     cfg = EngineConfig(gravity_m_s2=NO_GRAVITY, local_damping=0.0, normal_damping_ratio=damping_ratio, dt_safety=0.05)
     sim = Simulation(cfg, ball_capacity=2)
@@ -24,15 +36,8 @@ def two_ball_collision(kn=1e6, damping_ratio=0.0, speed=0.05, r=5e-3):
     sim.add_balls([[-r - gap, 0, 0], [r + gap, 0, 0]], r, kn=kn, ks=kn, friction=0.5,
                   velocities_m_s=[[speed, 0, 0], [-speed, 0, 0]])
     dt = sim.dt
-    steps_in_contact = 0
-    for _ in range(20000):
-        sim.run(1)
-        c = sim.contact_count()
-        steps_in_contact += c
-        if steps_in_contact and c == 0:
-            break
-    v = sim.velocities()
-    return sim, steps_in_contact * dt, v, dt
+    steps = steps_in_contact(sim)
+    return sim, steps * dt, sim.velocities(), dt
 
 
 def test_head_on_collision_duration_and_restitution_without_damping():
@@ -86,13 +91,7 @@ def test_series_stiffness_sets_contact_duration_of_unlike_balls():
     r = 5e-3
     sim.add_balls([[-r - 1e-4, 0, 0]], r, kn=1e6, ks=1e6, friction=0.3, velocities_m_s=[[0.05, 0, 0]])
     sim.add_balls([[r + 1e-4, 0, 0]], r, kn=3e6, ks=3e6, friction=0.8, velocities_m_s=[[-0.05, 0, 0]])
-    steps = 0
-    for _ in range(20000):
-        sim.run(1)
-        c = sim.contact_count()
-        steps += c
-        if steps and c == 0:
-            break
+    steps = steps_in_contact(sim)
     k = 1e6 * 3e6 / 4e6
     assert steps * sim.dt == pytest.approx(math.pi * math.sqrt(ball_mass(r) / 2 / k), abs=2 * sim.dt)
 
@@ -384,13 +383,7 @@ def test_set_ball_parameters_changes_the_contact_stiffness():
                   velocities_m_s=[[0.05, 0, 0], [-0.05, 0, 0]])
     sim.set_ball_parameters(kn=4e6, ks=4e6)
     sim.set_timestep(0.05 * sim.critical_timestep())
-    steps = 0
-    for _ in range(20000):
-        sim.run(1)
-        c = sim.contact_count()
-        steps += c
-        if steps and c == 0:
-            break
+    steps = steps_in_contact(sim)
     assert steps * sim.dt == pytest.approx(math.pi * math.sqrt(ball_mass(r) / 2 / 2e6), abs=2 * sim.dt)
     with pytest.raises(ValueError, match="kn"):
         sim.set_ball_parameters(kn=0.0)
