@@ -358,7 +358,7 @@ _NAMED_GRADATIONS: dict[str, Gradation] = {
 DEFAULT_POROSITY: dict[str, float] = {
     "gradation-one": 0.49,
     "gradation-two": 0.53,
-    "gradation-three": 0.52,
+    "gradation-three": 0.53,
     "single-4.75": 0.53,
     "single-9.5": 0.50,
     "single-13.2": 0.54,
