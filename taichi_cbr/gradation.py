@@ -357,8 +357,8 @@ _NAMED_GRADATIONS: dict[str, Gradation] = {
 #: 40 mm layers only ~2 particles thick). The README lists the porosity each one achieved.
 DEFAULT_POROSITY: dict[str, float] = {
     "gradation-one": 0.49,
-    "gradation-two": 0.53,
-    "gradation-three": 0.53,
+    "gradation-two": 0.532,
+    "gradation-three": 0.529,
     "single-4.75": 0.53,
     "single-9.5": 0.50,
     "single-13.2": 0.54,
