@@ -124,12 +124,12 @@ PRESETS = {
 
 
 # Default target porosity (eq. 17 input) of each named specimen per preset, found by trial with
-# benchmarks/find_porosity.py (seed 1) plus a margin of 0.01: the lowest porosity whose three
-# layers reach their target heights at the 0.85 MPa cap. The tiny preset's narrow mould
+# benchmarks/find_porosity.py (seed 1): a porosity whose three layers reach their target
+# heights within a ball radius at the 0.85 MPa cap (each value re-checked with seed 1). The tiny preset's narrow mould
 # (75 mm) packs much looser than the paper's. Presets not listed use gradation.DEFAULT_POROSITY.
 PRESET_DEFAULT_POROSITY = {
     "tiny": {"gradation-one": 0.59, "gradation-two": 0.62, "gradation-three": 0.62, "single-4.75": 0.56,
-             "single-9.5": 0.61, "single-13.2": 0.60, "single-16": 0.69, "single-19": 0.86},
+             "single-9.5": 0.61, "single-13.2": 0.60, "single-16": 0.69, "single-19": 0.76},
 }
 
 
