@@ -16,6 +16,7 @@ from taichi_cbr.sweep import form_specimen_task, penetrate_task
 
 SPEC = named_specimen("single-9.5", porosity=0.61)
 PLANTED = 1e5  # N/m; the tiny preset's curve responds to the stiffness around here (see the planted test)
+COARSE_VALUES = (1e4, 1e5, 1e6, 1e7)  # wide enough to bracket the planted value whatever the seed scatter
 
 
 def write(path, depth, force):
@@ -148,7 +149,7 @@ def planted(tmp_path_factory):
 def planted_calibration(planted):
     root, paths = planted
     lines = []
-    result = calibrate(paths, SPEC, preset="tiny", seeds=(1, 2, 3), values=(1e4, 1e5, 1e6), max_trials=7,
+    result = calibrate(paths, SPEC, preset="tiny", seeds=(1, 2, 3), values=COARSE_VALUES, max_trials=8,
                        executor=SerialExecutor(), out_dir=root / "cal", cache_dir=root / "cache", progress=lines.append)
     return result, lines
 
@@ -159,8 +160,8 @@ def test_calibration_recovers_a_planted_stiffness_within_the_seed_scatter(plante
     fits within 5 %, and over 12 choices of recording / calibration seeds the best of a 1e4..2e6 N/m grid for
     a planted 1e5 N/m ranged from 1e4 to 2e6 N/m (measured while writing this test). So this test asks for
     the planted value within a factor 3 and inside the reported range of values not distinguishable from
-    the best. The coarse grid (1e4, 1e5, 1e6) holds the planted value and the search stops on the scatter
-    rule; bracketing, bisection and steps are tested on a synthetic curve below. The seeds (1-3, and 11-12
+    the best. The coarse grid (1e4 ... 1e7) holds the planted value and brackets it whatever the scatter
+    (a grid ending at 1e6 left the recording above every value after a change of the surcharge stage); bracketing, bisection and steps are tested on a synthetic curve below. The seeds (1-3, and 11-12
     for the recording) are the first ones tried."""
     result, lines = planted_calibration
     assert PLANTED / 3 <= result.value <= PLANTED * 3
@@ -168,7 +169,7 @@ def test_calibration_recovers_a_planted_stiffness_within_the_seed_scatter(plante
     assert lo <= PLANTED <= hi
     assert result.band_percent is not None and result.band_percent > 5.0
     phases = [t.phase for t in result.trials]
-    assert phases[:3] == ["coarse"] * 3 and len([p for p in phases if p != "confirmation"]) <= 7
+    assert phases[:4] == ["coarse"] * 4 and len([p for p in phases if p != "confirmation"]) <= 8
     assert result.status in ("fit", "no_fit") and result.stopping_reason
     assert result.counts["specimens_formed"] == 3  # one formed specimen per seed, reused by every trial
     assert result.counts["simulations_run"] == 3 * len(phases)
@@ -207,8 +208,8 @@ def test_out_of_range_search_says_so_with_the_best_and_resumes_from_disk(planted
 def test_cli_calibrate_resumes_from_the_cache(planted, planted_calibration, tmp_path, capsys):
     root, paths = planted
     argv = ["calibrate", "--recording", paths[0], "--recording", paths[1], "--specimen", "single-9.5", "--preset",
-            "tiny", "--porosity", "0.61", "--seeds", "1", "2", "3", "--values", "1e4", "1e5", "1e6", "--max-trials",
-            "7", "--workers", "0", "--cache", str(root / "cache"), "--out", str(tmp_path / "cli"), "--quiet"]
+            "tiny", "--porosity", "0.61", "--seeds", "1", "2", "3", "--values", "1e4", "1e5", "1e6", "1e7", "--max-trials",
+            "8", "--workers", "0", "--cache", str(root / "cache"), "--out", str(tmp_path / "cli"), "--quiet"]
     code = main(argv)
     out = capsys.readouterr().out
     result, _ = planted_calibration
