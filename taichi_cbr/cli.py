@@ -14,6 +14,10 @@ import sys
 
 PROG = "taichi-cbr"
 
+# default target porosity of a user's gradation file: about what the built-in gradations
+# reach with the full-size presets (README, "Default porosities")
+CUSTOM_GRADATION_POROSITY = 0.50
+
 DESCRIPTION = """\
 Virtual California Bearing Ratio (CBR) test of graded crushed stone with the
 discrete element method (DEM) on Taichi: a specimen of spheres (D 150 mm, H 120 mm)
@@ -192,7 +196,7 @@ def _cmd_run(args) -> int:
         elif args.gradation_file:
             gradation = load_gradation(args.gradation_file)
             spec = SpecimenSpec(name=gradation.name, gradation=gradation,
-                                porosity=args.porosity if args.porosity is not None else 0.40)
+                                porosity=args.porosity if args.porosity is not None else CUSTOM_GRADATION_POROSITY)
         else:
             from .specimen import default_porosity
 
@@ -346,7 +350,7 @@ def _spec_from_args(args):
     if args.gradation_file:
         gradation = load_gradation(args.gradation_file)
         return SpecimenSpec(name=gradation.name, gradation=gradation,
-                            porosity=args.porosity if args.porosity is not None else 0.40)
+                            porosity=args.porosity if args.porosity is not None else CUSTOM_GRADATION_POROSITY)
     if not args.specimen:
         raise _CLIError("give --specimen or --gradation-file")
     from .specimen import default_porosity
