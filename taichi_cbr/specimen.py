@@ -12,14 +12,18 @@ formed specimen and a :class:`FormingResult`.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
 from . import walls
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import EngineConfig
+from .files import json_default
 from .gradation import SpecimenSpec, layer_split, particle_counts, sample_radii
 from .params import MicroParameters
 from .placement import place_random_nonoverlapping
@@ -190,6 +194,7 @@ class FormingResult:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     dt_s: float = 0.0
+    resumed_from_layer: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -210,6 +215,8 @@ class _Former:
         self.params = params
         self.rng = np.random.default_rng(seed)
         self.seed = seed
+        self.checkpoint_dir = None
+        self.resumed_from_layer = 0
         self.observer = observer
         self.progress = Progress(progress)
         self.radius = self.spec.diameter_m / 2.0
@@ -414,11 +421,54 @@ class _Former:
         porosity = sim.porosity_in_cylinder(self.radius, 0.0, rebound)
         return LayerResult(layer, 0, (0.0, 0.0), target, compacted, rebound, peak, porosity)
 
+    # -------------------------------------------------------------- layer checkpoints
+    def _checkpoint_key(self) -> dict:
+        return {"specimen": self.spec.name, "porosity": self.spec.porosity, "diameter_m": self.spec.diameter_m,
+                "height_m": self.spec.height_m, "sieve_mm": list(self.spec.gradation.sieve_mm),
+                "passing_percent": list(self.spec.gradation.passing_percent), "protocol": asdict(self.protocol),
+                "params": self.params.to_dict(), "seed": self.seed}
+
+    def _layer_path(self, layer: int):
+        return None if self.checkpoint_dir is None else Path(self.checkpoint_dir) / f"forming_layer{layer}.npz"
+
+    def _save_layer(self, layer: int) -> None:
+        path = self._layer_path(layer)
+        if path is None:
+            return
+        meta = {"key": self._checkpoint_key(), "layer": layer, "rng_state": self.rng.bit_generator.state,
+                "result": self.result.to_dict()}
+        save_checkpoint(path, self.sim.snapshot(), meta)
+
+    def _resume(self) -> int:
+        """Restore the last layer checkpoint made with the same inputs; returns the next layer."""
+        key = json.loads(json.dumps(self._checkpoint_key(), default=json_default))
+        for layer in (3, 2, 1):
+            path = self._layer_path(layer)
+            if path is None or not path.exists():
+                continue
+            try:
+                snap, meta = load_checkpoint(path)
+            except CheckpointError:
+                continue
+            if meta.get("key") != key:
+                continue
+            self.sim.restore(snap)
+            self.rng.bit_generator.state = meta["rng_state"]
+            done = meta["result"]
+            self.result.counts_placed = list(done["counts_placed"])
+            self.result.layers = [LayerResult(**{**L, "generation_zone_m": tuple(L["generation_zone_m"])})
+                                  for L in done["layers"]]
+            self.result.stages = [StageRecord(**st) for st in done["stages"]]
+            self.resumed_from_layer = layer
+            return layer + 1
+        return 1
+
     def run(self):
         t_start = time.perf_counter()
         per_layer = layer_split(self.counts, 3)
+        first = self._resume()
         try:
-            for layer in (1, 2, 3):
+            for layer in range(first, 4):
                 zone = self.generate(layer, per_layer[layer - 1])
                 self.settle(layer)
                 if self.protocol.vibration_cycles:
@@ -428,6 +478,7 @@ class _Former:
                 res.balls_placed = int(sum(per_layer[layer - 1]))
                 res.generation_zone_m = zone
                 self.result.layers.append(res)
+                self._save_layer(layer)
         finally:
             self.progress.close()
         r = self.result
@@ -438,13 +489,18 @@ class _Former:
         r.sim_time_s = self.sim.time_s
         r.wall_time_s = time.perf_counter() - t_start
         r.dt_s = self.sim.dt
+        r.resumed_from_layer = self.resumed_from_layer
         return self.sim, r
 
 
 def form_specimen(spec: SpecimenSpec, protocol: FormingProtocol | str = "fast", params: MicroParameters | None = None,
                   seed: int = 1, *, observer=None, progress: bool = True, arch: str = "cpu",
-                  threads: int | None = None):
+                  threads: int | None = None, checkpoint_dir=None):
     """Form the three-layer specimen; returns ``(simulation, FormingResult)``.
+
+    With ``checkpoint_dir`` each finished layer is saved there (``forming_layer<k>.npz``) and
+    a new call with the same inputs resumes after the last saved layer, continuing exactly as
+    the interrupted run would have (the engine and the random generator are restored).
 
     Raises :class:`FormingError` when a layer's balls do not fit in their generation zone or
     the compaction stalls above the target height (porosity too low for the packing).
@@ -452,7 +508,9 @@ def form_specimen(spec: SpecimenSpec, protocol: FormingProtocol | str = "fast", 
     if isinstance(protocol, str):
         protocol = get_protocol(protocol)
     params = params or MicroParameters()
-    return _Former(spec, protocol, params, seed, observer, progress, arch, threads).run()
+    former = _Former(spec, protocol, params, seed, observer, progress, arch, threads)
+    former.checkpoint_dir = checkpoint_dir
+    return former.run()
 
 
 from .engine import Simulation  # noqa: E402  (kept last: engine imports nothing from here)

@@ -3,6 +3,8 @@
 ``run_virtual_cbr(...)`` writes into ``out_dir``:
 
 * ``specimen.npz`` - checkpoint of the formed specimen (reusable with ``--specimen-file``),
+* ``forming_layer<k>.npz`` - checkpoint after each formed layer: running the same command
+  again after an interruption resumes after the last finished layer,
 * ``curve.csv``    - ``depth_mm,force_kN`` (binned every 0.02 mm; parameters as # comments),
 * ``result.json``  - CBR values and forces, specimen summary, every parameter, seed, version,
 * ``curve.png``    - force-depth plot with the 2.5 / 5 mm points and the standard curve,
@@ -159,7 +161,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         if spec is None:
             raise ValueError("give a specimen (spec) or a specimen_file")
         sim, forming_result = form_specimen(spec, protocol, params, seed, observer=stage_observer, progress=progress,
-                                            arch=arch, threads=threads)
+                                            arch=arch, threads=threads, checkpoint_dir=out)
         forming = forming_result.to_dict()
         forming_wall = forming_result.wall_time_s
         sspec = scaled_spec(spec, protocol)

@@ -80,3 +80,17 @@ def test_protocol_validation(kwargs, message):
 def test_unknown_preset():
     with pytest.raises(ValueError, match="paper, fast, tiny"):
         get_protocol("huge")
+
+
+def test_forming_resumes_after_the_last_saved_layer_exactly(tmp_path):
+    spec = named_specimen("single-9.5", porosity=0.61)
+    sim_a, res_a = form_specimen(spec, "tiny", seed=4, progress=False, checkpoint_dir=tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"forming_layer{k}.npz" for k in (1, 2, 3)]
+    (tmp_path / "forming_layer3.npz").unlink()  # as if the run had been stopped during layer 3
+    sim_b, res_b = form_specimen(spec, "tiny", seed=4, progress=False, checkpoint_dir=tmp_path)
+    assert res_b.resumed_from_layer == 2 and res_a.resumed_from_layer == 0
+    assert np.array_equal(sim_a.positions(), sim_b.positions())
+    assert [L.rebound_height_m for L in res_a.layers] == [L.rebound_height_m for L in res_b.layers]
+    # other inputs do not pick up these checkpoints
+    _, res_c = form_specimen(spec, "tiny", seed=5, progress=False, checkpoint_dir=tmp_path)
+    assert res_c.resumed_from_layer == 0

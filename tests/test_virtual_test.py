@@ -22,7 +22,7 @@ def test_cli_run_tiny_writes_every_output_with_sane_values(tmp_path, capsys):
                  "--quiet", "--snapshot-interval", "0.05"]) == 0
     printed = capsys.readouterr().out
     assert "CBR" in printed and "not a prediction" in printed
-    for name in ("curve.csv", "result.json", "curve.png", "specimen.npz"):
+    for name in ("curve.csv", "result.json", "curve.png", "specimen.npz", "forming_layer3.npz"):
         assert (out / name).stat().st_size > 0
     rec = read_recording(out / "curve.csv")
     assert rec.depth_mm[-1] == pytest.approx(8.0, abs=0.05)
