@@ -50,7 +50,7 @@ class EngineConfig:
     grow_buffers: bool = True
     max_grid_cells: int = 4_000_000
     contact_model: str = "linear"
-    parallel_threshold: int = 1500
+    parallel_threshold: int = 7000
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
