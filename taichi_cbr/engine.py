@@ -242,7 +242,6 @@ class Simulation:
         self.s.add_empty_lists(first, last)
         if check_walls and self._nf > 0:
             out = np.zeros(k)
-            self._sync_facets_to_device()
             self.s.wall_clearance(first, last, self._nf, out)
             bad = np.nonzero(out < -1e-3 * r)[0]  # touching (rounding-level overlap) is allowed
             if bad.size:
@@ -437,9 +436,6 @@ class Simulation:
         fb = np.zeros(cap, dtype=np.int32)
         fb[: self._nf] = self._facet_body
         self.s.facet_body.from_numpy(fb)
-
-    def _sync_facets_to_device(self) -> None:
-        pass  # facets live on the device; the host copy is pulled on demand
 
     # ------------------------------------------------------------------ stepping
     def rebuild(self) -> None:

@@ -428,29 +428,39 @@ class DemState:
             lb.old_index[k] = lb.nbr_index[k]
             lb.old_shear[k] = lb.nbr_shear[k]
 
+    @ti.func
+    def _scan_neighbours(self, lb: ti.template(), i, skin, origin, inv_h, dims, write: ti.template()):
+        """Balls j != i with |xi - xj| < ri + rj + skin, from the 27 cells around ball i.
+
+        Returns their number; with ``write`` also stores them at lb.nbr_index[nbr_start[i]:].
+        """
+        xi = self.pos[i]
+        ri = self.radius[i]
+        c = _cell_coords(xi, origin, inv_h, dims)
+        count = 0
+        for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
+            cz = c[2] + dz
+            cy = c[1] + dy
+            if 0 <= cz < dims[2] and 0 <= cy < dims[1]:
+                x0 = ti.max(c[0] - 1, 0)
+                x1 = ti.min(c[0] + 1, dims[0] - 1)
+                row = (cz * dims[1] + cy) * dims[0]
+                for j in range(lb.cell_start[row + x0], lb.cell_start[row + x1 + 1]):
+                    if j != i:
+                        d = self.pos[j] - xi
+                        cut = ri + self.radius[j] + skin
+                        if d.dot(d) < cut * cut:
+                            if ti.static(write):
+                                lb.nbr_index[self.nbr_start[i] + count] = j
+                            count += 1
+        return count
+
     @ti.kernel
     def count_neighbours(self, lb: ti.template(), n: ti.i32, skin: ti.f64, origin: vec3, inv_h: ti.f64,
                          dims: ivec3) -> ti.i32:
-        """Neighbours j != i with |xi - xj| < ri + rj + skin; returns the total (CSR offsets)."""
+        """Neighbour counts per ball and the CSR offsets; returns the total number of entries."""
         for i in range(n):
-            xi = self.pos[i]
-            ri = self.radius[i]
-            c = _cell_coords(xi, origin, inv_h, dims)
-            count = 0
-            for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
-                cz = c[2] + dz
-                cy = c[1] + dy
-                if 0 <= cz < dims[2] and 0 <= cy < dims[1]:
-                    x0 = ti.max(c[0] - 1, 0)
-                    x1 = ti.min(c[0] + 1, dims[0] - 1)
-                    row = (cz * dims[1] + cy) * dims[0]
-                    for j in range(lb.cell_start[row + x0], lb.cell_start[row + x1 + 1]):
-                        if j != i:
-                            d = self.pos[j] - xi
-                            cut = ri + self.radius[j] + skin
-                            if d.dot(d) < cut * cut:
-                                count += 1
-            self.counts[i] = count
+            self.counts[i] = self._scan_neighbours(lb, i, skin, origin, inv_h, dims, False)
         self.nbr_start[0] = 0
         ti.loop_config(serialize=True)
         for i in range(n):
@@ -462,24 +472,7 @@ class DemState:
                         dims: ivec3):
         """Write each ball's neighbours sorted by partner id, and carry over shear history."""
         for i in range(n):
-            xi = self.pos[i]
-            ri = self.radius[i]
-            c = _cell_coords(xi, origin, inv_h, dims)
-            k = self.nbr_start[i]
-            for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
-                cz = c[2] + dz
-                cy = c[1] + dy
-                if 0 <= cz < dims[2] and 0 <= cy < dims[1]:
-                    x0 = ti.max(c[0] - 1, 0)
-                    x1 = ti.min(c[0] + 1, dims[0] - 1)
-                    row = (cz * dims[1] + cy) * dims[0]
-                    for j in range(lb.cell_start[row + x0], lb.cell_start[row + x1 + 1]):
-                        if j != i:
-                            d = self.pos[j] - xi
-                            cut = ri + self.radius[j] + skin
-                            if d.dot(d) < cut * cut:
-                                lb.nbr_index[k] = j
-                                k += 1
+            self._scan_neighbours(lb, i, skin, origin, inv_h, dims, True)
             s = self.nbr_start[i]
             e = self.nbr_start[i + 1]
             for a in range(s + 1, e):  # insertion sort by partner id (lists are short)
