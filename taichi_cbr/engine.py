@@ -14,6 +14,8 @@ Wall bodies are addressed by role name ("mould", "base", "plate", "surcharge", "
 from __future__ import annotations
 
 import math
+import os
+import warnings
 import weakref
 from dataclasses import dataclass
 
@@ -85,6 +87,11 @@ def _per_ball(value, name: str, n: int, *, positive: bool = False, non_negative:
     return a
 
 
+# largest stepping team this process may use (lowered to 1 if Taichi ever runs the members of
+# a team one after another instead of at once)
+_TEAM_LIMIT = [64]
+
+
 class Simulation:
     """Owner of the Taichi fields of one DEM model (balls + facet wall bodies).
 
@@ -99,7 +106,13 @@ class Simulation:
         if int(facet_capacity) < 1:
             raise ValueError(f"facet_capacity must be >= 1, got {facet_capacity}")
         self.config = config or EngineConfig()
-        ensure_taichi(arch, threads)
+        info = ensure_taichi(arch, threads)
+        self._arch = info.arch
+        # CPU threads that step a large model together (step_team); never more than Taichi's
+        # thread count (the team would wait for a member that never starts) nor the usable cores
+        usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        self._team_size = max(1, min(info.threads or (os.cpu_count() or 1), usable, 64))
+        self._per_step_kernel = False  # tests: the GPU's one-launch-per-step kernel on the CPU
         from . import state as _state
 
         self._st = _state
@@ -130,6 +143,7 @@ class Simulation:
         weakref.finalize(self, _release, self.s, self._pool_handles)
         s = self.s
         s.nbr_start.fill(0)
+        s.n_half[None] = 0
         s.wall_slot.fill(-1)
         s.wall_shear.fill(0.0)
         s.body_vel.fill(0.0)
@@ -446,6 +460,7 @@ class Simulation:
         self._body_disp_since_build = 0.0
         self.rebuild_count += 1
         if n == 0:
+            self.s.n_half[None] = 0
             return
         skin = self.skin_m
         s.bounding_box(n)
@@ -471,6 +486,8 @@ class Simulation:
         if total > self.lb.pair_capacity:
             self._grow_lists(pair_capacity=2 * total, what="neighbour pairs", needed=total)
         s.fill_neighbours(self.lb, n, skin, origin, inv_h, dims_t)
+        if s.index_pairs(self.lb, n):
+            raise RuntimeError("neighbour list is not symmetric (internal error)")
         self._n_wall = s.count_wall_candidates(n, self._nf, skin) if self._nf else 0
         if self._nf == 0:
             s.wall_slot.fill(-1)
@@ -507,8 +524,9 @@ class Simulation:
     def run(self, n_steps: int, callback=None, callback_interval: int = 1) -> None:
         """Advance ``n_steps`` time steps; ``callback(sim)`` every ``callback_interval`` steps.
 
-        Models below ``EngineConfig.parallel_threshold`` balls run several steps per kernel
-        launch on one thread; larger ones one parallel launch per step.
+        On a CPU many steps run per kernel launch (until the neighbour list goes stale or the
+        next callback is due): on one thread for models below ``EngineConfig.parallel_threshold``
+        balls, otherwise by a team of all the Taichi threads. On a GPU one launch per step.
         """
         n_steps = int(n_steps)
         if n_steps <= 0:
@@ -529,35 +547,36 @@ class Simulation:
         if self._velocity_dirty():
             s.body_vel.from_numpy(self._body_velocity)
         body_speed = float(np.max(np.linalg.norm(self._body_velocity, axis=1))) if moving else 0.0
-        serial = self.n < cfg.parallel_threshold
+        per_step = self._arch != "cpu" or self._per_step_kernel
         interval = int(callback_interval) if callback is not None else n_steps
         done = 0
         while done < n_steps:
             if self._needs_rebuild:
                 self.rebuild()
             next_stop = min(n_steps, (done // interval + 1) * interval)
-            if serial:
-                k = s.step_serial(self.lb, self.n, self._nf, int(moving), next_stop - done, skin,
-                                  self._body_disp_since_build, body_speed * dt)
-                self._body_disp_since_build += body_speed * dt * k
-                max_disp = math.sqrt(s.max_disp2[None]) if k < next_stop - done else None
-                stale = k < next_stop - done
-            else:
+            if per_step:
                 k = 1
                 max_disp = math.sqrt(s.step(self.lb, self.n, self._nf, int(moving)))
                 self._body_disp_since_build += body_speed * dt
-                stale = False
+                stale = 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin
+            else:
+                team = 1 if self.n < cfg.parallel_threshold else min(self._team_size, _TEAM_LIMIT[0])
+                k = s.step_team(self.lb, self.n, self._nf, int(moving), team, next_stop - done, skin,
+                                self._body_disp_since_build, body_speed * dt)
+                if k < 0:  # the threads did not start together; nothing was changed
+                    _TEAM_LIMIT[0] = 1
+                    warnings.warn(f"the {team} CPU threads of a stepping team did not start together; "
+                                  f"stepping on one thread from now on", RuntimeWarning, stacklevel=2)
+                    continue
+                self._body_disp_since_build += body_speed * dt * k
+                max_disp = math.sqrt(s.max_disp2[None])
+                stale = 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin
             done += k
             self.step_count += k
             self.time_s += dt * k
             self._loads_valid = False
-            if stale or (max_disp is not None and (2.0 * max_disp >= skin
-                                                   or max_disp + self._body_disp_since_build >= skin)):
+            if stale:
                 self._needs_rebuild = True
-            elif serial and max_disp is None:
-                d = math.sqrt(s.max_disp2[None])
-                if 2.0 * d >= skin or d + self._body_disp_since_build >= skin:
-                    self._needs_rebuild = True
             if callback is not None and done % interval == 0:
                 callback(self)
 

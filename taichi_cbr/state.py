@@ -29,11 +29,23 @@ ivec3 = ti.types.vector(3, ti.i32)
 
 MAX_BODIES = 8
 HUGE = 1.0e300
+# team stepping (DemState.step_team): loop items per member, barrier poll limits
+TEAM_BLOCK = 512
+TEAM_START_POLLS = 200_000_000  # about a second: a member that has not started by then never will
+TEAM_RUN_POLLS = 1 << 62  # no limit once all members run
 
 # per-ball fields that follow a ball when the balls are re-ordered in memory
 PERSISTENT_VECTOR_FIELDS = ("pos", "vel", "omega")
 PERSISTENT_SCALAR_FIELDS = ("radius", "mass", "inertia", "kn", "ks", "mu")
 PERSISTENT_INT_FIELDS = ("cls", "ball_id")
+
+
+def _interleaved(builder, length: int, *dtypes):
+    """Fields of ``length`` entries laid out side by side (array of structs), so that one cache
+    line brings every field of an entry; ``dtypes`` are scalar types or vector types."""
+    made = [ti.field(d) if d in (ti.i32, ti.f64) else ti.Vector.field(d.n, d.dtype) for d in dtypes]
+    builder.dense(ti.i, length).place(*made)
+    return made
 
 
 @ti.data_oriented
@@ -44,12 +56,19 @@ class ListBuffers:
         self.pair_capacity = int(pair_capacity)
         self.wall_capacity = int(wall_capacity)
         self.cell_capacity = int(cell_capacity)
-        self.nbr_index = ti.field(ti.i32, self.pair_capacity)
-        self.nbr_shear = ti.Vector.field(3, ti.f64, self.pair_capacity)
-        # pair micro-parameters (series kn, ks and pair friction), set at each rebuild
-        self.nbr_kn = ti.field(ti.f64, self.pair_capacity)
-        self.nbr_ks = ti.field(ti.f64, self.pair_capacity)
-        self.nbr_mu = ti.field(ti.f64, self.pair_capacity)
+        fb = ti.FieldsBuilder()
+        # per entry of the neighbour list, read together by the pair loop: partner, the partner's
+        # entry of the same pair, pair micro-parameters (series kn, ks, pair friction; set at each
+        # rebuild) and shear history. Each pair is evaluated once, by the ball with the smaller
+        # stable id (its "owner entry").
+        (self.nbr_index, self.nbr_mirror, self.nbr_kn, self.nbr_ks, self.nbr_mu,
+         self.nbr_shear) = _interleaved(fb, self.pair_capacity, ti.i32, ti.i32, ti.f64, ti.f64, ti.f64, vec3)
+        # results of the last step per entry, read together by the per-ball sum: normal force
+        # [N] (-1: not touching), force [N] and moment [N m] on the entry's ball
+        self.pair_fn, self.pair_force, self.pair_moment = _interleaved(fb, self.pair_capacity, ti.f64, vec3, vec3)
+        # owner entries as one flat list, and the ball that owns each
+        self.half_entry, self.half_owner = _interleaved(fb, self.pair_capacity, ti.i32, ti.i32)
+        self._tree = fb.finalize()
         self.old_index = ti.field(ti.i32, self.pair_capacity)
         self.old_shear = ti.Vector.field(3, ti.f64, self.pair_capacity)
         self.wcand_facet = ti.field(ti.i32, self.wall_capacity)
@@ -90,15 +109,22 @@ class DemState:
         nf = self.facet_capacity = int(facet_capacity)
         B = MAX_BODIES
         V = lambda shape: ti.Vector.field(3, ti.f64, shape)  # noqa: E731
+        fb = ti.FieldsBuilder()
+        # per-ball fields read together, interleaved: what the pair loop reads of both balls,
+        # and what the per-ball update reads and writes
+        self.pos, self.vel, self.omega, self.radius = _interleaved(fb, nb, vec3, vec3, vec3, ti.f64)
+        (self.mass, self.inertia, self.kn, self.ks, self.mu, self.force, self.torque, self.pos_at_build,
+         self.ball_force_sum, self.ball_contacts, self.wall_slot) = _interleaved(
+            fb, nb, ti.f64, ti.f64, ti.f64, ti.f64, ti.f64, vec3, vec3, vec3, ti.f64, ti.i32, ti.i32)
+        self._tree = fb.finalize()
         # persistent per-ball state (and its twin for re-ordering)
         for name in PERSISTENT_VECTOR_FIELDS:
-            setattr(self, name, V(nb))
             setattr(self, "_tmp_" + name, V(nb))
         for name in PERSISTENT_SCALAR_FIELDS:
-            setattr(self, name, ti.field(ti.f64, nb))
             setattr(self, "_tmp_" + name, ti.field(ti.f64, nb))
         for name in PERSISTENT_INT_FIELDS:
-            setattr(self, name, ti.field(ti.i32, nb))
+            if not hasattr(self, name):
+                setattr(self, name, ti.field(ti.i32, nb))
             setattr(self, "_tmp_" + name, ti.field(ti.i32, nb))
         self.wall_shear = V((nb, B))
         self._tmp_wall_shear = V((nb, B))
@@ -107,18 +133,21 @@ class DemState:
             for name in PERSISTENT_VECTOR_FIELDS + PERSISTENT_SCALAR_FIELDS + PERSISTENT_INT_FIELDS
         ]
         # per-ball work arrays
-        self.force = V(nb)
-        self.torque = V(nb)
-        self.ball_contacts = ti.field(ti.i32, nb)
-        self.ball_force_sum = ti.field(ti.f64, nb)
-        self.pos_at_build = V(nb)
         self.index_of_id = ti.field(ti.i32, nb)
         self.counts = ti.field(ti.i32, nb)
         self.cell_of = ti.field(ti.i32, nb)
         self.perm = ti.field(ti.i32, nb)
         self.nbr_start = ti.field(ti.i32, nb + 1)
+        self.own_start = ti.field(ti.i32, nb + 1)
+        self.touch_start = ti.field(ti.i32, nb + 1)
+        self.touch_count = ti.field(ti.i32, nb)
+        self.n_half = ti.field(ti.i32, shape=())  # number of pairs in the neighbour list
+        self.n_touch = ti.field(ti.i32, shape=())  # of which touching at the last rebuild (listed first)
+        # team stepping (step_team): arrival counter, failure flag, steps done; per-member maxima
+        self.team_sync = ti.field(ti.i32, 3)
+        self.team_disp2 = ti.field(ti.f64, 64)
+        self.team_speed2 = ti.field(ti.f64, 64)
         self.old_start = ti.field(ti.i32, nb + 1)
-        self.wall_slot = ti.field(ti.i32, nb)
         self.wall_ball = ti.field(ti.i32, nb)
         self.wcand_start = ti.field(ti.i32, nb + 1)
         self.wb_force = V((nb, B))
@@ -171,161 +200,273 @@ class DemState:
         return f, m, touching, fn_out
 
     @ti.func
-    def _contact_forces(self, lb: ti.template(), n, dt, damping_ratio):
-        """Contact forces and moments on every ball (ball-ball and ball-wall), paper eq. 1-10."""
-        for i in range(n):
-            xi = self.pos[i]
-            vi = self.vel[i]
-            wi = self.omega[i]
+    def _pair(self, lb: ti.template(), h, dt, damping_ratio):
+        """Force and moments of ball-ball pair h of the flat pair list, paper eq. 1-10.
+
+        The pair is evaluated once, from its owner's side (the ball with the smaller stable id);
+        the force, moment and normal force go to both its entries (the partner's negated), to be
+        summed by :meth:`_ball`. A pair that stops touching clears its results and its history.
+        """
+        k = lb.half_entry[h]
+        i = lb.half_owner[h]
+        j = lb.nbr_index[k]
+        xi = self.pos[i]
+        ri = self.radius[i]
+        d = self.pos[j] - xi
+        dist2 = d.dot(d)
+        rj = self.radius[j]
+        rsum = ri + rj
+        if dist2 < rsum * rsum:
+            dist = ti.sqrt(dist2)
+            nrm = d * (1.0 / dist)
+            overlap = rsum - dist
+            arm_i = (ri - 0.5 * overlap) * nrm
+            arm_j = -((rj - 0.5 * overlap) * nrm)
+            vrel = (self.vel[j] + self.omega[j].cross(arm_j)) - (self.vel[i] + self.omega[i].cross(arm_i))
+            kn_c = lb.nbr_kn[k]
+            c = 0.0
+            if damping_ratio > 0.0:
+                mi = self.mass[i]
+                mj = self.mass[j]
+                c = viscous_damping_coefficient(damping_ratio, mi * mj / (mi + mj), kn_c)
+            fc, s_new, fn = linear_slip_contact(overlap, nrm, vrel, kn_c, lb.nbr_ks[k], lb.nbr_mu[k], c,
+                                                lb.nbr_shear[k], dt)
+            lb.nbr_shear[k] = s_new
+            mk = lb.nbr_mirror[k]
+            lb.pair_force[k] = fc
+            lb.pair_moment[k] = arm_i.cross(fc)
+            lb.pair_fn[k] = fn
+            lb.pair_force[mk] = -fc
+            lb.pair_moment[mk] = arm_j.cross(-fc)
+            lb.pair_fn[mk] = fn
+        elif lb.pair_fn[k] >= 0.0:  # contact just ended: clear its results and history
+            mk = lb.nbr_mirror[k]
+            lb.pair_fn[k] = -1.0
+            lb.pair_fn[mk] = -1.0
+            lb.pair_force[k] = vec3(0.0)
+            lb.pair_force[mk] = vec3(0.0)
+            lb.pair_moment[k] = vec3(0.0)
+            lb.pair_moment[mk] = vec3(0.0)
+            lb.nbr_shear[k] = vec3(0.0)
+
+    @ti.func
+    def _ball(self, lb: ti.template(), i, dt, damping_ratio, local_damping, gravity):
+        """Ball i: sum its pair forces, add its wall contacts, then the law of motion.
+
+        Pair forces are summed over the ball's neighbour list in partner-id order, so the sum is
+        the same whatever the thread count. The law of motion is PFC's central-difference update
+        with Cundall local damping: F_total = F_contact + m g; each component is damped by
+        -alpha |F| sign(v); v(t+dt/2) = v(t-dt/2) + F/m dt; x(t+dt) = x(t) + v(t+dt/2) dt; the
+        same for rotation with the moment and I = 2/5 m r^2. Only ball i's own state is read
+        and written. Returns (squared displacement since the last neighbour-list build [m^2],
+        squared speed [m^2/s^2]).
+        """
+        f = vec3(0.0)
+        m = vec3(0.0)
+        contacts = 0
+        fsum = 0.0
+        for q in range(self.nbr_start[i], self.nbr_start[i + 1]):
+            # entries not touching hold fn = -1 and zero force and moment
+            fn = lb.pair_fn[q]
+            f += lb.pair_force[q]
+            m += lb.pair_moment[q]
+            contacts += ti.select(fn >= 0.0, 1, 0)
+            fsum += ti.max(fn, 0.0)
+        xi = self.pos[i]
+        vi = self.vel[i]
+        wi = self.omega[i]
+        mi = self.mass[i]
+        w = self.wall_slot[i]
+        if w >= 0:
             ri = self.radius[i]
-            mi = self.mass[i]
             kni = self.kn[i]
             ksi = self.ks[i]
-            f = vec3(0.0)
-            m = vec3(0.0)
-            contacts = 0
-            fsum = 0.0
-            for k in range(self.nbr_start[i], self.nbr_start[i + 1]):
-                j = lb.nbr_index[k]
-                d = self.pos[j] - xi
-                dist2 = d.dot(d)
-                rj = self.radius[j]
-                rsum = ri + rj
-                if dist2 < rsum * rsum:
-                    dist = ti.sqrt(dist2)
-                    nrm = d * (1.0 / dist)
-                    overlap = rsum - dist
-                    arm_i = (ri - 0.5 * overlap) * nrm
-                    arm_j = -((rj - 0.5 * overlap) * nrm)
-                    vrel = (self.vel[j] + self.omega[j].cross(arm_j)) - (vi + wi.cross(arm_i))
-                    kn_c = lb.nbr_kn[k]
-                    c = 0.0
-                    if damping_ratio > 0.0:
-                        mj = self.mass[j]
-                        c = viscous_damping_coefficient(damping_ratio, mi * mj / (mi + mj), kn_c)
-                    fc, s_new, fn = linear_slip_contact(overlap, nrm, vrel, kn_c, lb.nbr_ks[k], lb.nbr_mu[k], c,
-                                                        lb.nbr_shear[k], dt)
-                    lb.nbr_shear[k] = s_new
-                    f += fc
-                    m += arm_i.cross(fc)
-                    contacts += 1
-                    fsum += fn
-                elif lb.nbr_shear[k][0] != 0.0 or lb.nbr_shear[k][1] != 0.0 or lb.nbr_shear[k][2] != 0.0:
-                    lb.nbr_shear[k] = vec3(0.0)  # contact just ended: forget its history
-            w = self.wall_slot[i]
-            if w >= 0:
-                for b in range(MAX_BODIES):
-                    self.wb_force[w, b] = vec3(0.0)
-                    self.wb_kn[w, b] = 0.0
-                current = -1
-                best_d2 = HUGE
-                best_point = vec3(0.0)
-                for k in range(self.wcand_start[w], self.wcand_start[w + 1]):
-                    fid = lb.wcand_facet[k]
-                    b = self.facet_body[fid]
-                    if b != current:
-                        if current >= 0:
-                            fw, mw, t, fnw = self._ball_wall_contact(i, w, current, best_d2, best_point, xi, vi,
-                                                                     wi, ri, mi, kni, ksi, damping_ratio, dt)
-                            f += fw
-                            m += mw
-                            contacts += t
-                            fsum += fnw
-                        current = b
-                        best_d2 = HUGE
-                    p = closest_point_on_triangle(xi, self.fv0[fid], self.fv1[fid], self.fv2[fid])
-                    dp = p - xi
-                    d2 = dp.dot(dp)
-                    if d2 < best_d2:
-                        best_d2 = d2
-                        best_point = p
-                if current >= 0:
-                    fw, mw, t, fnw = self._ball_wall_contact(i, w, current, best_d2, best_point, xi, vi, wi, ri,
-                                                             mi, kni, ksi, damping_ratio, dt)
-                    f += fw
-                    m += mw
-                    contacts += t
-                    fsum += fnw
-            self.force[i] = f
-            self.torque[i] = m
-            self.ball_contacts[i] = contacts
-            self.ball_force_sum[i] = fsum
+            for b in range(MAX_BODIES):
+                self.wb_force[w, b] = vec3(0.0)
+                self.wb_kn[w, b] = 0.0
+            current = -1
+            best_d2 = HUGE
+            best_point = vec3(0.0)
+            for k in range(self.wcand_start[w], self.wcand_start[w + 1]):
+                fid = lb.wcand_facet[k]
+                b = self.facet_body[fid]
+                if b != current:
+                    if current >= 0:
+                        fw, mw, t, fnw = self._ball_wall_contact(i, w, current, best_d2, best_point, xi, vi,
+                                                                 wi, ri, mi, kni, ksi, damping_ratio, dt)
+                        f += fw
+                        m += mw
+                        contacts += t
+                        fsum += fnw
+                    current = b
+                    best_d2 = HUGE
+                p = closest_point_on_triangle(xi, self.fv0[fid], self.fv1[fid], self.fv2[fid])
+                dp = p - xi
+                d2 = dp.dot(dp)
+                if d2 < best_d2:
+                    best_d2 = d2
+                    best_point = p
+            if current >= 0:
+                fw, mw, t, fnw = self._ball_wall_contact(i, w, current, best_d2, best_point, xi, vi, wi, ri,
+                                                         mi, kni, ksi, damping_ratio, dt)
+                f += fw
+                m += mw
+                contacts += t
+                fsum += fnw
+        self.force[i] = f
+        self.torque[i] = m
+        self.ball_contacts[i] = contacts
+        self.ball_force_sum[i] = fsum
+        # law of motion
+        ftot = f + mi * gravity
+        mtot = m
+        for c in ti.static(range(3)):
+            ftot[c] -= local_damping * ti.abs(ftot[c]) * ti.math.sign(vi[c])
+            mtot[c] -= local_damping * ti.abs(mtot[c]) * ti.math.sign(wi[c])
+        vi += ftot * (dt / mi)
+        wi += mtot * (dt / self.inertia[i])
+        x = xi + vi * dt
+        self.vel[i] = vi
+        self.omega[i] = wi
+        self.pos[i] = x
+        dd = x - self.pos_at_build[i]
+        return dd.dot(dd), vi.dot(vi)
 
     @ti.func
-    def _integrate(self, n, dt, local_damping, gravity):
-        """Central-difference update with Cundall local damping (PFC's law of motion).
-
-        F_total = F_contact + m g; each component is damped by -alpha |F| sign(v);
-        v(t+dt/2) = v(t-dt/2) + F/m dt; x(t+dt) = x(t) + v(t+dt/2) dt; the same for rotation
-        with the moment and I = 2/5 m r^2. The largest squared displacement
-        since the last neighbour-list build [m^2] in max_disp2, the largest squared speed in max_speed2.
-        """
-        for i in range(n):
-            mi = self.mass[i]
-            v = self.vel[i]
-            w = self.omega[i]
-            ftot = self.force[i] + mi * gravity
-            mtot = self.torque[i]
-            for c in ti.static(range(3)):
-                ftot[c] -= local_damping * ti.abs(ftot[c]) * ti.math.sign(v[c])
-                mtot[c] -= local_damping * ti.abs(mtot[c]) * ti.math.sign(w[c])
-            v += ftot * (dt / mi)
-            w += mtot * (dt / self.inertia[i])
-            x = self.pos[i] + v * dt
-            self.vel[i] = v
-            self.omega[i] = w
-            self.pos[i] = x
-            dd = x - self.pos_at_build[i]
-            ti.atomic_max(self.max_disp2[None], dd.dot(dd))
-            ti.atomic_max(self.max_speed2[None], v.dot(v))
-
-    @ti.func
-    def _move_facets(self, nf, dt):
-        for f in range(nf):
-            dv = self.body_vel[self.facet_body[f]] * dt
-            self.fv0[f] += dv
-            self.fv1[f] += dv
-            self.fv2[f] += dv
-
-    @ti.func
-    def _one_step(self, lb: ti.template(), n, nf, move_walls):
-        dt = self.params[0]
-        gravity = vec3(self.params[3], self.params[4], self.params[5])
-        self.max_speed2[None] = 0.0
-        self._contact_forces(lb, n, dt, self.params[1])
-        self._integrate(n, dt, self.params[2], gravity)
-        if move_walls != 0:
-            self._move_facets(nf, dt)
+    def _move_facet(self, f, dt):
+        dv = self.body_vel[self.facet_body[f]] * dt
+        self.fv0[f] += dv
+        self.fv1[f] += dv
+        self.fv2[f] += dv
 
     @ti.kernel
     def step(self, lb: ti.template(), n: ti.i32, nf: ti.i32, move_walls: ti.i32) -> ti.f64:
-        """One time step on all threads: contact forces, law of motion, wall motion.
+        """One time step, each stage a parallel loop: pair forces, balls, wall motion.
 
         Time step, damping and gravity come from ``params`` (set by the host when they
         change). Returns the largest squared displacement of a ball since the last
-        neighbour-list build [m^2].
+        neighbour-list build [m^2]. Used on a GPU; on a CPU :meth:`step_team` is faster.
         """
-        self._one_step(lb, n, nf, move_walls)
+        dt = self.params[0]
+        gravity = vec3(self.params[3], self.params[4], self.params[5])
+        self.max_speed2[None] = 0.0
+        for h in range(self.n_half[None]):
+            self._pair(lb, h, dt, self.params[1])
+        for i in range(n):
+            disp2, speed2 = self._ball(lb, i, dt, self.params[1], self.params[2], gravity)
+            ti.atomic_max(self.max_disp2[None], disp2)
+            ti.atomic_max(self.max_speed2[None], speed2)
+        if move_walls != 0:
+            for f in range(nf):
+                self._move_facet(f, dt)
         return self.max_disp2[None]
 
-    @ti.kernel
-    def step_serial(self, lb: ti.template(), n: ti.i32, nf: ti.i32, move_walls: ti.i32, max_steps: ti.i32,
-                    disp_limit: ti.f64, body_disp0: ti.f64, body_disp_per_step: ti.f64) -> ti.i32:
-        """Up to ``max_steps`` steps on the calling thread in one launch (small models).
+    @ti.func
+    def _team_barrier(self, target, max_polls):
+        """Wait until the team's arrival counter reaches ``target``; False after ``max_polls`` polls.
 
-        Stops early, after the step that made the neighbour list stale (2 d_ball >= skin or
-        d_ball + d_wall >= skin, with ``disp_limit`` = skin [m]); returns the steps done. For a
-        small model the thread pool's wake-up and Python's launch cost exceed the work.
+        Spins on atomics (whose results are used, so Taichi keeps them atomic); they order the
+        members' memory: what a member wrote before arriving is seen by the others after it.
         """
-        done = 0
-        stale = False
-        while done < max_steps and not stale:
-            self._one_step(lb, n, nf, move_walls)
-            done += 1
-            d = ti.sqrt(self.max_disp2[None])
-            if 2.0 * d >= disp_limit or d + body_disp0 + body_disp_per_step * done >= disp_limit:
-                stale = True
-        return done
+        arrived = ti.atomic_add(self.team_sync[0], 1) + 1
+        polls = ti.i64(0)
+        while arrived < target and polls < max_polls:
+            arrived = ti.atomic_add(self.team_sync[0], 0)
+            polls += 1
+        return arrived >= target
+
+    @ti.kernel
+    def step_team(self, lb: ti.template(), n: ti.i32, nf: ti.i32, move_walls: ti.i32, team: ti.i32,
+                  max_steps: ti.i32, disp_limit: ti.f64, body_disp0: ti.f64, body_disp_per_step: ti.f64) -> ti.i32:
+        """Up to ``max_steps`` time steps in one launch, by a team of ``team`` CPU threads.
+
+        Each member owns a fixed share of the pairs and of the balls and runs every step of the
+        launch; the members meet at a spin barrier after the pair forces and after the ball
+        update. This replaces two thread-pool hand-offs per step (tens of microseconds each on a
+        virtual machine) by two barriers (well under a microsecond). With ``team`` = 1 it is a
+        plain serial loop. Results do not depend on ``team``.
+
+        Stops early after the step that made the neighbour list stale (2 d_ball >= skin or
+        d_ball + d_wall >= skin, with ``disp_limit`` = skin [m]); returns the steps done, or -1
+        if the members did not all start together (nothing has been changed then: step with
+        ``team`` = 1).
+        """
+        self.team_sync[0] = 0
+        self.team_sync[1] = 0
+        self.team_sync[2] = 0
+        # Taichi's CPU backend hands a parallel loop to its threads in blocks of at least
+        # TEAM_BLOCK items: item m * TEAM_BLOCK starts member m, the other items are empty
+        for item in range(team * TEAM_BLOCK):
+            if item % TEAM_BLOCK == 0:
+                self._team_member(lb, n, nf, move_walls, team, item // TEAM_BLOCK, max_steps, disp_limit,
+                                  body_disp0, body_disp_per_step)
+        result = self.team_sync[2]
+        if self.team_sync[1] != 0:
+            result = -1
+        return result
+
+    @ti.func
+    def _team_member(self, lb: ti.template(), n, nf, move_walls, team, member, max_steps, disp_limit, body_disp0,
+                     body_disp_per_step):
+        """The steps of one member of :meth:`step_team`."""
+        # All members must run at once. Were they run one after another, the first would wait
+        # for ever: detect that (two barriers with a time limit) before anything is changed.
+        if not self._team_barrier(team, ti.i64(TEAM_START_POLLS)):
+            self.team_sync[1] = 1
+        started = self._team_barrier(2 * team, ti.i64(TEAM_START_POLLS)) and self.team_sync[1] == 0
+        if not started:
+            self.team_sync[1] = 1
+        else:
+            dt = self.params[0]
+            damping_ratio = self.params[1]
+            local_damping = self.params[2]
+            gravity = vec3(self.params[3], self.params[4], self.params[5])
+            n_touch = self.n_touch[None]
+            n_pairs = self.n_half[None]
+            # this member's shares: touching pairs, other pairs, balls
+            t0 = n_touch * member // team
+            t1 = n_touch * (member + 1) // team
+            u0 = n_touch + (n_pairs - n_touch) * member // team
+            u1 = n_touch + (n_pairs - n_touch) * (member + 1) // team
+            b0 = n * member // team
+            b1 = n * (member + 1) // team
+            disp2_max = self.max_disp2[None]
+            speed2_max = 0.0
+            target = 2 * team
+            done = 0
+            stale = False
+            while done < max_steps and not stale:
+                for h in range(t0, t1):
+                    self._pair(lb, h, dt, damping_ratio)
+                for h in range(u0, u1):
+                    self._pair(lb, h, dt, damping_ratio)
+                target += team
+                self._team_barrier(target, ti.i64(TEAM_RUN_POLLS))
+                disp2 = 0.0
+                speed2 = 0.0
+                for i in range(b0, b1):
+                    d2, s2 = self._ball(lb, i, dt, damping_ratio, local_damping, gravity)
+                    disp2 = ti.max(disp2, d2)
+                    speed2 = ti.max(speed2, s2)
+                self.team_disp2[member] = disp2
+                self.team_speed2[member] = speed2
+                target += team
+                self._team_barrier(target, ti.i64(TEAM_RUN_POLLS))
+                speed2_max = 0.0
+                for other in range(team):
+                    disp2_max = ti.max(disp2_max, self.team_disp2[other])
+                    speed2_max = ti.max(speed2_max, self.team_speed2[other])
+                if move_walls != 0 and member == 0:
+                    for f in range(nf):  # nobody reads the facets before the next ball update
+                        self._move_facet(f, dt)
+                done += 1
+                d = ti.sqrt(disp2_max)
+                if 2.0 * d >= disp_limit or d + body_disp0 + body_disp_per_step * done >= disp_limit:
+                    stale = True
+            if member == 0:
+                self.max_disp2[None] = disp2_max
+                self.max_speed2[None] = speed2_max
+                self.team_sync[2] = done
 
     @ti.kernel
     def reduce_body_forces(self, n_wall: ti.i32):
@@ -495,6 +636,74 @@ class DemState:
                     if lb.old_index[r] == oj:
                         sh = lb.old_shear[r]
                 lb.nbr_shear[q] = sh
+
+    @ti.kernel
+    def index_pairs(self, lb: ti.template(), n: ti.i32) -> ti.i32:
+        """Mirror index of every entry; the owner entries (partner id larger) as one flat list.
+
+        The flat list holds the pairs touching now first, then the others: the order does not
+        change any result (each pair writes only its own entries) but makes the pair loop's
+        contact test predictable until the next rebuild. Step results are cleared. Returns the
+        number of entries whose pair is missing from the partner's list (always 0: the
+        neighbour criterion is symmetric to the last bit; checked by the host).
+        """
+        missing = 0
+        for i in range(n):
+            idi = self.ball_id[i]
+            xi = self.pos[i]
+            ri = self.radius[i]
+            own = 0
+            touching = 0
+            for q in range(self.nbr_start[i], self.nbr_start[i + 1]):
+                j = lb.nbr_index[q]
+                if self.ball_id[j] > idi:
+                    own += 1
+                    d = self.pos[j] - xi
+                    rsum = ri + self.radius[j]
+                    if d.dot(d) < rsum * rsum:
+                        touching += 1
+                mirror = -1
+                for r in range(self.nbr_start[j], self.nbr_start[j + 1]):
+                    if lb.nbr_index[r] == i:
+                        mirror = r
+                lb.nbr_mirror[q] = mirror
+                if mirror < 0:
+                    missing += 1
+                lb.pair_fn[q] = -1.0
+                lb.pair_force[q] = vec3(0.0)
+                lb.pair_moment[q] = vec3(0.0)
+            self.counts[i] = own
+            self.touch_count[i] = touching
+        self.own_start[0] = 0
+        self.touch_start[0] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            self.own_start[i + 1] = self.own_start[i] + self.counts[i] - self.touch_count[i]
+            self.touch_start[i + 1] = self.touch_start[i] + self.touch_count[i]
+        for i in range(n):
+            xi = self.pos[i]
+            ri = self.radius[i]
+            own = self.counts[i]
+            e = self.nbr_start[i + 1]
+            slot_touch = self.touch_start[i]
+            slot_free = self.touch_start[n] + self.own_start[i]
+            for k in range(e - own, e):  # lists are sorted by id: owner entries come last
+                j = lb.nbr_index[k]
+                d = self.pos[j] - xi
+                rsum = ri + self.radius[j]
+                slot = 0
+                if d.dot(d) < rsum * rsum:
+                    slot = slot_touch
+                    slot_touch += 1
+                else:
+                    slot = slot_free
+                    slot_free += 1
+                    lb.nbr_shear[k] = vec3(0.0)  # not touching: no history (as the step would do)
+                lb.half_entry[slot] = k
+                lb.half_owner[slot] = i
+        self.n_half[None] = self.touch_start[n] + self.own_start[n]
+        self.n_touch[None] = self.touch_start[n]
+        return missing
 
     @ti.kernel
     def count_wall_candidates(self, n: ti.i32, nf: ti.i32, skin: ti.f64) -> ti.i32:

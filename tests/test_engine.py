@@ -389,23 +389,27 @@ def test_set_ball_parameters_changes_the_contact_stiffness():
         sim.set_ball_parameters(kn=0.0)
 
 
-def test_parallel_and_single_thread_stepping_give_identical_trajectories():
-    """The one-launch-per-step parallel kernel and the many-steps-per-launch serial kernel
-    run the same laws in the same summation order: their trajectories agree bit for bit."""
+def test_serial_team_and_per_step_kernels_give_identical_trajectories():
+    """One thread (many steps per launch), a team of all threads (many steps per launch) and
+    the GPU's one-launch-per-step kernel run the same laws in the same summation order: their
+    trajectories agree bit for bit."""
     rng = np.random.default_rng(31)
     g = np.arange(5) * 6.5e-3 - 13e-3
     pos = np.array([[x, y, z] for x in g for y in g for z in np.arange(5) * 6.5e-3 + 3.5e-3])
     pos += rng.uniform(-4e-4, 4e-4, pos.shape)
     r = rng.uniform(2.4e-3, 2.8e-3, len(pos))  # no overlap at the start
     sims = []
-    for threshold in (10**9, 0):  # serial path, parallel path
+    for threshold, per_step in ((10**9, False), (0, False), (0, True)):
         sim = Simulation(EngineConfig(parallel_threshold=threshold), ball_capacity=len(pos))
+        sim._per_step_kernel = per_step
         sim.add_wall_body("base", walls.flat_base(0.05, 0.0), kn=1e8, ks=1e8)
         sim.add_wall_body("plate", walls.disc(0.04, 0.034), kn=1e8, ks=1e8, velocity_m_s=(0.0, 0.0, -0.3))
         sim.add_balls(pos, r, kn=1e5, ks=1e5, friction=0.5)
-        sim.run(4000)
+        sim.run(4000, callback=lambda s: None, callback_interval=333)  # launches end at odd steps too
         sims.append(sim)
-    serial, parallel = sims
+    serial, parallel, per_step = sims
     assert serial.rebuild_count > 1 and serial.contact_count() > 50
     assert np.array_equal(serial.positions(), parallel.positions())
+    assert np.array_equal(serial.positions(), per_step.positions())
+    assert np.array_equal(serial.body_force("plate"), per_step.body_force("plate"))
     assert np.array_equal(serial.body_force("plate"), parallel.body_force("plate"))
