@@ -35,8 +35,8 @@ class EngineConfig:
     grow_buffers: grow full buffers (True) or raise :class:`~taichi_cbr.engine.BufferOverflowError`.
     max_grid_cells: upper bound on the neighbour-search grid size (cells are enlarged above it).
     contact_model: ball contact law; ``"linear"`` (paper eq. 1-4, 8-10).
-    parallel_threshold: models with fewer balls step on one thread (the CPU thread pool's
-        wake-up per parallel loop costs more than the work of a small model).
+    parallel_threshold: models with fewer balls step on one thread; larger ones on a team of
+        all the CPU threads (measured on 2 cores: the team is 1.6x faster from 250 balls up).
     """
 
     gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
@@ -50,7 +50,7 @@ class EngineConfig:
     grow_buffers: bool = True
     max_grid_cells: int = 4_000_000
     contact_model: str = "linear"
-    parallel_threshold: int = 7000
+    parallel_threshold: int = 200
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:

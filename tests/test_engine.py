@@ -413,3 +413,25 @@ def test_serial_team_and_per_step_kernels_give_identical_trajectories():
     assert np.array_equal(serial.positions(), per_step.positions())
     assert np.array_equal(serial.body_force("plate"), per_step.body_force("plate"))
     assert np.array_equal(serial.body_force("plate"), parallel.body_force("plate"))
+
+
+def test_team_that_cannot_start_together_changes_nothing():
+    """A stepping team larger than Taichi's thread pool cannot run all at once: the kernel
+    notices it before touching the state and reports -1 (the engine then steps on one thread)."""
+    import os
+
+    from taichi_cbr.runtime import runtime_info
+
+    rng = np.random.default_rng(5)
+    pos = np.column_stack([rng.uniform(-0.02, 0.02, 40), rng.uniform(-0.02, 0.02, 40), np.arange(40) * 6e-3 + 3e-3])
+    sim = Simulation(EngineConfig(), ball_capacity=len(pos))
+    sim.add_wall_body("base", walls.flat_base(0.05, 0.0), kn=1e8, ks=1e8)
+    sim.add_balls(pos, 2.5e-3, kn=1e5, ks=1e5)
+    sim.run(5)
+    before = sim.snapshot()
+    threads = runtime_info().threads or os.cpu_count()
+    s = sim.s
+    done = s.step_team(sim.lb, sim.n, sim._nf, 0, threads + 1, 100, sim.skin_m, 0.0, 0.0)
+    assert done == -1
+    assert np.array_equal(sim.positions(), before["ball_position"])
+    assert np.array_equal(sim.velocities(), before["ball_velocity"])
