@@ -115,6 +115,9 @@ class Simulation:
         self._per_step_kernel = False  # tests: the GPU's one-launch-per-step kernel on the CPU
         from . import state as _state
 
+        self._no_record_bodies = [-1] * _state.RECORD_SLOTS
+        self._no_record = np.zeros((1, _state.RECORD_SLOTS, 5))
+
         self._st = _state
         self.MAX_BODIES = _state.MAX_BODIES
         self.s = _state.acquire_state(int(ball_capacity), int(facet_capacity))
@@ -528,7 +531,23 @@ class Simulation:
         next callback is due): on one thread for models below ``EngineConfig.parallel_threshold``
         balls, otherwise by a team of all the Taichi threads. On a GPU one launch per step.
         """
-        n_steps = int(n_steps)
+        self._advance(int(n_steps), callback, callback_interval, None)
+
+    def run_recording(self, n_steps: int, *roles: str) -> np.ndarray:
+        """Advance ``n_steps`` steps; the load on each wall body of ``roles`` (at most two) after
+        every step, shape (n_steps, len(roles), 5).
+
+        Columns as :meth:`body_load_fast`: Fx, Fy, Fz [N], contacts, sum of contact kn [N/m].
+        Recorded inside the stepping kernel: a per-step record costs no launch per step.
+        """
+        if not 1 <= len(roles) <= self._st.RECORD_SLOTS:
+            raise ValueError(f"record 1 to {self._st.RECORD_SLOTS} wall bodies, got {roles!r}")
+        bodies = [self.body_index(role) for role in roles] + [-1] * (self._st.RECORD_SLOTS - len(roles))
+        records = np.zeros((max(int(n_steps), 0), self._st.RECORD_SLOTS, 5))
+        self._advance(int(n_steps), None, 1, (bodies, records))
+        return records[:, : len(roles)]
+
+    def _advance(self, n_steps: int, callback, callback_interval: int, record) -> None:
         if n_steps <= 0:
             return
         dt = self.dt
@@ -559,10 +578,17 @@ class Simulation:
                 max_disp = math.sqrt(s.step(self.lb, self.n, self._nf, int(moving)))
                 self._body_disp_since_build += body_speed * dt
                 stale = 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin
+                if record is not None:
+                    for slot, b in enumerate(record[0]):
+                        if b >= 0:
+                            record[1][done, slot] = s.body_load_of(self._n_wall, b).to_numpy()
             else:
                 team = 1 if self.n < cfg.parallel_threshold else min(self._team_size, _TEAM_LIMIT[0])
-                k = s.step_team(self.lb, self.n, self._nf, int(moving), team, next_stop - done, skin,
-                                self._body_disp_since_build, body_speed * dt)
+                args = (self.lb, self.n, self._nf, int(moving))
+                bodies, records = record if record is not None else (self._no_record_bodies, self._no_record)
+                tail = (next_stop - done, skin, self._body_disp_since_build, body_speed * dt, self._n_wall, bodies,
+                        records, done if record is not None else 0)
+                k = s.step_team(*args, team, *tail) if team > 1 else s.step_serial(*args, *tail)
                 if k < 0:  # the threads did not start together; nothing was changed
                     _TEAM_LIMIT[0] = 1
                     warnings.warn(f"the {team} CPU threads of a stepping team did not start together; "

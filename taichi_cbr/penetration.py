@@ -212,27 +212,34 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     diag_every, observe_every = int(config.diagnostics_interval_steps), int(config.observe_interval_steps)
     extra = {"surcharge_stress_kPa": [], "servo_velocity_mm_s": [], "servo_held": [], "kinetic_energy_J": [],
              "contact_count": [], "unbalanced_force_ratio": []}
-    done = 0
+    done = recorded_step = 0
+    update_every = int(config.servo_update_steps)
     while done < n_steps:
-        k = min(rec, n_steps - done)
-        sim.run(k)
-        done += k
-        z_bottom -= v * dt * k
-        load = sim.body_load_fast(b_ind)
-        depth.append((contact_z - z_bottom) * 1e3)
-        force.append(load[2] / 1e3)
-        times.append(sim.time_s)
-        if done % config.servo_update_steps < k:
-            st = servo.update()
-            surcharge.append(st.measured_stress_Pa)
-        sv = servo.state
-        extra["surcharge_stress_kPa"].append(sv.measured_stress_Pa / 1e3)
-        extra["servo_velocity_mm_s"].append(sv.velocity_m_s * 1e3)
-        extra["servo_held"].append(int(sv.held))
-        diag = done % diag_every < k
-        extra["kinetic_energy_J"].append(sim.kinetic_energy() if diag else math.nan)
-        extra["contact_count"].append(sim.contact_count() if diag else math.nan)
-        extra["unbalanced_force_ratio"].append(sim.unbalanced_force_ratio() if diag else math.nan)
+        # one launch up to the next servo update; the indenter load is recorded at every step
+        k = min(update_every - done % update_every, n_steps - done)
+        loads = sim.run_recording(k, "indenter", "surcharge")
+        state_before = servo.state
+        if (done + k) % update_every == 0:
+            surcharge.append(servo.update(loads[-1, 1]).measured_stress_Pa)
+        for i, step_load in enumerate(loads[:, 0]):
+            done += 1
+            z_bottom -= v * dt
+            if done % rec and done < n_steps:
+                continue
+            sv = servo.state if i == k - 1 else state_before  # the servo acts after the last step
+            depth.append((contact_z - z_bottom) * 1e3)
+            force.append(step_load[2] / 1e3)
+            times.append(t0 + done * dt)
+            extra["surcharge_stress_kPa"].append(sv.measured_stress_Pa / 1e3)
+            extra["servo_velocity_mm_s"].append(sv.velocity_m_s * 1e3)
+            extra["servo_held"].append(int(sv.held))
+            for key in ("kinetic_energy_J", "contact_count", "unbalanced_force_ratio"):
+                extra[key].append(math.nan)
+            recorded_step = done
+        if done % diag_every < k and recorded_step == done:  # diagnostics of the state after the last step
+            extra["kinetic_energy_J"][-1] = sim.kinetic_energy()
+            extra["contact_count"][-1] = sim.contact_count()
+            extra["unbalanced_force_ratio"][-1] = sim.unbalanced_force_ratio()
         if done % 2000 < k:
             bar.advance_to(sim.time_s - t0, depth_mm=f"{depth[-1]:.2f}", force_kN=f"{force[-1]:.3f}")
         if done % observe_every < k:

@@ -72,10 +72,18 @@ class StressServo:
         self.speed_limit_m_s = config.max_speed_m_s
         sim.body_index(role)  # fail early on an unknown role
 
-    def measured_stress(self) -> tuple[float, int, float]:
-        """(stress the balls exert against the axis [Pa], contacts, mean contact kn [N/m])."""
-        load = self.sim.body_load(self.role)
-        return float(-load.force_N @ self.axis) / self.config.area_m2, load.contacts, load.mean_kn_N_per_m
+    def measured_stress(self, load=None) -> tuple[float, int, float]:
+        """(stress the balls exert against the axis [Pa], contacts, mean contact kn [N/m]).
+
+        ``load``: the body's (Fx, Fy, Fz, contacts, sum kn) as recorded by
+        :meth:`Simulation.run_recording` after the last step; None = ask the simulation.
+        """
+        if load is None:
+            load = self.sim.body_load(self.role)
+            return float(-load.force_N @ self.axis) / self.config.area_m2, load.contacts, load.mean_kn_N_per_m
+        contacts = int(round(load[3]))
+        mean_kn = float(load[4]) / contacts if contacts else 0.0
+        return float(-np.asarray(load[:3]) @ self.axis) / self.config.area_m2, contacts, mean_kn
 
     def gain(self, contacts: int, mean_kn: float) -> float:
         """G = alpha A / (kn_avg N_c dt_update), eq. 23 [m^3/(N s)]; inf without contacts."""
@@ -84,9 +92,10 @@ class StressServo:
         dt_update = self.sim.dt * self.config.update_interval
         return self.config.alpha * self.config.area_m2 / (mean_kn * contacts * dt_update)
 
-    def update(self) -> ServoState:
-        """Read the wall stress and set the wall velocity for the next steps."""
-        sigma, nc, kn = self.measured_stress()
+    def update(self, load=None) -> ServoState:
+        """Read the wall stress (or take ``load``, see :meth:`measured_stress`) and set the wall
+        velocity for the next steps."""
+        sigma, nc, kn = self.measured_stress(load)
         error = self.target_stress_Pa - sigma
         g = self.gain(nc, kn)
         speed = self.speed_limit_m_s if math.isinf(g) else g * error
@@ -105,9 +114,9 @@ class StressServo:
         done = 0
         while done < n_steps:
             chunk = min(k, n_steps - done)
-            self.sim.run(chunk)
+            loads = self.sim.run_recording(chunk, self.role)
             done += chunk
-            self.update()
+            self.update(loads[-1, 0])
             if callback is not None:
                 callback(self.state)
         return self.state

@@ -363,14 +363,15 @@ class _Former:
         self.progress.stage(f"layer {layer} · compaction to {target * 1000:.0f} mm", None)
         best_z, stall_since, peak = plate_z, sim.time_s, 0.0
         at_target_since = None
+        plate_load = None  # the plate's load after the last step, recorded by the stepping kernel
         while True:
-            state = servo.update()
+            state = servo.update(plate_load)
             peak = max(peak, state.measured_stress_Pa)
             speed = state.velocity_m_s  # downwards positive
             if plate_z - speed * dt_update <= target:  # land exactly on the target height
                 speed = max((plate_z - target) / dt_update, 0.0)
                 sim.set_body_velocity("plate", (0.0, 0.0, -speed))
-            sim.run(p.servo_update_steps)
+            plate_load = sim.run_recording(p.servo_update_steps, "plate")[-1, 0]
             plate_z -= speed * dt_update
             if plate_z <= target + 1e-9:
                 at_target_since = at_target_since if at_target_since is not None else sim.time_s
@@ -408,9 +409,9 @@ class _Former:
         sim.set_body_velocity("plate", (0.0, 0.0, p.lift_speed_m_s))
         chunk = p.servo_update_steps
         while touching:
-            sim.run(chunk)
+            plate_contacts = sim.run_recording(chunk, "plate")[-1, 0, 3]
             plate_z += p.lift_speed_m_s * sim.dt * chunk
-            if sim.body_load("plate").contacts == 0:
+            if plate_contacts == 0:
                 break
             if plate_z > compacted + 0.02:
                 raise FormingError(f"layer {layer}: the plate still touches balls 20 mm above the compacted height")

@@ -33,6 +33,7 @@ HUGE = 1.0e300
 TEAM_BLOCK = 512
 TEAM_START_POLLS = 200_000_000  # about a second: a member that has not started by then never will
 TEAM_RUN_POLLS = 1 << 62  # no limit once all members run
+RECORD_SLOTS = 2  # wall bodies whose load a stepping kernel can record after every step
 
 # per-ball fields that follow a ball when the balls are re-ordered in memory
 PERSISTENT_VECTOR_FIELDS = ("pos", "vel", "omega")
@@ -377,7 +378,9 @@ class DemState:
 
     @ti.kernel
     def step_team(self, lb: ti.template(), n: ti.i32, nf: ti.i32, move_walls: ti.i32, team: ti.i32,
-                  max_steps: ti.i32, disp_limit: ti.f64, body_disp0: ti.f64, body_disp_per_step: ti.f64) -> ti.i32:
+                  max_steps: ti.i32, disp_limit: ti.f64, body_disp0: ti.f64, body_disp_per_step: ti.f64,
+                  n_wall: ti.i32, record_bodies: ti.types.vector(RECORD_SLOTS, ti.i32), record: ti.types.ndarray(dtype=ti.f64, ndim=3),
+                  record_offset: ti.i32) -> ti.i32:
         """Up to ``max_steps`` time steps in one launch, by a team of ``team`` CPU threads.
 
         Each member owns a fixed share of the pairs and of the balls and runs every step of the
@@ -389,7 +392,8 @@ class DemState:
         Stops early after the step that made the neighbour list stale (2 d_ball >= skin or
         d_ball + d_wall >= skin, with ``disp_limit`` = skin [m]); returns the steps done, or -1
         if the members did not all start together (nothing has been changed then: step with
-        ``team`` = 1).
+        ``team`` = 1). The load on wall body ``record_bodies[s]`` (if >= 0) after step k of the
+        launch goes to ``record[record_offset + k, s]``: Fx, Fy, Fz [N], contacts, sum kn [N/m].
         """
         self.team_sync[0] = 0
         self.team_sync[1] = 0
@@ -399,15 +403,32 @@ class DemState:
         for item in range(team * TEAM_BLOCK):
             if item % TEAM_BLOCK == 0:
                 self._team_member(lb, n, nf, move_walls, team, item // TEAM_BLOCK, max_steps, disp_limit,
-                                  body_disp0, body_disp_per_step)
+                                  body_disp0, body_disp_per_step, n_wall, record_bodies, record,
+                                  record_offset)
         result = self.team_sync[2]
         if self.team_sync[1] != 0:
             result = -1
         return result
 
+    @ti.kernel
+    def step_serial(self, lb: ti.template(), n: ti.i32, nf: ti.i32, move_walls: ti.i32, max_steps: ti.i32,
+                    disp_limit: ti.f64, body_disp0: ti.f64, body_disp_per_step: ti.f64, n_wall: ti.i32,
+                    record_bodies: ti.types.vector(RECORD_SLOTS, ti.i32), record: ti.types.ndarray(dtype=ti.f64, ndim=3),
+                    record_offset: ti.i32) -> ti.i32:
+        """:meth:`step_team` with a team of one, run on the calling thread: no thread-pool
+        hand-off at all (small models, and models whose launches are short)."""
+        self.team_sync[0] = 0
+        self.team_sync[1] = 0
+        self.team_sync[2] = 0
+        ti.loop_config(serialize=True)
+        for member in range(1):
+            self._team_member(lb, n, nf, move_walls, 1, member, max_steps, disp_limit, body_disp0,
+                              body_disp_per_step, n_wall, record_bodies, record, record_offset)
+        return self.team_sync[2]
+
     @ti.func
     def _team_member(self, lb: ti.template(), n, nf, move_walls, team, member, max_steps, disp_limit, body_disp0,
-                     body_disp_per_step):
+                     body_disp_per_step, n_wall, record_bodies, record: ti.template(), record_offset):
         """The steps of one member of :meth:`step_team`."""
         # All members must run at once. Were they run one after another, the first would wait
         # for ever: detect that (two barriers with a time limit) before anything is changed.
@@ -452,13 +473,23 @@ class DemState:
                 self.team_speed2[member] = speed2
                 target += team
                 self._team_barrier(target, ti.i64(TEAM_RUN_POLLS))
-                speed2_max = 0.0
+                # own maxima from the locals: Taichi may order a serial kernel's read of the slot
+                # just written after a later write (the slots are only for the other members)
+                disp2_max = ti.max(disp2_max, disp2)
+                speed2_max = speed2
                 for other in range(team):
-                    disp2_max = ti.max(disp2_max, self.team_disp2[other])
-                    speed2_max = ti.max(speed2_max, self.team_speed2[other])
-                if move_walls != 0 and member == 0:
-                    for f in range(nf):  # nobody reads the facets before the next ball update
-                        self._move_facet(f, dt)
+                    if other != member:
+                        disp2_max = ti.max(disp2_max, self.team_disp2[other])
+                        speed2_max = ti.max(speed2_max, self.team_speed2[other])
+                if member == 0:  # nobody writes wall forces or reads facets before the next ball update
+                    for slot in ti.static(range(RECORD_SLOTS)):
+                        if record_bodies[slot] >= 0:
+                            load = self._body_load(n_wall, record_bodies[slot])
+                            for c in ti.static(range(5)):
+                                record[record_offset + done, slot, c] = load[c]
+                    if move_walls != 0:
+                        for f in range(nf):
+                            self._move_facet(f, dt)
                 done += 1
                 d = ti.sqrt(disp2_max)
                 if 2.0 * d >= disp_limit or d + body_disp0 + body_disp_per_step * done >= disp_limit:
@@ -496,9 +527,9 @@ class DemState:
             self.body_out[b, 3] = nc
             self.body_out[b, 4] = ksum
 
-    @ti.kernel
-    def body_load_of(self, n_wall: ti.i32, b: ti.i32) -> ti.types.vector(5, ti.f64):
-        """(Fx, Fy, Fz, contacts, sum kn) of one wall body, as reduce_body_forces (one launch)."""
+    @ti.func
+    def _body_load(self, n_wall, b):
+        """(Fx, Fy, Fz, contacts, sum kn) of wall body b, summed serially in stable-id order."""
         out = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0], dt=ti.f64)
         ti.loop_config(serialize=True)
         for w in range(n_wall):
@@ -507,6 +538,11 @@ class DemState:
                 fw = self.wb_force[w, b]
                 out += ti.Vector([fw[0], fw[1], fw[2], 1.0, k], dt=ti.f64)
         return out
+
+    @ti.kernel
+    def body_load_of(self, n_wall: ti.i32, b: ti.i32) -> ti.types.vector(5, ti.f64):
+        """(Fx, Fy, Fz, contacts, sum kn) of one wall body, as reduce_body_forces (one launch)."""
+        return self._body_load(n_wall, b)
 
     # ------------------------------------------------------------------ rebuild
     @ti.kernel

@@ -431,7 +431,38 @@ def test_team_that_cannot_start_together_changes_nothing():
     before = sim.snapshot()
     threads = runtime_info().threads or os.cpu_count()
     s = sim.s
-    done = s.step_team(sim.lb, sim.n, sim._nf, 0, threads + 1, 100, sim.skin_m, 0.0, 0.0)
+    done = s.step_team(sim.lb, sim.n, sim._nf, 0, threads + 1, 100, sim.skin_m, 0.0, 0.0, sim._n_wall, [-1, -1],
+                       np.zeros((1, 2, 5)), 0)
     assert done == -1
     assert np.array_equal(sim.positions(), before["ball_position"])
     assert np.array_equal(sim.velocities(), before["ball_velocity"])
+
+
+def test_recorded_wall_loads_equal_the_loads_read_after_each_step():
+    """run_recording returns, for every step, exactly the load body_load gives after that step."""
+    rng = np.random.default_rng(8)
+    pos = np.column_stack([rng.uniform(-0.02, 0.02, 300), rng.uniform(-0.02, 0.02, 300), rng.uniform(0.004, 0.016, 300)])
+    keep = [0]
+    for k in range(1, len(pos)):  # drop overlapping balls
+        if np.min(np.linalg.norm(pos[keep] - pos[k], axis=1)) > 5.2e-3:
+            keep.append(k)
+    pos = pos[keep]
+    runs = []
+    for recorded in (True, False):
+        sim = Simulation(EngineConfig(parallel_threshold=50), ball_capacity=len(pos))
+        sim.add_wall_body("base", walls.flat_base(0.05, 0.0), kn=1e8, ks=1e8)
+        sim.add_wall_body("plate", walls.disc(0.03, 0.02), kn=1e8, ks=1e8, velocity_m_s=(0.0, 0.0, -0.1))
+        sim.add_balls(pos, 2.5e-3, kn=1e5, ks=1e5)
+        sim.run(9000)
+        if recorded:
+            loads = sim.run_recording(200, "plate", "base")
+        else:
+            loads = np.zeros((200, 2, 5))
+            for k in range(200):
+                sim.run(1)
+                for slot, role in enumerate(("plate", "base")):
+                    load = sim.body_load(role)
+                    loads[k, slot] = [*load.force_N, load.contacts, load.mean_kn_N_per_m * load.contacts]
+        runs.append(loads)
+    assert runs[0][:, 0, 3].max() > 0 and runs[0][:, 1, 3].max() > 0  # both bodies touch balls
+    np.testing.assert_allclose(runs[0], runs[1], rtol=1e-12, atol=0)
