@@ -115,6 +115,7 @@ class Simulation:
         self._per_step_kernel = False  # tests: the GPU's one-launch-per-step kernel on the CPU
         from . import state as _state
 
+        self._servo = None  # (body, ServoConfig) while the kernels run a servo (set_servo)
         self._no_record_bodies = [-1] * _state.RECORD_SLOTS
         self._no_record = np.zeros((1, _state.RECORD_SLOTS, 5))
 
@@ -147,6 +148,7 @@ class Simulation:
         s = self.s
         s.nbr_start.fill(0)
         s.n_half[None] = 0
+        s.servo_body[None] = -1
         s.wall_slot.fill(-1)
         s.wall_shear.fill(0.0)
         s.body_vel.fill(0.0)
@@ -366,6 +368,8 @@ class Simulation:
         self._facet_body = self._facet_body[keep]
         self._bodies[b] = None
         self._body_velocity[b] = 0.0
+        if self._servo is not None and self._servo[0] == b:
+            self.clear_servo()
         self.s.clear_body_history(self.n, b)
         self._push_facets()
         self._needs_rebuild = True
@@ -393,6 +397,52 @@ class Simulation:
 
     def body_velocity(self, role: str) -> np.ndarray:
         return self._body_velocity[self.body_index(role)].copy()
+
+    def set_servo(self, role: str, config, travel_limit_m: float = math.inf) -> None:
+        """Let the stepping kernels drive wall body ``role`` by the stress servo ``config``
+        (a :class:`~taichi_cbr.servo.ServoConfig`): every ``config.update_interval`` steps the
+        body's velocity is set from its load (paper eq. 18-23), without a launch per update.
+        ``travel_limit_m``: the body never moves further than this along the axis [m].
+        The body's current velocity is kept until the first update."""
+        from . import servo as _servo
+
+        if not isinstance(config, _servo.ServoConfig):
+            raise TypeError(f"config must be a ServoConfig, got {type(config).__name__}")
+        if not travel_limit_m >= 0:
+            raise ValueError(f"travel_limit_m must be >= 0 m, got {travel_limit_m!r}")
+        b = self.body_index(role)
+        st = self._st
+        cfg = np.zeros(10)
+        cfg[st.SERVO_AXIS: st.SERVO_AXIS + 3] = config.axis
+        cfg[st.SERVO_TARGET] = config.target_stress_Pa
+        cfg[st.SERVO_AREA] = config.area_m2
+        cfg[st.SERVO_ALPHA] = config.alpha
+        cfg[st.SERVO_MAX_SPEED] = config.max_speed_m_s
+        cfg[st.SERVO_TOLERANCE] = config.tolerance
+        cfg[st.SERVO_INTERVAL] = int(config.update_interval)
+        cfg[st.SERVO_TRAVEL_LIMIT] = min(float(travel_limit_m), 1e300)
+        self.s.servo_cfg.from_numpy(cfg)
+        self.s.servo_out.from_numpy(np.zeros(7))
+        self.s.servo_body[None] = b
+        self._servo = (b, config)
+
+    def clear_servo(self) -> None:
+        """Stop the kernel servo; the body keeps its last velocity."""
+        if self._servo is not None:
+            self.s.servo_body[None] = -1
+            self._servo = None
+
+    def servo_state(self) -> dict:
+        """The kernel servo after its last update: stress [Pa], speed along the axis [m/s],
+        contacts, held, travel along the axis since set [m], steps since set, peak stress [Pa]."""
+        if self._servo is None:
+            raise RuntimeError("no servo is set (Simulation.set_servo)")
+        out = self.s.servo_out.to_numpy()
+        st = self._st
+        return {"stress_Pa": float(out[st.SERVO_STRESS]), "speed_m_s": float(out[st.SERVO_SPEED]),
+                "contacts": int(out[st.SERVO_CONTACTS]), "held": bool(out[st.SERVO_HELD]),
+                "travel_m": float(out[st.SERVO_TRAVEL]), "steps": int(out[st.SERVO_STEPS]),
+                "peak_stress_Pa": float(out[st.SERVO_PEAK])}
 
     def translate_body(self, role: str, displacement_m) -> None:
         """Move a wall body at once by ``displacement_m`` [m] (no velocity is implied)."""
@@ -562,10 +612,12 @@ class Simulation:
             s.params.from_numpy(data)
             self._params_on_device = params
         skin = self.skin_m
-        moving = bool(np.any(self._body_velocity != 0.0))
+        moving = bool(np.any(self._body_velocity != 0.0)) or self._servo is not None
         if self._velocity_dirty():
             s.body_vel.from_numpy(self._body_velocity)
         body_speed = float(np.max(np.linalg.norm(self._body_velocity, axis=1))) if moving else 0.0
+        if self._servo is not None:  # the kernel servo may speed its body up to its limit
+            body_speed = max(body_speed, self._servo[1].max_speed_m_s)
         per_step = self._arch != "cpu" or self._per_step_kernel
         interval = int(callback_interval) if callback is not None else n_steps
         done = 0
@@ -575,7 +627,7 @@ class Simulation:
             next_stop = min(n_steps, (done // interval + 1) * interval)
             if per_step:
                 k = 1
-                max_disp = math.sqrt(s.step(self.lb, self.n, self._nf, int(moving)))
+                max_disp = math.sqrt(s.step(self.lb, self.n, self._nf, int(moving), self._n_wall))
                 self._body_disp_since_build += body_speed * dt
                 stale = 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin
                 if record is not None:
@@ -605,6 +657,9 @@ class Simulation:
                 self._needs_rebuild = True
             if callback is not None and done % interval == 0:
                 callback(self)
+        if self._servo is not None:  # the kernel changed the servo body's velocity
+            self._body_velocity[:] = s.body_vel.to_numpy()
+            self._last_pushed_velocity = self._body_velocity.copy()
 
     def _velocity_dirty(self) -> bool:
         last = getattr(self, "_last_pushed_velocity", None)

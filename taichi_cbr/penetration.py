@@ -20,6 +20,7 @@ from .progress import Progress
 from .servo import ServoConfig, StressServo
 
 G = 9.81
+SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the surcharge ring
 
 
 @dataclass(frozen=True)
@@ -171,8 +172,9 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     t0 = sim.time_s
     max_wait = max(5.0 * config.surcharge_settle_time_s, 0.05)
     bar.stage("surcharge", max_wait)
+    servo.engage()
     while True:
-        st = servo.run(config.servo_update_steps)
+        st = servo.run(config.servo_update_steps * SURCHARGE_CHECK_UPDATES)
         bar.advance_to(sim.time_s - t0)
         held_long = st.held and sim.time_s - t0 >= config.surcharge_settle_time_s
         if held_long or sim.time_s - t0 >= max_wait:
@@ -192,9 +194,9 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     t0 = sim.time_s
     bar.stage("indenter approach", None)
     while True:
-        servo.run(config.servo_update_steps)
+        indenter_contacts = sim.run_recording(config.servo_update_steps, "indenter")[-1, 0, 3]
         z_bottom -= config.approach_speed_m_s * dt * config.servo_update_steps
-        if sim.body_load_fast(b_ind)[3] > 0:
+        if indenter_contacts > 0:
             break
         if z_ind - z_bottom > 0.05:
             raise RuntimeError("the indenter found no specimen surface within 50 mm")
@@ -214,29 +216,33 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
              "contact_count": [], "unbalanced_force_ratio": []}
     done = recorded_step = 0
     update_every = int(config.servo_update_steps)
+    servo_steps = sim.servo_state()["steps"]  # steps the kernels' servo has made so far
+    sv = servo.state
     while done < n_steps:
-        # one launch up to the next servo update; the indenter load is recorded at every step
-        k = min(update_every - done % update_every, n_steps - done)
+        # the indenter and the surcharge load are recorded at every step; the kernels run the
+        # surcharge servo, whose states the host re-evaluates from the recorded loads
+        k = min(diag_every - done % diag_every, n_steps - done)  # one launch per diagnostics interval
+        chunk_t0 = sim.time_s
         loads = sim.run_recording(k, "indenter", "surcharge")
-        state_before = servo.state
-        if (done + k) % update_every == 0:
-            surcharge.append(servo.update(loads[-1, 1]).measured_stress_Pa)
-        for i, step_load in enumerate(loads[:, 0]):
+        for j, (step_load, surcharge_load) in enumerate(loads, start=1):
             done += 1
+            servo_steps += 1
             z_bottom -= v * dt
+            if servo_steps % update_every == 0:
+                sv = servo.evaluate(surcharge_load)
+                surcharge.append(sv.measured_stress_Pa)
             if done % rec and done < n_steps:
                 continue
-            sv = servo.state if i == k - 1 else state_before  # the servo acts after the last step
             depth.append((contact_z - z_bottom) * 1e3)
             force.append(step_load[2] / 1e3)
-            times.append(t0 + done * dt)
+            times.append(sim.time_s if j == k else chunk_t0 + j * dt)  # the engine's clock at that step
             extra["surcharge_stress_kPa"].append(sv.measured_stress_Pa / 1e3)
             extra["servo_velocity_mm_s"].append(sv.velocity_m_s * 1e3)
             extra["servo_held"].append(int(sv.held))
             for key in ("kinetic_energy_J", "contact_count", "unbalanced_force_ratio"):
                 extra[key].append(math.nan)
             recorded_step = done
-        if done % diag_every < k and recorded_step == done:  # diagnostics of the state after the last step
+        if done % diag_every == 0 and recorded_step == done:  # diagnostics of the state after this step
             extra["kinetic_energy_J"][-1] = sim.kinetic_energy()
             extra["contact_count"][-1] = sim.contact_count()
             extra["unbalanced_force_ratio"][-1] = sim.unbalanced_force_ratio()

@@ -92,31 +92,64 @@ class StressServo:
         dt_update = self.sim.dt * self.config.update_interval
         return self.config.alpha * self.config.area_m2 / (mean_kn * contacts * dt_update)
 
-    def update(self, load=None) -> ServoState:
-        """Read the wall stress (or take ``load``, see :meth:`measured_stress`) and set the wall
-        velocity for the next steps."""
+    def evaluate(self, load=None) -> ServoState:
+        """The servo's state for the current wall load (or ``load``, see :meth:`measured_stress`),
+        without changing anything."""
         sigma, nc, kn = self.measured_stress(load)
         error = self.target_stress_Pa - sigma
         g = self.gain(nc, kn)
         speed = self.speed_limit_m_s if math.isinf(g) else g * error
         speed = float(np.clip(speed, -self.speed_limit_m_s, self.speed_limit_m_s))
-        self.sim.set_body_velocity(self.role, speed * self.axis)
         held = nc > 0 and abs(error) <= self.config.tolerance * max(self.target_stress_Pa, 1e-12)
-        self.state = ServoState(sigma, self.target_stress_Pa, speed, nc, held)
+        return ServoState(sigma, self.target_stress_Pa, speed, nc, held)
+
+    def update(self, load=None) -> ServoState:
+        """Read the wall stress (or take ``load``, see :meth:`measured_stress`) and set the wall
+        velocity for the next steps."""
+        self.state = self.evaluate(load)
+        self.sim.set_body_velocity(self.role, self.state.velocity_m_s * self.axis)
         return self.state
 
     def stop(self) -> None:
+        self.release()
         self.sim.set_body_velocity(self.role, (0.0, 0.0, 0.0))
 
-    def run(self, n_steps: int, callback=None) -> ServoState:
-        """Advance ``n_steps`` steps under servo control (update every ``update_interval``)."""
-        k = self.config.update_interval
-        done = 0
-        while done < n_steps:
-            chunk = min(k, n_steps - done)
-            loads = self.sim.run_recording(chunk, self.role)
-            done += chunk
-            self.update(loads[-1, 0])
-            if callback is not None:
-                callback(self.state)
+    # -- the same control loop run by the stepping kernels (no launch per update) --------
+    def engage(self, travel_limit_m: float = math.inf) -> ServoState:
+        """Set the velocity from the current load, then hand the loop to the stepping kernels:
+        they update the velocity every ``update_interval`` steps (the same law, in
+        :func:`taichi_cbr.laws.servo_wall_speed`) and never move the wall further than
+        ``travel_limit_m`` along the axis [m]."""
+        state = self.update()
+        self.sim.set_servo(self.role, self.config, travel_limit_m)
+        self.engaged = True
+        return state
+
+    def release(self) -> None:
+        """Stop the kernels' servo (the wall keeps its last velocity)."""
+        if getattr(self, "engaged", False):
+            self.sim.clear_servo()
+            self.engaged = False
+
+    def read(self) -> ServoState:
+        """State after the kernels' last update (engaged servo only)."""
+        out = self.sim.servo_state()
+        self.state = ServoState(out["stress_Pa"], self.target_stress_Pa, out["speed_m_s"], out["contacts"],
+                                out["held"])
         return self.state
+
+    def travel(self) -> float:
+        """Distance the engaged wall has moved along the axis since engage() [m]."""
+        return self.sim.servo_state()["travel_m"]
+
+    def peak_stress(self) -> float:
+        """Highest stress measured at an update since engage() [Pa]."""
+        return self.sim.servo_state()["peak_stress_Pa"]
+
+    def run(self, n_steps: int) -> ServoState:
+        """Advance ``n_steps`` steps under servo control (update every ``update_interval``
+        steps, inside the stepping kernels); the state after the last update."""
+        if not getattr(self, "engaged", False):
+            self.engage()
+        self.sim.run(n_steps)
+        return self.read()

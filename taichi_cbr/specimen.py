@@ -32,6 +32,7 @@ from .servo import ServoConfig, StressServo
 
 LAB_COMPACTION_STRESS_PA = 15e3 / (math.pi * 0.075**2)  # 15 kN on the 150 mm face, paper 4.1.2
 PAPER_MOULD_HEIGHT_M = 0.194  # paper 3.1 (1.6 x the 120 mm specimen, rounded up by the authors)
+COMPACTION_CHECK_UPDATES = 10  # servo updates between the host's checks of a compacting plate
 
 
 class FormingError(RuntimeError):
@@ -359,20 +360,17 @@ class _Former:
         servo = StressServo(sim, "plate", ServoConfig(target_stress_Pa=p.compaction_stress_cap_Pa, area_m2=area,
                                                       alpha=p.servo_alpha, max_speed_m_s=p.compaction_speed_m_s,
                                                       update_interval=p.servo_update_steps))
-        dt_update = sim.dt * p.servo_update_steps
         self.progress.stage(f"layer {layer} · compaction to {target * 1000:.0f} mm", None)
-        best_z, stall_since, peak = plate_z, sim.time_s, 0.0
+        # the stepping kernels run the servo; it never takes the plate below the target height.
+        # The host looks at it every COMPACTION_CHECK_UPDATES updates (hold, stall, progress).
+        plate_z0 = plate_z
+        servo.engage(travel_limit_m=max(plate_z0 - target, 0.0))
+        best_z, stall_since = plate_z, sim.time_s
         at_target_since = None
-        plate_load = None  # the plate's load after the last step, recorded by the stepping kernel
         while True:
-            state = servo.update(plate_load)
-            peak = max(peak, state.measured_stress_Pa)
-            speed = state.velocity_m_s  # downwards positive
-            if plate_z - speed * dt_update <= target:  # land exactly on the target height
-                speed = max((plate_z - target) / dt_update, 0.0)
-                sim.set_body_velocity("plate", (0.0, 0.0, -speed))
-            plate_load = sim.run_recording(p.servo_update_steps, "plate")[-1, 0]
-            plate_z -= speed * dt_update
+            sim.run(p.servo_update_steps * COMPACTION_CHECK_UPDATES)
+            state = servo.read()
+            plate_z = plate_z0 - servo.travel()
             if plate_z <= target + 1e-9:
                 at_target_since = at_target_since if at_target_since is not None else sim.time_s
                 if sim.time_s - at_target_since >= p.hold_time_s:
@@ -382,6 +380,7 @@ class _Former:
             elif state.held and sim.time_s - stall_since > p.stall_time_s:
                 if plate_z - target <= self.height_tolerance:
                     break  # jammed within the tolerance: the layer is formed at plate_z
+                servo.release()
                 porosity = sim.porosity_in_cylinder(self.radius, 0.0, plate_z)
                 raise FormingError(
                     f"{self.spec.name}, layer {layer}: compaction stalled at {plate_z * 1000:.1f} mm (target "
@@ -392,6 +391,8 @@ class _Former:
             self.progress.advance_to(sim.time_s - t0s, plate_mm=f"{plate_z * 1000:.1f}",
                                      stress_kPa=f"{state.measured_stress_Pa / 1e3:.0f}")
             self.observe("compaction", layer, f"plate {plate_z * 1000:.1f} mm")
+        peak = servo.peak_stress()
+        servo.release()
         self.record(layer, "compaction", t0s, t0w, f"peak stress {peak / 1e6:.3f} MPa")
         compacted = plate_z
         top = self.top_of_balls()

@@ -21,6 +21,7 @@ from .laws import (
     linear_slip_contact,
     pair_friction,
     series_stiffness,
+    servo_wall_speed,
     viscous_damping_coefficient,
 )
 
@@ -34,6 +35,10 @@ TEAM_BLOCK = 512
 TEAM_START_POLLS = 200_000_000  # about a second: a member that has not started by then never will
 TEAM_RUN_POLLS = 1 << 62  # no limit once all members run
 RECORD_SLOTS = 2  # wall bodies whose load a stepping kernel can record after every step
+# stress servo run by the stepping kernels (DemState.servo_cfg / servo_out entries)
+SERVO_AXIS, SERVO_TARGET, SERVO_AREA, SERVO_ALPHA, SERVO_MAX_SPEED, SERVO_TOLERANCE, SERVO_INTERVAL, \
+    SERVO_TRAVEL_LIMIT = 0, 3, 4, 5, 6, 7, 8, 9
+SERVO_STRESS, SERVO_SPEED, SERVO_CONTACTS, SERVO_HELD, SERVO_TRAVEL, SERVO_STEPS, SERVO_PEAK = range(7)
 
 # per-ball fields that follow a ball when the balls are re-ordered in memory
 PERSISTENT_VECTOR_FIELDS = ("pos", "vel", "omega")
@@ -166,6 +171,13 @@ class DemState:
         # scalars (0-D fields, so Taichi reduces them thread-locally)
         self.max_disp2 = ti.field(ti.f64, shape=())   # largest squared displacement since build [m^2]
         self.max_speed2 = ti.field(ti.f64, shape=())  # largest squared speed in the last step [m^2/s^2]
+        # stress servo of one wall body run inside the stepping kernels (Simulation.set_servo):
+        # body (-1: none); settings (SERVO_AXIS..SERVO_TRAVEL_LIMIT); state after the last update:
+        # stress [Pa], speed [m/s], contacts, held (0/1), travel along the axis [m], steps since
+        # set, peak stress [Pa]
+        self.servo_body = ti.field(ti.i32, shape=())
+        self.servo_cfg = ti.field(ti.f64, 10)
+        self.servo_out = ti.field(ti.f64, 7)
         # step parameters: dt [s], normal damping ratio, local damping, gravity x, y, z [m/s^2]
         self.params = ti.field(ti.f64, 8)
         self.box = ti.field(ti.f64, 6)
@@ -340,8 +352,42 @@ class DemState:
         self.fv1[f] += dv
         self.fv2[f] += dv
 
+    @ti.func
+    def _servo_step(self, n_wall, dt):
+        """After a step: the servo wall's travel, and every SERVO_INTERVAL steps its new velocity
+        from the load of this step (paper eq. 18-23, :func:`laws.servo_wall_speed`), never
+        beyond SERVO_TRAVEL_LIMIT along its axis (a plate lands on its target height)."""
+        b = self.servo_body[None]
+        if b >= 0:
+            cfg = ti.static(self.servo_cfg)
+            out = ti.static(self.servo_out)
+            axis = vec3(cfg[SERVO_AXIS], cfg[SERVO_AXIS + 1], cfg[SERVO_AXIS + 2])
+            # plain loads and stores (one thread runs this): an atomic += could be turned into a
+            # per-thread sum that Taichi writes back only when the launch ends
+            out[SERVO_TRAVEL] = out[SERVO_TRAVEL] + self.body_vel[b].dot(axis) * dt
+            out[SERVO_STEPS] = out[SERVO_STEPS] + 1.0
+            interval = cfg[SERVO_INTERVAL]
+            if out[SERVO_STEPS] - ti.floor(out[SERVO_STEPS] / interval) * interval == 0.0:
+                load = self._body_load(n_wall, b)
+                area = cfg[SERVO_AREA]
+                target = cfg[SERVO_TARGET]
+                stress = -(load[0] * axis[0] + load[1] * axis[1] + load[2] * axis[2]) / area
+                dt_update = dt * interval
+                speed = servo_wall_speed(stress, target, load[3], load[4], area, cfg[SERVO_ALPHA], dt_update,
+                                         cfg[SERVO_MAX_SPEED])
+                remaining = cfg[SERVO_TRAVEL_LIMIT] - out[SERVO_TRAVEL]
+                if speed * dt_update >= remaining:
+                    speed = ti.max(remaining / dt_update, 0.0)
+                self.body_vel[b] = speed * axis
+                out[SERVO_STRESS] = stress
+                out[SERVO_SPEED] = speed
+                out[SERVO_CONTACTS] = load[3]
+                out[SERVO_HELD] = ti.select(load[3] > 0.0 and ti.abs(target - stress)
+                                            <= cfg[SERVO_TOLERANCE] * ti.max(target, 1e-12), 1.0, 0.0)
+                out[SERVO_PEAK] = ti.max(out[SERVO_PEAK], stress)
+
     @ti.kernel
-    def step(self, lb: ti.template(), n: ti.i32, nf: ti.i32, move_walls: ti.i32) -> ti.f64:
+    def step(self, lb: ti.template(), n: ti.i32, nf: ti.i32, move_walls: ti.i32, n_wall: ti.i32) -> ti.f64:
         """One time step, each stage a parallel loop: pair forces, balls, wall motion.
 
         Time step, damping and gravity come from ``params`` (set by the host when they
@@ -360,6 +406,7 @@ class DemState:
         if move_walls != 0:
             for f in range(nf):
                 self._move_facet(f, dt)
+        self._servo_step(n_wall, dt)
         return self.max_disp2[None]
 
     @ti.func
@@ -490,6 +537,7 @@ class DemState:
                     if move_walls != 0:
                         for f in range(nf):
                             self._move_facet(f, dt)
+                    self._servo_step(n_wall, dt)
                 done += 1
                 d = ti.sqrt(disp2_max)
                 if 2.0 * d >= disp_limit or d + body_disp0 + body_disp_per_step * done >= disp_limit:

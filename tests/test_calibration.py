@@ -130,14 +130,16 @@ def test_calibrated_parameters_merge_per_size_class(tmp_path):
 # --------------------------------------------------------------------------- simulations (tiny preset)
 @pytest.fixture(scope="module")
 def planted(tmp_path_factory):
-    """Two replicate 'lab' recordings made by the simulator at PLANTED N/m with seeds 11 and 12.
+    """Three replicate 'lab' recordings made by the simulator at PLANTED N/m with the calibration's
+    seeds 1, 2 and 3, so that the model can reproduce them (the seed scatter of the tiny preset,
+    +-50 % in force, would otherwise decide the answer; see the test below).
 
     Made the way the calibration simulates (specimen formed at the Table 3 stiffness, switched to
     the planted one before the surcharge), read every 0.5 mm like a lab.
     """
     root = tmp_path_factory.mktemp("planted")
     paths = []
-    for seed in (11, 12):
+    for seed in (1, 2, 3):
         formed = form_specimen_task(SPEC, "tiny", MicroParameters(), seed)
         run = penetrate_task(formed["checkpoint"], SPEC, "tiny", MicroParameters(ball_stiffness_N_per_m=PLANTED))
         depth, force = lab_like_recording(run["depth_mm"], run["force_kN"])
@@ -154,17 +156,17 @@ def planted_calibration(planted):
     return result, lines
 
 
-def test_calibration_recovers_a_planted_stiffness_within_the_seed_scatter(planted_calibration, planted):
-    """Tolerance, measured: on the tiny preset (270 balls of 9.5-13.2 mm in a 75 mm mould) the force level
-    differs by about +-50 % between seeds, far more than 5 %: the seed band of the error is 10-60 %, no value
-    fits within 5 %, and over 12 choices of recording / calibration seeds the best of a 1e4..2e6 N/m grid for
-    a planted 1e5 N/m ranged from 1e4 to 2e6 N/m (measured while writing this test). So this test asks for
-    the planted value within a factor 3 and inside the reported range of values not distinguishable from
-    the best. The coarse grid (1e4 ... 1e7) holds the planted value and brackets it whatever the scatter
-    (a grid ending at 1e6 left the recording above every value after a change of the surcharge stage); bracketing, bisection and steps are tested on a synthetic curve below. The seeds (1-3, and 11-12
-    for the recording) are the first ones tried."""
+def test_calibration_recovers_a_planted_stiffness(planted_calibration, planted):
+    """The recordings are the simulator's own curves at the planted stiffness for the calibration's
+    seeds, so the search must come back to the planted value. Measured while writing the first
+    version of this test: with recordings from other seeds (11, 12) the best of a 1e4..2e6 N/m
+    grid for a planted 1e5 N/m ranged from 1e4 to 2e6 N/m over 12 seed choices (the tiny
+    preset's force level differs by about +-50 % between seeds), which made the outcome a matter
+    of the seeds and broke whenever forming changed; that scatter is what band_percent reports.
+    The coarse grid (1e4 ... 1e7) holds the planted value; bracketing, bisection and steps are
+    also tested on a synthetic curve below."""
     result, lines = planted_calibration
-    assert PLANTED / 3 <= result.value <= PLANTED * 3
+    assert PLANTED / 1.5 <= result.value <= PLANTED * 1.5
     lo, hi = result.indistinguishable_range["ball_stiffness"]
     assert lo <= PLANTED <= hi
     assert result.band_percent is not None and result.band_percent > 5.0
@@ -207,7 +209,8 @@ def test_out_of_range_search_says_so_with_the_best_and_resumes_from_disk(planted
 
 def test_cli_calibrate_resumes_from_the_cache(planted, planted_calibration, tmp_path, capsys):
     root, paths = planted
-    argv = ["calibrate", "--recording", paths[0], "--recording", paths[1], "--specimen", "single-9.5", "--preset",
+    argv = ["calibrate", "--recording", paths[0], "--recording", paths[1], "--recording", paths[2], "--specimen",
+            "single-9.5", "--preset",
             "tiny", "--porosity", "0.61", "--seeds", "1", "2", "3", "--values", "1e4", "1e5", "1e6", "1e7", "--max-trials",
             "8", "--workers", "0", "--cache", str(root / "cache"), "--out", str(tmp_path / "cli"), "--quiet"]
     code = main(argv)

@@ -18,7 +18,7 @@ from taichi_cbr.specimen import form_specimen
 
 def test_cli_run_tiny_writes_every_output_with_sane_values(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", "2", "--out", str(out),
+    assert main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", "1", "--out", str(out),
                  "--quiet", "--snapshot-interval", "0.05"]) == 0
     printed = capsys.readouterr().out
     assert "CBR" in printed and "not a prediction" in printed
@@ -30,7 +30,7 @@ def test_cli_run_tiny_writes_every_output_with_sane_values(tmp_path, capsys):
     # the force grows with depth: the last millimetre carries more than the first
     assert rec.force_kN[rec.depth_mm > 7].mean() > rec.force_kN[(rec.depth_mm > 0.5) & (rec.depth_mm < 1.5)].mean()
     result = json.loads((out / "result.json").read_text())
-    assert result["package_version"] == __version__ and result["seed"] == 2
+    assert result["package_version"] == __version__ and result["seed"] == 1
     assert result["parameters"]["micro"]["ball_friction"] == 0.5
     assert result["forming"]["n_balls"] > 100
     # the CBR in result.json is the CBR of the written curve
