@@ -67,3 +67,42 @@ def test_servo_config_errors(kwargs, message):
     args.update(kwargs)
     with pytest.raises(ValueError, match=message):
         ServoConfig(**args)
+
+
+def _plate_on_bed(n=150):
+    sim, radius = settled_bed(n=n)
+    top = float(np.max(sim.positions()[:, 2] + sim.radii()))
+    sim.add_wall_body("plate", walls.disc(radius - 5e-4, top + 2e-3, 24), kn=1e9, ks=1e9)
+    config = ServoConfig(target_stress_Pa=40e3, area_m2=math.pi * radius**2, alpha=0.5, tolerance=0.02,
+                         max_speed_m_s=0.05, update_interval=5)
+    return sim, StressServo(sim, "plate", config)
+
+
+def test_kernel_servo_follows_the_host_servo_law():
+    """The servo run inside the stepping kernels (laws.servo_wall_speed) and the host loop
+    (StressServo.update, then the steps) apply the same law: same stress history."""
+    kernel_sim, kernel_servo = _plate_on_bed()
+    host_sim, host_servo = _plate_on_bed()
+    kernel_servo.engage()
+    kernel_stress, host_stress = [], []
+    for _ in range(40):
+        kernel_stress.append(kernel_servo.run(100).measured_stress_Pa)
+        for _ in range(20):
+            host_servo.update()
+            host_sim.run(5)
+        host_stress.append(host_servo.evaluate().measured_stress_Pa)
+    assert max(kernel_stress) > 10e3  # the plate reached the bed and loads it
+    np.testing.assert_allclose(kernel_stress, host_stress, rtol=1e-6, atol=1.0)
+
+
+def test_kernel_servo_stops_at_its_travel_limit():
+    sim, servo = _plate_on_bed(n=80)
+    servo.engage(travel_limit_m=2e-3)  # the plate starts 2 mm above the bed: it must stop at it
+    for _ in range(30):
+        servo.run(200)
+        assert servo.travel() <= 2e-3 + 1e-12
+    assert servo.travel() == pytest.approx(2e-3, abs=1e-9)
+    assert servo.read().velocity_m_s == 0.0
+    servo.release()
+    with pytest.raises(RuntimeError, match="no servo"):
+        sim.servo_state()
