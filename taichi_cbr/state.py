@@ -918,3 +918,10 @@ def eval_linear_slip_contact(overlap: ti.f64, normal: vec3, relative_velocity: v
     """Test entry point for :func:`~taichi_cbr.laws.linear_slip_contact`: rows (force, shear)."""
     f, s, fn = linear_slip_contact(overlap, normal, relative_velocity, kn, ks, friction, damping, shear_old, dt)
     return ti.Matrix.rows([f, s])
+
+
+@ti.kernel
+def eval_servo_wall_speed(stress: ti.f64, target: ti.f64, contacts: ti.f64, kn_sum: ti.f64, area: ti.f64,
+                          alpha: ti.f64, dt_update: ti.f64, max_speed: ti.f64) -> ti.f64:
+    """Test entry point for :func:`~taichi_cbr.laws.servo_wall_speed`."""
+    return servo_wall_speed(stress, target, contacts, kn_sum, area, alpha, dt_update, max_speed)

@@ -106,3 +106,15 @@ def test_kernel_servo_stops_at_its_travel_limit():
     servo.release()
     with pytest.raises(RuntimeError, match="no servo"):
         sim.servo_state()
+
+
+def test_servo_wall_speed_law_is_eq_23_and_clipped():
+    from taichi_cbr import state
+
+    sim, radius = settled_bed(n=20)  # Taichi initialised
+    area, alpha, dtu, vmax = 0.01, 0.5, 1e-5, 0.05
+    # 10 contacts of 2e6 N/m, 1 kPa below the target: u = alpha A / (sum kn dt) * error
+    u = state.eval_servo_wall_speed(9e3, 10e3, 10.0, 2e7, area, alpha, dtu, vmax)
+    assert u == pytest.approx(alpha * area / (2e7 * dtu) * 1e3)
+    assert state.eval_servo_wall_speed(0.0, 10e3, 0.0, 0.0, area, alpha, dtu, vmax) == vmax  # approach
+    assert state.eval_servo_wall_speed(1e9, 10e3, 10.0, 2e7, area, alpha, dtu, vmax) == -vmax  # clipped
