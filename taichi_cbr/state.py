@@ -8,10 +8,15 @@ compiled again for the new size); nothing is ever dropped silently.
 
 Only :class:`~taichi_cbr.engine.Simulation` calls these kernels.
 
-Determinism: the force on a ball is summed over its neighbour list sorted by the partner's
-stable id, and wall-body forces over wall balls in id order, with no floating-point
-atomics, so a run is bit-for-bit reproducible whatever the thread count, the memory order
-of the balls or the moments at which the neighbour list is rebuilt.
+Determinism: each pair is evaluated once and writes its force to both of its list entries;
+the force on a ball is summed over its neighbour list sorted by the partner's stable id, and
+wall-body forces over wall balls in id order, with no floating-point atomics, so a run is
+bit-for-bit reproducible whatever the thread count, the memory order of the balls or the
+moments at which the neighbour list is rebuilt.
+
+Stepping: :meth:`DemState.step_team` runs many steps per launch on a team of CPU threads
+that meet at spin barriers, :meth:`DemState.step_serial` the same on the calling thread,
+:meth:`DemState.step` one step per launch (GPU). All three give identical trajectories.
 """
 
 import taichi as ti
@@ -144,8 +149,9 @@ class DemState:
         self.cell_of = ti.field(ti.i32, nb)
         self.perm = ti.field(ti.i32, nb)
         self.nbr_start = ti.field(ti.i32, nb + 1)
-        self.own_start = ti.field(ti.i32, nb + 1)
+        # flat pair list offsets per owner ball: pairs touching at the rebuild, and the others
         self.touch_start = ti.field(ti.i32, nb + 1)
+        self.apart_start = ti.field(ti.i32, nb + 1)
         self.touch_count = ti.field(ti.i32, nb)
         self.n_half = ti.field(ti.i32, shape=())  # number of pairs in the neighbour list
         self.n_touch = ti.field(ti.i32, shape=())  # of which touching at the last rebuild (listed first)
@@ -758,11 +764,11 @@ class DemState:
                 lb.pair_moment[q] = vec3(0.0)
             self.counts[i] = own
             self.touch_count[i] = touching
-        self.own_start[0] = 0
+        self.apart_start[0] = 0
         self.touch_start[0] = 0
         ti.loop_config(serialize=True)
         for i in range(n):
-            self.own_start[i + 1] = self.own_start[i] + self.counts[i] - self.touch_count[i]
+            self.apart_start[i + 1] = self.apart_start[i] + self.counts[i] - self.touch_count[i]
             self.touch_start[i + 1] = self.touch_start[i] + self.touch_count[i]
         for i in range(n):
             xi = self.pos[i]
@@ -770,7 +776,7 @@ class DemState:
             own = self.counts[i]
             e = self.nbr_start[i + 1]
             slot_touch = self.touch_start[i]
-            slot_free = self.touch_start[n] + self.own_start[i]
+            slot_free = self.touch_start[n] + self.apart_start[i]
             for k in range(e - own, e):  # lists are sorted by id: owner entries come last
                 j = lb.nbr_index[k]
                 d = self.pos[j] - xi
@@ -785,7 +791,7 @@ class DemState:
                     lb.nbr_shear[k] = vec3(0.0)  # not touching: no history (as the step would do)
                 lb.half_entry[slot] = k
                 lb.half_owner[slot] = i
-        self.n_half[None] = self.touch_start[n] + self.own_start[n]
+        self.n_half[None] = self.touch_start[n] + self.apart_start[n]
         self.n_touch[None] = self.touch_start[n]
         return missing
 
