@@ -465,13 +465,6 @@ class Simulation:
         nc = int(round(out[b, 3]))
         return BodyLoad(out[b, :3].copy(), nc, float(out[b, 4] / nc) if nc else 0.0)
 
-    def body_load_fast(self, role_index: int) -> np.ndarray:
-        """(Fx, Fy, Fz, contacts, sum of contact kn) of body ``role_index`` from the last step,
-        with a single kernel launch (for per-step recording)."""
-        if self.step_count == 0:
-            return np.zeros(5)
-        return self.s.body_load_of(self._n_wall, int(role_index)).to_numpy()
-
     def body_force(self, role: str) -> np.ndarray:
         return self.body_load(role).force_N
 
@@ -587,7 +580,7 @@ class Simulation:
         """Advance ``n_steps`` steps; the load on each wall body of ``roles`` (at most two) after
         every step, shape (n_steps, len(roles), 5).
 
-        Columns as :meth:`body_load_fast`: Fx, Fy, Fz [N], contacts, sum of contact kn [N/m].
+        Columns: Fx, Fy, Fz [N], contacts, sum of contact kn [N/m] (as :meth:`body_load`).
         Recorded inside the stepping kernel: a per-step record costs no launch per step.
         """
         if not 1 <= len(roles) <= self._st.RECORD_SLOTS:
@@ -629,7 +622,6 @@ class Simulation:
                 k = 1
                 max_disp = math.sqrt(s.step(self.lb, self.n, self._nf, int(moving), self._n_wall))
                 self._body_disp_since_build += body_speed * dt
-                stale = 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin
                 if record is not None:
                     for slot, b in enumerate(record[0]):
                         if b >= 0:
@@ -648,12 +640,11 @@ class Simulation:
                     continue
                 self._body_disp_since_build += body_speed * dt * k
                 max_disp = math.sqrt(s.max_disp2[None])
-                stale = 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin
             done += k
             self.step_count += k
             self.time_s += dt * k
             self._loads_valid = False
-            if stale:
+            if 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin:
                 self._needs_rebuild = True
             if callback is not None and done % interval == 0:
                 callback(self)

@@ -187,7 +187,6 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     z_ind = _highest_top(sim, 0.0, rind) + 5e-4
     sim.add_wall_body("indenter", walls.closed_cylinder(rind, z_ind, config.indenter_height_m,
                                                         config.indenter_resolution), **wall_params)
-    b_ind = sim.body_index("indenter")
     dt = sim.dt
     z_bottom = z_ind
     sim.set_body_velocity("indenter", (0.0, 0.0, -config.approach_speed_m_s))

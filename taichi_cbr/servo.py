@@ -70,6 +70,7 @@ class StressServo:
         self.target_stress_Pa = float(config.target_stress_Pa)
         self.state = ServoState(0.0, self.target_stress_Pa, 0.0, 0, False)
         self.speed_limit_m_s = config.max_speed_m_s
+        self.engaged = False  # True while the stepping kernels run this servo (engage/release)
         sim.body_index(role)  # fail early on an unknown role
 
     def measured_stress(self, load=None) -> tuple[float, int, float]:
@@ -127,7 +128,7 @@ class StressServo:
 
     def release(self) -> None:
         """Stop the kernels' servo (the wall keeps its last velocity)."""
-        if getattr(self, "engaged", False):
+        if self.engaged:
             self.sim.clear_servo()
             self.engaged = False
 
@@ -149,7 +150,7 @@ class StressServo:
     def run(self, n_steps: int) -> ServoState:
         """Advance ``n_steps`` steps under servo control (update every ``update_interval``
         steps, inside the stepping kernels); the state after the last update."""
-        if not getattr(self, "engaged", False):
+        if not self.engaged:
             self.engage()
         self.sim.run(n_steps)
         return self.read()

@@ -62,7 +62,7 @@ class FormingProtocol:
         its target height, or the layer's surface lies at most this far below it [m];
         None = the smallest ball radius of the specimen ("within a ball radius").
     verlet_skin_fraction: the neighbour list's skin in smallest radii (cost only: results do
-        not depend on it). Measured: 1.0 forms a tiny specimen 1.4x faster than 0.3 (a third of
+        not depend on it). Measured: 1.0 forms a tiny specimen 1.3-1.4x faster than 0.3 (a third of
         the rebuilds), while with fast the larger lists cost more than the rebuilds they save.
     """
 

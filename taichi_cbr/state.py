@@ -555,31 +555,12 @@ class DemState:
 
     @ti.kernel
     def reduce_body_forces(self, n_wall: ti.i32):
-        """Per wall body: force the balls exert [N], contact count, sum of contact kn [N/m].
-
-        Summed over wall balls in stable-id order, one serial loop per body (deterministic).
-        body_out[b] = (Fx, Fy, Fz, contacts, sum kn).
-        """
+        """Per wall body: body_out[b] = (Fx, Fy, Fz [N], contacts, sum of contact kn [N/m]),
+        each summed serially in stable-id order by :meth:`_body_load` (deterministic)."""
         for b in range(MAX_BODIES):
-            fx = 0.0
-            fy = 0.0
-            fz = 0.0
-            nc = 0.0
-            ksum = 0.0
-            for w in range(n_wall):
-                k = self.wb_kn[w, b]
-                if k > 0.0:
-                    fw = self.wb_force[w, b]
-                    fx += fw[0]
-                    fy += fw[1]
-                    fz += fw[2]
-                    nc += 1.0
-                    ksum += k
-            self.body_out[b, 0] = fx
-            self.body_out[b, 1] = fy
-            self.body_out[b, 2] = fz
-            self.body_out[b, 3] = nc
-            self.body_out[b, 4] = ksum
+            load = self._body_load(n_wall, b)
+            for c in ti.static(range(5)):
+                self.body_out[b, c] = load[c]
 
     @ti.func
     def _body_load(self, n_wall, b):

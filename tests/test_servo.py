@@ -118,3 +118,17 @@ def test_servo_wall_speed_law_is_eq_23_and_clipped():
     assert u == pytest.approx(alpha * area / (2e7 * dtu) * 1e3)
     assert state.eval_servo_wall_speed(0.0, 10e3, 0.0, 0.0, area, alpha, dtu, vmax) == vmax  # approach
     assert state.eval_servo_wall_speed(1e9, 10e3, 10.0, 2e7, area, alpha, dtu, vmax) == -vmax  # clipped
+
+
+def test_kernel_servo_is_the_same_in_the_one_launch_per_step_kernel():
+    """The GPU's one-launch-per-step kernel runs the same servo step as the multi-step kernels."""
+    runs = []
+    for per_step in (False, True):
+        sim, servo = _plate_on_bed(n=80)
+        sim._per_step_kernel = per_step
+        servo.engage(travel_limit_m=5e-3)
+        runs.append([servo.run(1000).measured_stress_Pa for _ in range(10)] + [servo.travel()])
+        runs[-1].append(sim.positions())
+    assert max(runs[0][:10]) > 0.0  # the plate reached the balls
+    assert runs[0][:11] == runs[1][:11]
+    assert np.array_equal(runs[0][11], runs[1][11])
