@@ -528,20 +528,28 @@ class Simulation:
         s.save_old_list(self.lb, n)
         s.sort_by_cell(self.lb, n, ncell, origin, inv_h, dims_t)
         s.permute_balls(n)
-        total = s.count_neighbours(self.lb, n, skin, origin, inv_h, dims_t)
+        total = s.count_neighbours(self.lb, n, skin, self._r_max, origin, inv_h, dims_t)
         if total > self.lb.pair_capacity:
             self._grow_lists(pair_capacity=2 * total, what="neighbour pairs", needed=total)
-        s.fill_neighbours(self.lb, n, skin, origin, inv_h, dims_t)
-        if s.index_pairs(self.lb, n):
-            raise RuntimeError("neighbour list is not symmetric (internal error)")
-        self._n_wall = s.count_wall_candidates(n, self._nf, skin) if self._nf else 0
-        if self._nf == 0:
+        s.fill_neighbours(self.lb, n, skin, self._r_max, origin, inv_h, dims_t)
+        if self._nf:
+            grid = (origin, inv_h, dims_t)
+            listed = s.bin_facets(self.lb, self._nf, ncell, self._r_max + skin, *grid)
+            if listed > self.lb.wall_capacity:
+                self._grow_lists(wall_capacity=2 * listed, what="facets by grid cell", needed=listed)
+                s.bin_facets(self.lb, self._nf, ncell, self._r_max + skin, *grid)
+            self._n_wall = s.count_wall_candidates(self.lb, n, skin, *grid)
+            total_w = s.wcand_start[self._n_wall] if self._n_wall else 0
+            if total_w > self.lb.wall_capacity:
+                self._grow_lists(wall_capacity=2 * total_w, what="ball-facet candidates", needed=total_w)
+        else:
+            grid = (origin, inv_h, dims_t)
+            self._n_wall = 0
             s.wall_slot.fill(-1)
             s.wcand_start.fill(0)
-        total_w = s.wcand_start[self._n_wall] if self._n_wall else 0
-        if total_w > self.lb.wall_capacity:
-            self._grow_lists(wall_capacity=2 * total_w, what="ball-facet candidates", needed=total_w)
-        s.fill_wall_candidates(self.lb, n, self._n_wall, self._nf, skin)
+        s.fill_wall_candidates(self.lb, n, self._n_wall, skin, *grid)
+        if s.index_pairs(self.lb, n):
+            raise RuntimeError("neighbour list is not symmetric (internal error)")
 
     def _grow_lists(self, pair_capacity=None, wall_capacity=None, cell_capacity=None, what="grid cells",
                     needed=None) -> None:
@@ -554,9 +562,8 @@ class Simulation:
             )
         new = self._st.acquire_lists(pair_capacity or old.pair_capacity, wall_capacity or old.wall_capacity,
                                      cell_capacity or old.cell_capacity)
-        # everything already written this rebuild (the saved previous list, the grid) moves over
-        for name in ("old_index", "old_shear", "nbr_index", "nbr_shear", "nbr_kn", "nbr_ks", "nbr_mu",
-                     "wcand_facet", "cell_count", "cell_start"):
+        # everything already written (this rebuild's lists so far, the saved previous list, the grid)
+        for name in self._st.LIST_FIELDS:
             src = getattr(old, name).to_numpy()
             dst = getattr(new, name).to_numpy()
             k = min(len(src), len(dst))

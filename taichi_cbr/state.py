@@ -59,6 +59,12 @@ def _interleaved(builder, length: int, *dtypes):
     return made
 
 
+# every field of ListBuffers, copied over when the buffers are replaced by larger ones
+LIST_FIELDS = ("nbr_index", "nbr_mirror", "nbr_kn", "nbr_ks", "nbr_mu", "nbr_shear", "pair_fn", "pair_force",
+               "pair_moment", "half_entry", "half_owner", "old_index", "old_shear", "wcand_facet", "cell_count",
+               "cell_start", "cell_facet_start", "cell_facet")
+
+
 @ti.data_oriented
 class ListBuffers:
     """Rebuild-sized buffers: neighbour pairs (current and previous), wall candidates, grid."""
@@ -85,6 +91,12 @@ class ListBuffers:
         self.wcand_facet = ti.field(ti.i32, self.wall_capacity)
         self.cell_count = ti.field(ti.i32, self.cell_capacity)
         self.cell_start = ti.field(ti.i32, self.cell_capacity + 1)
+        # facets by grid cell (CSR, each cell's facets in facet order): the facets that may come
+        # within reach of a ball centred in the cell (DemState.bin_facets)
+        self.cell_facet_start = ti.field(ti.i32, self.cell_capacity + 1)
+        self.cell_facet = ti.field(ti.i32, self.wall_capacity)
+        self.wall_capacity_field = ti.field(ti.i32, shape=())
+        self.wall_capacity_field[None] = self.wall_capacity
 
 
 @ti.func
@@ -96,19 +108,13 @@ def _cell_coords(x, origin, inv_h, dims):
 
 
 @ti.func
-def _facet_near(x, reach, a, b, c):
-    """True if triangle abc comes within ``reach`` [m] of point x (box test first)."""
-    lo = ti.min(a, ti.min(b, c)) - reach
-    hi = ti.max(a, ti.max(b, c)) + reach
+def _inside_box(x, lo, hi, margin):
+    """True if point x lies in the box [lo - margin, hi + margin] [m]."""
     inside = True
     for k in ti.static(range(3)):
-        if x[k] < lo[k] or x[k] > hi[k]:
+        if x[k] < lo[k] - margin or x[k] > hi[k] + margin:
             inside = False
-    near = False
-    if inside:
-        p = closest_point_on_triangle(x, a, b, c)
-        near = (p - x).norm() < reach
-    return near
+    return inside
 
 
 @ti.data_oriented
@@ -169,6 +175,12 @@ class DemState:
         self.fv1 = V(nf)
         self.fv2 = V(nf)
         self.facet_body = ti.field(ti.i32, nf)
+        # set at each neighbour-list rebuild (DemState.bin_facets): per facet its bounding box,
+        # unit normal and plane offset [m]
+        self.facet_lo = V(nf)
+        self.facet_hi = V(nf)
+        self.facet_normal = V(nf)
+        self.facet_offset = ti.field(ti.f64, nf)
         self.body_vel = V(B)
         self.body_kn = ti.field(ti.f64, B)
         self.body_ks = ti.field(ti.f64, B)
@@ -216,6 +228,8 @@ class DemState:
             touching = 1
         else:
             self.wall_shear[i, b] = vec3(0.0)
+            self.wb_force[w, b] = vec3(0.0)
+            self.wb_kn[w, b] = 0.0
         return f, m, touching, fn_out
 
     @ti.func
@@ -239,9 +253,11 @@ class DemState:
             dist = ti.sqrt(dist2)
             nrm = d * (1.0 / dist)
             overlap = rsum - dist
-            arm_i = (ri - 0.5 * overlap) * nrm
-            arm_j = -((rj - 0.5 * overlap) * nrm)
-            vrel = (self.vel[j] + self.omega[j].cross(arm_j)) - (self.vel[i] + self.omega[i].cross(arm_i))
+            # contact point at the middle of the overlap: lever arms l_i n from ball i, -l_j n from j
+            lever_i = ri - 0.5 * overlap
+            lever_j = rj - 0.5 * overlap
+            # v_j + w_j x (-l_j n) - v_i - w_i x (l_i n), with one cross product
+            vrel = (self.vel[j] - self.vel[i]) - (lever_j * self.omega[j] + lever_i * self.omega[i]).cross(nrm)
             kn_c = lb.nbr_kn[k]
             c = 0.0
             if damping_ratio > 0.0:
@@ -252,11 +268,13 @@ class DemState:
                                                 lb.nbr_shear[k], dt)
             lb.nbr_shear[k] = s_new
             mk = lb.nbr_mirror[k]
+            # moments (l_i n) x fc on i and (-l_j n) x (-fc) on j share n x fc
+            n_cross_f = nrm.cross(fc)
             lb.pair_force[k] = fc
-            lb.pair_moment[k] = arm_i.cross(fc)
+            lb.pair_moment[k] = lever_i * n_cross_f
             lb.pair_fn[k] = fn
             lb.pair_force[mk] = -fc
-            lb.pair_moment[mk] = arm_j.cross(-fc)
+            lb.pair_moment[mk] = lever_j * n_cross_f
             lb.pair_fn[mk] = fn
         elif lb.pair_fn[k] >= 0.0:  # contact just ended: clear its results and history
             mk = lb.nbr_mirror[k]
@@ -300,9 +318,7 @@ class DemState:
             ri = self.radius[i]
             kni = self.kn[i]
             ksi = self.ks[i]
-            for b in range(MAX_BODIES):
-                self.wb_force[w, b] = vec3(0.0)
-                self.wb_kn[w, b] = 0.0
+            # bodies not among the candidates keep the zero load written at the rebuild
             current = -1
             best_d2 = HUGE
             best_point = vec3(0.0)
@@ -586,11 +602,12 @@ class DemState:
         for c in ti.static(range(3)):
             self.box[c] = HUGE
             self.box[c + 3] = -HUGE
+        ti.loop_config(serialize=True)  # cheaper than six contended atomics per ball
         for i in range(n):
             x = self.pos[i]
             for c in ti.static(range(3)):
-                ti.atomic_min(self.box[c], x[c])
-                ti.atomic_max(self.box[c + 3], x[c])
+                self.box[c] = ti.min(self.box[c], x[c])
+                self.box[c + 3] = ti.max(self.box[c + 3], x[c])
 
     @ti.kernel
     def sort_by_cell(self, lb: ti.template(), n: ti.i32, ncell: ti.i32, origin: vec3, inv_h: ti.f64,
@@ -641,23 +658,24 @@ class DemState:
             lb.old_shear[k] = lb.nbr_shear[k]
 
     @ti.func
-    def _scan_neighbours(self, lb: ti.template(), i, skin, origin, inv_h, dims, write: ti.template()):
-        """Balls j != i with |xi - xj| < ri + rj + skin, from the 27 cells around ball i.
+    def _scan_neighbours(self, lb: ti.template(), i, skin, r_max, origin, inv_h, dims, write: ti.template()):
+        """Balls j != i with |xi - xj| < ri + rj + skin, from the grid cells around ball i.
 
-        Returns their number; with ``write`` also stores them at lb.nbr_index[nbr_start[i]:].
+        Only the cells that overlap the box xi +- (ri + r_max + skin) are scanned (at most the
+        27 around ball i's cell, fewer for a small ball: ``r_max`` [m] is an upper bound of every
+        radius). Returns their number; with ``write`` also stores them at
+        lb.nbr_index[nbr_start[i]:] (in scan order; :meth:`fill_neighbours` sorts them).
         """
         xi = self.pos[i]
         ri = self.radius[i]
-        c = _cell_coords(xi, origin, inv_h, dims)
+        reach = vec3(ri + r_max + skin)
+        lo = _cell_coords(xi - reach, origin, inv_h, dims)
+        hi = _cell_coords(xi + reach, origin, inv_h, dims)
         count = 0
-        for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
-            cz = c[2] + dz
-            cy = c[1] + dy
-            if 0 <= cz < dims[2] and 0 <= cy < dims[1]:
-                x0 = ti.max(c[0] - 1, 0)
-                x1 = ti.min(c[0] + 1, dims[0] - 1)
+        for cz in range(lo[2], hi[2] + 1):
+            for cy in range(lo[1], hi[1] + 1):
                 row = (cz * dims[1] + cy) * dims[0]
-                for j in range(lb.cell_start[row + x0], lb.cell_start[row + x1 + 1]):
+                for j in range(lb.cell_start[row + lo[0]], lb.cell_start[row + hi[0] + 1]):
                     if j != i:
                         d = self.pos[j] - xi
                         cut = ri + self.radius[j] + skin
@@ -668,11 +686,11 @@ class DemState:
         return count
 
     @ti.kernel
-    def count_neighbours(self, lb: ti.template(), n: ti.i32, skin: ti.f64, origin: vec3, inv_h: ti.f64,
-                         dims: ivec3) -> ti.i32:
+    def count_neighbours(self, lb: ti.template(), n: ti.i32, skin: ti.f64, r_max: ti.f64, origin: vec3,
+                         inv_h: ti.f64, dims: ivec3) -> ti.i32:
         """Neighbour counts per ball and the CSR offsets; returns the total number of entries."""
         for i in range(n):
-            self.counts[i] = self._scan_neighbours(lb, i, skin, origin, inv_h, dims, False)
+            self.counts[i] = self._scan_neighbours(lb, i, skin, r_max, origin, inv_h, dims, False)
         self.nbr_start[0] = 0
         ti.loop_config(serialize=True)
         for i in range(n):
@@ -680,11 +698,11 @@ class DemState:
         return self.nbr_start[n]
 
     @ti.kernel
-    def fill_neighbours(self, lb: ti.template(), n: ti.i32, skin: ti.f64, origin: vec3, inv_h: ti.f64,
-                        dims: ivec3):
+    def fill_neighbours(self, lb: ti.template(), n: ti.i32, skin: ti.f64, r_max: ti.f64, origin: vec3,
+                        inv_h: ti.f64, dims: ivec3):
         """Write each ball's neighbours sorted by partner id, and carry over shear history."""
         for i in range(n):
-            self._scan_neighbours(lb, i, skin, origin, inv_h, dims, True)
+            self._scan_neighbours(lb, i, skin, r_max, origin, inv_h, dims, True)
             s = self.nbr_start[i]
             e = self.nbr_start[i + 1]
             for a in range(s + 1, e):  # insertion sort by partner id (lists are short)
@@ -776,17 +794,102 @@ class DemState:
         self.n_touch[None] = self.touch_start[n]
         return missing
 
+    @ti.func
+    def _facet_candidate(self, x, reach, f):
+        """True if facet f comes within ``reach`` [m] of point x: plane and box tests with the
+        bounds set by :meth:`bin_facets`, then the closest point."""
+        near = False
+        if ti.abs(self.facet_normal[f].dot(x) - self.facet_offset[f]) < reach:
+            if _inside_box(x, self.facet_lo[f], self.facet_hi[f], reach):
+                p = closest_point_on_triangle(x, self.fv0[f], self.fv1[f], self.fv2[f])
+                near = (p - x).norm() < reach
+        return near
+
+    @ti.func
+    def _facet_cells(self, f, reach, origin, inv_h, dims):
+        """Grid cell range (lo, hi) within ``reach`` [m] of facet f's box, and whether the box
+        misses the grid altogether."""
+        lo = ti.cast(ti.floor((self.facet_lo[f] - reach - origin) * inv_h), ti.i32)
+        hi = ti.cast(ti.floor((self.facet_hi[f] + reach - origin) * inv_h), ti.i32)
+        outside = False
+        for k in ti.static(range(3)):
+            if hi[k] < 0 or lo[k] > dims[k] - 1:
+                outside = True
+            lo[k] = ti.max(lo[k], 0)
+            hi[k] = ti.min(hi[k], dims[k] - 1)
+        return lo, hi, outside
+
     @ti.kernel
-    def count_wall_candidates(self, n: ti.i32, nf: ti.i32, skin: ti.f64) -> ti.i32:
-        """Facets within r + skin of each ball; lists wall balls in stable-id order (serial)."""
+    def bin_facets(self, lb: ti.template(), nf: ti.i32, ncell: ti.i32, reach: ti.f64, origin: vec3, inv_h: ti.f64,
+                   dims: ivec3) -> ti.i32:
+        """Facet bounds, and each facet listed in every grid cell within ``reach`` [m] (the
+        largest radius plus the skin) of its bounding box; returns the number of listings.
+
+        Serial and in facet order (walls have a few hundred facets), so each cell's list is
+        sorted by facet, hence grouped by body. The listings are written only if lb.cell_facet
+        holds them all; otherwise the host grows it and calls again. Uses lb.cell_count, free
+        after :meth:`sort_by_cell`. Facets in their current position (a facet of zero area is
+        refused when a wall is added).
+        """
+        ti.loop_config(serialize=True)
+        for f in range(nf):
+            a = self.fv0[f]
+            b = self.fv1[f]
+            c = self.fv2[f]
+            nrm = (b - a).cross(c - a)
+            nrm = nrm / nrm.norm()
+            self.facet_lo[f] = ti.min(a, ti.min(b, c))
+            self.facet_hi[f] = ti.max(a, ti.max(b, c))
+            self.facet_normal[f] = nrm
+            self.facet_offset[f] = nrm.dot(a)
+        for c in range(ncell):
+            lb.cell_count[c] = 0
+        ti.loop_config(serialize=True)
+        for f in range(nf):
+            lo, hi, outside = self._facet_cells(f, reach, origin, inv_h, dims)
+            if not outside:
+                for cz, cy, cx in ti.ndrange((lo[2], hi[2] + 1), (lo[1], hi[1] + 1), (lo[0], hi[0] + 1)):
+                    lb.cell_count[(cz * dims[1] + cy) * dims[0] + cx] += 1
+        lb.cell_facet_start[0] = 0
+        ti.loop_config(serialize=True)
+        for c in range(ncell):
+            lb.cell_facet_start[c + 1] = lb.cell_facet_start[c] + lb.cell_count[c]
+            lb.cell_count[c] = lb.cell_facet_start[c]
+        fits = lb.cell_facet_start[ncell] <= lb.wall_capacity_field[None]
+        ti.loop_config(serialize=True)
+        for f in range(nf):
+            lo, hi, outside = self._facet_cells(f, reach, origin, inv_h, dims)
+            if fits and not outside:
+                for cz, cy, cx in ti.ndrange((lo[2], hi[2] + 1), (lo[1], hi[1] + 1), (lo[0], hi[0] + 1)):
+                    cell = (cz * dims[1] + cy) * dims[0] + cx
+                    lb.cell_facet[lb.cell_count[cell]] = f
+                    lb.cell_count[cell] += 1
+        return lb.cell_facet_start[ncell]
+
+    @ti.func
+    def _count_facet_candidates(self, lb: ti.template(), i, skin, origin, inv_h, dims, write: ti.template(), start):
+        """Facets within r + skin of ball i, from the facets listed in its grid cell (in facet
+        order, so grouped by body); with ``write`` stored at lb.wcand_facet[start:]."""
+        xi = self.pos[i]
+        reach = self.radius[i] + skin
+        c = _cell_coords(xi, origin, inv_h, dims)
+        cell = (c[2] * dims[1] + c[1]) * dims[0] + c[0]
+        count = 0
+        for q in range(lb.cell_facet_start[cell], lb.cell_facet_start[cell + 1]):
+            f = lb.cell_facet[q]
+            if self._facet_candidate(xi, reach, f):
+                if ti.static(write):
+                    lb.wcand_facet[start + count] = f
+                count += 1
+        return count
+
+    @ti.kernel
+    def count_wall_candidates(self, lb: ti.template(), n: ti.i32, skin: ti.f64, origin: vec3, inv_h: ti.f64,
+                              dims: ivec3) -> ti.i32:
+        """Facets within r + skin of each ball (after :meth:`bin_facets`); lists wall balls in
+        stable-id order (serial)."""
         for i in range(n):
-            xi = self.pos[i]
-            reach = self.radius[i] + skin
-            count = 0
-            for f in range(nf):
-                if _facet_near(xi, reach, self.fv0[f], self.fv1[f], self.fv2[f]):
-                    count += 1
-            self.counts[i] = count
+            self.counts[i] = self._count_facet_candidates(lb, i, skin, origin, inv_h, dims, False, 0)
             self.wall_slot[i] = -1
         w = 0
         self.wcand_start[0] = 0
@@ -801,17 +904,15 @@ class DemState:
         return w
 
     @ti.kernel
-    def fill_wall_candidates(self, lb: ti.template(), n: ti.i32, n_wall: ti.i32, nf: ti.i32, skin: ti.f64):
-        """Candidate facets per wall ball (facets are stored grouped by body); stale history zeroed."""
+    def fill_wall_candidates(self, lb: ti.template(), n: ti.i32, n_wall: ti.i32, skin: ti.f64, origin: vec3,
+                             inv_h: ti.f64, dims: ivec3):
+        """Candidate facets per wall ball (grouped by body); stale history and loads zeroed."""
         for w in range(n_wall):
-            i = self.wall_ball[w]
-            xi = self.pos[i]
-            reach = self.radius[i] + skin
-            k = self.wcand_start[w]
-            for f in range(nf):
-                if _facet_near(xi, reach, self.fv0[f], self.fv1[f], self.fv2[f]):
-                    lb.wcand_facet[k] = f
-                    k += 1
+            self._count_facet_candidates(lb, self.wall_ball[w], skin, origin, inv_h, dims, True,
+                                         self.wcand_start[w])
+            for b in range(MAX_BODIES):
+                self.wb_force[w, b] = vec3(0.0)
+                self.wb_kn[w, b] = 0.0
         for i in range(n):
             w = self.wall_slot[i]
             for b in range(MAX_BODIES):

@@ -174,7 +174,10 @@ def test_calibration_recovers_a_planted_stiffness(planted_calibration, planted):
     assert phases[:4] == ["coarse"] * 4 and len([p for p in phases if p != "confirmation"]) <= 8
     assert result.status in ("fit", "no_fit") and result.stopping_reason
     assert result.counts["specimens_formed"] == 3  # one formed specimen per seed, reused by every trial
-    assert result.counts["simulations_run"] == 3 * len(phases)
+    # three simulations per trial; a confirmation that failed (soft balls at this porosity may not
+    # reach the target height for every seed) leaves up to two finished runs without a trial
+    confirmation_failed = any("confirmation failed" in ln for ln in lines)
+    assert 3 * len(phases) <= result.counts["simulations_run"] < 3 * len(phases) + (3 if confirmation_failed else 1)
     # progress: every trial with its error and the best so far
     assert any("trial 2 (coarse)" in ln and "best so far" in ln and "max error" in ln for ln in lines)
     data = json.loads((planted[0] / "cal" / "calibration.json").read_text())

@@ -320,6 +320,29 @@ def test_overflow_guard_raises_or_grows_without_losing_contacts():
         roomy.add_balls([[1, 1, 1]], 1e-3)
 
 
+def test_wall_lists_grow_during_a_rebuild_without_changing_the_run():
+    """A mould of many facets in a model with small buffers: the facet-by-cell and candidate
+    lists outgrow them at the first rebuild, after the neighbour list is made; the run must be
+    the same as with roomy buffers (nothing written earlier in the rebuild is lost)."""
+    rng = np.random.default_rng(5)
+    g = np.arange(3) * 9e-3 - 9e-3
+    pos = np.array([[x, y, z] for x in g for y in g for z in (5e-3, 14e-3)]) + rng.uniform(-5e-4, 5e-4, (18, 3))
+    r = rng.uniform(3.5e-3, 4.2e-3, len(pos))
+
+    def run(capacity):
+        sim = Simulation(EngineConfig(), ball_capacity=capacity)
+        sim.add_wall_body("base", walls.disc(0.02, 0.0, 128), kn=1e10, ks=1e10, friction=0.7)
+        sim.add_wall_body("mould", walls.cylinder_side(0.0155, -0.001, 0.03, 128), kn=1e10, ks=1e10, friction=0.7)
+        sim.add_balls(pos, r, kn=1e6, ks=1e6, friction=0.5)
+        sim.run(3000)
+        return sim
+
+    small, roomy = run(len(pos)), run(4096)
+    assert small.buffer_growths >= 1 and roomy.buffer_growths == 0
+    assert small.body_load("mould").contacts > 0 and small.body_load("base").contacts > 0
+    assert np.array_equal(small.positions(), roomy.positions())
+
+
 def test_snapshot_restore_gives_identical_continuation():
     rng = np.random.default_rng(21)
     g = np.arange(6) * 6.5e-3 - 16e-3
