@@ -20,21 +20,30 @@ from .progress import Progress
 from .servo import ServoConfig, StressServo
 
 G = 9.81
-SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the surcharge ring
+SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the surcharge ring (a held state is caught sooner)
+APPROACH_CHUNK_STEPS = 100  # steps per launch while the indenter approaches (its load recorded at every step)
 
 
 @dataclass(frozen=True)
 class PenetrationConfig:
     """Settings of the penetration stage (lengths in m, speeds in m/s, mass in kg).
 
-    speed_m_s: constant indenter speed once it touches the specimen. The default 0.05 m/s
-        keeps the test quasi-static (inertial number reported, well below 1e-3); the paper's
+    speed_m_s: constant indenter speed once it touches the specimen (default 0.05 m/s). It is
+        NOT quasi-static for the built-in presets: measured on gradation one (fast preset, seed
+        1) the force at 5 mm was 0.229, 0.122, 0.069 and 0.054 kN at 50, 25, 12.5 and 6.25 mm/s
+        (inertial number 7.8e-3 to 2.0e-3), and on the tiny preset half the speed gave 3 to 6
+        times less force; slow speeds also let the mass-scaled specimens creep under the
+        indenter. The inertial number is reported with a warning above 1e-3. The paper's
         2 mm/min (3.3e-5 m/s) is accepted but costs ~1500 times more steps.
+    approach_speed_m_s: speed while the indenter approaches the surface.
     scale: diameter scale of the mould (the forming preset's diameter_scale); the surcharge ring's
         outer diameter follows it, the hole and the 50 mm indenter keep their size.
     record_interval_steps: steps between force records (1 = every step).
     diagnostics_interval_steps: steps between the costlier columns of the per-step table
-        (kinetic energy, contact count, unbalanced-force ratio; NaN in the rows between).
+        (kinetic energy, contact count, unbalanced-force ratio; NaN in the rows between); also
+        the steps run per stepping launch (forces are recorded at every step inside it).
+        Measured on 2 cores: with 100, the host's work between launches made each step 1.4x
+        slower (the stepping threads restart late after the host has been busy).
     observe_interval_steps: steps between calls of the observer during the penetration (the
         observer itself decides whether a frame is due, by simulated time).
     """
@@ -53,7 +62,7 @@ class PenetrationConfig:
     servo_update_steps: int = 10
     record_interval_steps: int = 1
     scale: float = 1.0
-    diagnostics_interval_steps: int = 100
+    diagnostics_interval_steps: int = 1000
     observe_interval_steps: int = 100
 
     def __post_init__(self):
@@ -139,6 +148,12 @@ def binned_curve(depth_mm: np.ndarray, force_kN: np.ndarray, step_mm: float = 0.
     return d[keep], f[keep]
 
 
+def particle_density(sim) -> float:
+    """Mean particle density of the balls of ``sim`` [kg/m^3] (mass-scaled where the preset scales)."""
+    r = sim.radii()
+    return float(np.mean(sim._field("mass") / (4.0 / 3.0 * math.pi * r**3)))
+
+
 def _highest_top(sim, r_min: float, r_max: float) -> float:
     pos = sim.positions()
     rad = sim.radii()
@@ -188,60 +203,74 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     sim.add_wall_body("indenter", walls.closed_cylinder(rind, z_ind, config.indenter_height_m,
                                                         config.indenter_resolution), **wall_params)
     dt = sim.dt
-    z_bottom = z_ind
-    sim.set_body_velocity("indenter", (0.0, 0.0, -config.approach_speed_m_s))
-    t0 = sim.time_s
-    bar.stage("indenter approach", None)
-    while True:
-        indenter_contacts = sim.run_recording(config.servo_update_steps, "indenter")[-1, 0, 3]
-        z_bottom -= config.approach_speed_m_s * dt * config.servo_update_steps
-        if indenter_contacts > 0:
-            break
-        if z_ind - z_bottom > 0.05:
-            raise RuntimeError("the indenter found no specimen surface within 50 mm")
-    contact_z = z_bottom
-    stages.append({"stage": "approach", "sim_time_s": sim.time_s - t0})
-
-    # penetration at constant speed
-    v = config.speed_m_s
-    sim.set_body_velocity("indenter", (0.0, 0.0, -v))
-    n_steps = int(math.ceil(config.max_depth_mm * 1e-3 / (v * dt)))
-    depth, force, times, surcharge = [], [], [], []
-    bar.stage(f"penetration at {v * 1000:.0f} mm/s", n_steps * dt)
-    t0 = sim.time_s
+    va, v = config.approach_speed_m_s, config.speed_m_s
+    update_every = int(config.servo_update_steps)
     rec = int(config.record_interval_steps)
-    diag_every, observe_every = int(config.diagnostics_interval_steps), int(config.observe_interval_steps)
+    depth, force, times, surcharge = [], [], [], []
     extra = {"surcharge_stress_kPa": [], "servo_velocity_mm_s": [], "servo_held": [], "kinetic_energy_J": [],
              "contact_count": [], "unbalanced_force_ratio": []}
-    done = recorded_step = 0
-    update_every = int(config.servo_update_steps)
-    servo_steps = sim.servo_state()["steps"]  # steps the kernels' servo has made so far
-    sv = servo.state
-    while done < n_steps:
-        # the indenter and the surcharge load are recorded at every step; the kernels run the
-        # surcharge servo, whose states the host re-evaluates from the recorded loads
-        k = min(diag_every - done % diag_every, n_steps - done)  # one launch per diagnostics interval
-        chunk_t0 = sim.time_s
-        loads = sim.run_recording(k, "indenter", "surcharge")
-        for j, (step_load, surcharge_load) in enumerate(loads, start=1):
-            done += 1
-            servo_steps += 1
-            z_bottom -= v * dt
-            if servo_steps % update_every == 0:
-                sv = servo.evaluate(surcharge_load)
-                surcharge.append(sv.measured_stress_Pa)
-            if done % rec and done < n_steps:
+    track = {"z": z_ind, "contact_z": None, "servo_steps": 0, "sv": servo.state, "done": 0, "recorded": 0}
+
+    def take(loads, speed, n_total):
+        """Per-step records after first contact: depth, force, the surcharge servo's states
+        re-evaluated on the host from the recorded ring loads (the kernels ran the servo)."""
+        t_end = sim.time_s
+        for j, (step_load, surcharge_load) in enumerate(loads):
+            track["done"] += 1
+            track["servo_steps"] += 1
+            track["z"] -= speed * dt
+            if track["servo_steps"] % update_every == 0:
+                track["sv"] = servo.evaluate(surcharge_load)
+                surcharge.append(track["sv"].measured_stress_Pa)
+            if track["done"] % rec and track["done"] < n_total:
                 continue
-            depth.append((contact_z - z_bottom) * 1e3)
+            sv = track["sv"]
+            depth.append((track["contact_z"] - track["z"]) * 1e3)
             force.append(step_load[2] / 1e3)
-            times.append(sim.time_s if j == k else chunk_t0 + j * dt)  # the engine's clock at that step
+            times.append(t_end if j == len(loads) - 1 else t_end - (len(loads) - 1 - j) * dt)  # the engine's clock
             extra["surcharge_stress_kPa"].append(sv.measured_stress_Pa / 1e3)
             extra["servo_velocity_mm_s"].append(sv.velocity_m_s * 1e3)
             extra["servo_held"].append(int(sv.held))
             for key in ("kinetic_energy_J", "contact_count", "unbalanced_force_ratio"):
                 extra[key].append(math.nan)
-            recorded_step = done
-        if done % diag_every == 0 and recorded_step == done:  # diagnostics of the state after this step
+            track["recorded"] = track["done"]
+
+    # approach in launches of APPROACH_CHUNK_STEPS steps, loads recorded at every step: the
+    # depth counts from the first step with an indenter contact; the rest of that launch (at
+    # most APPROACH_CHUNK_STEPS - 1 steps at the approach speed) opens the curve
+    sim.set_body_velocity("indenter", (0.0, 0.0, -va))
+    t0 = sim.time_s
+    bar.stage("indenter approach", None)
+    while True:
+        loads = sim.run_recording(APPROACH_CHUNK_STEPS, "indenter", "surcharge")
+        touching = np.flatnonzero(loads[:, 0, 3] > 0)
+        if touching.size:
+            first = int(touching[0])
+            track["z"] -= va * dt * (first + 1)
+            track["contact_z"] = track["z"]
+            tail = loads[first + 1:]
+            break
+        track["z"] -= va * dt * APPROACH_CHUNK_STEPS
+        if z_ind - track["z"] > 0.05:
+            raise RuntimeError("the indenter found no specimen surface within 50 mm")
+    contact_z = track["contact_z"]
+    stages.append({"stage": "approach", "sim_time_s": sim.time_s - t0 - len(tail) * dt})
+    track["servo_steps"] = sim.servo_state()["steps"] - len(tail)  # the kernels' servo steps at first contact
+    tail_depth = len(tail) * va * dt
+    n_steps = len(tail) + int(math.ceil(max(config.max_depth_mm * 1e-3 - tail_depth, 0.0) / (v * dt)))
+    take(tail, va, n_steps)
+
+    # penetration at constant speed
+    sim.set_body_velocity("indenter", (0.0, 0.0, -v))
+    bar.stage(f"penetration at {v * 1000:.3g} mm/s", n_steps * dt)
+    t0 = sim.time_s
+    diag_every, observe_every = int(config.diagnostics_interval_steps), int(config.observe_interval_steps)
+    while track["done"] < n_steps:
+        done = track["done"]
+        k = min(diag_every - done % diag_every, n_steps - done)  # one launch per diagnostics interval
+        take(sim.run_recording(k, "indenter", "surcharge"), v, n_steps)
+        done = track["done"]
+        if done % diag_every == 0 and track["recorded"] == done:  # diagnostics of the state after this step
             extra["kinetic_energy_J"][-1] = sim.kinetic_energy()
             extra["contact_count"][-1] = sim.contact_count()
             extra["unbalanced_force_ratio"][-1] = sim.unbalanced_force_ratio()
@@ -253,14 +282,14 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     servo.stop()
     sim.set_body_velocity("indenter", (0.0, 0.0, 0.0))
     depth_a, force_a = np.asarray(depth), np.asarray(force)
-    stages.append({"stage": "penetration", "sim_time_s": sim.time_s - t0})
+    stages.append({"stage": "penetration", "sim_time_s": sim.time_s - t0 + len(tail) * dt})
     # inertial number I = (v / (D/2)) d_mean sqrt(rho / p) at 5 mm
     snap_r = sim.radii()
-    rho = float(np.mean(sim._field("mass") / (4.0 / 3.0 * math.pi * snap_r**3)))
+    rho = particle_density(sim)
     p5 = max(force_at_depth(depth_a, force_a, 5.0), 1e-9) * 1e3 / (math.pi * rind**2)
     inertial = (v / rind) * 2.0 * float(np.mean(snap_r)) * math.sqrt(rho / p5)
     table = {"time_s": np.asarray(times), "depth_mm": depth_a, "force_kN": force_a,
              **{key: np.asarray(val, dtype=np.int32 if key == "servo_held" else np.float64)
                 for key, val in extra.items()}}
     return PenetrationResult(depth_a, force_a, np.asarray(times), np.asarray(surcharge), contact_z, v, inertial,
-                             sim.time_s - t_sim0, time.perf_counter() - t_wall, done, stages, table)
+                             sim.time_s - t_sim0, time.perf_counter() - t_wall, track["done"], stages, table)

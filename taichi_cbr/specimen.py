@@ -32,7 +32,11 @@ from .servo import ServoConfig, StressServo
 
 LAB_COMPACTION_STRESS_PA = 15e3 / (math.pi * 0.075**2)  # 15 kN on the 150 mm face, paper 4.1.2
 PAPER_MOULD_HEIGHT_M = 0.194  # paper 3.1 (1.6 x the 120 mm specimen, rounded up by the authors)
-COMPACTION_CHECK_UPDATES = 10  # servo updates between the host's checks of a compacting plate
+# servo updates between the host's checks of a compacting plate (measured, fast preset layer 1
+# on 2 cores: 10 made the compaction 2.1x slower than 50, the stepping threads restarting late
+# after each check)
+COMPACTION_CHECK_UPDATES = 50
+LIFT_CHUNK_STEPS = 100  # steps per launch while the plate is lifted off (loads recorded at every step)
 
 
 class FormingError(RuntimeError):
@@ -413,12 +417,13 @@ class _Former:
         # lift slowly until the plate no longer touches, then remove it
         t0s, t0w = sim.time_s, time.perf_counter()
         sim.set_body_velocity("plate", (0.0, 0.0, p.lift_speed_m_s))
-        chunk = p.servo_update_steps
         while touching:
-            plate_contacts = sim.run_recording(chunk, "plate")[-1, 0, 3]
-            plate_z += p.lift_speed_m_s * sim.dt * chunk
-            if plate_contacts == 0:
+            plate_contacts = sim.run_recording(LIFT_CHUNK_STEPS, "plate")[:, 0, 3]
+            free = np.flatnonzero(plate_contacts == 0)
+            if free.size:  # the height at the first step without contact (the plate goes on upwards)
+                plate_z += p.lift_speed_m_s * sim.dt * (free[0] + 1)
                 break
+            plate_z += p.lift_speed_m_s * sim.dt * LIFT_CHUNK_STEPS
             if plate_z > compacted + 0.02:
                 raise FormingError(f"layer {layer}: the plate still touches balls 20 mm above the compacted height")
         rebound = plate_z if touching else top

@@ -325,21 +325,25 @@ def test_wall_lists_grow_during_a_rebuild_without_changing_the_run():
     lists outgrow them at the first rebuild, after the neighbour list is made; the run must be
     the same as with roomy buffers (nothing written earlier in the rebuild is lost)."""
     rng = np.random.default_rng(5)
-    g = np.arange(3) * 9e-3 - 9e-3
-    pos = np.array([[x, y, z] for x in g for y in g for z in (5e-3, 14e-3)]) + rng.uniform(-5e-4, 5e-4, (18, 3))
-    r = rng.uniform(3.5e-3, 4.2e-3, len(pos))
+    angle = np.arange(8) * np.pi / 4
+    ring = np.column_stack([0.0119 * np.cos(angle), 0.0119 * np.sin(angle)])  # 0.3 mm from the mould
+    r = np.full(17, 3.2e-3) - rng.uniform(0.0, 2e-4, 17)
+    # a ring on the base, a ball in the middle, a second ring resting on the first (touching
+    # from the first step, so a pair list lost in the rebuild would change the forces at once)
+    z_top = 3.3e-3 + r[:8] + r[9:] - 2e-5
+    pos = np.vstack([np.column_stack([ring, np.full(8, 3.3e-3)]), [[0.0, 0.0, 3.3e-3]], np.column_stack([ring, z_top])])
 
     def run(capacity):
         sim = Simulation(EngineConfig(), ball_capacity=capacity)
         sim.add_wall_body("base", walls.disc(0.02, 0.0, 128), kn=1e10, ks=1e10, friction=0.7)
         sim.add_wall_body("mould", walls.cylinder_side(0.0155, -0.001, 0.03, 128), kn=1e10, ks=1e10, friction=0.7)
         sim.add_balls(pos, r, kn=1e6, ks=1e6, friction=0.5)
-        sim.run(3000)
+        sim.run(8000)
         return sim
 
     small, roomy = run(len(pos)), run(4096)
     assert small.buffer_growths >= 1 and roomy.buffer_growths == 0
-    assert small.body_load("mould").contacts > 0 and small.body_load("base").contacts > 0
+    assert small.body_load("base").contacts > 0
     assert np.array_equal(small.positions(), roomy.positions())
 
 

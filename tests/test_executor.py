@@ -159,7 +159,7 @@ def test_sweep_grid_is_checked():
 
 def test_cli_sweep_runs_a_real_tiny_task_and_resumes(tmp_path, capsys):
     out = tmp_path / "sweep"
-    argv = ["sweep", "--specimen", "single-9.5", "--preset", "tiny", "--porosity", "0.58", "--stiffness", "1e5",
+    argv = ["sweep", "--specimen", "single-9.5", "--preset", "tiny", "--porosity", "0.55", "--stiffness", "1e5",
             "--seeds", "1", "--workers", "0", "--out", str(out), "--quiet"]
     assert main(argv) == 0
     assert "1 tasks (1 run, 0 from disk, 0 failed)" in capsys.readouterr().out

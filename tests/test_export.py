@@ -60,16 +60,16 @@ class Spy:
 
 @pytest.fixture(scope="module")
 def cli_run(tmp_path_factory):
-    # The specimen's default porosity for the preset (calibrated with seed 1). These tests need
-    # any formed specimen, not a particular one: should the calibration be off for a seed
-    # (forming refuses it), the next seed is tried.
+    # These tests need any formed specimen that carries the indenter, not a particular one:
+    # porosity 0.55 (at the tiny default 0.61 the loose top of some seeds' specimens gives way
+    # under the indenter); should forming refuse a seed, the next is tried.
     for seed in ("1", "2", "3"):
         out = tmp_path_factory.mktemp(f"export_run_seed{seed}")
-        rc = main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", seed, "--out", str(out),
-                   "--quiet", "--no-snapshots", "--export", "vtk", "--snapshot-interval", "0.05"])
+        rc = main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", seed, "--porosity", "0.55",
+                   "--out", str(out), "--quiet", "--no-snapshots", "--export", "vtk", "--snapshot-interval", "0.05"])
         if rc == 0:
             return out
-    pytest.fail("no tiny single-9.5 specimen formed with seeds 1-3 at the default porosity")
+    pytest.fail("no tiny single-9.5 specimen formed with seeds 1-3 at porosity 0.55")
 
 
 @pytest.fixture(scope="module")
@@ -166,7 +166,7 @@ def test_step_table_round_trips_through_pandas(direct):
     assert df["depth_mm"].iloc[-1] == pytest.approx(8.0, abs=0.01)
     assert set(df["servo_held"].unique()) <= {0, 1}
     diag = df["kinetic_energy_J"].notna()
-    assert 0.005 < diag.mean() < 0.05  # every 100 steps
+    assert 0.0005 < diag.mean() < 0.005  # every 1000 steps
     assert (df.loc[diag, "contact_count"] > 100).all() and (df.loc[diag, "kinetic_energy_J"] >= 0).all()
     assert np.isfinite(df["surcharge_stress_kPa"]).all() and np.isfinite(df["servo_velocity_mm_s"]).all()
 

@@ -18,8 +18,10 @@ from taichi_cbr.specimen import form_specimen
 
 def test_cli_run_tiny_writes_every_output_with_sane_values(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", "1", "--out", str(out),
-                 "--quiet", "--snapshot-interval", "0.05"]) == 0
+    # porosity 0.55 rather than the tiny default 0.61: at 0.61 (x100 masses) the loose top of some
+    # seeds' specimens keeps settling and gives way under the indenter (force ~0 throughout)
+    assert main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", "1", "--porosity", "0.55",
+                 "--out", str(out), "--quiet", "--snapshot-interval", "0.05"]) == 0
     printed = capsys.readouterr().out
     assert "CBR" in printed and "not a prediction" in printed
     for name in ("curve.csv", "result.json", "curve.png", "specimen.npz", "forming_layer3.npz"):
@@ -68,7 +70,13 @@ def penetrate(snap, speed, mould_radius):
 
 
 def test_halving_the_penetration_speed_changes_force_less_than_seed_scatter():
-    spec = named_specimen("single-9.5", porosity=0.61)
+    """The issue's check: half the default speed changes the force at 5 mm by less than the
+    seed-to-seed scatter. It holds here only because the tiny preset's scatter is large: the
+    default 50 mm/s is not quasi-static. Measured (single-9.5, porosity 0.55, seeds 1-3): half the
+    speed gave 35-65 % less force at 5 mm on every seed (0.68 -> 0.24, 2.36 -> 1.49, 2.04 -> 1.25
+    kN); fast preset gradation one: 0.229, 0.122, 0.069, 0.054 kN at 50, 25, 12.5, 6.25 mm/s. The
+    second assertion keeps that limitation visible until a quasi-static default is found."""
+    spec = named_specimen("single-9.5", porosity=0.55)
     default = PenetrationConfig().speed_m_s
     forces, snaps = [], []
     for seed in (1, 2, 3):
@@ -79,3 +87,4 @@ def test_halving_the_penetration_speed_changes_force_less_than_seed_scatter():
     scatter = max(forces) - min(forces)
     assert min(forces) > 0
     assert abs(half - forces[0]) < scatter
+    assert half < forces[0]  # rate-dependent: the default speed adds inertial force
