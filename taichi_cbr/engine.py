@@ -532,18 +532,17 @@ class Simulation:
         if total > self.lb.pair_capacity:
             self._grow_lists(pair_capacity=2 * total, what="neighbour pairs", needed=total)
         s.fill_neighbours(self.lb, n, skin, self._r_max, origin, inv_h, dims_t)
+        grid = (origin, inv_h, dims_t)
         if self._nf:
-            grid = (origin, inv_h, dims_t)
-            listed = s.bin_facets(self.lb, self._nf, ncell, self._r_max + skin, *grid)
+            listed = s.bin_facets(self.lb, self._nf, ncell, self._r_max + skin, self.lb.wall_capacity, *grid)
             if listed > self.lb.wall_capacity:
                 self._grow_lists(wall_capacity=2 * listed, what="facets by grid cell", needed=listed)
-                s.bin_facets(self.lb, self._nf, ncell, self._r_max + skin, *grid)
+                s.bin_facets(self.lb, self._nf, ncell, self._r_max + skin, self.lb.wall_capacity, *grid)
             self._n_wall = s.count_wall_candidates(self.lb, n, skin, *grid)
             total_w = s.wcand_start[self._n_wall] if self._n_wall else 0
             if total_w > self.lb.wall_capacity:
                 self._grow_lists(wall_capacity=2 * total_w, what="ball-facet candidates", needed=total_w)
         else:
-            grid = (origin, inv_h, dims_t)
             self._n_wall = 0
             s.wall_slot.fill(-1)
             s.wcand_start.fill(0)

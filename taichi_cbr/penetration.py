@@ -227,7 +227,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
             sv = track["sv"]
             depth.append((track["contact_z"] - track["z"]) * 1e3)
             force.append(step_load[2] / 1e3)
-            times.append(t_end if j == len(loads) - 1 else t_end - (len(loads) - 1 - j) * dt)  # the engine's clock
+            times.append(t_end - (len(loads) - 1 - j) * dt)  # the engine's clock at that step
             extra["surcharge_stress_kPa"].append(sv.measured_stress_Pa / 1e3)
             extra["servo_velocity_mm_s"].append(sv.velocity_m_s * 1e3)
             extra["servo_held"].append(int(sv.held))

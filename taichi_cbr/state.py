@@ -95,8 +95,6 @@ class ListBuffers:
         # within reach of a ball centred in the cell (DemState.bin_facets)
         self.cell_facet_start = ti.field(ti.i32, self.cell_capacity + 1)
         self.cell_facet = ti.field(ti.i32, self.wall_capacity)
-        self.wall_capacity_field = ti.field(ti.i32, shape=())
-        self.wall_capacity_field[None] = self.wall_capacity
 
 
 @ti.func
@@ -820,14 +818,14 @@ class DemState:
         return lo, hi, outside
 
     @ti.kernel
-    def bin_facets(self, lb: ti.template(), nf: ti.i32, ncell: ti.i32, reach: ti.f64, origin: vec3, inv_h: ti.f64,
-                   dims: ivec3) -> ti.i32:
+    def bin_facets(self, lb: ti.template(), nf: ti.i32, ncell: ti.i32, reach: ti.f64, capacity: ti.i32, origin: vec3,
+                   inv_h: ti.f64, dims: ivec3) -> ti.i32:
         """Facet bounds, and each facet listed in every grid cell within ``reach`` [m] (the
         largest radius plus the skin) of its bounding box; returns the number of listings.
 
         Serial and in facet order (walls have a few hundred facets), so each cell's list is
-        sorted by facet, hence grouped by body. The listings are written only if lb.cell_facet
-        holds them all; otherwise the host grows it and calls again. Uses lb.cell_count, free
+        sorted by facet, hence grouped by body. The listings are written only if ``capacity``
+        (lb.cell_facet's length) holds them all; otherwise the host grows it and calls again. Uses lb.cell_count, free
         after :meth:`sort_by_cell`. Facets in their current position (a facet of zero area is
         refused when a wall is added).
         """
@@ -855,7 +853,7 @@ class DemState:
         for c in range(ncell):
             lb.cell_facet_start[c + 1] = lb.cell_facet_start[c] + lb.cell_count[c]
             lb.cell_count[c] = lb.cell_facet_start[c]
-        fits = lb.cell_facet_start[ncell] <= lb.wall_capacity_field[None]
+        fits = lb.cell_facet_start[ncell] <= capacity
         ti.loop_config(serialize=True)
         for f in range(nf):
             lo, hi, outside = self._facet_cells(f, reach, origin, inv_h, dims)
