@@ -156,8 +156,10 @@ def _add_run_parser(subparsers) -> None:
     p.add_argument("--wall-stiffness", type=float, default=1e10, metavar="N_PER_M", help="wall kn = ks")
     p.add_argument("--wall-friction", type=float, default=0.7, help="wall friction coefficient")
     p.add_argument("--density", type=float, default=2700.0, metavar="KG_PER_M3", help="particle density")
-    p.add_argument("--speed", type=float, default=50.0, metavar="MM_PER_S",
-                   help="indenter penetration speed (the paper's 2 mm/min = 0.033 mm/s is accepted but very slow)")
+    p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
+                   help="indenter penetration speed in mm/s (default: quasi-static, 20 mm/s x sqrt(2700 / "
+                        "particle density): 20 mm/s with the paper preset, 6.3 mm/s with fast's mass scaling x10; "
+                        "the paper's 2 mm/min = 0.033 mm/s is accepted but very slow)")
     p.add_argument("--surcharge-mass", type=float, default=5.0, metavar="KG", help="mass of the surcharge load blocks")
     p.add_argument("--standard", choices=("gbt50123", "astm-d1883"), default="gbt50123",
                    help="standard depths and pressures of the CBR value")
@@ -209,8 +211,8 @@ def _cmd_run(args) -> int:
             from dataclasses import replace
 
             spec = replace(spec, density_kg_m3=args.density)
-        speed = args.speed * 1e-3
-        if speed < 1e-3:
+        speed = None if args.speed is None else args.speed * 1e-3
+        if speed is not None and speed < 1e-3:
             warnings.warn(f"penetration speed {args.speed} mm/s: quasi-static but costly "
                           f"(~{8e-3 / speed:.0f} s of simulated time, millions of steps)", stacklevel=1)
         penetration = PenetrationConfig(speed_m_s=speed, surcharge_mass_kg=args.surcharge_mass)
@@ -340,7 +342,8 @@ def _add_lab_args(p) -> None:
                    help="the virtual force at a recorded depth is its mean over depth +- window/2")
     p.add_argument("--depth-range", type=float, nargs=2, default=(1.0, 8.0), metavar=("FROM", "TO"),
                    help="recorded depths that count in the error (mm)")
-    p.add_argument("--speed", type=float, default=50.0, metavar="MM_PER_S", help="indenter penetration speed")
+    p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
+                   help="indenter penetration speed (default: quasi-static for the preset, see 'run --help')")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -418,7 +421,7 @@ def _cmd_calibrate(args) -> int:
         spec = _spec_from_args(args)
         base = MicroParameters(ball_stiffness_N_per_m=args.stiffness, ball_friction=args.friction,
                                wall_stiffness_N_per_m=args.wall_stiffness, wall_friction=args.wall_friction)
-        pen = PenetrationConfig(speed_m_s=args.speed * 1e-3)
+        pen = PenetrationConfig(speed_m_s=None if args.speed is None else args.speed * 1e-3)
         executor = get_executor(args.scheduler, args.workers)
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
@@ -478,7 +481,7 @@ def _cmd_validate(args) -> int:
     try:
         spec = _spec_from_args(args)
         params = load_calibrated_params(args.params)
-        pen = PenetrationConfig(speed_m_s=args.speed * 1e-3)
+        pen = PenetrationConfig(speed_m_s=None if args.speed is None else args.speed * 1e-3)
         executor = get_executor(args.scheduler, args.workers)
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
@@ -520,7 +523,8 @@ def _add_sweep_parser(subparsers) -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[1])
     p.add_argument("--porosity", type=float, nargs="+", help="target porosities (default: each specimen's own)")
     p.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"))
-    p.add_argument("--speed", type=float, default=50.0, metavar="MM_PER_S")
+    p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
+                   help="indenter penetration speed (default: quasi-static for the preset, see 'run --help')")
     p.add_argument("--recording", action="append", metavar="CSV", help="rank the tests by their error against it")
     p.add_argument("--out", default="runs/sweep", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -101,7 +101,8 @@ EXPORT_CHOICES = ("vtk", "tables")
 #: Columns of ``steps.csv`` (the per-step record of the penetration stage) and their meaning.
 STEP_COLUMNS = {
     "time_s": "simulated time, s",
-    "depth_mm": "penetration depth below the first contact of the indenter, mm",
+    "depth_mm": "penetration depth below the first contact of the indenter, mm (constant in the rows of the "
+                "hold at the end, where the indenter stands still)",
     "force_kN": "vertical force of the balls on the indenter, kN",
     "surcharge_stress_kPa": "stress on the surcharge ring at the last servo update, kPa",
     "servo_velocity_mm_s": "surcharge ring velocity set by the servo, mm/s (positive = downwards, loading)",

@@ -20,6 +20,14 @@ from .progress import Progress
 from .servo import ServoConfig, StressServo
 
 G = 9.81
+# Default penetration speed at the reference particle density, scaled by sqrt(2700 / density) so
+# that mass-scaled presets run at the same inertial number (speed x sqrt(density) is what the
+# dynamic part of the force depends on). Measured on gradation one (fast preset, particle density
+# 27000 kg/m^3, seed 1): the force at 5 mm was 0.229 / 0.122 / 0.069 / 0.054 kN at 50 / 25 / 12.5 /
+# 6.25 mm/s, i.e. it falls by half per halving at the old 50 mm/s default and by ~20 % at 6.25 mm/s,
+# the speed this reference gives for that density.
+QUASI_STATIC_SPEED_M_S = 0.02
+REFERENCE_DENSITY_KG_M3 = 2700.0
 SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the surcharge ring (a held state is caught sooner)
 APPROACH_CHUNK_STEPS = 100  # steps per launch while the indenter approaches (its load recorded at every step)
 
@@ -28,13 +36,15 @@ APPROACH_CHUNK_STEPS = 100  # steps per launch while the indenter approaches (it
 class PenetrationConfig:
     """Settings of the penetration stage (lengths in m, speeds in m/s, mass in kg).
 
-    speed_m_s: constant indenter speed once it touches the specimen (default 0.05 m/s). It is
-        NOT quasi-static for the built-in presets: measured on gradation one (fast preset, seed
-        1) the force at 5 mm was 0.229, 0.122, 0.069 and 0.054 kN at 50, 25, 12.5 and 6.25 mm/s
-        (inertial number 7.8e-3 to 2.0e-3), and on the tiny preset half the speed gave 3 to 6
-        times less force; slow speeds also let the mass-scaled specimens creep under the
-        indenter. The inertial number is reported with a warning above 1e-3. The paper's
-        2 mm/min (3.3e-5 m/s) is accepted but costs ~1500 times more steps.
+    speed_m_s: constant indenter speed once it touches the specimen [m/s]. None (default) =
+        QUASI_STATIC_SPEED_M_S x sqrt(2700 kg/m^3 / particle density): 20 mm/s for unscaled
+        particles (paper preset), 6.3 mm/s with the fast preset's mass scaling x10, 2 mm/s with
+        tiny's x100, so every preset runs at the same inertial number. Faster tests add a
+        dynamic force: on gradation one (fast preset, seed 1) the force at 5 mm was 0.229, 0.122,
+        0.069 and 0.054 kN at 50, 25, 12.5 and 6.25 mm/s. The inertial number is reported with a
+        warning above 1e-3, and the hold after the test (hold_time_s) reports how much of the
+        force is static. The paper's 2 mm/min (3.3e-5 m/s) is accepted but costs ~600 times the
+        steps of the default.
     approach_speed_m_s: speed while the indenter approaches the surface.
     scale: diameter scale of the mould (the forming preset's diameter_scale); the surcharge ring's
         outer diameter follows it, the hole and the 50 mm indenter keep their size.
@@ -46,6 +56,11 @@ class PenetrationConfig:
         slower (the stepping threads restart late after the host has been busy).
     observe_interval_steps: steps between calls of the observer during the penetration (the
         observer itself decides whether a frame is due, by simulated time).
+    hold_time_s: after the last depth the indenter stops and is held this long (surcharge still
+        held by its servo); the force at the end of the hold over the force while moving is the
+        static fraction of the resistance (1 = all of it is a static bearing capacity, near 0 =
+        the force came from moving the balls; the packing creeps away under a held indenter).
+        0 = no hold.
     """
 
     surcharge_mass_kg: float = 5.0
@@ -55,7 +70,7 @@ class PenetrationConfig:
     indenter_diameter_m: float = 0.050
     indenter_height_m: float = 0.050
     indenter_resolution: int = 36
-    speed_m_s: float = 0.05
+    speed_m_s: float | None = None
     approach_speed_m_s: float = 0.05
     max_depth_mm: float = 8.0
     surcharge_settle_time_s: float = 0.01
@@ -64,13 +79,19 @@ class PenetrationConfig:
     scale: float = 1.0
     diagnostics_interval_steps: int = 1000
     observe_interval_steps: int = 100
+    hold_time_s: float = 0.01
 
     def __post_init__(self):
         for name in ("surcharge_outer_diameter_m", "surcharge_hole_diameter_m", "indenter_diameter_m",
                      "indenter_height_m", "speed_m_s", "approach_speed_m_s", "max_depth_mm", "scale"):
             v = getattr(self, name)
+            if v is None and name == "speed_m_s":
+                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
+        if not (isinstance(self.hold_time_s, (int, float)) and math.isfinite(self.hold_time_s)
+                and self.hold_time_s >= 0):
+            raise ValueError(f"hold_time_s must be >= 0 s, got {self.hold_time_s!r}")
         if self.surcharge_mass_kg < 0:
             raise ValueError(f"surcharge_mass_kg must be >= 0 kg, got {self.surcharge_mass_kg}")
         if self.surcharge_hole_diameter_m >= self.surcharge_outer_diameter_m:
@@ -86,6 +107,12 @@ class PenetrationConfig:
         for name in ("diagnostics_interval_steps", "observe_interval_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1")
+
+    def speed_for_density(self, particle_density_kg_m3: float) -> float:
+        """Penetration speed [m/s] for balls of this (possibly mass-scaled) density."""
+        if self.speed_m_s is not None:
+            return float(self.speed_m_s)
+        return QUASI_STATIC_SPEED_M_S * math.sqrt(REFERENCE_DENSITY_KG_M3 / particle_density_kg_m3)
 
     @property
     def surcharge_area_m2(self) -> float:
@@ -112,13 +139,21 @@ class PenetrationResult:
     wall_time_s: float
     steps: int
     stages: list = field(default_factory=list)
-    # per-step record, one array per column (names with units, see taichi_cbr.export.STEP_COLUMNS)
+    # per-step record, one array per column (names with units, see taichi_cbr.export.STEP_COLUMNS);
+    # after the curve's rows come the hold's (depth constant at the last depth)
     table: dict = field(default_factory=dict)
+    # the hold after the last depth (PenetrationConfig.hold_time_s): force over the last 0.1 mm
+    # while moving, mean force over the last tenth of the hold, and their ratio [kN, kN, -]
+    moving_force_kN: float = math.nan
+    held_force_kN: float = math.nan
+    static_fraction: float = math.nan
 
     def summary(self) -> dict:
         d = asdict(self)
         for key in ("depth_mm", "force_kN", "time_s", "surcharge_stress_Pa", "table"):
             d.pop(key)
+        for key in ("moving_force_kN", "held_force_kN", "static_fraction"):  # no hold: None, not NaN
+            d[key] = None if math.isnan(d[key]) else d[key]
         d["records"] = int(len(self.depth_mm))
         d["mean_surcharge_stress_Pa"] = float(np.mean(self.surcharge_stress_Pa)) if len(self.surcharge_stress_Pa) else 0.0
         return d
@@ -203,7 +238,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     sim.add_wall_body("indenter", walls.closed_cylinder(rind, z_ind, config.indenter_height_m,
                                                         config.indenter_resolution), **wall_params)
     dt = sim.dt
-    va, v = config.approach_speed_m_s, config.speed_m_s
+    va, v = config.approach_speed_m_s, config.speed_for_density(particle_density(sim))
     update_every = int(config.servo_update_steps)
     rec = int(config.record_interval_steps)
     depth, force, times, surcharge = [], [], [], []
@@ -214,26 +249,39 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     def take(loads, speed, n_total):
         """Per-step records after first contact: depth, force, the surcharge servo's states
         re-evaluated on the host from the recorded ring loads (the kernels ran the servo)."""
+        k = len(loads)
+        if k == 0:
+            return
+        step = np.arange(1, k + 1)
+        done = track["done"] + step
+        z = track["z"] - speed * dt * step
+        servo_step = track["servo_steps"] + step
+        evaluated = np.flatnonzero(servo_step % update_every == 0)  # servo updates inside this launch
+        states = [servo.evaluate(loads[j, 1]) for j in evaluated]
+        surcharge.extend(sv.measured_stress_Pa for sv in states)
+        kept = np.flatnonzero((done % rec == 0) | (done >= n_total))
+        # the servo state each kept step saw: index 0 = the state carried in from before this launch
+        seen = np.searchsorted(evaluated, kept, side="right")
+        known = [track["sv"]] + states
+        stress_kPa = np.array([sv.measured_stress_Pa / 1e3 for sv in known])[seen]
+        velocity_mm_s = np.array([sv.velocity_m_s * 1e3 for sv in known])[seen]
+        held_flags = np.array([int(sv.held) for sv in known])[seen]
+        depth.extend((track["contact_z"] - z[kept]) * 1e3)
+        force.extend(loads[kept, 0, 2] / 1e3)
         t_end = sim.time_s
-        for j, (step_load, surcharge_load) in enumerate(loads):
-            track["done"] += 1
-            track["servo_steps"] += 1
-            track["z"] -= speed * dt
-            if track["servo_steps"] % update_every == 0:
-                track["sv"] = servo.evaluate(surcharge_load)
-                surcharge.append(track["sv"].measured_stress_Pa)
-            if track["done"] % rec and track["done"] < n_total:
-                continue
-            sv = track["sv"]
-            depth.append((track["contact_z"] - track["z"]) * 1e3)
-            force.append(step_load[2] / 1e3)
-            times.append(t_end - (len(loads) - 1 - j) * dt)  # the engine's clock at that step
-            extra["surcharge_stress_kPa"].append(sv.measured_stress_Pa / 1e3)
-            extra["servo_velocity_mm_s"].append(sv.velocity_m_s * 1e3)
-            extra["servo_held"].append(int(sv.held))
-            for key in ("kinetic_energy_J", "contact_count", "unbalanced_force_ratio"):
-                extra[key].append(math.nan)
-            track["recorded"] = track["done"]
+        times.extend(t_end - (k - 1 - kept) * dt)  # the engine's clock at those steps
+        extra["surcharge_stress_kPa"].extend(stress_kPa)
+        extra["servo_velocity_mm_s"].extend(velocity_mm_s)
+        extra["servo_held"].extend(held_flags)
+        for key in ("kinetic_energy_J", "contact_count", "unbalanced_force_ratio"):
+            extra[key].extend([math.nan] * len(kept))
+        if states:
+            track["sv"] = states[-1]
+        track["done"] += k
+        track["servo_steps"] += k
+        track["z"] = float(z[-1])
+        if len(kept):
+            track["recorded"] = int(done[kept[-1]])
 
     # approach in launches of APPROACH_CHUNK_STEPS steps, loads recorded at every step: the
     # depth counts from the first step with an indenter contact; the rest of that launch (at
@@ -278,18 +326,32 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
             bar.advance_to(sim.time_s - t0, depth_mm=f"{depth[-1]:.2f}", force_kN=f"{force[-1]:.3f}")
         if done % observe_every < k:
             observe("penetration", f"penetration · depth {depth[-1]:.2f} mm · F = {force[-1]:.2f} kN")
+    sim.set_body_velocity("indenter", (0.0, 0.0, 0.0))
+    n_curve = len(depth)  # the force-depth curve; the hold's rows follow in the per-step table only
+    depth_a, force_a, times_a = np.asarray(depth), np.asarray(force), np.asarray(times)
+    stages.append({"stage": "penetration", "sim_time_s": sim.time_s - t0 + len(tail) * dt})
+    moving = held = static_fraction = math.nan
+    if config.hold_time_s > 0:  # indenter held still at the last depth, surcharge still servo-held
+        n_hold = max(int(math.ceil(config.hold_time_s / dt)), 10)
+        bar.stage("hold", n_hold * dt)
+        take(sim.run_recording(n_hold, "indenter", "surcharge"), 0.0, n_steps + n_hold)
+        bar.advance_to(n_hold * dt)
+        held_force = np.asarray(force[n_curve:])
+        moving = force_at_depth(depth_a, force_a, float(depth_a[-1]) - 0.05, 0.1)
+        held = float(np.mean(held_force[-max(len(held_force) // 10, 1):]))
+        static_fraction = max(held, 0.0) / moving if moving > 0 else math.nan
+        stages.append({"stage": "hold", "sim_time_s": n_hold * dt, "moving_force_kN": moving,
+                       "held_force_kN": held})
     bar.close()
     servo.stop()
-    sim.set_body_velocity("indenter", (0.0, 0.0, 0.0))
-    depth_a, force_a = np.asarray(depth), np.asarray(force)
-    stages.append({"stage": "penetration", "sim_time_s": sim.time_s - t0 + len(tail) * dt})
     # inertial number I = (v / (D/2)) d_mean sqrt(rho / p) at 5 mm
     snap_r = sim.radii()
     rho = particle_density(sim)
     p5 = max(force_at_depth(depth_a, force_a, 5.0), 1e-9) * 1e3 / (math.pi * rind**2)
     inertial = (v / rind) * 2.0 * float(np.mean(snap_r)) * math.sqrt(rho / p5)
-    table = {"time_s": np.asarray(times), "depth_mm": depth_a, "force_kN": force_a,
+    table = {"time_s": np.asarray(times), "depth_mm": np.asarray(depth), "force_kN": np.asarray(force),
              **{key: np.asarray(val, dtype=np.int32 if key == "servo_held" else np.float64)
                 for key, val in extra.items()}}
-    return PenetrationResult(depth_a, force_a, np.asarray(times), np.asarray(surcharge), contact_z, v, inertial,
-                             sim.time_s - t_sim0, time.perf_counter() - t_wall, track["done"], stages, table)
+    return PenetrationResult(depth_a, force_a, times_a, np.asarray(surcharge), contact_z, v, inertial,
+                             sim.time_s - t_sim0, time.perf_counter() - t_wall, n_steps, stages, table,
+                             moving_force_kN=moving, held_force_kN=held, static_fraction=static_fraction)

@@ -62,6 +62,7 @@ class FormingProtocol:
     density_scaling: multiplies the particle density (mass scaling, larger stable time step,
         quasi-static stages only; 1 = none).
     servo_update_steps: steps between servo velocity updates.
+    dt_safety: time step as a fraction of the critical estimate, (0, 1] (see PRESET_DT_SAFETY).
     height_tolerance_m: a layer counts as formed when the plate jams at most this far above
         its target height, or the layer's surface lies at most this far below it [m];
         None = the smallest ball radius of the specimen ("within a ball radius").
@@ -120,15 +121,32 @@ class FormingProtocol:
             raise ValueError(f"servo_alpha must be in (0, 1), got {self.servo_alpha}")
         if not 0 <= self.local_damping < 1:
             raise ValueError(f"local_damping must be in [0, 1), got {self.local_damping}")
+        if not self.dt_safety <= 1:
+            raise ValueError(f"dt_safety must be in (0, 1], got {self.dt_safety}")
 
+    def engine_config(self) -> EngineConfig:
+        """Engine settings of this protocol (also for penetrating a specimen it formed)."""
+        return EngineConfig(local_damping=self.local_damping, dt_safety=self.dt_safety,
+                            gravity_m_s2=(0.0, 0.0, -9.8), neighbours_per_ball=24,
+                            skin_fraction=self.verlet_skin_fraction)
+
+
+# Time step of the paper and fast presets as a fraction of the engine's critical estimate
+# (Simulation.critical_timestep, itself ~0.6 x the stable limit of one contact). Measured on a formed
+# gradation-one specimen pressed to 0.85 MPa, local damping off: 0.05 s of motion at 0.3, 0.5, 0.7,
+# 0.85 and 1.0 x the estimate (the largest step the engine accepts) gave the same kinetic energy,
+# without growth; 0.5 keeps a factor 2 to that and resolves a ball-ball impact in ~10 steps. The tiny preset keeps
+# the engine default 0.3 (its default porosities were found by trial at that step).
+PRESET_DT_SAFETY = 0.5
 
 PRESETS = {
     # the protocol as written in the paper (3.2.2): two cycles of vibration per direction
     "paper": FormingProtocol(name="paper", vibration_cycles=2, settle_max_time_s=0.5, compaction_speed_m_s=0.05,
-                             hold_time_s=0.02, lift_speed_m_s=0.01),
+                             hold_time_s=0.02, lift_speed_m_s=0.01, dt_safety=PRESET_DT_SAFETY),
     # fewer vibration cycles, settled-state criteria, mass scaling x10 for the quasi-static stages
     "fast": FormingProtocol(name="fast", vibration_cycles=1, settle_max_time_s=0.3, settle_speed_m_s=0.05,
-                            compaction_speed_m_s=0.1, density_scaling=10.0, hold_time_s=0.01, stall_time_s=0.02),
+                            compaction_speed_m_s=0.1, density_scaling=10.0, hold_time_s=0.01, stall_time_s=0.02,
+                            dt_safety=PRESET_DT_SAFETY),
     # tests and demos: mould of half the diameter, no vibration, mass scaling x100 (its CBR is not a prediction)
     "tiny": FormingProtocol(name="tiny", diameter_scale=0.5, mould_resolution=24, vibration_cycles=0, settle_max_time_s=0.2,
                             settle_speed_m_s=0.05, compaction_speed_m_s=0.2, density_scaling=100.0,
@@ -236,10 +254,7 @@ class _Former:
                                  else min(c.r_min_m for c in self.classes))
         n_total = sum(self.counts)
         res = protocol.mould_resolution
-        cfg = EngineConfig(local_damping=protocol.local_damping, dt_safety=protocol.dt_safety,
-                           gravity_m_s2=(0.0, 0.0, -9.8), neighbours_per_ball=24,
-                           skin_fraction=protocol.verlet_skin_fraction)
-        self.sim = Simulation(cfg, ball_capacity=max(n_total, 1), facet_capacity=6 * res + 400, arch=arch,
+        self.sim = Simulation(protocol.engine_config(), ball_capacity=max(n_total, 1), facet_capacity=6 * res + 400, arch=arch,
                               threads=threads)
         wall = dict(kn=params.wall_stiffness_N_per_m, ks=params.wall_stiffness_N_per_m, friction=params.wall_friction)
         self.wall = wall

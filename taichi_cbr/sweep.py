@@ -70,7 +70,7 @@ SWEEP_AXES = {
     "ball_friction": 0.5,
     "wall_stiffness": 1e10,
     "wall_friction": 0.7,
-    "speed_mm_s": 50.0,
+    "speed_mm_s": None,  # None = the quasi-static default (PenetrationConfig.speed_m_s)
 }
 
 RESULT_COLUMNS = ("status", "cbr_percent", "cbr_2_5_percent", "cbr_5_0_percent", "force_2_5_kN", "force_5_kN",
@@ -156,8 +156,9 @@ def penetrate_task(checkpoint: bytes, spec, preset, params, penetration=None) ->
     from .engine import Simulation
 
     snap, meta = checkpoint_from_bytes(checkpoint)
-    sim = Simulation.from_snapshot(snap, facet_capacity=len(snap["facet_body"]) + 600)
-    out = _penetrate(sim, spec, _protocol(preset), params, meta["forming"]["mould_radius_m"], penetration, True)
+    protocol = _protocol(preset)
+    sim = Simulation.from_snapshot(snap, protocol.engine_config(), facet_capacity=len(snap["facet_body"]) + 600)
+    out = _penetrate(sim, spec, protocol, params, meta["forming"]["mould_radius_m"], penetration, True)
     out["forming"] = {k: meta["forming"][k] for k in ("n_balls", "porosity", "coordination_number", "wall_time_s")}
     return out
 
@@ -186,7 +187,7 @@ def task_inputs(task: dict):
     spec = named_specimen(t["specimen"], porosity=porosity)
     params = MicroParameters(ball_stiffness_N_per_m=t["ball_stiffness"], ball_friction=t["ball_friction"],
                              wall_stiffness_N_per_m=t["wall_stiffness"], wall_friction=t["wall_friction"])
-    pen = PenetrationConfig(speed_m_s=float(t["speed_mm_s"]) * 1e-3)
+    pen = PenetrationConfig(speed_m_s=None if t["speed_mm_s"] is None else float(t["speed_mm_s"]) * 1e-3)
     return spec, t["preset"], params, int(t["seed"]), pen
 
 

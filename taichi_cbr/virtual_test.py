@@ -148,7 +148,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in protocol_dict.items()})
         stored = MicroParameters(**meta["params"])
         spec_info = meta["specimen"]
-        sim = Simulation.from_snapshot(snap, arch=arch, threads=threads,
+        sim = Simulation.from_snapshot(snap, protocol.engine_config(), arch=arch, threads=threads,
                                        facet_capacity=len(snap["facet_body"]) + 600)
         if params.to_dict() == MicroParameters().to_dict():
             params = stored
@@ -199,6 +199,10 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         notes.append(f"particle masses scaled x{protocol.density_scaling:g} (quasi-static mass scaling)")
     if pen.inertial_number > 1e-3:
         notes.append(f"inertial number {pen.inertial_number:.2e} > 1e-3: the test is not quasi-static; lower the speed")
+    if pen.static_fraction < 0.5:
+        notes.append(f"with the indenter held still for {pen_cfg.hold_time_s * 1e3:g} ms the force fell from "
+                     f"{pen.moving_force_kN:.3f} to {pen.held_force_kN:.3f} kN ({pen.static_fraction * 100:.0f} % static): "
+                     "most of the resistance comes from moving the balls, not from a static bearing capacity")
     render_seconds = None
     if observer is not None:
         from .render import RenderOptions
@@ -247,6 +251,7 @@ def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
     f = r["forces"]
     fm = r["forming"]
     t = r["times"]
+    pen = r["penetration"]
     lines = [
         f"taichi-cbr {r['package_version']} · {r['specimen']['name']} · preset {r['preset']} · seed {r['seed']}",
         f"  CBR {c['cbr_percent']:.1f} % (at 2.5 mm {c['cbr_2_5_percent']:.1f} %, at 5 mm "
@@ -256,7 +261,9 @@ def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
         f"{f['force_at_8_mm_kN']:.3f} kN",
         f"  specimen: {fm['n_balls']} balls, porosity {fm['porosity']:.3f} (target {fm['target_porosity']:.3f}), "
         f"coordination {fm['coordination_number']:.2f}",
-        f"  inertial number {r['penetration']['inertial_number']:.1e}; time step {r['parameters']['dt_s']:.2e} s",
+        f"  penetration speed {pen['speed_m_s'] * 1e3:.3g} mm/s, inertial number {pen['inertial_number']:.1e}"
+        + ("" if pen["static_fraction"] is None else f", static fraction {pen['static_fraction']:.2f}")
+        + f"; time step {r['parameters']['dt_s']:.2e} s",
         f"  wall time: forming {t['forming_wall_s']:.1f} s, penetration {t['penetration_wall_s']:.1f} s, "
         f"total {t['total_wall_s']:.1f} s" + (f", {t['render_s_per_frame']:.2f} s per frame"
                                                if t.get("render_s_per_frame") else ""),

@@ -11,12 +11,16 @@ from taichi_cbr.cli import main
 from taichi_cbr.executor import SerialExecutor
 from taichi_cbr.gradation import named_specimen
 from taichi_cbr.params import MicroParameters
+from taichi_cbr.penetration import PenetrationConfig
 from taichi_cbr.recording import RecordingError, write_curve_csv
 from taichi_cbr.sweep import form_specimen_task, penetrate_task
 
 SPEC = named_specimen("single-9.5", porosity=0.61)
 PLANTED = 1e5  # N/m; the tiny preset's curve responds to the stiffness around here (see the planted test)
 COARSE_VALUES = (1e4, 1e5, 1e6, 1e7)  # wide enough to bracket the planted value whatever the seed scatter
+# These tests check the search, its files and its cache, not quasi-static physics: they penetrate at
+# 50 mm/s (the quasi-static default is 2 mm/s on the tiny preset, ~25 times the steps).
+TEST_PENETRATION = PenetrationConfig(speed_m_s=0.05)
 
 
 def write(path, depth, force):
@@ -64,7 +68,7 @@ def test_replicate_recordings_are_averaged_with_their_spread(tmp_path):
 
 # --------------------------------------------------------------------------- bad input: clear errors
 def test_bad_recordings_give_clear_errors(tmp_path):
-    run = dict(preset="tiny", executor=SerialExecutor(), progress=False)
+    run = dict(preset="tiny", executor=SerialExecutor(), progress=False, penetration=TEST_PENETRATION)
     with pytest.raises(RecordingError, match="missing.csv: file not found"):
         calibrate(str(tmp_path / "missing.csv"), SPEC, **run)
     (tmp_path / "nohdr.csv").write_text("0,0\n1,2\n")
@@ -84,7 +88,7 @@ def test_bad_recordings_give_clear_errors(tmp_path):
 
 def test_bad_search_settings_give_clear_errors(tmp_path):
     rec = write(tmp_path / "lab.csv", np.arange(0, 8.01, 0.5), np.arange(0, 8.01, 0.5) + 0.1)
-    run = dict(preset="tiny", executor=SerialExecutor(), progress=False)
+    run = dict(preset="tiny", executor=SerialExecutor(), progress=False, penetration=TEST_PENETRATION)
     with pytest.raises(CalibrationError, match="from a lower to a higher value"):
         calibrate(rec, SPEC, value_range=(2e7, 2e6), **run)
     with pytest.raises(CalibrationError, match=r"range end -1.0 is out of bounds \(must be > 0 N/m\)"):
@@ -141,7 +145,8 @@ def planted(tmp_path_factory):
     paths = []
     for seed in (1, 2, 3):
         formed = form_specimen_task(SPEC, "tiny", MicroParameters(), seed)
-        run = penetrate_task(formed["checkpoint"], SPEC, "tiny", MicroParameters(ball_stiffness_N_per_m=PLANTED))
+        run = penetrate_task(formed["checkpoint"], SPEC, "tiny", MicroParameters(ball_stiffness_N_per_m=PLANTED),
+                             TEST_PENETRATION)
         depth, force = lab_like_recording(run["depth_mm"], run["force_kN"])
         paths.append(write(root / f"lab-seed{seed}.csv", depth, force))
     return root, paths
@@ -152,7 +157,7 @@ def planted_calibration(planted):
     root, paths = planted
     lines = []
     result = calibrate(paths, SPEC, preset="tiny", seeds=(1, 2, 3), values=COARSE_VALUES, max_trials=8,
-                       executor=SerialExecutor(), out_dir=root / "cal", cache_dir=root / "cache", progress=lines.append)
+                       penetration=TEST_PENETRATION, executor=SerialExecutor(), out_dir=root / "cal", cache_dir=root / "cache", progress=lines.append)
     return result, lines
 
 
@@ -196,7 +201,8 @@ def test_out_of_range_search_says_so_with_the_best_and_resumes_from_disk(planted
     lab = load_lab_curve(paths)
     # a 'lab' curve twenty times stronger than anything the tiny specimen gives in this range
     strong = write(tmp_path / "strong.csv", lab.depth_mm, lab.force_kN * 20)
-    args = dict(preset="tiny", seeds=(1, 2, 3), values=(1e4, 1e5), executor=SerialExecutor(), out_dir=tmp_path / "cal",
+    args = dict(preset="tiny", seeds=(1, 2, 3), values=(1e4, 1e5), penetration=TEST_PENETRATION,
+                executor=SerialExecutor(), out_dir=tmp_path / "cal",
                 cache_dir=root / "cache", progress=False)
     with pytest.raises(NoFitInRange, match=r"no value of ball_stiffness in 1e\+04 N/m - 1e\+05 N/m fits: every value "
                                            r"gives less force than the recording .* the best found is 1e\+05 N/m") as exc:
@@ -215,7 +221,7 @@ def test_cli_calibrate_resumes_from_the_cache(planted, planted_calibration, tmp_
     argv = ["calibrate", "--recording", paths[0], "--recording", paths[1], "--recording", paths[2], "--specimen",
             "single-9.5", "--preset",
             "tiny", "--porosity", "0.61", "--seeds", "1", "2", "3", "--values", "1e4", "1e5", "1e6", "1e7", "--max-trials",
-            "8", "--workers", "0", "--cache", str(root / "cache"), "--out", str(tmp_path / "cli"), "--quiet"]
+            "8", "--speed", "50", "--workers", "0", "--cache", str(root / "cache"), "--out", str(tmp_path / "cli"), "--quiet"]
     code = main(argv)
     out = capsys.readouterr().out
     result, _ = planted_calibration
@@ -230,7 +236,7 @@ def test_validate_reports_the_error_against_its_tolerance(planted, tmp_path):
     params_file = tmp_path / "params.json"
     params_file.write_text(json.dumps({"ball_stiffness_N_per_m": {"9.5": 9.8e6}}))
     data = validate(paths, SPEC, load_calibrated_params(params_file), preset="tiny", seeds=(1,),
-                    executor=SerialExecutor(), out_dir=tmp_path / "val", cache_dir=root / "cache", progress=False)
+                    penetration=TEST_PENETRATION, executor=SerialExecutor(), out_dir=tmp_path / "val", cache_dir=root / "cache", progress=False)
     assert data["tolerance_percent"] == 5.0
     assert data["within_tolerance"] == (data["curve_error"]["max_error_percent"] <= 5.0)
     assert "single-9.5: max error" in data["message"] and "the tolerance 5 %" in data["message"]

@@ -11,6 +11,7 @@ from taichi_cbr.executor import (DASK_ADDRESS_ENV, DaskExecutor, ExecutorError, 
                                  get_executor)
 from taichi_cbr.gradation import named_specimen
 from taichi_cbr.params import MicroParameters
+from taichi_cbr.penetration import PenetrationConfig
 from taichi_cbr.sweep import build_grid, form_specimen_task, penetrate_task, run_sweep, task_key
 
 SPEC = named_specimen("single-9.5", porosity=0.61)
@@ -33,7 +34,9 @@ def dask_cluster():
 
 
 def _tasks(checkpoint):
-    return [(checkpoint, SPEC, "tiny", MicroParameters(ball_stiffness_N_per_m=k)) for k in (1e5, 4e5)]
+    # 50 mm/s: these tests compare executors, not physics (the quasi-static default costs ~25x the steps)
+    pen = PenetrationConfig(speed_m_s=0.05)
+    return [(checkpoint, SPEC, "tiny", MicroParameters(ball_stiffness_N_per_m=k), pen) for k in (1e5, 4e5)]
 
 
 def _run_all(executor, tasks):

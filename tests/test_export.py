@@ -30,6 +30,9 @@ from taichi_cbr.penetration import PenetrationConfig, run_penetration
 pd = pytest.importorskip("pandas")  # in the dev extra
 
 INTERVAL_S = 0.02  # frames of the direct penetration: about every 1 mm at 50 mm/s
+# These tests check the written files, not quasi-static physics: 50 mm/s (the quasi-static default
+# is 2 mm/s on the tiny preset, ~25 times the steps and frames).
+SPEED_MM_S = 50
 
 
 class Spy:
@@ -66,7 +69,7 @@ def cli_run(tmp_path_factory):
     for seed in ("1", "2", "3"):
         out = tmp_path_factory.mktemp(f"export_run_seed{seed}")
         rc = main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", seed, "--porosity", "0.55",
-                   "--out", str(out), "--quiet", "--no-snapshots", "--export", "vtk", "--snapshot-interval", "0.05"])
+                   "--speed", str(SPEED_MM_S), "--out", str(out), "--quiet", "--no-snapshots", "--export", "vtk", "--snapshot-interval", "0.05"])
         if rc == 0:
             return out
     pytest.fail("no tiny single-9.5 specimen formed with seeds 1-3 at porosity 0.55")
@@ -81,7 +84,7 @@ def direct(cli_run, tmp_path_factory):
     reference = sim.positions().copy()
     exporter.set_reference(reference)
     spy = Spy(exporter)
-    pen = run_penetration(sim, PenetrationConfig(scale=meta["protocol"]["diameter_scale"]),
+    pen = run_penetration(sim, PenetrationConfig(speed_m_s=SPEED_MM_S * 1e-3, scale=meta["protocol"]["diameter_scale"]),
                           mould_radius_m=meta["forming"]["mould_radius_m"],
                           wall_params=dict(kn=1e10, ks=1e10, friction=0.7), observer=spy, progress=False)
     exporter.write_steps(pen.table)
@@ -160,7 +163,12 @@ def test_step_table_round_trips_through_pandas(direct):
     exporter, _, pen, _ = direct
     df = pd.read_csv(exporter.out_dir / "steps.csv")
     assert list(df.columns) == list(STEP_COLUMNS)
-    assert len(df) == len(pen.depth_mm) == pen.steps
+    assert len(pen.depth_mm) == pen.steps  # the curve: one row per penetration step
+    hold = df.iloc[pen.steps:]  # then the hold, indenter still at the last depth
+    dt = float(np.mean(np.diff(df["time_s"])))
+    assert abs(len(hold) - PenetrationConfig().hold_time_s / dt) < 1  # 10 ms of steps
+    assert (hold["depth_mm"] == pen.depth_mm[-1]).all() and (np.diff(hold["time_s"]) > 0).all()
+    assert pen.held_force_kN == pytest.approx(hold["force_kN"].iloc[-max(len(hold) // 10, 1):].mean(), rel=1e-12)
     for col in STEP_COLUMNS:
         np.testing.assert_allclose(df[col].to_numpy(), pen.table[col], rtol=0, atol=0, equal_nan=True)
     assert df["depth_mm"].iloc[-1] == pytest.approx(8.0, abs=0.01)

@@ -20,8 +20,9 @@ def test_cli_run_tiny_writes_every_output_with_sane_values(tmp_path, capsys):
     out = tmp_path / "run"
     # porosity 0.55 rather than the tiny default 0.61: at 0.61 (x100 masses) the loose top of some
     # seeds' specimens keeps settling and gives way under the indenter (force ~0 throughout)
+    # 50 mm/s: this test checks the command and its files (the quasi-static default is tested below)
     assert main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", "1", "--porosity", "0.55",
-                 "--out", str(out), "--quiet", "--snapshot-interval", "0.05"]) == 0
+                 "--speed", "50", "--out", str(out), "--quiet", "--snapshot-interval", "0.05"]) == 0
     printed = capsys.readouterr().out
     assert "CBR" in printed and "not a prediction" in printed
     for name in ("curve.csv", "result.json", "curve.png", "specimen.npz", "forming_layer3.npz"):
@@ -48,7 +49,7 @@ def test_cli_run_tiny_writes_every_output_with_sane_values(tmp_path, capsys):
     # the formed specimen is reusable: penetration only
     out2 = tmp_path / "again"
     assert main(["run", "--specimen-file", str(out / "specimen.npz"), "--out", str(out2), "--quiet",
-                 "--no-snapshots"]) == 0
+                 "--speed", "50", "--no-snapshots"]) == 0
     result2 = json.loads((out2 / "result.json").read_text())
     assert result2["times"]["forming_wall_s"] == 0.0
     assert result2["cbr"]["cbr_percent"] == pytest.approx(result["cbr"]["cbr_percent"], rel=1e-9)
@@ -64,27 +65,47 @@ def test_cli_run_bad_input_is_a_clear_error(tmp_path, capsys):
 
 def penetrate(snap, speed, mould_radius):
     sim = Simulation.from_snapshot(snap)
-    pen = run_penetration(sim, PenetrationConfig(speed_m_s=speed, scale=0.5), mould_radius_m=mould_radius,
-                          wall_params=dict(kn=1e10, ks=1e10, friction=0.7), progress=False)
+    return run_penetration(sim, PenetrationConfig(speed_m_s=speed, scale=0.5), mould_radius_m=mould_radius,
+                           wall_params=dict(kn=1e10, ks=1e10, friction=0.7), progress=False)
+
+
+def force_at_5_mm(pen):
     return force_at_depth(pen.depth_mm, pen.force_kN, 5.0, window_mm=1.0)
 
 
+def test_default_speed_keeps_the_inertial_scale_of_every_preset():
+    """speed x sqrt(particle density) is what the dynamic part of the force depends on."""
+    default = PenetrationConfig()
+    assert default.speed_m_s is None
+    assert default.speed_for_density(2700.0) == pytest.approx(0.02)  # paper preset: unscaled masses
+    assert default.speed_for_density(27000.0) == pytest.approx(0.02 / 10**0.5)  # fast: masses x10
+    assert default.speed_for_density(270000.0) == pytest.approx(0.002)  # tiny: masses x100
+    assert PenetrationConfig(speed_m_s=0.05).speed_for_density(27000.0) == 0.05
+    with pytest.raises(ValueError, match="hold_time_s must be >= 0 s"):
+        PenetrationConfig(hold_time_s=-1.0)
+
+
 def test_halving_the_penetration_speed_changes_force_less_than_seed_scatter():
-    """The issue's check: half the default speed changes the force at 5 mm by less than the
-    seed-to-seed scatter. It holds here only because the tiny preset's scatter is large: the
-    default 50 mm/s is not quasi-static. Measured (single-9.5, porosity 0.55, seeds 1-3): half the
-    speed gave 35-65 % less force at 5 mm on every seed (0.68 -> 0.24, 2.36 -> 1.49, 2.04 -> 1.25
-    kN); fast preset gradation one: 0.229, 0.122, 0.069, 0.054 kN at 50, 25, 12.5, 6.25 mm/s. The
-    second assertion keeps that limitation visible until a quasi-static default is found."""
+    """The issue's check on the default speed (2 mm/s on the tiny preset): half the speed changes
+    the force at 5 mm by less than the seed-to-seed scatter. Measured (single-9.5, porosity 0.55,
+    seeds 1-3) before this default: at 50 mm/s half the speed gave 35-65 % less force on every
+    seed; at 2 mm/s the forces at 5 mm were 0.014 / 0.238 / 0.161 kN and 1 mm/s gave 0.069 kN for
+    seed 1. The tiny preset's seed scatter is large (a few balls under the indenter), so this
+    check is weak; the fast-preset figures are in the README."""
     spec = named_specimen("single-9.5", porosity=0.55)
-    default = PenetrationConfig().speed_m_s
     forces, snaps = [], []
     for seed in (1, 2, 3):
         sim, res = form_specimen(spec, "tiny", seed=seed, progress=False)
         snaps.append(sim.snapshot())
-        forces.append(penetrate(snaps[-1], default, res.mould_radius_m))
-    half = penetrate(snaps[0], default / 2, res.mould_radius_m)
+        pen = penetrate(snaps[-1], None, res.mould_radius_m)
+        assert pen.speed_m_s == pytest.approx(0.002)  # the quasi-static default for x100 masses
+        assert pen.inertial_number > 0  # (large where the force at 5 mm is near zero: seed 1)
+        # the hold after the test measured how much of the force is static
+        assert pen.held_force_kN == pytest.approx(pen.static_fraction * pen.moving_force_kN, abs=1e-12) or \
+            pen.held_force_kN < 0
+        assert pen.stages[-1]["stage"] == "hold"
+        forces.append(force_at_5_mm(pen))
+    half = force_at_5_mm(penetrate(snaps[0], 0.001, res.mould_radius_m))
     scatter = max(forces) - min(forces)
     assert min(forces) > 0
     assert abs(half - forces[0]) < scatter
-    assert half < forces[0]  # rate-dependent: the default speed adds inertial force
