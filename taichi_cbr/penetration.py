@@ -30,6 +30,7 @@ QUASI_STATIC_SPEED_M_S = 0.02
 REFERENCE_DENSITY_KG_M3 = 2700.0
 SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the surcharge ring (a held state is caught sooner)
 APPROACH_CHUNK_STEPS = 100  # steps per launch while the indenter approaches (its load recorded at every step)
+LAUNCH_DEPTH_MM = 0.25  # most depth per stepping launch during the penetration (progress and movie frames)
 
 
 @dataclass(frozen=True)
@@ -51,9 +52,11 @@ class PenetrationConfig:
     record_interval_steps: steps between force records (1 = every step).
     diagnostics_interval_steps: steps between the costlier columns of the per-step table
         (kinetic energy, contact count, unbalanced-force ratio; NaN in the rows between); also
-        the steps run per stepping launch (forces are recorded at every step inside it).
-        Measured on 2 cores: with 100, the host's work between launches made each step 1.4x
-        slower (the stepping threads restart late after the host has been busy).
+        the most steps run per stepping launch (forces are recorded at every step inside it;
+        a launch covers at most LAUNCH_DEPTH_MM of depth, so that progress and frames keep
+        coming). Measured on 2 cores: with 100, the host's work between launches made each
+        step 1.4x slower (the stepping threads restart late after the host has been busy);
+        fast gradation one at the default speed penetrated in 60.4 s with 1000, 57.5 s with 5000.
     observe_interval_steps: steps between calls of the observer during the penetration (the
         observer itself decides whether a frame is due, by simulated time).
     hold_time_s: after the last depth the indenter stops and is held this long (surcharge still
@@ -77,7 +80,7 @@ class PenetrationConfig:
     servo_update_steps: int = 10
     record_interval_steps: int = 1
     scale: float = 1.0
-    diagnostics_interval_steps: int = 1000
+    diagnostics_interval_steps: int = 5000
     observe_interval_steps: int = 100
     hold_time_s: float = 0.01
 
@@ -313,16 +316,18 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     bar.stage(f"penetration at {v * 1000:.3g} mm/s", n_steps * dt)
     t0 = sim.time_s
     diag_every, observe_every = int(config.diagnostics_interval_steps), int(config.observe_interval_steps)
+    launch_most = max(int(LAUNCH_DEPTH_MM * 1e-3 / (v * dt)), 1)
     while track["done"] < n_steps:
         done = track["done"]
-        k = min(diag_every - done % diag_every, n_steps - done)  # one launch per diagnostics interval
+        # one launch per diagnostics interval, or per LAUNCH_DEPTH_MM of depth if that is fewer steps
+        k = min(diag_every - done % diag_every, n_steps - done, launch_most)
         take(sim.run_recording(k, "indenter", "surcharge"), v, n_steps)
         done = track["done"]
         if done % diag_every == 0 and track["recorded"] == done:  # diagnostics of the state after this step
             extra["kinetic_energy_J"][-1] = sim.kinetic_energy()
             extra["contact_count"][-1] = sim.contact_count()
             extra["unbalanced_force_ratio"][-1] = sim.unbalanced_force_ratio()
-        if done % 2000 < k:
+        if done % 2000 < k or done == n_steps:
             bar.advance_to(sim.time_s - t0, depth_mm=f"{depth[-1]:.2f}", force_kN=f"{force[-1]:.3f}")
         if done % observe_every < k:
             observe("penetration", f"penetration · depth {depth[-1]:.2f} mm · F = {force[-1]:.2f} kN")

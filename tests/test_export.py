@@ -174,7 +174,9 @@ def test_step_table_round_trips_through_pandas(direct):
     assert df["depth_mm"].iloc[-1] == pytest.approx(8.0, abs=0.01)
     assert set(df["servo_held"].unique()) <= {0, 1}
     diag = df["kinetic_energy_J"].notna()
-    assert 0.0005 < diag.mean() < 0.005  # every 1000 steps
+    every = PenetrationConfig().diagnostics_interval_steps
+    assert diag.sum() == pen.steps // every >= 1  # after every diagnostics_interval_steps steps
+    assert all((np.flatnonzero(diag.to_numpy()) + 1) % every == 0)
     assert (df.loc[diag, "contact_count"] > 100).all() and (df.loc[diag, "kinetic_energy_J"] >= 0).all()
     assert np.isfinite(df["surcharge_stress_kPa"]).all() and np.isfinite(df["servo_velocity_mm_s"]).all()
 
