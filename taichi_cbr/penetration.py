@@ -24,8 +24,9 @@ G = 9.81
 # that mass-scaled presets run at the same inertial number (speed x sqrt(density) is what the
 # dynamic part of the force depends on). Measured on gradation one (fast preset, particle density
 # 27000 kg/m^3, seed 1): the force at 5 mm was 0.229 / 0.122 / 0.069 / 0.054 kN at 50 / 25 / 12.5 /
-# 6.25 mm/s, i.e. it falls by half per halving at the old 50 mm/s default and by ~20 % at 6.25 mm/s,
-# the speed this reference gives for that density.
+# 6.25 mm/s (it fell by about half per halving at the old 50 mm/s default); on the specimen formed
+# at the presets' time step, 6.32 mm/s (this default) and 3.16 mm/s gave 0.039 and 0.041 kN, while
+# seeds 1 and 3 gave 0.039 and 0.102 kN: halving the default changes the force less than the seeds.
 QUASI_STATIC_SPEED_M_S = 0.02
 REFERENCE_DENSITY_KG_M3 = 2700.0
 SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the surcharge ring (a held state is caught sooner)
@@ -61,9 +62,9 @@ class PenetrationConfig:
         observer itself decides whether a frame is due, by simulated time).
     hold_time_s: after the last depth the indenter stops and is held this long (surcharge still
         held by its servo); the force at the end of the hold over the force while moving is the
-        static fraction of the resistance (1 = all of it is a static bearing capacity, near 0 =
-        the force came from moving the balls; the packing creeps away under a held indenter).
-        0 = no hold.
+        static fraction of the resistance (1 = the specimen carries the load at rest, near 0 = the
+        packing creeps away under a held indenter, as the built-in specimens do: 0.1-0.4 after
+        10 ms). 0 = no hold.
     """
 
     surcharge_mass_kg: float = 5.0

@@ -201,8 +201,9 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         notes.append(f"inertial number {pen.inertial_number:.2e} > 1e-3: the test is not quasi-static; lower the speed")
     if pen.static_fraction < 0.5:
         notes.append(f"with the indenter held still for {pen_cfg.hold_time_s * 1e3:g} ms the force fell from "
-                     f"{pen.moving_force_kN:.3f} to {pen.held_force_kN:.3f} kN ({pen.static_fraction * 100:.0f} % static): "
-                     "most of the resistance comes from moving the balls, not from a static bearing capacity")
+                     f"{pen.moving_force_kN:.3f} to {pen.held_force_kN:.3f} kN ({pen.static_fraction * 100:.0f} % held): the "
+                     "specimen creeps under the indenter, so the curve is its resistance to penetration at this "
+                     "speed, not a load it carries at rest")
     render_seconds = None
     if observer is not None:
         from .render import RenderOptions
