@@ -23,7 +23,7 @@ jobs:
   setup              set up the system libraries, venv and package only
   test [args...]     set up, then run: python -m pytest -q [args...]
   demo [args...]     set up, then run: taichi-cbr run --specimen gradation-one
-                     --preset tiny --seed 1 --out runs/demo [args...]
+                     --preset fast --seed 1 --out runs/demo [args...]
 
 environment: PYTHON (interpreter), TAICHI_CBR_VENV (venv dir, default <repo>/.venv)
 EOF
@@ -287,7 +287,7 @@ case "$JOB" in
         exit "$rc"
         ;;
     demo)
-        log "running: taichi-cbr run --specimen gradation-one --preset tiny --seed 1 --out runs/demo $*"
-        exec "$VENV/bin/taichi-cbr" run --specimen gradation-one --preset tiny --seed 1 --out runs/demo "$@"
+        log "running: taichi-cbr run --specimen gradation-one --preset fast --seed 1 --out runs/demo $*"
+        exec "$VENV/bin/taichi-cbr" run --specimen gradation-one --preset fast --seed 1 --out runs/demo "$@"
         ;;
 esac

@@ -156,7 +156,7 @@ class PenetrationResult:
         d = asdict(self)
         for key in ("depth_mm", "force_kN", "time_s", "surcharge_stress_Pa", "table"):
             d.pop(key)
-        for key in ("moving_force_kN", "held_force_kN", "static_fraction"):  # no hold: None, not NaN
+        for key in ("inertial_number", "moving_force_kN", "held_force_kN", "static_fraction"):  # None, not NaN
             d[key] = None if math.isnan(d[key]) else d[key]
         d["records"] = int(len(self.depth_mm))
         d["mean_surcharge_stress_Pa"] = float(np.mean(self.surcharge_stress_Pa)) if len(self.surcharge_stress_Pa) else 0.0
@@ -350,11 +350,11 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
                        "held_force_kN": held})
     bar.close()
     servo.stop()
-    # inertial number I = (v / (D/2)) d_mean sqrt(rho / p) at 5 mm
+    # inertial number I = (v / (D/2)) d_mean sqrt(rho / p) at 5 mm (undefined, NaN, without force there)
     snap_r = sim.radii()
     rho = particle_density(sim)
-    p5 = max(force_at_depth(depth_a, force_a, 5.0), 1e-9) * 1e3 / (math.pi * rind**2)
-    inertial = (v / rind) * 2.0 * float(np.mean(snap_r)) * math.sqrt(rho / p5)
+    p5 = force_at_depth(depth_a, force_a, 5.0) * 1e3 / (math.pi * rind**2)
+    inertial = (v / rind) * 2.0 * float(np.mean(snap_r)) * math.sqrt(rho / p5) if p5 > 0 else math.nan
     table = {"time_s": np.asarray(times), "depth_mm": np.asarray(depth), "force_kN": np.asarray(force),
              **{key: np.asarray(val, dtype=np.int32 if key == "servo_held" else np.float64)
                 for key, val in extra.items()}}

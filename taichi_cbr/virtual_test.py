@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 import time
@@ -61,14 +62,18 @@ def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = 
         ax.plot(cbr.corrected_depth_mm + cbr.seating_offset_mm, cbr.corrected_force_kN, ":", color="#1f4e79",
                 lw=1, label=f"seating-corrected (offset {cbr.seating_offset_mm:.2f} mm)")
     std_force = [p * 1e3 * std.piston_area_m2 / 1e3 for p in std.standard_pressures_kPa]
-    ax.plot([0.0] + list(std.depths_mm), [0.0] + std_force, "--", color="#999999",
-            label=f"standard (CBR 100 %, {std.name})")
+    top = float(np.max(force_kN)) if len(force_kN) else 0.0
+    off_scale = 0.0 < top < 0.2 * std_force[-1]
+    std_label = f"standard (CBR 100 %, {std.name})"
+    if off_scale:
+        std_label += "\noff scale: " + ", ".join(f"{f:.2f} kN at {d:g} mm" for d, f in zip(std.depths_mm, std_force))
+    ax.plot([0.0] + list(std.depths_mm), [0.0] + std_force, "--", color="#999999", label=std_label)
     for d, f, c in ((std.depths_mm[0], cbr.force_2_5_kN, cbr.cbr_2_5_percent),
                     (std.depths_mm[1], cbr.force_5_0_kN, cbr.cbr_5_0_percent)):
         if f is not None:
             ax.plot([d + cbr.seating_offset_mm], [f], "o", color="#c0392b")
             ax.annotate(f"{d:g} mm: {f:.2f} kN, CBR {c:.1f} %", (d + cbr.seating_offset_mm, f),
-                        textcoords="offset points", xytext=(6, -12), fontsize=8)
+                        textcoords="offset points", xytext=(6, 6), fontsize=8)
     ax.set_xlabel("penetration depth (mm)")
     ax.set_ylabel("penetration force (kN)")
     ax.set_title(title, fontsize=10)
@@ -76,6 +81,8 @@ def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = 
     ax.legend(fontsize=8, loc="upper left")
     ax.set_xlim(left=0)
     ax.set_ylim(bottom=0)
+    if off_scale:  # a weak curve: its own scale, the standard runs off the top
+        ax.set_ylim(0.0, 1.25 * top)
     fig.tight_layout()
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".png")
     os.close(fd)
@@ -199,6 +206,8 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         notes.append(f"particle masses scaled x{protocol.density_scaling:g} (quasi-static mass scaling)")
     if pen.inertial_number > 1e-3:
         notes.append(f"inertial number {pen.inertial_number:.2e} > 1e-3: the test is not quasi-static; lower the speed")
+    elif math.isnan(pen.inertial_number):
+        notes.append("no force on the indenter at 5 mm: the specimen gave way (inertial number undefined)")
     if pen.static_fraction < 0.5:
         notes.append(f"with the indenter held still for {pen_cfg.hold_time_s * 1e3:g} ms the force fell from "
                      f"{pen.moving_force_kN:.3f} to {pen.held_force_kN:.3f} kN ({pen.static_fraction * 100:.0f} % held): the "
@@ -262,7 +271,8 @@ def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
         f"{f['force_at_8_mm_kN']:.3f} kN",
         f"  specimen: {fm['n_balls']} balls, porosity {fm['porosity']:.3f} (target {fm['target_porosity']:.3f}), "
         f"coordination {fm['coordination_number']:.2f}",
-        f"  penetration speed {pen['speed_m_s'] * 1e3:.3g} mm/s, inertial number {pen['inertial_number']:.1e}"
+        f"  penetration speed {pen['speed_m_s'] * 1e3:.3g} mm/s, inertial number "
+        + ("undefined" if pen["inertial_number"] is None else f"{pen['inertial_number']:.1e}")
         + ("" if pen["static_fraction"] is None else f", static fraction {pen['static_fraction']:.2f}")
         + f"; time step {r['parameters']['dt_s']:.2e} s",
         f"  wall time: forming {t['forming_wall_s']:.1f} s, penetration {t['penetration_wall_s']:.1f} s, "
