@@ -1,6 +1,7 @@
 """The virtual CBR test end to end on tiny specimens (CLI, outputs, speed check)."""
 
 import json
+import math
 
 import imageio.v3 as iio
 import numpy as np
@@ -99,7 +100,11 @@ def test_halving_the_penetration_speed_changes_force_less_than_seed_scatter():
         snaps.append(sim.snapshot())
         pen = penetrate(snaps[-1], None, res.mould_radius_m)
         assert pen.speed_m_s == pytest.approx(0.002)  # the quasi-static default for x100 masses
-        assert pen.inertial_number > 0  # (large where the force at 5 mm is near zero: seed 1)
+        # the inertial number is defined by the pressure at 5 mm, undefined (NaN) without one (seed 1)
+        if force_at_depth(pen.depth_mm, pen.force_kN, 5.0) > 0:
+            assert pen.inertial_number > 0
+        else:
+            assert math.isnan(pen.inertial_number) and pen.summary()["inertial_number"] is None
         # the hold after the test measured how much of the force is static
         assert pen.held_force_kN == pytest.approx(pen.static_fraction * pen.moving_force_kN, abs=1e-12) or \
             pen.held_force_kN < 0
