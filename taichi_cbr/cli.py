@@ -120,6 +120,11 @@ def _cmd_cbr(args) -> int:
 # ---------------------------------------------------------------------------
 
 
+def _speed_m_s(args) -> float | None:
+    """--speed [mm/s] in m/s; None (not given) = the quasi-static default of PenetrationConfig."""
+    return None if args.speed is None else args.speed * 1e-3
+
+
 def _add_run_parser(subparsers) -> None:
     from .gradation import NAMED_SPECIMENS  # pure numpy, cheap
 
@@ -211,7 +216,7 @@ def _cmd_run(args) -> int:
             from dataclasses import replace
 
             spec = replace(spec, density_kg_m3=args.density)
-        speed = None if args.speed is None else args.speed * 1e-3
+        speed = _speed_m_s(args)
         if speed is not None and speed < 1e-3:
             warnings.warn(f"penetration speed {args.speed} mm/s: quasi-static but costly "
                           f"(~{8e-3 / speed:.0f} s of simulated time, millions of steps)", stacklevel=1)
@@ -421,7 +426,7 @@ def _cmd_calibrate(args) -> int:
         spec = _spec_from_args(args)
         base = MicroParameters(ball_stiffness_N_per_m=args.stiffness, ball_friction=args.friction,
                                wall_stiffness_N_per_m=args.wall_stiffness, wall_friction=args.wall_friction)
-        pen = PenetrationConfig(speed_m_s=None if args.speed is None else args.speed * 1e-3)
+        pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         executor = get_executor(args.scheduler, args.workers)
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
@@ -481,7 +486,7 @@ def _cmd_validate(args) -> int:
     try:
         spec = _spec_from_args(args)
         params = load_calibrated_params(args.params)
-        pen = PenetrationConfig(speed_m_s=None if args.speed is None else args.speed * 1e-3)
+        pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         executor = get_executor(args.scheduler, args.workers)
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None

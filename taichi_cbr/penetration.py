@@ -63,8 +63,8 @@ class PenetrationConfig:
     hold_time_s: after the last depth the indenter stops and is held this long (surcharge still
         held by its servo); the force at the end of the hold over the force while moving is the
         static fraction of the resistance (1 = the specimen carries the load at rest, near 0 = the
-        packing creeps away under a held indenter, as the built-in specimens do: 0.1-0.4 after
-        10 ms). 0 = no hold.
+        packing creeps away under a held indenter, as the built-in specimens do: 0.06-0.41 after
+        10 ms in the paper study). 0 = no hold.
     """
 
     surcharge_mass_kg: float = 5.0
@@ -242,7 +242,8 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     sim.add_wall_body("indenter", walls.closed_cylinder(rind, z_ind, config.indenter_height_m,
                                                         config.indenter_resolution), **wall_params)
     dt = sim.dt
-    va, v = config.approach_speed_m_s, config.speed_for_density(particle_density(sim))
+    rho = particle_density(sim)
+    va, v = config.approach_speed_m_s, config.speed_for_density(rho)
     update_every = int(config.servo_update_steps)
     rec = int(config.record_interval_steps)
     depth, force, times, surcharge = [], [], [], []
@@ -352,7 +353,6 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     servo.stop()
     # inertial number I = (v / (D/2)) d_mean sqrt(rho / p) at 5 mm (undefined, NaN, without force there)
     snap_r = sim.radii()
-    rho = particle_density(sim)
     p5 = force_at_depth(depth_a, force_a, 5.0) * 1e3 / (math.pi * rind**2)
     inertial = (v / rind) * 2.0 * float(np.mean(snap_r)) * math.sqrt(rho / p5) if p5 > 0 else math.nan
     table = {"time_s": np.asarray(times), "depth_mm": np.asarray(depth), "force_kN": np.asarray(force),

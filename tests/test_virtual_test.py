@@ -64,10 +64,11 @@ def test_cli_run_bad_input_is_a_clear_error(tmp_path, capsys):
     assert "ball_stiffness_N_per_m must be a positive number" in capsys.readouterr().err
 
 
-def penetrate(snap, speed, mould_radius):
+def penetrate(snap, speed, mould_radius, with_sim=False):
     sim = Simulation.from_snapshot(snap)
-    return run_penetration(sim, PenetrationConfig(speed_m_s=speed, scale=0.5), mould_radius_m=mould_radius,
-                           wall_params=dict(kn=1e10, ks=1e10, friction=0.7), progress=False)
+    pen = run_penetration(sim, PenetrationConfig(speed_m_s=speed, scale=0.5), mould_radius_m=mould_radius,
+                          wall_params=dict(kn=1e10, ks=1e10, friction=0.7), progress=False)
+    return (pen, sim) if with_sim else pen
 
 
 def force_at_5_mm(pen):
@@ -98,17 +99,18 @@ def test_halving_the_penetration_speed_changes_force_less_than_seed_scatter():
     for seed in (1, 2, 3):
         sim, res = form_specimen(spec, "tiny", seed=seed, progress=False)
         snaps.append(sim.snapshot())
-        pen = penetrate(snaps[-1], None, res.mould_radius_m)
+        pen, done = penetrate(snaps[-1], None, res.mould_radius_m, with_sim=True)
         assert pen.speed_m_s == pytest.approx(0.002)  # the quasi-static default for x100 masses
         # the inertial number is defined by the pressure at 5 mm, undefined (NaN) without one (seed 1)
         if force_at_depth(pen.depth_mm, pen.force_kN, 5.0) > 0:
             assert pen.inertial_number > 0
         else:
             assert math.isnan(pen.inertial_number) and pen.summary()["inertial_number"] is None
-        # the hold after the test measured how much of the force is static
-        assert pen.held_force_kN == pytest.approx(pen.static_fraction * pen.moving_force_kN, abs=1e-12) or \
-            pen.held_force_kN < 0
-        assert pen.stages[-1]["stage"] == "hold"
+        # the indenter stands where the record says, after the hold too: it stopped at 8 mm
+        bottom_m = done.body_facets("indenter")[:, :, 2].min()
+        assert pen.contact_height_m - bottom_m == pytest.approx(pen.depth_mm[-1] * 1e-3, abs=1e-9)
+        assert pen.table["depth_mm"][-1] == pen.depth_mm[-1] and pen.stages[-1]["stage"] == "hold"
+        assert pen.static_fraction == pytest.approx(max(pen.held_force_kN, 0.0) / pen.moving_force_kN)
         forces.append(force_at_5_mm(pen))
     half = force_at_5_mm(penetrate(snaps[0], 0.001, res.mould_radius_m))
     scatter = max(forces) - min(forces)
