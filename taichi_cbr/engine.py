@@ -90,6 +90,8 @@ def _per_ball(value, name: str, n: int, *, positive: bool = False, non_negative:
 # largest stepping team this process may use (lowered to 1 if Taichi ever runs the members of
 # a team one after another instead of at once)
 _TEAM_LIMIT = [64]
+# smallest adaptive Verlet skin [smallest radii] (EngineConfig.adaptive_skin)
+MIN_SKIN_FRACTION = 0.01
 
 
 class Simulation:
@@ -136,6 +138,9 @@ class Simulation:
         self._body_velocity = np.zeros((self.MAX_BODIES, 3))
         self._body_disp_since_build = 0.0
         self._needs_rebuild = True
+        self._list_ended = False  # the current list went stale or outlived its life (not a forced rebuild)
+        self._skin_fraction = self.config.skin_fraction  # skin [smallest radii], adapted at rebuilds
+        self._list_steps = 0  # steps run with the current list
         self._n_wall = 0
         self._loads_valid = False
         self._r_min = math.inf
@@ -161,10 +166,39 @@ class Simulation:
     # ------------------------------------------------------------------ properties
     @property
     def skin_m(self) -> float:
+        """Verlet skin of the current neighbour list [m] (of the next one before the first build)."""
         if self.config.verlet_skin_m is not None:
             return self.config.verlet_skin_m
         r = self._r_min if math.isfinite(self._r_min) else 1e-3
-        return self.config.skin_fraction * r
+        return self._skin_fraction * r
+
+    def _adapt_skin(self) -> None:
+        """Resize the skin for the next list from the life of the last one (``adaptive_skin``).
+
+        A list that lived past 2 x ``list_life_steps`` (ended then by :meth:`_advance`) spent its
+        steps testing pairs that stayed apart: the skin halves. One that went stale before half
+        that life rebuilds too often: the skin grows by life / lived (at most 2x). Kept inside
+        [MIN_SKIN_FRACTION, skin_fraction] smallest radii.
+        """
+        cfg = self.config
+        if not cfg.adaptive_skin or cfg.verlet_skin_m is not None:
+            return
+        target = int(cfg.list_life_steps)
+        lived = self._list_steps
+        if lived >= 2 * target:
+            factor = 0.5
+        elif 0 < lived < target // 2:
+            factor = min(target / lived, 2.0)
+        else:
+            return
+        self._skin_fraction = min(max(self._skin_fraction * factor, MIN_SKIN_FRACTION), cfg.skin_fraction)
+
+    def _list_life_left(self) -> int | None:
+        """Steps the current list may still run before an adaptive skin shrinks (None: no limit)."""
+        cfg = self.config
+        if not cfg.adaptive_skin or cfg.verlet_skin_m is not None or self._skin_fraction <= MIN_SKIN_FRACTION:
+            return None
+        return max(2 * int(cfg.list_life_steps) - self._list_steps, 1)
 
     @property
     def dt(self) -> float:
@@ -502,6 +536,10 @@ class Simulation:
         """Rebuild the neighbour list and the wall-candidate lists now."""
         s = self.s
         n = self.n
+        if self._list_ended:
+            self._adapt_skin()
+        self._list_ended = False
+        self._list_steps = 0
         self._needs_rebuild = False
         self._body_disp_since_build = 0.0
         self.rebuild_count += 1
@@ -610,7 +648,6 @@ class Simulation:
             data[: len(params)] = params
             s.params.from_numpy(data)
             self._params_on_device = params
-        skin = self.skin_m
         moving = bool(np.any(self._body_velocity != 0.0)) or self._servo is not None
         if self._velocity_dirty():
             s.body_vel.from_numpy(self._body_velocity)
@@ -623,7 +660,11 @@ class Simulation:
         while done < n_steps:
             if self._needs_rebuild:
                 self.rebuild()
+            skin = self.skin_m  # the current list's (an adaptive skin changes at rebuilds)
             next_stop = min(n_steps, (done // interval + 1) * interval)
+            life_left = self._list_life_left()
+            if life_left is not None:
+                next_stop = min(next_stop, done + life_left)
             if per_step:
                 k = 1
                 max_disp = math.sqrt(s.step(self.lb, self.n, self._nf, int(moving), self._n_wall))
@@ -647,11 +688,16 @@ class Simulation:
                 self._body_disp_since_build += body_speed * dt * k
                 max_disp = math.sqrt(s.max_disp2[None])
             done += k
+            self._list_steps += k
             self.step_count += k
             self.time_s += dt * k
             self._loads_valid = False
             if 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin:
                 self._needs_rebuild = True
+                self._list_ended = True
+            elif life_left is not None and self._list_steps >= 2 * int(cfg.list_life_steps):
+                self._needs_rebuild = True  # outlived its life: rebuild with a smaller skin
+                self._list_ended = True
             if callback is not None and done % interval == 0:
                 callback(self)
         if self._servo is not None:  # the kernel changed the servo body's velocity

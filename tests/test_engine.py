@@ -374,6 +374,53 @@ def test_snapshot_restore_gives_identical_continuation():
     assert a.body_force("plate")[2] > 0
 
 
+def test_adaptive_skin_shrinks_on_a_resting_packing_without_changing_the_run():
+    """Lists that outlive list_life_steps halve the skin; the trajectory stays the same bit for bit."""
+    rng = np.random.default_rng(5)
+    g = np.arange(5) * 6.5e-3 - 13e-3
+    pos = np.array([[x, y, z] for x in g for y in g for z in np.arange(5) * 6.5e-3 + 3.5e-3])
+    pos += rng.uniform(-4e-4, 4e-4, pos.shape)
+    r = rng.uniform(2.6e-3, 3.2e-3, len(pos))
+    runs = {}
+    for adaptive in (True, False):
+        sim = Simulation(EngineConfig(adaptive_skin=adaptive, list_life_steps=50), ball_capacity=len(pos))
+        sim.add_wall_body("base", walls.flat_base(0.05, 0.0), kn=1e8, ks=1e8, friction=0.7)
+        sim.add_wall_body("mould", walls.cylinder_side(0.03, -0.001, 0.05, 32), kn=1e8, ks=1e8, friction=0.7)
+        sim.add_balls(pos, r, kn=1e5, ks=1e5, friction=0.5)
+        sim.run(6000)  # falling, then settling: the lists live longer and longer
+        runs[adaptive] = sim
+    a, b = runs[True], runs[False]
+    assert np.array_equal(a.positions(), b.positions())
+    assert np.array_equal(a.snapshot()["ball_angular_velocity"], b.snapshot()["ball_angular_velocity"])
+    assert np.array_equal(a.body_force("base"), b.body_force("base"))
+    assert np.array_equal(a.body_force("mould"), b.body_force("mould"))
+    assert math.isclose(b.skin_m, 0.3 * r.min())
+    assert a.skin_m < 0.5 * b.skin_m and a.rebuild_count > b.rebuild_count
+    assert len(a.neighbour_pairs()) < len(b.neighbour_pairs())
+
+
+def test_adaptive_skin_grows_back_for_short_lived_lists_up_to_skin_fraction():
+    sim = Simulation(EngineConfig(skin_fraction=0.3, list_life_steps=400), ball_capacity=1)
+    sim._skin_fraction = 0.05
+    sim._list_steps = 100  # stale after a quarter of the wanted life: 2x larger (the most per rebuild)
+    sim._adapt_skin()
+    assert math.isclose(sim._skin_fraction, 0.1)
+    sim._list_steps = 150  # 400 / 150 = 2.67, limited to 2x
+    sim._adapt_skin()
+    assert math.isclose(sim._skin_fraction, 0.2)
+    sim._list_steps = 100
+    sim._adapt_skin()
+    assert math.isclose(sim._skin_fraction, 0.3)  # never above skin_fraction
+    sim._list_steps = 300  # within half to twice the wanted life: unchanged
+    sim._adapt_skin()
+    assert math.isclose(sim._skin_fraction, 0.3)
+    sim._list_steps = 800
+    sim._adapt_skin()
+    assert math.isclose(sim._skin_fraction, 0.15)
+    with pytest.raises(ValueError, match="list_life_steps"):
+        EngineConfig(list_life_steps=5)
+
+
 @pytest.mark.parametrize("kwargs, message", [
     (dict(radii_m=-1e-3), "radius_m must be > 0"),
     (dict(kn=0.0), "kn"),
