@@ -32,11 +32,13 @@ class EngineConfig:
         ``skin_fraction`` x the smallest ball radius, adapted at each rebuild if ``adaptive_skin``.
     skin_fraction: see ``verlet_skin_m``, (0, 2]: the fixed skin, or the adaptive skin's largest.
     adaptive_skin: with ``verlet_skin_m`` None, shrink the skin (down to 0.01 smallest radii) while
-        neighbour lists outlive ``list_life_steps``, and let it grow back (up to ``skin_fraction``)
-        when they go stale much sooner: a smaller skin means fewer pairs to test every step and
-        more rebuilds. Cost only: results do not depend on the skin (bit for bit).
-    list_life_steps: the steps a neighbour list should last with ``adaptive_skin``, >= 10; a
-        rebuild costs about 15 steps of the dense 8000-ball bed (benchmarks/settle.py).
+        neighbour lists outlive twice their wanted life, and let it grow back (up to
+        ``skin_fraction``) when they go stale before half of it: a smaller skin means fewer pairs
+        to test every step and more rebuilds. Cost only: results do not depend on the skin (bit
+        for bit).
+    list_life_steps: the wanted life of a neighbour list [steps], >= 10; ``None`` = measured:
+        the life at which rebuilding takes 3 % of the time (a rebuild costs about 15 steps of
+        the dense 8000-ball bed, more where steps are cheap).
     neighbours_per_ball: initial neighbour-list capacity per ball; the list grows on demand.
     grow_buffers: grow full buffers (True) or raise :class:`~taichi_cbr.engine.BufferOverflowError`.
     max_grid_cells: upper bound on the neighbour-search grid size (cells are enlarged above it).
@@ -53,7 +55,7 @@ class EngineConfig:
     verlet_skin_m: float | None = None
     skin_fraction: float = 0.3
     adaptive_skin: bool = True
-    list_life_steps: int = 400
+    list_life_steps: int | None = None
     neighbours_per_ball: int = 16
     grow_buffers: bool = True
     max_grid_cells: int = 4_000_000
@@ -79,7 +81,8 @@ class EngineConfig:
             _finite("verlet_skin_m", self.verlet_skin_m)
             _require(self.verlet_skin_m > 0.0, f"verlet_skin_m must be > 0 m, got {self.verlet_skin_m}")
         _require(0.0 < self.skin_fraction <= 2.0, f"skin_fraction must be in (0, 2], got {self.skin_fraction}")
-        _require(int(self.list_life_steps) >= 10, f"list_life_steps must be >= 10, got {self.list_life_steps}")
+        _require(self.list_life_steps is None or int(self.list_life_steps) >= 10,
+                 f"list_life_steps must be None or >= 10, got {self.list_life_steps}")
         _require(int(self.neighbours_per_ball) >= 1, f"neighbours_per_ball must be >= 1, got {self.neighbours_per_ball}")
         _require(int(self.max_grid_cells) >= 1000, f"max_grid_cells must be >= 1000, got {self.max_grid_cells}")
         _require(self.contact_model in CONTACT_MODELS,

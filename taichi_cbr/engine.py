@@ -13,8 +13,10 @@ Wall bodies are addressed by role name ("mould", "base", "plate", "surcharge", "
 
 from __future__ import annotations
 
+import collections
 import math
 import os
+import time
 import warnings
 import weakref
 from dataclasses import dataclass
@@ -90,8 +92,13 @@ def _per_ball(value, name: str, n: int, *, positive: bool = False, non_negative:
 # largest stepping team this process may use (lowered to 1 if Taichi ever runs the members of
 # a team one after another instead of at once)
 _TEAM_LIMIT = [64]
-# smallest adaptive Verlet skin [smallest radii] (EngineConfig.adaptive_skin)
+# adaptive Verlet skin (EngineConfig.adaptive_skin): smallest skin [smallest radii]; share of
+# the wall time a rebuild should take; list lives [steps] before the costs are measured, and
+# the bounds of the measured one
 MIN_SKIN_FRACTION = 0.01
+REBUILD_TIME_SHARE = 0.03
+DEFAULT_LIST_LIFE_STEPS = 400
+MIN_LIST_LIFE_STEPS, MAX_LIST_LIFE_STEPS = 20, 20000
 
 
 class Simulation:
@@ -141,6 +148,10 @@ class Simulation:
         self._list_ended = False  # the current list went stale or outlived its life (not a forced rebuild)
         self._skin_fraction = self.config.skin_fraction  # skin [smallest radii], adapted at rebuilds
         self._list_steps = 0  # steps run with the current list
+        self._list_stepping_s = 0.0  # wall time of those steps [s]
+        self._rebuild_times_s = collections.deque(maxlen=5)  # last rebuilds' wall times [s]
+        self._step_times_s = collections.deque(maxlen=5)  # last lists' wall time per step [s]
+        self._list_life = self._wanted_list_life()  # steps the current list should last
         self._n_wall = 0
         self._loads_valid = False
         self._r_min = math.inf
@@ -172,18 +183,33 @@ class Simulation:
         r = self._r_min if math.isfinite(self._r_min) else 1e-3
         return self._skin_fraction * r
 
+    def _wanted_list_life(self) -> int:
+        """Steps a neighbour list should last (``adaptive_skin``): ``list_life_steps`` if set, else
+        the life at which rebuilding takes REBUILD_TIME_SHARE of the time, from the medians of
+        the last rebuild times and of the last lists' times per step (DEFAULT_LIST_LIFE_STEPS
+        until three of each are known: the first ones include compiling the kernels)."""
+        fixed = self.config.list_life_steps
+        if fixed is not None:
+            return int(fixed)
+        if len(self._rebuild_times_s) < 3 or len(self._step_times_s) < 3:
+            return DEFAULT_LIST_LIFE_STEPS
+        rebuild_s = float(np.median(self._rebuild_times_s))
+        step_s = float(np.median(self._step_times_s))
+        life = rebuild_s / (REBUILD_TIME_SHARE * max(step_s, 1e-9))
+        return int(min(max(life, MIN_LIST_LIFE_STEPS), MAX_LIST_LIFE_STEPS))
+
     def _adapt_skin(self) -> None:
         """Resize the skin for the next list from the life of the last one (``adaptive_skin``).
 
-        A list that lived past 2 x ``list_life_steps`` (ended then by :meth:`_advance`) spent its
-        steps testing pairs that stayed apart: the skin halves. One that went stale before half
-        that life rebuilds too often: the skin grows by life / lived (at most 2x). Kept inside
+        A list that lived twice its wanted life (ended then by :meth:`_advance`) spent its steps
+        testing pairs that stayed apart: the skin halves. One that went stale before half that
+        life rebuilds too often: the skin grows by wanted / lived (at most 2x). Kept inside
         [MIN_SKIN_FRACTION, skin_fraction] smallest radii.
         """
         cfg = self.config
         if not cfg.adaptive_skin or cfg.verlet_skin_m is not None:
             return
-        target = int(cfg.list_life_steps)
+        target = self._list_life
         lived = self._list_steps
         if lived >= 2 * target:
             factor = 0.5
@@ -198,7 +224,7 @@ class Simulation:
         cfg = self.config
         if not cfg.adaptive_skin or cfg.verlet_skin_m is not None or self._skin_fraction <= MIN_SKIN_FRACTION:
             return None
-        return max(2 * int(cfg.list_life_steps) - self._list_steps, 1)
+        return max(2 * self._list_life - self._list_steps, 1)
 
     @property
     def dt(self) -> float:
@@ -536,10 +562,14 @@ class Simulation:
         """Rebuild the neighbour list and the wall-candidate lists now."""
         s = self.s
         n = self.n
+        started = time.perf_counter()
+        if self._list_steps > 0:
+            self._step_times_s.append(self._list_stepping_s / self._list_steps)
         if self._list_ended:
             self._adapt_skin()
         self._list_ended = False
         self._list_steps = 0
+        self._list_stepping_s = 0.0
         self._needs_rebuild = False
         self._body_disp_since_build = 0.0
         self.rebuild_count += 1
@@ -587,6 +617,8 @@ class Simulation:
         s.fill_wall_candidates(self.lb, n, self._n_wall, skin, *grid)
         if s.index_pairs(self.lb, n):
             raise RuntimeError("neighbour list is not symmetric (internal error)")
+        self._rebuild_times_s.append(time.perf_counter() - started)
+        self._list_life = self._wanted_list_life()
 
     def _grow_lists(self, pair_capacity=None, wall_capacity=None, cell_capacity=None, what="grid cells",
                     needed=None) -> None:
@@ -665,6 +697,7 @@ class Simulation:
             life_left = self._list_life_left()
             if life_left is not None:
                 next_stop = min(next_stop, done + life_left)
+            launched = time.perf_counter()
             if per_step:
                 k = 1
                 max_disp = math.sqrt(s.step(self.lb, self.n, self._nf, int(moving), self._n_wall))
@@ -687,6 +720,7 @@ class Simulation:
                     continue
                 self._body_disp_since_build += body_speed * dt * k
                 max_disp = math.sqrt(s.max_disp2[None])
+            self._list_stepping_s += time.perf_counter() - launched
             done += k
             self._list_steps += k
             self.step_count += k
@@ -695,7 +729,7 @@ class Simulation:
             if 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin:
                 self._needs_rebuild = True
                 self._list_ended = True
-            elif life_left is not None and self._list_steps >= 2 * int(cfg.list_life_steps):
+            elif life_left is not None and self._list_steps >= 2 * self._list_life:
                 self._needs_rebuild = True  # outlived its life: rebuild with a smaller skin
                 self._list_ended = True
             if callback is not None and done % interval == 0:

@@ -421,6 +421,17 @@ def test_adaptive_skin_grows_back_for_short_lived_lists_up_to_skin_fraction():
         EngineConfig(list_life_steps=5)
 
 
+def test_wanted_list_life_makes_rebuilds_three_percent_of_the_time():
+    sim = Simulation(EngineConfig(), ball_capacity=1)
+    assert sim._wanted_list_life() == 400  # nothing measured yet
+    sim._rebuild_times_s.extend([2.0, 0.003, 0.003])  # the first rebuild compiled the kernels
+    sim._step_times_s.extend([0.5, 1e-4, 1e-4])
+    assert sim._wanted_list_life() == 1000  # 0.003 s / (0.03 x 1e-4 s)
+    sim._step_times_s.extend([1e-9, 1e-9, 1e-9])
+    assert sim._wanted_list_life() == 20000  # bounded
+    assert Simulation(EngineConfig(list_life_steps=50), ball_capacity=1)._wanted_list_life() == 50
+
+
 @pytest.mark.parametrize("kwargs, message", [
     (dict(radii_m=-1e-3), "radius_m must be > 0"),
     (dict(kn=0.0), "kn"),
