@@ -37,7 +37,7 @@ class EngineConfig:
         to test every step and more rebuilds. Cost only: results do not depend on the skin (bit
         for bit).
     list_life_steps: the wanted life of a neighbour list [steps], >= 10; ``None`` = measured:
-        the life at which rebuilding takes 3 % of the time (a rebuild costs about 15 steps of
+        the life at which rebuilding takes 3 % of the time (a rebuild costs about 25 steps of
         the dense 8000-ball bed, more where steps are cheap).
     neighbours_per_ball: initial neighbour-list capacity per ball; the list grows on demand.
     grow_buffers: grow full buffers (True) or raise :class:`~taichi_cbr.engine.BufferOverflowError`.
