@@ -94,6 +94,7 @@ def main(argv=None) -> int:
         "particle_steps_per_s": float(f"{n * steps / wall_s:.4g}"), "compile_s": round(compile_s, 2),
         "contacts": sim.contact_count(), "ball_ball_contacts": sim.ball_ball_contacts(),
         "ball_wall_contacts": sim.ball_wall_contacts(), "rebuilds": sim.rebuild_count,
+        "skin_m_at_end": sim.skin_m,
         "kinetic_energy_J": sim.kinetic_energy(),
     }
     print(json.dumps(result))
