@@ -196,7 +196,7 @@ class Simulation:
         rebuild_s = float(np.median(self._rebuild_times_s))
         step_s = float(np.median(self._step_times_s))
         life = rebuild_s / (REBUILD_TIME_SHARE * max(step_s, 1e-9))
-        return int(min(max(life, MIN_LIST_LIFE_STEPS), MAX_LIST_LIFE_STEPS))
+        return int(round(min(max(life, MIN_LIST_LIFE_STEPS), MAX_LIST_LIFE_STEPS)))
 
     def _adapt_skin(self) -> None:
         """Resize the skin for the next list from the life of the last one (``adaptive_skin``).

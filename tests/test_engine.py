@@ -375,7 +375,7 @@ def test_snapshot_restore_gives_identical_continuation():
 
 
 def test_adaptive_skin_shrinks_on_a_resting_packing_without_changing_the_run():
-    """Lists that outlive list_life_steps halve the skin; the trajectory stays the same bit for bit."""
+    """Lists that live twice list_life_steps halve the skin; the trajectory stays the same bit for bit."""
     rng = np.random.default_rng(5)
     g = np.arange(5) * 6.5e-3 - 13e-3
     pos = np.array([[x, y, z] for x in g for y in g for z in np.arange(5) * 6.5e-3 + 3.5e-3])

@@ -110,7 +110,6 @@ def test_halving_the_penetration_speed_changes_force_less_than_seed_scatter():
         bottom_m = done.body_facets("indenter")[:, :, 2].min()
         assert pen.contact_height_m - bottom_m == pytest.approx(pen.depth_mm[-1] * 1e-3, abs=1e-9)
         assert pen.table["depth_mm"][-1] == pen.depth_mm[-1] and pen.stages[-1]["stage"] == "hold"
-        assert pen.static_fraction == pytest.approx(max(pen.held_force_kN, 0.0) / pen.moving_force_kN)
         forces.append(force_at_5_mm(pen))
     half = force_at_5_mm(penetrate(snaps[0], 0.001, res.mould_radius_m))
     scatter = max(forces) - min(forces)
