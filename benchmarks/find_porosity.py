@@ -20,8 +20,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def main(argv=None) -> int:
-    from taichi_cbr.gradation import DEFAULT_POROSITY, NAMED_SPECIMENS, named_specimen
-    from taichi_cbr.specimen import FormingError, form_specimen, get_protocol
+    from taichi_cbr.lab.gradation import DEFAULT_POROSITY, NAMED_SPECIMENS, named_specimen
+    from taichi_cbr.lab.specimen import FormingError, form_specimen, get_protocol
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="fast")

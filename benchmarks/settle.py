@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 
 
 def random_start(n: int, seed: int) -> np.ndarray:
-    from taichi_cbr.placement import place_random_nonoverlapping
+    from taichi_cbr.lab.placement import place_random_nonoverlapping
 
     rng = np.random.default_rng(seed)
     radii = rng.uniform(3.0e-3, 4.0e-3, n)
@@ -55,9 +55,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     t_start = time.perf_counter()
-    from taichi_cbr import walls
-    from taichi_cbr.config import EngineConfig
-    from taichi_cbr.engine import Simulation
+    from taichi_cbr.lab import walls
+    from taichi_cbr.engine.config import EngineConfig
+    from taichi_cbr.engine.simulation import Simulation
 
     if args.positions:
         data = load_positions(args.positions)

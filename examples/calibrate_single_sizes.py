@@ -26,13 +26,13 @@ import json
 import time
 from pathlib import Path
 
-from taichi_cbr.calibration import NoFitInRange, calibrate, lab_like_recording
-from taichi_cbr.executor import get_executor
-from taichi_cbr.gradation import named_specimen, table3_stiffness
-from taichi_cbr.params import MicroParameters
-from taichi_cbr.recording import write_curve_csv
-from taichi_cbr.specimen import default_porosity
-from taichi_cbr.sweep import virtual_test_task
+from taichi_cbr.studies.calibration import NoFitInRange, calibrate, lab_like_recording
+from taichi_cbr.studies.executor import get_executor
+from taichi_cbr.lab.gradation import named_specimen, table3_stiffness
+from taichi_cbr.lab.params import MicroParameters
+from taichi_cbr.lab.recording import write_curve_csv
+from taichi_cbr.lab.specimen import default_porosity
+from taichi_cbr.studies.sweep import virtual_test_task
 
 SIZES = ("single-4.75", "single-9.5", "single-13.2", "single-16", "single-19")
 

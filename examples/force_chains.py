@@ -16,7 +16,7 @@ tubes show each contact's *increase* of normal force since the first frame of th
 penetration (contacts matched by their ball pair or ball-wall pair with a pandas merge): the
 chains that carry the piston load, not the specimen's own weight (large with the mass
 scaling of the tiny and fast presets); ``--absolute`` draws the full normal force. Writes
-``force_chains.png`` into RUN_DIR (off-screen, through OSMesa like ``taichi_cbr.render``)
+``force_chains.png`` into RUN_DIR (off-screen, through OSMesa like ``taichi_cbr.io.render``)
 and prints a small table of the chains under the piston. The snapshot interval sets how
 close a frame comes to each depth: at the tiny preset's default 2 mm/s, 0.1 s is 0.2 mm.
 """
@@ -117,7 +117,7 @@ def tubes(df: pd.DataFrame, column: str, fmax: float, rmax: float):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from taichi_cbr.render import RenderingUnavailable, check_rendering_available
+    from taichi_cbr.io.render import RenderingUnavailable, check_rendering_available
 
     try:
         check_rendering_available()

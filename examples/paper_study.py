@@ -52,18 +52,18 @@ def row_of(label, outcome, wall_s, stiffness=None):
 
 
 def _load_outcome(folder: Path):
-    from taichi_cbr.recording import read_recording
-    from taichi_cbr.virtual_test import VirtualTestOutcome
+    from taichi_cbr.lab.recording import read_recording
+    from taichi_cbr.lab.virtual_test import VirtualTestOutcome
 
     rec = read_recording(folder / "curve.csv")
     return VirtualTestOutcome(folder, json.loads((folder / "result.json").read_text()), rec.depth_mm, rec.force_kN, {})
 
 
 def main(argv=None) -> int:
-    from taichi_cbr.gradation import named_specimen
-    from taichi_cbr.params import MicroParameters
-    from taichi_cbr.specimen import default_porosity
-    from taichi_cbr.virtual_test import run_virtual_cbr
+    from taichi_cbr.lab.gradation import named_specimen
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.specimen import default_porosity
+    from taichi_cbr.lab.virtual_test import run_virtual_cbr
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"))

@@ -76,8 +76,8 @@ def _fmt(value, spec: str, unit: str) -> str:
 
 
 def _cmd_cbr(args) -> int:
-    from .cbr import format_number, compute_cbr
-    from .recording import read_recording
+    from taichi_cbr.lab.cbr import format_number, compute_cbr
+    from taichi_cbr.lab.recording import read_recording
 
     try:
         rec = read_recording(args.recording)
@@ -126,7 +126,7 @@ def _speed_m_s(args) -> float | None:
 
 
 def _add_run_parser(subparsers) -> None:
-    from .gradation import NAMED_SPECIMENS  # pure numpy, cheap
+    from taichi_cbr.lab.gradation import NAMED_SPECIMENS  # pure numpy, cheap
 
     p = subparsers.add_parser(
         "run",
@@ -193,9 +193,9 @@ def _frame_size(text: str) -> tuple[int, int]:
 def _cmd_run(args) -> int:
     import warnings
 
-    from .gradation import SpecimenSpec, load_gradation, named_specimen
-    from .params import MicroParameters
-    from .penetration import PenetrationConfig
+    from taichi_cbr.lab.gradation import SpecimenSpec, load_gradation, named_specimen
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.penetration import PenetrationConfig
 
     try:
         if args.specimen_file:
@@ -205,7 +205,7 @@ def _cmd_run(args) -> int:
             spec = SpecimenSpec(name=gradation.name, gradation=gradation,
                                 porosity=args.porosity if args.porosity is not None else CUSTOM_GRADATION_POROSITY)
         else:
-            from .specimen import default_porosity
+            from taichi_cbr.lab.specimen import default_porosity
 
             porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
             spec = named_specimen(args.specimen, porosity=porosity)
@@ -223,9 +223,9 @@ def _cmd_run(args) -> int:
         penetration = PenetrationConfig(speed_m_s=speed, surcharge_mass_kg=args.surcharge_mass)
     except ValueError as exc:
         raise _CLIError(str(exc)) from None
-    from .checkpoint import CheckpointError
-    from .specimen import FormingError
-    from .virtual_test import run_virtual_cbr, summary_lines
+    from taichi_cbr.io.checkpoint import CheckpointError
+    from taichi_cbr.lab.specimen import FormingError
+    from taichi_cbr.lab.virtual_test import run_virtual_cbr, summary_lines
 
     try:
         outcome = run_virtual_cbr(spec, preset=args.preset, params=params, seed=args.seed, out_dir=args.out,
@@ -260,8 +260,8 @@ def _add_render_parser(subparsers) -> None:
 
 
 def _cmd_render(args) -> int:
-    from .checkpoint import CheckpointError, load_checkpoint
-    from .render import RenderingUnavailable, RenderOptions, render_checkpoint
+    from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint
+    from taichi_cbr.io.render import RenderingUnavailable, RenderOptions, render_checkpoint
 
     try:
         w, h = (int(v) for v in args.size.lower().split("x"))
@@ -287,7 +287,7 @@ def _add_export_parser(subparsers) -> None:
         description=(
             "Export a checkpoint (specimen.npz of 'taichi-cbr run'): vtk/checkpoint.pvd (balls, contact force "
             "chains, walls as .vtp files), balls_checkpoint.csv / .npz (per-ball state) and "
-            "export_checkpoint.json (package version, checkpoint metadata). See taichi_cbr.export for the arrays."
+            "export_checkpoint.json (package version, checkpoint metadata). See taichi_cbr.io.export for the arrays."
         ),
     )
     p.add_argument("checkpoint", metavar="CHECKPOINT", help="checkpoint file (.npz) written by 'taichi-cbr run'")
@@ -298,8 +298,8 @@ def _add_export_parser(subparsers) -> None:
 def _cmd_export(args) -> int:
     from pathlib import Path
 
-    from .checkpoint import CheckpointError, load_checkpoint
-    from .export import export_snapshot
+    from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint
+    from taichi_cbr.io.export import export_snapshot
 
     try:
         snap, meta = load_checkpoint(args.checkpoint)
@@ -315,7 +315,7 @@ def _cmd_export(args) -> int:
 
 
 # ---------------------------------------------------------------------------
-# calibrate / validate / sweep (taichi_cbr.calibration, taichi_cbr.sweep)
+# calibrate / validate / sweep (taichi_cbr.studies.calibration, taichi_cbr.studies.sweep)
 # ---------------------------------------------------------------------------
 
 
@@ -328,7 +328,7 @@ def _add_executor_args(p) -> None:
 
 
 def _add_specimen_args(p, default: str | None) -> None:
-    from .gradation import NAMED_SPECIMENS  # pure numpy, cheap
+    from taichi_cbr.lab.gradation import NAMED_SPECIMENS  # pure numpy, cheap
 
     src = p.add_mutually_exclusive_group()
     src.add_argument("--specimen", default=default, choices=NAMED_SPECIMENS, help="built-in specimen")
@@ -353,7 +353,7 @@ def _add_lab_args(p) -> None:
 
 
 def _spec_from_args(args):
-    from .gradation import SpecimenSpec, load_gradation, named_specimen
+    from taichi_cbr.lab.gradation import SpecimenSpec, load_gradation, named_specimen
 
     if args.gradation_file:
         gradation = load_gradation(args.gradation_file)
@@ -361,14 +361,14 @@ def _spec_from_args(args):
                             porosity=args.porosity if args.porosity is not None else CUSTOM_GRADATION_POROSITY)
     if not args.specimen:
         raise _CLIError("give --specimen or --gradation-file")
-    from .specimen import default_porosity
+    from taichi_cbr.lab.specimen import default_porosity
 
     porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
     return named_specimen(args.specimen, porosity=porosity)
 
 
 def _add_calibrate_parser(subparsers) -> None:
-    from .calibration import PARAMETERS
+    from taichi_cbr.studies.calibration import PARAMETERS
 
     p = subparsers.add_parser(
         "calibrate",
@@ -417,10 +417,10 @@ def _add_calibrate_parser(subparsers) -> None:
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibration import NoFitInRange, calibrate
-    from .executor import ExecutorError, get_executor
-    from .params import MicroParameters
-    from .penetration import PenetrationConfig
+    from taichi_cbr.studies.calibration import NoFitInRange, calibrate
+    from taichi_cbr.studies.executor import ExecutorError, get_executor
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.penetration import PenetrationConfig
 
     try:
         spec = _spec_from_args(args)
@@ -479,9 +479,9 @@ def _add_validate_parser(subparsers) -> None:
 
 
 def _cmd_validate(args) -> int:
-    from .calibration import load_calibrated_params, validate
-    from .executor import ExecutorError, get_executor
-    from .penetration import PenetrationConfig
+    from taichi_cbr.studies.calibration import load_calibrated_params, validate
+    from taichi_cbr.studies.executor import ExecutorError, get_executor
+    from taichi_cbr.lab.penetration import PenetrationConfig
 
     try:
         spec = _spec_from_args(args)
@@ -505,7 +505,7 @@ def _cmd_validate(args) -> int:
 
 
 def _add_sweep_parser(subparsers) -> None:
-    from .gradation import NAMED_SPECIMENS
+    from taichi_cbr.lab.gradation import NAMED_SPECIMENS
 
     p = subparsers.add_parser(
         "sweep",
@@ -538,8 +538,8 @@ def _add_sweep_parser(subparsers) -> None:
 
 
 def _cmd_sweep(args) -> int:
-    from .executor import ExecutorError, get_executor
-    from .sweep import build_grid, run_sweep
+    from taichi_cbr.studies.executor import ExecutorError, get_executor
+    from taichi_cbr.studies.sweep import build_grid, run_sweep
 
     axes = {"specimen": args.specimen, "porosity": args.porosity or [None], "seed": args.seeds,
             "ball_stiffness": args.stiffness, "ball_friction": args.friction, "wall_stiffness": args.wall_stiffness,

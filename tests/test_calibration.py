@@ -5,15 +5,15 @@ import json
 import numpy as np
 import pytest
 
-from taichi_cbr.calibration import (CalibrationError, LabCurve, NoFitInRange, calibrate, curve_error,
+from taichi_cbr.studies.calibration import (CalibrationError, LabCurve, NoFitInRange, calibrate, curve_error,
                                     lab_like_recording, load_calibrated_params, load_lab_curve, sample_curve, validate)
 from taichi_cbr.cli import main
-from taichi_cbr.executor import SerialExecutor
-from taichi_cbr.gradation import named_specimen
-from taichi_cbr.params import MicroParameters
-from taichi_cbr.penetration import PenetrationConfig
-from taichi_cbr.recording import RecordingError, write_curve_csv
-from taichi_cbr.sweep import form_specimen_task, penetrate_task
+from taichi_cbr.studies.executor import SerialExecutor
+from taichi_cbr.lab.gradation import named_specimen
+from taichi_cbr.lab.params import MicroParameters
+from taichi_cbr.lab.penetration import PenetrationConfig
+from taichi_cbr.lab.recording import RecordingError, write_curve_csv
+from taichi_cbr.studies.sweep import form_specimen_task, penetrate_task
 
 SPEC = named_specimen("single-9.5", porosity=0.61)
 PLANTED = 1e5  # N/m; the tiny preset's curve responds to the stiffness around here (see the planted test)
@@ -244,8 +244,8 @@ def test_validate_reports_the_error_against_its_tolerance(planted, tmp_path):
 
 
 # --------------------------------------------------------------------------- the search, on a synthetic curve
-from taichi_cbr.calibration import PARAMETERS, _Runner, _search, refinement_method  # noqa: E402
-from taichi_cbr.specimen import get_protocol  # noqa: E402
+from taichi_cbr.studies.calibration import PARAMETERS, _Runner, _search, refinement_method  # noqa: E402
+from taichi_cbr.lab.specimen import get_protocol  # noqa: E402
 
 
 class SyntheticRunner(_Runner):

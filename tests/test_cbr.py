@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from taichi_cbr.cbr import STANDARDS, CBRStandard, compute_cbr, seating_correction, validate_curve
+from taichi_cbr.lab.cbr import STANDARDS, CBRStandard, compute_cbr, seating_correction, validate_curve
 
 AREA_M2 = math.pi * 0.025**2
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from taichi_cbr.cli import build_parser, main
-from taichi_cbr.recording import write_curve_csv
+from taichi_cbr.lab.recording import write_curve_csv
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from taichi_cbr import walls
-from taichi_cbr.config import EngineConfig
-from taichi_cbr.engine import BufferOverflowError, Simulation, TimestepError
+from taichi_cbr.lab import walls
+from taichi_cbr.engine.config import EngineConfig
+from taichi_cbr.engine.simulation import BufferOverflowError, Simulation, TimestepError
 
 RHO = 2700.0
 NO_GRAVITY = (0.0, 0.0, 0.0)
@@ -98,7 +98,7 @@ def test_series_stiffness_sets_contact_duration_of_unlike_balls():
 
 def test_pair_rule_functions():
     Simulation(EngineConfig(), ball_capacity=1)  # initialises Taichi
-    from taichi_cbr.state import eval_pair_rules
+    from taichi_cbr.contact.testing import eval_pair_rules
 
     out = eval_pair_rules(2e7, 0.5e7, 0.5, 0.7)
     assert out[0] == pytest.approx(2e7 * 0.5e7 / 2.5e7)
@@ -107,7 +107,7 @@ def test_pair_rule_functions():
 
 def test_linear_slip_contact_law_caps_shear_at_coulomb_limit():
     Simulation(EngineConfig(), ball_capacity=1)
-    from taichi_cbr.state import eval_linear_slip_contact
+    from taichi_cbr.contact.testing import eval_linear_slip_contact
 
     n = [0.0, 0.0, 1.0]
     # sticking: the shear spring grows by ks * vt * dt
@@ -125,7 +125,7 @@ def test_linear_slip_contact_law_caps_shear_at_coulomb_limit():
 
 def test_closest_point_regions_of_a_triangle():
     Simulation(EngineConfig(), ball_capacity=1)
-    from taichi_cbr.state import eval_closest_point
+    from taichi_cbr.contact.testing import eval_closest_point
 
     a, b, c = [0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]
     assert np.allclose(eval_closest_point([0.2, 0.2, 1.0], a, b, c).to_numpy(), [0.2, 0.2, 0.0])  # face
@@ -253,7 +253,7 @@ def test_contacts_stay_complete_between_rebuilds():
 
 
 def test_momentum_conserved_in_a_wall_free_cloud():
-    from taichi_cbr.placement import place_random_nonoverlapping
+    from taichi_cbr.lab.placement import place_random_nonoverlapping
 
     n = 200
     rng = np.random.default_rng(8)
@@ -505,7 +505,7 @@ def test_team_that_cannot_start_together_changes_nothing():
     notices it before touching the state and reports -1 (the engine then steps on one thread)."""
     import os
 
-    from taichi_cbr.runtime import runtime_info
+    from taichi_cbr.engine.runtime import runtime_info
 
     rng = np.random.default_rng(5)
     pos = np.column_stack([rng.uniform(-0.02, 0.02, 40), rng.uniform(-0.02, 0.02, 40), np.arange(40) * 6e-3 + 3e-3])

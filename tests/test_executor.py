@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from taichi_cbr.cli import main
-from taichi_cbr.executor import (DASK_ADDRESS_ENV, DaskExecutor, ExecutorError, LocalPoolExecutor, SerialExecutor,
+from taichi_cbr.studies.executor import (DASK_ADDRESS_ENV, DaskExecutor, ExecutorError, LocalPoolExecutor, SerialExecutor,
                                  get_executor)
-from taichi_cbr.gradation import named_specimen
-from taichi_cbr.params import MicroParameters
-from taichi_cbr.penetration import PenetrationConfig
-from taichi_cbr.sweep import build_grid, form_specimen_task, penetrate_task, run_sweep, task_key
+from taichi_cbr.lab.gradation import named_specimen
+from taichi_cbr.lab.params import MicroParameters
+from taichi_cbr.lab.penetration import PenetrationConfig
+from taichi_cbr.studies.sweep import build_grid, form_specimen_task, penetrate_task, run_sweep, task_key
 
 SPEC = named_specimen("single-9.5", porosity=0.61)
 

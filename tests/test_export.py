@@ -1,4 +1,4 @@
-"""Exports for ParaView and pandas (taichi_cbr.export) on one tiny run, plus synthetic checks.
+"""Exports for ParaView and pandas (taichi_cbr.io.export) on one tiny run, plus synthetic checks.
 
 One tiny CLI run with ``--export vtk`` (forming + penetration, ~10 s) is shared by the
 module; its specimen checkpoint is penetrated once more directly with an exporter that
@@ -13,19 +13,21 @@ import numpy as np
 import pytest
 import pyvista as pv
 
-from taichi_cbr import __version__, walls
-from taichi_cbr.checkpoint import load_checkpoint
+from taichi_cbr import __version__
+
+from taichi_cbr.lab import walls
+from taichi_cbr.io.checkpoint import load_checkpoint
 from taichi_cbr.cli import main
-from taichi_cbr.engine import Simulation
-from taichi_cbr.export import (
+from taichi_cbr.engine.simulation import Simulation
+from taichi_cbr.engine.config import EngineConfig
+from taichi_cbr.io.export import (
     BALL_COLUMNS,
     STEP_COLUMNS,
     Exporter,
     ObserverList,
-    closest_points_on_triangles,
     wall_contacts,
 )
-from taichi_cbr.penetration import PenetrationConfig, run_penetration
+from taichi_cbr.lab.penetration import PenetrationConfig, run_penetration
 
 pd = pytest.importorskip("pandas")  # in the dev extra
 
@@ -239,32 +241,24 @@ def test_cli_export_checkpoint(cli_run, tmp_path, capsys):
 # --------------------------------------------------------------------------- synthetic
 
 
-def test_closest_points_on_triangles_match_a_dense_search():
-    rng = np.random.default_rng(3)
-    tri = rng.normal(size=(60, 3, 3))
-    p = rng.normal(size=(60, 3)) * 2
-    q = closest_points_on_triangles(p, tri[:, 0], tri[:, 1], tri[:, 2])
-    u, v = np.meshgrid(np.linspace(0, 1, 201), np.linspace(0, 1, 201))
-    keep = u + v <= 1
-    bary = np.column_stack([1 - u[keep] - v[keep], u[keep], v[keep]])
-    for k in range(len(p)):
-        cloud = bary @ tri[k]
-        best = np.min(np.linalg.norm(cloud - p[k], axis=1))
-        d = np.linalg.norm(q[k] - p[k])
-        assert d <= best + 1e-12 and d >= best - 2e-2 * max(best, 1e-3)
-
-
-def test_wall_contacts_of_a_ball_on_the_floor():
-    facets = walls.flat_base(0.1, 0.0)
-    snap = {"ball_position": np.array([[0.01, 0.0, 0.0099], [0.05, 0.05, 0.02]]), "ball_radius": np.array([0.01, 0.01]),
-            "ball_kn": np.array([1e6, 1e6]), "facet_vertices": facets, "facet_body": np.zeros(2, int),
-            "body_kn": np.array([1e6]), "wall_contact_shear": np.array([[[0.1, 0.0, 0.0]], [[0.0, 0.0, 0.0]]])}
+def test_wall_contacts_are_the_engine_forces_of_a_ball_on_the_floor():
+    """A ball settled on a floor: the exported wall contact is the engine's, at the floor, m g up."""
+    sim = Simulation(EngineConfig(local_damping=0.7), ball_capacity=4)
+    sim.add_wall_body("base", walls.flat_base(0.1, 0.0), kn=1e8, ks=1e8)
+    sim.add_balls([[0.01, 0.0, 0.0101], [0.05, 0.05, 0.03]], 0.01, kn=1e6, ks=1e6)
+    sim.set_timestep(1e-5)
+    sim.run(20000)
+    snap = sim.snapshot()
     w = wall_contacts(snap)
-    assert w["ball"].tolist() == [0] and w["body"].tolist() == [0]
-    np.testing.assert_allclose(w["point"][0], [0.01, 0.0, 0.0], atol=1e-15)
-    # series stiffness x overlap, upwards on the ball
-    np.testing.assert_allclose(w["normal_force"][0], [0.0, 0.0, 5e5 * 1e-4], atol=1e-9)
-    np.testing.assert_allclose(w["shear_force"][0], [0.1, 0.0, 0.0])
+    assert w["ball"].tolist() == [0, 1] and w["body"].tolist() == [0, 0]
+    np.testing.assert_allclose(w["point"][:, 2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(w["point"][0, :2], snap["ball_position"][0, :2], atol=1e-9)
+    weight = snap["ball_mass"] * 9.81
+    np.testing.assert_allclose(w["normal_force"][:, 2], weight, rtol=1e-3)
+    np.testing.assert_allclose(w["normal_force"][:, :2], 0.0, atol=1e-9 * weight.max())
+    # the body force is minus the sum over its contacts
+    np.testing.assert_allclose(snap["body_force"][0], -(w["normal_force"] + w["shear_force"]).sum(axis=0),
+                               rtol=1e-12)
 
 
 def test_observer_list_takes_one_snapshot_for_all_observers():

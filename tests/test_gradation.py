@@ -1,4 +1,4 @@
-"""Tests for taichi_cbr.gradation: eq. 11-17 counts, Table 1/3 data, validation, files."""
+"""Tests for taichi_cbr.lab.gradation: eq. 11-17 counts, Table 1/3 data, validation, files."""
 
 import json
 import math
@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from taichi_cbr.gradation import (
+from taichi_cbr.lab.gradation import (
     DEFAULT_POROSITY,
     GRADATION_ONE,
     GRADATION_THREE,

@@ -1,4 +1,4 @@
-"""Tests for taichi_cbr.placement: no overlap (brute force), zone, existing balls, errors."""
+"""Tests for taichi_cbr.lab.placement: no overlap (brute force), zone, existing balls, errors."""
 
 import math
 import time
@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from taichi_cbr.placement import PlacementError, place_random_nonoverlapping
+from taichi_cbr.lab.placement import PlacementError, place_random_nonoverlapping
 
 R_CYL = 0.075
 EPS = 1e-12  # m, round-off allowance for the boundary checks

@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from taichi_cbr.recording import (
+from taichi_cbr.lab.recording import (
     Recording,
     RecordingError,
     average_recordings,

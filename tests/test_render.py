@@ -1,4 +1,4 @@
-"""Tests of taichi_cbr.render on small synthetic snapshots (no simulation, no GPU).
+"""Tests of taichi_cbr.io.render on small synthetic snapshots (no simulation, no GPU).
 
 The rendering tests need an off-screen OpenGL (OSMesa: `apt-get install libosmesa6`);
 they are skipped where it is missing.  The missing-library path is tested everywhere.
@@ -10,8 +10,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from taichi_cbr import render
-from taichi_cbr.render import (
+from taichi_cbr.io import render
+from taichi_cbr.io.render import (
     OSMESA_WINDOW,
     RenderingUnavailable,
     RenderOptions,

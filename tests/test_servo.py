@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from taichi_cbr import walls
-from taichi_cbr.config import EngineConfig
-from taichi_cbr.engine import Simulation
-from taichi_cbr.placement import place_random_nonoverlapping
-from taichi_cbr.servo import ServoConfig, StressServo
+from taichi_cbr.lab import walls
+from taichi_cbr.engine.config import EngineConfig
+from taichi_cbr.engine.simulation import Simulation
+from taichi_cbr.lab.placement import place_random_nonoverlapping
+from taichi_cbr.lab.servo import ServoConfig, StressServo
 
 
 def settled_bed(n=150, radius=0.03, seed=2):
@@ -109,15 +109,15 @@ def test_kernel_servo_stops_at_its_travel_limit():
 
 
 def test_servo_wall_speed_law_is_eq_23_and_clipped():
-    from taichi_cbr import state
+    from taichi_cbr.contact.testing import eval_servo_wall_speed
 
     sim, radius = settled_bed(n=20)  # Taichi initialised
     area, alpha, dtu, vmax = 0.01, 0.5, 1e-5, 0.05
     # 10 contacts of 2e6 N/m, 1 kPa below the target: u = alpha A / (sum kn dt) * error
-    u = state.eval_servo_wall_speed(9e3, 10e3, 10.0, 2e7, area, alpha, dtu, vmax)
+    u = eval_servo_wall_speed(9e3, 10e3, 10.0, 2e7, area, alpha, dtu, vmax)
     assert u == pytest.approx(alpha * area / (2e7 * dtu) * 1e3)
-    assert state.eval_servo_wall_speed(0.0, 10e3, 0.0, 0.0, area, alpha, dtu, vmax) == vmax  # approach
-    assert state.eval_servo_wall_speed(1e9, 10e3, 10.0, 2e7, area, alpha, dtu, vmax) == -vmax  # clipped
+    assert eval_servo_wall_speed(0.0, 10e3, 0.0, 0.0, area, alpha, dtu, vmax) == vmax  # approach
+    assert eval_servo_wall_speed(1e9, 10e3, 10.0, 2e7, area, alpha, dtu, vmax) == -vmax  # clipped
 
 
 def test_kernel_servo_is_the_same_in_the_one_launch_per_step_kernel():

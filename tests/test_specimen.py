@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from taichi_cbr.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from taichi_cbr.gradation import named_specimen, particle_counts
-from taichi_cbr.specimen import FormingError, FormingProtocol, form_specimen, get_protocol, scaled_spec
+from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from taichi_cbr.lab.gradation import named_specimen, particle_counts
+from taichi_cbr.lab.specimen import FormingError, FormingProtocol, form_specimen, get_protocol, scaled_spec
 
 
 @pytest.fixture(scope="module")

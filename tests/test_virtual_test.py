@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from taichi_cbr import __version__
-from taichi_cbr.cbr import compute_cbr
+from taichi_cbr.lab.cbr import compute_cbr
 from taichi_cbr.cli import main
-from taichi_cbr.engine import Simulation
-from taichi_cbr.gradation import named_specimen
-from taichi_cbr.penetration import PenetrationConfig, force_at_depth, run_penetration
-from taichi_cbr.recording import read_recording
-from taichi_cbr.specimen import form_specimen
+from taichi_cbr.engine.simulation import Simulation
+from taichi_cbr.lab.gradation import named_specimen
+from taichi_cbr.lab.penetration import PenetrationConfig, force_at_depth, run_penetration
+from taichi_cbr.lab.recording import read_recording
+from taichi_cbr.lab.specimen import form_specimen
 
 
 def test_cli_run_tiny_writes_every_output_with_sane_values(tmp_path, capsys):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-CONTACT_MODELS = ("linear",)
+CONTACT_MODELS = ("linear", "rolling", "hertz")  # taichi_cbr.contact.MODELS
 
 
 def _require(condition: bool, message: str) -> None:
@@ -19,7 +19,7 @@ def _finite(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class EngineConfig:
-    """Settings of one :class:`~taichi_cbr.engine.Simulation`.
+    """Settings of one :class:`~taichi_cbr.engine.simulation.Simulation`.
 
     gravity_m_s2: gravitational acceleration vector [m/s^2].
     local_damping: Cundall local (non-viscous) damping coefficient in [0, 1); 0.7 as PFC for
@@ -40,9 +40,14 @@ class EngineConfig:
         the life at which rebuilding takes 3 % of the time (a rebuild costs about 25 steps of
         the dense 8000-ball bed, more where steps are cheap).
     neighbours_per_ball: initial neighbour-list capacity per ball; the list grows on demand.
-    grow_buffers: grow full buffers (True) or raise :class:`~taichi_cbr.engine.BufferOverflowError`.
+    grow_buffers: grow full buffers (True) or raise :class:`~taichi_cbr.engine.simulation.BufferOverflowError`.
     max_grid_cells: upper bound on the neighbour-search grid size (cells are enlarged above it).
-    contact_model: ball contact law; ``"linear"`` (paper eq. 1-4, 8-10).
+    contact_model: the contact model of every ball-ball and ball-wall contact, chosen once per
+        simulation (:mod:`taichi_cbr.contact`): ``"linear"`` (the paper's, eq. 1-4, 8-10),
+        ``"rolling"`` (linear + type C rolling resistance), ``"hertz"`` (Hertz-Mindlin).
+    contact_parameters: the model's own parameters, an instance of its ``Parameters`` class
+        (:class:`~taichi_cbr.contact.RollingParameters`, :class:`~taichi_cbr.contact.HertzParameters`);
+        ``None`` = the model's defaults.
     parallel_threshold: models with fewer balls step on one thread; larger ones on a team of
         all the CPU threads (measured on 2 cores: the team is 1.6x faster from 250 balls up).
     """
@@ -60,6 +65,7 @@ class EngineConfig:
     grow_buffers: bool = True
     max_grid_cells: int = 4_000_000
     contact_model: str = "linear"
+    contact_parameters: object = None
     parallel_threshold: int = 200
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -87,6 +93,22 @@ class EngineConfig:
         _require(int(self.max_grid_cells) >= 1000, f"max_grid_cells must be >= 1000, got {self.max_grid_cells}")
         _require(self.contact_model in CONTACT_MODELS,
                  f"contact_model must be one of {CONTACT_MODELS}, got {self.contact_model!r}")
+        if self.contact_parameters is not None:
+            from taichi_cbr.contact import model_class
+
+            wanted = model_class(self.contact_model).Parameters
+            _require(isinstance(self.contact_parameters, wanted),
+                     f"contact_parameters of contact_model {self.contact_model!r} must be a {wanted.__name__}, "
+                     f"got {type(self.contact_parameters).__name__}")
+
+    def contact_parameter_values(self) -> dict:
+        """The contact model's parameters as a dict (its defaults where none were given)."""
+        from dataclasses import asdict
+
+        from taichi_cbr.contact import default_parameters
+
+        p = self.contact_parameters if self.contact_parameters is not None else default_parameters(self.contact_model)
+        return asdict(p)
 
     def to_dict(self) -> dict:
         return {
@@ -100,4 +122,5 @@ class EngineConfig:
             "adaptive_skin": self.adaptive_skin,
             "list_life_steps": self.list_life_steps,
             "contact_model": self.contact_model,
+            "contact_parameters": self.contact_parameter_values(),
         }

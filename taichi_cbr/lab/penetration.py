@@ -15,9 +15,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from . import walls
-from .progress import Progress
-from .servo import ServoConfig, StressServo
+from taichi_cbr.lab import walls
+from taichi_cbr.io.progress import Progress
+from taichi_cbr.lab.servo import ServoConfig, StressServo
 
 G = 9.81
 # Default penetration speed at the reference particle density, scaled by sqrt(2700 / density) so
@@ -143,7 +143,7 @@ class PenetrationResult:
     wall_time_s: float
     steps: int
     stages: list = field(default_factory=list)
-    # per-step record, one array per column (names with units, see taichi_cbr.export.STEP_COLUMNS);
+    # per-step record, one array per column (names with units, see taichi_cbr.io.export.STEP_COLUMNS);
     # after the curve's rows come the hold's (depth constant at the last depth)
     table: dict = field(default_factory=dict)
     # the hold after the last depth (PenetrationConfig.hold_time_s): force over the last 0.1 mm

@@ -119,7 +119,7 @@ class StressServo:
     def engage(self, travel_limit_m: float = math.inf) -> ServoState:
         """Set the velocity from the current load, then hand the loop to the stepping kernels:
         they update the velocity every ``update_interval`` steps (the same law, in
-        :func:`taichi_cbr.laws.servo_wall_speed`) and never move the wall further than
+        :func:`taichi_cbr.contact.laws.servo_wall_speed`) and never move the wall further than
         ``travel_limit_m`` along the axis [m]."""
         state = self.update()
         self.sim.set_servo(self.role, self.config, travel_limit_m)

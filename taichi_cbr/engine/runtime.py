@@ -1,6 +1,6 @@
 """Taichi start-up: one place that calls ``ti.init``, lazily, never at import.
 
-The engine calls :func:`ensure_taichi` when the first :class:`~taichi_cbr.engine.Simulation`
+The engine calls :func:`ensure_taichi` when the first :class:`~taichi_cbr.engine.simulation.Simulation`
 is created. Kernels take Taichi ndarrays, so they compile once per process and dtype,
 whatever the specimen size, and Taichi's offline cache makes later starts fast.
 """

@@ -37,11 +37,9 @@ per ball-wall contact (``kind`` 1, ball centre to the wall point). Cell data: ``
 convention), their magnitudes ``normal_force_magnitude``, ``shear_force_magnitude``,
 ``force_magnitude`` (N). The force on a wall body is minus the sum of its lines' ``force``.
 
-Ball-wall contacts are not in the snapshot; :func:`wall_contacts` recomputes them from it
-the way the engine does: the nearest point of each wall body to each ball, overlap
-``r - d``, series stiffness ``kn_ball kn_body / (kn_ball + kn_body)`` and the stored shear
-``wall_contact_shear`` (like ``contact_normal_force``, the elastic part only: a viscous
-``normal_damping_ratio`` > 0 is not included).
+Contact forces are the ones the engine computed in its last step (the snapshot's
+``contact_normal_force``, ``contact_shear_force``, ``wall_contact_force`` and
+``wall_contact_point``, whatever the contact model), never evaluated again here.
 
 Walls: one triangle mesh per body (cell data ``body``), field data ``role``,
 ``body_force`` (N, the engine's sum over the body's contacts in the last step) and
@@ -68,12 +66,14 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+import warnings
+
 import numpy as np
 
-from . import __version__
-from .files import json_default as _json_default
-from .files import write_atomically
-from .files import write_json as _write_json
+from taichi_cbr import __version__
+from taichi_cbr.io.files import json_default as _json_default
+from taichi_cbr.io.files import write_atomically
+from taichi_cbr.io.files import write_json as _write_json
 
 __all__ = [
     "EXPORT_FORMAT",
@@ -83,7 +83,6 @@ __all__ = [
     "Exporter",
     "ObserverList",
     "combine_observers",
-    "closest_points_on_triangles",
     "wall_contacts",
     "contact_table",
     "balls_mesh",
@@ -136,7 +135,7 @@ _INT_COLUMNS = {"id", "size_class", "contacts", "servo_held"}
 
 
 def _atomic(path: Path, write: Callable[[str], None]) -> Path:
-    """Write ``path`` atomically (see :func:`taichi_cbr.files.write_atomically`)."""
+    """Write ``path`` atomically (see :func:`taichi_cbr.io.files.write_atomically`)."""
     return write_atomically(path, write)
 
 
@@ -167,104 +166,25 @@ def write_table_csv(path, columns: Mapping[str, Any]) -> Path:
     return _atomic(Path(path), write)
 
 
-# --------------------------------------------------------------------------- geometry
+def wall_contacts(snapshot: Mapping[str, Any]) -> dict:
+    """Ball-wall contacts of a snapshot, as the engine computed them in its last step.
 
-
-def closest_points_on_triangles(p, a, b, c) -> np.ndarray:
-    """Closest point to ``p[k]`` on triangle ``(a[k], b[k], c[k])``, all (K,3), m.
-
-    Vectorised form of the engine's Voronoi-region method (Ericson, sec. 5.1.5), with the
-    same order of the region tests.
+    Returns arrays over the W contacts: ``ball`` (W,) ball id, ``body`` (W,) body index,
+    ``point`` (W,3) touching point on the wall, m, ``normal_force`` and ``shear_force`` (W,3)
+    on the ball, N (shear: the stored shear history; normal: the contact force minus it).
+    A snapshot of format 1 has no wall forces: it gives no wall contacts (with a warning).
     """
-    p, a, b, c = (np.asarray(v, dtype=np.float64).reshape(-1, 3) for v in (p, a, b, c))
-
-    def dot(u, v):
-        return np.einsum("ij,ij->i", u, v)
-
-    ab, ac = b - a, c - a
-    ap, bp, cp = p - a, p - b, p - c
-    d1, d2 = dot(ab, ap), dot(ac, ap)
-    d3, d4 = dot(ab, bp), dot(ac, bp)
-    d5, d6 = dot(ab, cp), dot(ac, cp)
-    vc = d1 * d4 - d3 * d2
-    vb = d5 * d2 - d1 * d6
-    va = d3 * d6 - d5 * d4
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = 1.0 / (va + vb + vc)
-        out = a + ab * (vb * denom)[:, None] + ac * (vc * denom)[:, None]
-        regions = [  # (mask, point) in the engine's order: the first true one wins
-            ((d1 <= 0) & (d2 <= 0), a),
-            ((d3 >= 0) & (d4 <= d3), b),
-            ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + (d1 / (d1 - d3))[:, None] * ab),
-            ((d6 >= 0) & (d5 <= d6), c),
-            ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + (d2 / (d2 - d6))[:, None] * ac),
-            ((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),
-             b + ((d4 - d3) / ((d4 - d3) + (d5 - d6)))[:, None] * (c - b)),
-        ]
-        for mask, point in reversed(regions):
-            out = np.where(mask[:, None], point, out)
-    return out
-
-
-def wall_contacts(snapshot: Mapping[str, Any], chunk: int = 2048) -> dict:
-    """Ball-wall contacts of a snapshot, recomputed as the engine computes them.
-
-    For each wall body and each ball: the nearest point of the body's facets; a contact
-    where that distance is below the radius. Returns arrays over the W contacts: ``ball``
-    (W,) ball id, ``body`` (W,) body index, ``point`` (W,3) touching point on the wall, m,
-    ``normal_force`` and ``shear_force`` (W,3) on the ball, N (normal: series stiffness x
-    overlap; shear: the stored ``wall_contact_shear``).
-    """
-    pos = np.asarray(snapshot["ball_position"], dtype=np.float64).reshape(-1, 3)
-    rad = np.asarray(snapshot["ball_radius"], dtype=np.float64).reshape(-1)
-    n = len(pos)
-    kn_ball = np.asarray(snapshot.get("ball_kn", np.ones(n)), dtype=np.float64).reshape(-1)
-    facets = np.asarray(snapshot.get("facet_vertices", np.zeros((0, 3, 3))), dtype=np.float64).reshape(-1, 3, 3)
-    fbody = np.asarray(snapshot.get("facet_body", np.zeros(0, int)), dtype=np.int64).reshape(-1)
-    body_kn = np.asarray(snapshot.get("body_kn", np.zeros(0)), dtype=np.float64).reshape(-1)
-    shear_hist = snapshot.get("wall_contact_shear")
-    shear_hist = None if shear_hist is None else np.asarray(shear_hist, dtype=np.float64)
-    balls, bodies, points, fn_list, fs_list = [], [], [], [], []
-    for b in np.unique(fbody):
-        tri = facets[fbody == b]
-        lo, hi = tri.min(axis=1), tri.max(axis=1)
-        kb = body_kn[b] if b < len(body_kn) else 0.0
-        for s in range(0, n, chunk):
-            p, r = pos[s:s + chunk], rad[s:s + chunk]
-            near = np.all((p[:, None, :] >= lo[None] - r[:, None, None])
-                          & (p[:, None, :] <= hi[None] + r[:, None, None]), axis=2)
-            ii, ff = np.nonzero(near)
-            if not len(ii):
-                continue
-            q = closest_points_on_triangles(p[ii], tri[ff, 0], tri[ff, 1], tri[ff, 2])
-            d2 = np.sum((q - p[ii]) ** 2, axis=1)
-            order = np.lexsort((d2, ii))  # per ball: the nearest facet (lowest index on a tie)
-            ii, q, d2 = ii[order], q[order], d2[order]
-            first = np.concatenate([[True], ii[1:] != ii[:-1]])
-            ii, q, d2 = ii[first], q[first], d2[first]
-            touch = (d2 < r[ii] ** 2) & (d2 > 1e-24)
-            ii, q, d2 = ii[touch], q[touch], d2[touch]
-            if not len(ii):
-                continue
-            gid = ii + s
-            dist = np.sqrt(d2)
-            nrm = (q - pos[gid]) / dist[:, None]
-            kc = kn_ball[gid] * kb / (kn_ball[gid] + kb) if kb > 0 else np.zeros(len(gid))
-            fn_list.append(-(kc * (rad[gid] - dist))[:, None] * nrm)
-            if shear_hist is not None and shear_hist.ndim == 3 and b < shear_hist.shape[1]:
-                fs_list.append(shear_hist[gid, b])
-            else:
-                fs_list.append(np.zeros((len(gid), 3)))
-            balls.append(gid)
-            bodies.append(np.full(len(gid), b))
-            points.append(q)
-    if not balls:
+    if "wall_contact_force" not in snapshot:
+        warnings.warn("snapshot of format 1: it holds no ball-wall contact forces, none are exported",
+                      RuntimeWarning, stacklevel=2)
         return {"ball": np.zeros(0, np.int64), "body": np.zeros(0, np.int64), "point": np.zeros((0, 3)),
                 "normal_force": np.zeros((0, 3)), "shear_force": np.zeros((0, 3))}
-    out = {"ball": np.concatenate(balls), "body": np.concatenate(bodies), "point": np.concatenate(points),
-           "normal_force": np.concatenate(fn_list), "shear_force": np.concatenate(fs_list)}
-    order = np.lexsort((out["body"], out["ball"]))
-    return {k: v[order] for k, v in out.items()}
+    force = np.asarray(snapshot["wall_contact_force"], dtype=np.float64)
+    point = np.asarray(snapshot["wall_contact_point"], dtype=np.float64)
+    shear = np.asarray(snapshot["wall_contact_shear"], dtype=np.float64)
+    ball, body = np.nonzero(np.any(force != 0.0, axis=2))  # sorted by ball, then body
+    return {"ball": ball.astype(np.int64), "body": body.astype(np.int64), "point": point[ball, body],
+            "normal_force": force[ball, body] - shear[ball, body], "shear_force": shear[ball, body]}
 
 
 def contact_table(snapshot: Mapping[str, Any]) -> dict:
@@ -484,7 +404,7 @@ class _Series:
 class Exporter:
     """Writes VTK frames at most once per ``interval_s`` of simulated time, and the tables.
 
-    Has the ``observe()`` interface of :class:`~taichi_cbr.render.SnapshotObserver`: the
+    Has the ``observe()`` interface of :class:`~taichi_cbr.io.render.SnapshotObserver`: the
     stages call it as often as they like; a frame of ``movie`` (default: the stage name) is
     written (and only then the snapshot taken) when the simulated time advanced by
     ``interval_s`` since that movie's last frame, or the stage changed. A frame at the same

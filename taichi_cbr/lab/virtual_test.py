@@ -11,7 +11,7 @@
 * ``forming.gif``, ``penetration.gif``, ``specimen.png``, ``section.png`` unless snapshots are off,
 * with ``export="vtk"``: ``vtk/*.pvd`` time series for ParaView and the tables below; with
   ``export="tables"`` only ``steps.csv``, ``balls_final.csv`` / ``.npz`` and ``export.json``
-  (see :mod:`taichi_cbr.export`).
+  (see :mod:`taichi_cbr.io.export`).
 """
 
 from __future__ import annotations
@@ -25,16 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .cbr import STANDARDS, compute_cbr
-from .checkpoint import load_checkpoint, save_checkpoint
-from .gradation import SpecimenSpec
-from .params import MicroParameters
-from .penetration import PenetrationConfig, binned_curve, force_at_depth, run_penetration
-from .recording import write_curve_csv
-from .specimen import FormingProtocol, form_specimen, get_protocol, scaled_spec
-from .files import publish
-from .files import write_json
+from taichi_cbr import __version__
+from taichi_cbr.lab.cbr import STANDARDS, compute_cbr
+from taichi_cbr.io.checkpoint import load_checkpoint, save_checkpoint
+from taichi_cbr.lab.gradation import SpecimenSpec
+from taichi_cbr.lab.params import MicroParameters
+from taichi_cbr.lab.penetration import PenetrationConfig, binned_curve, force_at_depth, run_penetration
+from taichi_cbr.lab.recording import write_curve_csv
+from taichi_cbr.lab.specimen import FormingProtocol, form_specimen, get_protocol, scaled_spec
+from taichi_cbr.io.files import publish
+from taichi_cbr.io.files import write_json
 
 NOT_A_PREDICTION = ("preset 'tiny' uses a mould of half the diameter, no vibration and mass scaling x100: "
                     "its CBR is a smoke test, not a prediction")
@@ -93,7 +93,7 @@ def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = 
 
 def _apply_ball_parameters(sim, snap, class_labels, params: MicroParameters, stored: MicroParameters) -> None:
     """Give a loaded specimen other ball stiffness / friction (the penetration-stage calibration)."""
-    from .gradation import table3_stiffness
+    from taichi_cbr.lab.gradation import table3_stiffness
 
     lower_mm = [float(label.split("-")[0]) for label in class_labels]
     k = params.ball_stiffness_N_per_m
@@ -117,7 +117,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                     standard: str = "gbt50123", progress: bool = True,
                     arch: str = "cpu", threads: int | None = None, export: str | None = None) -> VirtualTestOutcome:
     """Run the virtual CBR test and write its outputs; see the module docstring."""
-    from .engine import Simulation
+    from taichi_cbr.engine.simulation import Simulation
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -126,11 +126,11 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     t_start = time.perf_counter()
     observer = None
     if snapshots:
-        from .render import RenderingUnavailable, SnapshotObserver, check_rendering_available
+        from taichi_cbr.io.render import RenderingUnavailable, SnapshotObserver, check_rendering_available
 
         try:
             check_rendering_available()
-            from .render import RenderOptions
+            from taichi_cbr.io.render import RenderOptions
 
             observer = SnapshotObserver(out, snapshot_interval_s or 0.02,
                                         options=RenderOptions(window_size=tuple(frame_size)))
@@ -138,13 +138,13 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
             print(f"taichi-cbr: warning: snapshots off: {exc}")
     exporter = None
     if export is not None:
-        from .export import EXPORT_CHOICES, Exporter
+        from taichi_cbr.io.export import EXPORT_CHOICES, Exporter
 
         if export not in EXPORT_CHOICES:
             raise ValueError(f"export must be one of {EXPORT_CHOICES} or None, got {export!r}")
         exporter = Exporter(out, snapshot_interval_s or 0.02, vtk=export == "vtk",  # completed at the end
                             metadata={"preset": protocol.name, "seed": seed, "parameters": {"micro": params.to_dict()}})
-    from .export import combine_observers
+    from taichi_cbr.io.export import combine_observers
 
     stage_observer = combine_observers(observer, exporter)
     files = {}
@@ -217,7 +217,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                      "speed, not a load it carries at rest")
     render_seconds = None
     if observer is not None:
-        from .render import RenderOptions
+        from taichi_cbr.io.render import RenderOptions
 
         snap = sim.snapshot()
         observer.still("section_8mm", snap, options=RenderOptions(section=True, color_by="displacement", camera="side",

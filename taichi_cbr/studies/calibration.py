@@ -78,10 +78,10 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from . import __version__
-from .files import json_default as _json_default
-from .files import publish
-from .files import write_json as _write_json
+from taichi_cbr import __version__
+from taichi_cbr.io.files import json_default as _json_default
+from taichi_cbr.io.files import publish
+from taichi_cbr.io.files import write_json as _write_json
 
 __all__ = [
     "TOLERANCE_PERCENT",
@@ -208,11 +208,11 @@ class LabCurve:
 def load_lab_curve(paths, depth_range_mm: tuple = DEPTH_RANGE_MM, min_points: int = 3) -> LabCurve:
     """Read one or several replicate recordings (CSV, depth mm / force kN) as a :class:`LabCurve`.
 
-    Raises :class:`~taichi_cbr.recording.RecordingError` for an unreadable file and
+    Raises :class:`~taichi_cbr.lab.recording.RecordingError` for an unreadable file and
     :class:`CalibrationError` when the recordings cannot be compared: no common depth range,
     fewer than ``min_points`` recorded depths in ``depth_range_mm``, a zero force at a counted depth.
     """
-    from .recording import average_recordings, read_recording
+    from taichi_cbr.lab.recording import average_recordings, read_recording
 
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
@@ -318,7 +318,7 @@ def lab_like_recording(depth_mm, force_kN, step_mm: float = 0.5, max_depth_mm: f
     """A lab-like recording from a simulated curve: readings every ``step_mm`` from 0 to 8 mm.
 
     Each reading (depth > 0) is :func:`sample_curve` over a window of one step; the reading at
-    0 mm is 0 kN. Returns ``(depth_mm, force_kN)`` for :func:`~taichi_cbr.recording.write_curve_csv`.
+    0 mm is 0 kN. Returns ``(depth_mm, force_kN)`` for :func:`~taichi_cbr.lab.recording.write_curve_csv`.
     """
     n = int(round(max_depth_mm / step_mm))
     depth = np.round(np.arange(n + 1) * step_mm, 9)
@@ -390,7 +390,7 @@ class _Runner:
 
     def __init__(self, lab, spec, protocol, base_params, seeds, executor, out_dir, penetration, window_mm,
                  objective, forming_stiffness, say):
-        from .penetration import PenetrationConfig
+        from taichi_cbr.lab.penetration import PenetrationConfig
 
         self.lab, self.spec, self.protocol = lab, spec, protocol
         self.base = base_params
@@ -442,7 +442,7 @@ class _Runner:
 
     # -- running
     def evaluate(self, values_list: list[dict], phase: str, parameter: str, reuse: bool) -> list[Trial]:
-        from .sweep import form_specimen_task, penetrate_task, virtual_test_task
+        from taichi_cbr.studies.tasks import form_specimen_task, penetrate_task, virtual_test_task
 
         jobs = []  # per (trial, seed): dict
         for i, values in enumerate(values_list):
@@ -744,7 +744,7 @@ def calibrate(recording, spec, *, preset="fast", parameters: Sequence[str] = ("b
     """Calibrate ``parameters`` of ``spec`` against ``recording`` (see the module docstring).
 
     recording: a :class:`LabCurve`, a CSV path, or a list of replicate CSV paths.
-    spec: the :class:`~taichi_cbr.gradation.SpecimenSpec` (use a single-size specimen for the
+    spec: the :class:`~taichi_cbr.lab.gradation.SpecimenSpec` (use a single-size specimen for the
         per-class stiffness). preset: forming preset name or protocol.
     parameters: names from :data:`PARAMETERS`; several = cyclic coordinate search (``cycles``).
     values / value_range: coarse values and search range for the (first) parameter, or a dict
@@ -755,16 +755,16 @@ def calibrate(recording, spec, *, preset="fast", parameters: Sequence[str] = ("b
     reuse_specimens: form once per seed at ``forming_stiffness`` (default: ``base_params``' ball
         stiffness, i.e. Table 3) and switch the stiffness per trial; ``confirm`` re-runs the best
         value on specimens formed at it and judges the fit on that.
-    executor: an :class:`~taichi_cbr.executor.Executor` (default: local process pool, closed at the end).
+    executor: an :class:`~taichi_cbr.studies.executor.Executor` (default: local process pool, closed at the end).
     out_dir: where calibration.json / .png go, and trials/ and specimens/ unless ``cache_dir`` is given
         (None for both: nothing written, no resume). cache_dir: a folder of simulations and formed
         specimens shared between calibrations (results are keyed by every input that changes them).
     Raises :class:`NoFitInRange` (single parameter, no bracket) after writing the outputs, unless
     ``raise_out_of_range`` is False; :class:`CalibrationError` for bad input.
     """
-    from .executor import get_executor
-    from .params import MicroParameters
-    from .specimen import get_protocol
+    from taichi_cbr.studies.executor import get_executor
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.specimen import get_protocol
 
     t0 = time.perf_counter()
     say = _say_default if progress is True else (progress or (lambda _m: None))
@@ -1002,7 +1002,7 @@ def load_calibrated_params(paths, base=None):
     "9.5": 9.8e6}, "ball_friction": 0.5}``. Two files giving different values for the same class
     or parameter are an error.
     """
-    from .params import MicroParameters
+    from taichi_cbr.lab.params import MicroParameters
 
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
@@ -1058,8 +1058,8 @@ def validate(recording, spec, params, *, preset="fast", seeds: Sequence[int] = (
     Returns (and writes to ``out_dir/validation.json``) the error, the tolerance and the verdict
     ``within_tolerance``.
     """
-    from .executor import get_executor
-    from .specimen import get_protocol
+    from taichi_cbr.studies.executor import get_executor
+    from taichi_cbr.lab.specimen import get_protocol
 
     t0 = time.perf_counter()
     say = _say_default if progress is True else (progress or (lambda _m: None))

@@ -59,7 +59,7 @@ class ExecutorError(RuntimeError):
 
 def _prepare_runtime(arch: str, threads: int | None) -> None:
     """Initialise Taichi in this process unless it already runs (then keep its settings)."""
-    from .runtime import ensure_taichi, runtime_info
+    from taichi_cbr.engine.runtime import ensure_taichi, runtime_info
 
     if runtime_info() is None:
         ensure_taichi(arch, threads)

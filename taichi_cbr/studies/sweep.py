@@ -2,7 +2,7 @@
 
 Each point of the grid (specimen x porosity x seed x micro-parameters x speed) is one
 independent simulation task (form the specimen, surcharge, penetrate to 8 mm), submitted
-through an :class:`~taichi_cbr.executor.Executor`: a local process pool by default, a Dask
+through an :class:`~taichi_cbr.studies.executor.Executor`: a local process pool by default, a Dask
 cluster with ``scheduler="tcp://host:8786"`` (or ``$DASK_SCHEDULER_ADDRESS``).
 
 Outputs in ``out_dir``:
@@ -19,9 +19,9 @@ the same sweep again into the same folder and the finished tasks are read back i
 run (tasks that *failed* are run again). :func:`run_sweep` reports how many tasks it ran
 and how many it found on disk.
 
-The task functions here (``form_specimen_task``, ``penetrate_task``, ``virtual_test_task``,
-``sweep_task``) are module-level so that every executor can ship them to its workers; they
-return plain Python data (lists, dicts, bytes).
+The task functions (``sweep_task`` here, the others in :mod:`taichi_cbr.studies.tasks`) are
+module-level so that every executor can ship them to its workers; they return plain Python
+data (lists, dicts, bytes).
 """
 
 from __future__ import annotations
@@ -35,15 +35,22 @@ import os
 import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from . import __version__
-from .files import publish
-from .files import write_json as write_json_atomic
+from taichi_cbr import __version__
+from taichi_cbr.io.files import publish
+from taichi_cbr.io.files import write_json as write_json_atomic
+from taichi_cbr.studies.tasks import (  # noqa: F401  (re-exported)
+    checkpoint_from_bytes,
+    checkpoint_to_bytes,
+    form_specimen_task,
+    penetrate_task,
+    virtual_test_task,
+)
 
 __all__ = [
     "SWEEP_AXES",
@@ -78,109 +85,12 @@ RESULT_COLUMNS = ("status", "cbr_percent", "cbr_2_5_percent", "cbr_5_0_percent",
                   "penetration_wall_s", "error")
 
 
-# ----------------------------------------------------------------------------- checkpoints as bytes
-def checkpoint_to_bytes(snapshot: dict, metadata: dict | None = None) -> bytes:
-    """A checkpoint file (see :mod:`taichi_cbr.checkpoint`) as bytes, to ship between processes."""
-    from .checkpoint import save_checkpoint
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = save_checkpoint(Path(tmp) / "specimen.npz", snapshot, metadata)
-        return path.read_bytes()
-
-
-def checkpoint_from_bytes(data: bytes) -> tuple[dict, dict]:
-    """``(snapshot, metadata)`` from :func:`checkpoint_to_bytes` output (or a checkpoint file's bytes)."""
-    from .checkpoint import load_checkpoint
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "specimen.npz"
-        path.write_bytes(data)
-        return load_checkpoint(path)
-
-
-# ----------------------------------------------------------------------------- task functions
-def _protocol(preset):
-    from .specimen import get_protocol
-
-    return get_protocol(preset) if isinstance(preset, str) else preset
-
-
-def form_specimen_task(spec, preset, params, seed: int) -> dict:
-    """Form one specimen; returns ``{"checkpoint": bytes, "forming": dict, "wall_s": float}``."""
-    from .specimen import form_specimen, scaled_spec
-
-    t0 = time.perf_counter()
-    protocol = _protocol(preset)
-    sim, result = form_specimen(spec, protocol, params, seed, progress=False)
-    sspec = scaled_spec(spec, protocol)
-    meta = {"forming": result.to_dict(), "protocol": asdict(protocol), "params": params.to_dict(),
-            "specimen": {"name": spec.name, "porosity_target": spec.porosity, "diameter_m": sspec.diameter_m,
-                         "height_m": sspec.height_m, "density_kg_m3": spec.density_kg_m3},
-            "seed": seed, "package_version": __version__}
-    return {"checkpoint": checkpoint_to_bytes(sim.snapshot(), meta), "forming": result.to_dict(),
-            "wall_s": time.perf_counter() - t0}
-
-
-def _penetrate(sim, spec, protocol, params, mould_radius_m: float, penetration, set_balls: bool) -> dict:
-    from .penetration import PenetrationConfig, binned_curve, force_at_depth, run_penetration
-
-    t0 = time.perf_counter()
-    if set_balls:
-        classes = spec.size_classes(stiffness=params.ball_stiffness_N_per_m, friction=params.ball_friction)
-        cls = np.asarray(sim.snapshot()["ball_class"], dtype=int)
-        kn = np.array([c.kn_N_per_m for c in classes])[cls]
-        sim.set_ball_parameters(kn=kn, ks=kn * params.ball_shear_ratio, friction=params.ball_friction)
-    cfg = replace(penetration or PenetrationConfig(), scale=protocol.diameter_scale)
-    wall = dict(kn=params.wall_stiffness_N_per_m, ks=params.wall_stiffness_N_per_m, friction=params.wall_friction)
-    pen = run_penetration(sim, cfg, mould_radius_m=mould_radius_m, wall_params=wall, progress=False)
-    depth, force = binned_curve(pen.depth_mm, pen.force_kN, 0.02)
-    forces = {f"{d:g}": force_at_depth(pen.depth_mm, pen.force_kN, d) for d in (2.5, 5.0, 8.0)}
-    cbr = None
-    try:
-        from .cbr import compute_cbr
-
-        cbr = {k: v for k, v in compute_cbr(depth, force).to_dict().items()
-               if k not in ("corrected_depth_mm", "corrected_force_kN")}
-    except ValueError as exc:  # a curve the CBR rules refuse (e.g. zero force): report, do not fail
-        cbr = {"error": str(exc)}
-    return {"depth_mm": depth.tolist(), "force_kN": force.tolist(), "forces_kN": forces, "cbr": cbr,
-            "penetration": pen.summary(), "dt_s": sim.dt, "wall_s": time.perf_counter() - t0}
-
-
-def penetrate_task(checkpoint: bytes, spec, preset, params, penetration=None) -> dict:
-    """Surcharge + penetration on a formed specimen (checkpoint bytes) with ``params``.
-
-    The balls' kn, ks and friction are set from ``params`` before the surcharge (per size class
-    for a stiffness mapping), so one formed specimen serves every trial stiffness.
-    """
-    from .engine import Simulation
-
-    snap, meta = checkpoint_from_bytes(checkpoint)
-    protocol = _protocol(preset)
-    sim = Simulation.from_snapshot(snap, protocol.engine_config(), facet_capacity=len(snap["facet_body"]) + 600)
-    out = _penetrate(sim, spec, protocol, params, meta["forming"]["mould_radius_m"], penetration, True)
-    out["forming"] = {k: meta["forming"][k] for k in ("n_balls", "porosity", "coordination_number", "wall_time_s")}
-    return out
-
-
-def virtual_test_task(spec, preset, params, seed: int, penetration=None) -> dict:
-    """Form a specimen and penetrate it (no files); returns the penetration result and forming summary."""
-    from .specimen import form_specimen
-
-    protocol = _protocol(preset)
-    sim, result = form_specimen(spec, protocol, params, seed, progress=False)
-    out = _penetrate(sim, spec, protocol, params, result.mould_radius_m, penetration, False)
-    out["forming"] = {"n_balls": result.n_balls, "porosity": result.porosity,
-                      "coordination_number": result.coordination_number, "wall_time_s": result.wall_time_s}
-    return out
-
-
 def task_inputs(task: dict):
     """(spec, preset, params, seed, penetration) of a sweep task dict (see :data:`SWEEP_AXES`)."""
-    from .gradation import named_specimen
-    from .params import MicroParameters
-    from .penetration import PenetrationConfig
-    from .specimen import default_porosity
+    from taichi_cbr.lab.gradation import named_specimen
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.lab.specimen import default_porosity
 
     t = {**SWEEP_AXES, **task}
     porosity = t["porosity"] if t["porosity"] is not None else default_porosity(t["specimen"], t["preset"])
@@ -281,7 +191,7 @@ def _row(task: dict, record: dict | None, lab=None, window_mm: float = 0.5) -> d
                forming_wall_s=r["forming"]["wall_time_s"], penetration_wall_s=r["penetration"]["wall_time_s"],
                error=cbr.get("error"))
     if lab is not None:
-        from .calibration import curve_error
+        from taichi_cbr.studies.calibration import curve_error
 
         err = curve_error(lab, np.asarray(r["depth_mm"]), np.asarray(r["force_kN"]), window_mm)
         row.update(max_error_percent=err.max_percent, mean_error_percent=err.mean_percent,
@@ -309,15 +219,15 @@ def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, wind
               progress: Callable[[str], None] | bool | None = True, task_fn: Callable = sweep_task) -> SweepResult:
     """Run every task not already finished in ``out_dir/tasks`` and write ``out_dir/sweep.csv``.
 
-    ``executor``: an :class:`~taichi_cbr.executor.Executor` (default: a local process pool,
-    closed at the end). ``recording``: a :class:`~taichi_cbr.calibration.LabCurve` (or a
+    ``executor``: an :class:`~taichi_cbr.studies.executor.Executor` (default: a local process pool,
+    closed at the end). ``recording``: a :class:`~taichi_cbr.studies.calibration.LabCurve` (or a
     recording path / list of paths) to rank the results by their error against it (columns
     max/mean/bias error; progress shows the best so far). ``progress``: True (lines on stderr),
     False, or a callable taking one line. ``task_fn``: the function run per task (tests).
     A task that raises is recorded as failed (and rerun next time); an interruption
     (KeyboardInterrupt, a killed process) leaves the finished task files in place.
     """
-    from .executor import get_executor
+    from taichi_cbr.studies.executor import get_executor
 
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -325,7 +235,7 @@ def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, wind
     say = _default_progress if progress is True else (progress or (lambda _m: None))
     lab = None
     if recording is not None:
-        from .calibration import LabCurve, load_lab_curve
+        from taichi_cbr.studies.calibration import LabCurve, load_lab_curve
 
         lab = recording if isinstance(recording, LabCurve) else load_lab_curve(recording)
     keys = [task_key(t) for t in tasks]

@@ -6,7 +6,12 @@ ball-facet candidates, grid cells). When a list buffer is too small the host rep
 :class:`ListBuffers` object by a larger one (kernels take it as a template argument and are
 compiled again for the new size); nothing is ever dropped silently.
 
-Only :class:`~taichi_cbr.engine.Simulation` calls these kernels.
+Only :class:`~taichi_cbr.engine.simulation.Simulation` calls these kernels.
+
+Contact physics: a :class:`DemState` is built for one contact model
+(:mod:`taichi_cbr.contact`), whose ``contact`` function every ball-ball and ball-wall contact
+calls; its kernels are compiled for that model only. A contact keeps ``history_size`` values
+of history (the first three: the shear force on ball i).
 
 Determinism: each pair is evaluated once and writes its force to both of its list entries;
 the force on a ball is summed over its neighbour list sorted by the partner's stable id, and
@@ -21,14 +26,9 @@ that meet at spin barriers, :meth:`DemState.step_serial` the same on the calling
 
 import taichi as ti
 
-from .laws import (
-    closest_point_on_triangle,
-    linear_slip_contact,
-    pair_friction,
-    series_stiffness,
-    servo_wall_speed,
-    viscous_damping_coefficient,
-)
+from taichi_cbr.contact.common import pair_friction, series_stiffness
+from taichi_cbr.contact.geometry import closest_point_on_triangle
+from taichi_cbr.contact.servo_law import servo_wall_speed
 
 vec3 = ti.types.vector(3, ti.f64)
 ivec3 = ti.types.vector(3, ti.i32)
@@ -60,8 +60,8 @@ def _interleaved(builder, length: int, *dtypes):
 
 
 # every field of ListBuffers, copied over when the buffers are replaced by larger ones
-LIST_FIELDS = ("nbr_index", "nbr_mirror", "nbr_kn", "nbr_ks", "nbr_mu", "nbr_shear", "pair_fn", "pair_force",
-               "pair_moment", "half_entry", "half_owner", "old_index", "old_shear", "wcand_facet", "cell_count",
+LIST_FIELDS = ("nbr_index", "nbr_mirror", "nbr_kn", "nbr_ks", "nbr_mu", "nbr_history", "pair_fn", "pair_force",
+               "pair_moment", "half_entry", "half_owner", "old_index", "old_history", "wcand_facet", "cell_count",
                "cell_start", "cell_facet_start", "cell_facet")
 
 
@@ -69,17 +69,19 @@ LIST_FIELDS = ("nbr_index", "nbr_mirror", "nbr_kn", "nbr_ks", "nbr_mu", "nbr_she
 class ListBuffers:
     """Rebuild-sized buffers: neighbour pairs (current and previous), wall candidates, grid."""
 
-    def __init__(self, pair_capacity: int, wall_capacity: int, cell_capacity: int):
+    def __init__(self, pair_capacity: int, wall_capacity: int, cell_capacity: int, history_size: int = 3):
+        self.history_size = int(history_size)
+        history_t = ti.types.vector(self.history_size, ti.f64)
         self.pair_capacity = int(pair_capacity)
         self.wall_capacity = int(wall_capacity)
         self.cell_capacity = int(cell_capacity)
         fb = ti.FieldsBuilder()
         # per entry of the neighbour list, read together by the pair loop: partner, the partner's
         # entry of the same pair, pair micro-parameters (series kn, ks, pair friction; set at each
-        # rebuild) and shear history. Each pair is evaluated once, by the ball with the smaller
-        # stable id (its "owner entry").
+        # rebuild) and contact history (kept at the owner entry). Each pair is evaluated once, by
+        # the ball with the smaller stable id (its "owner entry").
         (self.nbr_index, self.nbr_mirror, self.nbr_kn, self.nbr_ks, self.nbr_mu,
-         self.nbr_shear) = _interleaved(fb, self.pair_capacity, ti.i32, ti.i32, ti.f64, ti.f64, ti.f64, vec3)
+         self.nbr_history) = _interleaved(fb, self.pair_capacity, ti.i32, ti.i32, ti.f64, ti.f64, ti.f64, history_t)
         # results of the last step per entry, read together by the per-ball sum: normal force
         # [N] (-1: not touching), force [N] and moment [N m] on the entry's ball
         self.pair_fn, self.pair_force, self.pair_moment = _interleaved(fb, self.pair_capacity, ti.f64, vec3, vec3)
@@ -87,7 +89,7 @@ class ListBuffers:
         self.half_entry, self.half_owner = _interleaved(fb, self.pair_capacity, ti.i32, ti.i32)
         self._tree = fb.finalize()
         self.old_index = ti.field(ti.i32, self.pair_capacity)
-        self.old_shear = ti.Vector.field(3, ti.f64, self.pair_capacity)
+        self.old_history = ti.Vector.field(self.history_size, ti.f64, self.pair_capacity)
         self.wcand_facet = ti.field(ti.i32, self.wall_capacity)
         self.cell_count = ti.field(ti.i32, self.cell_capacity)
         self.cell_start = ti.field(ti.i32, self.cell_capacity + 1)
@@ -117,9 +119,12 @@ def _inside_box(x, lo, hi, margin):
 
 @ti.data_oriented
 class DemState:
-    """All Taichi fields of one simulation (capacities fixed at creation)."""
+    """All Taichi fields of one simulation (capacities fixed at creation) and its contact ``model``."""
 
-    def __init__(self, ball_capacity: int, facet_capacity: int):
+    def __init__(self, ball_capacity: int, facet_capacity: int, model):
+        self.model = model
+        self.history_size = model.history_size
+        self.history_t = ti.types.vector(model.history_size, ti.f64)
         nb = self.ball_capacity = int(ball_capacity)
         nf = self.facet_capacity = int(facet_capacity)
         B = MAX_BODIES
@@ -141,8 +146,9 @@ class DemState:
             if not hasattr(self, name):
                 setattr(self, name, ti.field(ti.i32, nb))
             setattr(self, "_tmp_" + name, ti.field(ti.i32, nb))
-        self.wall_shear = V((nb, B))
-        self._tmp_wall_shear = V((nb, B))
+        # history of each ball's contact with each wall body
+        self.wall_history = ti.Vector.field(self.history_size, ti.f64, (nb, B))
+        self._tmp_wall_history = ti.Vector.field(self.history_size, ti.f64, (nb, B))
         self._persistent_pairs = [
             (getattr(self, name), getattr(self, "_tmp_" + name))
             for name in PERSISTENT_VECTOR_FIELDS + PERSISTENT_SCALAR_FIELDS + PERSISTENT_INT_FIELDS
@@ -166,8 +172,11 @@ class DemState:
         self.old_start = ti.field(ti.i32, nb + 1)
         self.wall_ball = ti.field(ti.i32, nb)
         self.wcand_start = ti.field(ti.i32, nb + 1)
+        # per wall ball and body, from the last step: force on the body [N], contact normal
+        # stiffness [N/m] (0: no contact), contact point on the wall [m]
         self.wb_force = V((nb, B))
         self.wb_kn = ti.field(ti.f64, (nb, B))
+        self.wb_point = V((nb, B))
         # facets and wall bodies
         self.fv0 = V(nf)
         self.fv1 = V(nf)
@@ -214,18 +223,21 @@ class DemState:
             vrel = self.body_vel[b] - (vi + wi.cross(arm))
             kn_c = series_stiffness(kni, self.body_kn[b])
             ks_c = series_stiffness(ksi, self.body_ks[b])
-            c = viscous_damping_coefficient(damping_ratio, mi, kn_c)
-            fc, s_new, fn = linear_slip_contact(overlap, nrm, vrel, kn_c, ks_c, self.body_mu[b], c,
-                                                self.wall_shear[i, b], dt)
-            self.wall_shear[i, b] = s_new
+            fc, couple, fn, h_new, k_contact = self.model.contact(overlap, nrm, vrel, wi, ri, mi, kn_c, ks_c,
+                                                                  self.body_mu[b], damping_ratio,
+                                                                  self.wall_history[i, b], dt, True)
+            self.wall_history[i, b] = h_new
             self.wb_force[w, b] = -fc
-            self.wb_kn[w, b] = kn_c
+            self.wb_kn[w, b] = k_contact
+            self.wb_point[w, b] = best_point
             f = fc
             m = arm.cross(fc)
+            if ti.static(self.model.has_couple):
+                m += couple
             fn_out = fn
             touching = 1
         else:
-            self.wall_shear[i, b] = vec3(0.0)
+            self.wall_history[i, b] = self.history_t(0.0)
             self.wb_force[w, b] = vec3(0.0)
             self.wb_kn[w, b] = 0.0
         return f, m, touching, fn_out
@@ -256,24 +268,28 @@ class DemState:
             lever_j = rj - 0.5 * overlap
             # v_j + w_j x (-l_j n) - v_i - w_i x (l_i n), with one cross product
             vrel = (self.vel[j] - self.vel[i]) - (lever_j * self.omega[j] + lever_i * self.omega[i]).cross(nrm)
-            kn_c = lb.nbr_kn[k]
-            c = 0.0
+            m_eff = 0.0
             if damping_ratio > 0.0:
                 mi = self.mass[i]
                 mj = self.mass[j]
-                c = viscous_damping_coefficient(damping_ratio, mi * mj / (mi + mj), kn_c)
-            fc, s_new, fn = linear_slip_contact(overlap, nrm, vrel, kn_c, lb.nbr_ks[k], lb.nbr_mu[k], c,
-                                                lb.nbr_shear[k], dt)
-            lb.nbr_shear[k] = s_new
+                m_eff = mi * mj / (mi + mj)
+            fc, couple, fn, h_new, k_contact = self.model.contact(
+                overlap, nrm, vrel, self.omega[i] - self.omega[j], ri * rj / rsum, m_eff, lb.nbr_kn[k],
+                lb.nbr_ks[k], lb.nbr_mu[k], damping_ratio, lb.nbr_history[k], dt, False)
+            lb.nbr_history[k] = h_new
             mk = lb.nbr_mirror[k]
             # moments (l_i n) x fc on i and (-l_j n) x (-fc) on j share n x fc
             n_cross_f = nrm.cross(fc)
             lb.pair_force[k] = fc
-            lb.pair_moment[k] = lever_i * n_cross_f
             lb.pair_fn[k] = fn
             lb.pair_force[mk] = -fc
-            lb.pair_moment[mk] = lever_j * n_cross_f
             lb.pair_fn[mk] = fn
+            if ti.static(self.model.has_couple):  # a couple acts on i, its opposite on j
+                lb.pair_moment[k] = lever_i * n_cross_f + couple
+                lb.pair_moment[mk] = lever_j * n_cross_f - couple
+            else:
+                lb.pair_moment[k] = lever_i * n_cross_f
+                lb.pair_moment[mk] = lever_j * n_cross_f
         elif lb.pair_fn[k] >= 0.0:  # contact just ended: clear its results and history
             mk = lb.nbr_mirror[k]
             lb.pair_fn[k] = -1.0
@@ -282,7 +298,7 @@ class DemState:
             lb.pair_force[mk] = vec3(0.0)
             lb.pair_moment[k] = vec3(0.0)
             lb.pair_moment[mk] = vec3(0.0)
-            lb.nbr_shear[k] = vec3(0.0)
+            lb.nbr_history[k] = self.history_t(0.0)
 
     @ti.func
     def _ball(self, lb: ti.template(), i, dt, damping_ratio, local_damping, gravity):
@@ -638,12 +654,12 @@ class DemState:
             for pair in ti.static(self._persistent_pairs):
                 pair[1][k] = pair[0][o]
             for b in range(MAX_BODIES):
-                self._tmp_wall_shear[k, b] = self.wall_shear[o, b]
+                self._tmp_wall_history[k, b] = self.wall_history[o, b]
         for k in range(n):
             for pair in ti.static(self._persistent_pairs):
                 pair[0][k] = pair[1][k]
             for b in range(MAX_BODIES):
-                self.wall_shear[k, b] = self._tmp_wall_shear[k, b]
+                self.wall_history[k, b] = self._tmp_wall_history[k, b]
             self.index_of_id[self.ball_id[k]] = k
 
     @ti.kernel
@@ -653,7 +669,7 @@ class DemState:
             self.old_start[i] = self.nbr_start[i]
         for k in range(self.nbr_start[n]):
             lb.old_index[k] = lb.nbr_index[k]
-            lb.old_shear[k] = lb.nbr_shear[k]
+            lb.old_history[k] = lb.nbr_history[k]
 
     @ti.func
     def _scan_neighbours(self, lb: ti.template(), i, skin, r_max, origin, inv_h, dims, write: ti.template()):
@@ -698,7 +714,7 @@ class DemState:
     @ti.kernel
     def fill_neighbours(self, lb: ti.template(), n: ti.i32, skin: ti.f64, r_max: ti.f64, origin: vec3,
                         inv_h: ti.f64, dims: ivec3):
-        """Write each ball's neighbours sorted by partner id, and carry over shear history."""
+        """Write each ball's neighbours sorted by partner id, and carry over contact history."""
         for i in range(n):
             self._scan_neighbours(lb, i, skin, r_max, origin, inv_h, dims, True)
             s = self.nbr_start[i]
@@ -718,11 +734,11 @@ class DemState:
                 lb.nbr_ks[q] = series_stiffness(self.ks[i], self.ks[j])
                 lb.nbr_mu[q] = pair_friction(self.mu[i], self.mu[j])
                 oj = self.perm[j]
-                sh = vec3(0.0)
+                sh = self.history_t(0.0)
                 for r in range(self.old_start[oi], self.old_start[oi + 1]):
                     if lb.old_index[r] == oj:
-                        sh = lb.old_shear[r]
-                lb.nbr_shear[q] = sh
+                        sh = lb.old_history[r]
+                lb.nbr_history[q] = sh
 
     @ti.kernel
     def index_pairs(self, lb: ti.template(), n: ti.i32) -> ti.i32:
@@ -785,7 +801,7 @@ class DemState:
                 else:
                     slot = slot_free
                     slot_free += 1
-                    lb.nbr_shear[k] = vec3(0.0)  # not touching: no history (as the step would do)
+                    lb.nbr_history[k] = self.history_t(0.0)  # not touching: no history (as the step would do)
                 lb.half_entry[slot] = k
                 lb.half_owner[slot] = i
         self.n_half[None] = self.touch_start[n] + self.apart_start[n]
@@ -920,7 +936,7 @@ class DemState:
                         if self.facet_body[lb.wcand_facet[k]] == b:
                             keep = True
                 if not keep:
-                    self.wall_shear[i, b] = vec3(0.0)
+                    self.wall_history[i, b] = self.history_t(0.0)
             self.pos_at_build[i] = self.pos[i]
         self.max_disp2[None] = 0.0
 
@@ -933,12 +949,12 @@ class DemState:
             self.wall_slot[i] = -1
             self.index_of_id[self.ball_id[i]] = i
             for b in range(MAX_BODIES):
-                self.wall_shear[i, b] = vec3(0.0)
+                self.wall_history[i, b] = self.history_t(0.0)
 
     @ti.kernel
     def clear_body_history(self, n: ti.i32, b: ti.i32):
         for i in range(n):
-            self.wall_shear[i, b] = vec3(0.0)
+            self.wall_history[i, b] = self.history_t(0.0)
 
     @ti.kernel
     def wall_clearance(self, first: ti.i32, last: ti.i32, nf: ti.i32, out: ti.types.ndarray()):
@@ -956,7 +972,8 @@ class DemState:
 # Taichi compiles the kernels of a data-oriented object once per object. Simulations created
 # one after another in a process (tests, calibration sweeps) therefore borrow their state and
 # list buffers from these pools instead of compiling everything again. Capacities are rounded
-# up to powers of two so objects are reusable.
+# up to powers of two so objects are reusable. A state is built for one contact model: the
+# pool key names the model, and the model's parameter values are written when it is lent.
 _STATE_POOL: dict = {}
 _LIST_POOL: dict = {}
 
@@ -965,49 +982,31 @@ def round_capacity(value: int, minimum: int) -> int:
     return 1 << max(int(minimum), int(value) - 1).bit_length() if value > minimum else int(minimum)
 
 
-def acquire_state(ball_capacity: int, facet_capacity: int) -> DemState:
-    key = (round_capacity(ball_capacity, 64), round_capacity(facet_capacity, 512))
+def acquire_state(ball_capacity: int, facet_capacity: int, contact_model: str = "linear",
+                  contact_parameters=None) -> DemState:
+    from taichi_cbr.contact import make_model
+
+    key = (round_capacity(ball_capacity, 64), round_capacity(facet_capacity, 512), contact_model)
     free = _STATE_POOL.setdefault(key, [])
-    return free.pop() if free else DemState(*key)
+    if free:
+        state = free.pop()
+        state.model.set_parameters(contact_parameters if contact_parameters is not None
+                                   else state.model.Parameters())
+        return state
+    return DemState(key[0], key[1], make_model(contact_model, contact_parameters))
 
 
 def release_state(state: DemState) -> None:
-    _STATE_POOL.setdefault((state.ball_capacity, state.facet_capacity), []).append(state)
+    _STATE_POOL.setdefault((state.ball_capacity, state.facet_capacity, state.model.name), []).append(state)
 
 
-def acquire_lists(pair_capacity: int, wall_capacity: int, cell_capacity: int) -> ListBuffers:
-    key = (round_capacity(pair_capacity, 1024), round_capacity(wall_capacity, 256), round_capacity(cell_capacity, 4096))
+def acquire_lists(pair_capacity: int, wall_capacity: int, cell_capacity: int, history_size: int = 3) -> ListBuffers:
+    key = (round_capacity(pair_capacity, 1024), round_capacity(wall_capacity, 256), round_capacity(cell_capacity, 4096),
+           int(history_size))
     free = _LIST_POOL.setdefault(key, [])
     return free.pop() if free else ListBuffers(*key)
 
 
 def release_lists(lists: ListBuffers) -> None:
-    _LIST_POOL.setdefault((lists.pair_capacity, lists.wall_capacity, lists.cell_capacity), []).append(lists)
-
-
-# --------------------------------------------------------------------------- law test kernels
-@ti.kernel
-def eval_closest_point(p: vec3, a: vec3, b: vec3, c: vec3) -> vec3:
-    """Test entry point for :func:`~taichi_cbr.laws.closest_point_on_triangle`."""
-    return closest_point_on_triangle(p, a, b, c)
-
-
-@ti.kernel
-def eval_pair_rules(k_a: ti.f64, k_b: ti.f64, mu_a: ti.f64, mu_b: ti.f64) -> vec3:
-    """Test entry point: (series stiffness, pair friction, 0)."""
-    return vec3(series_stiffness(k_a, k_b), pair_friction(mu_a, mu_b), 0.0)
-
-
-@ti.kernel
-def eval_linear_slip_contact(overlap: ti.f64, normal: vec3, relative_velocity: vec3, kn: ti.f64, ks: ti.f64,
-                             friction: ti.f64, damping: ti.f64, shear_old: vec3, dt: ti.f64) -> ti.types.matrix(2, 3, ti.f64):
-    """Test entry point for :func:`~taichi_cbr.laws.linear_slip_contact`: rows (force, shear)."""
-    f, s, fn = linear_slip_contact(overlap, normal, relative_velocity, kn, ks, friction, damping, shear_old, dt)
-    return ti.Matrix.rows([f, s])
-
-
-@ti.kernel
-def eval_servo_wall_speed(stress: ti.f64, target: ti.f64, contacts: ti.f64, kn_sum: ti.f64, area: ti.f64,
-                          alpha: ti.f64, dt_update: ti.f64, max_speed: ti.f64) -> ti.f64:
-    """Test entry point for :func:`~taichi_cbr.laws.servo_wall_speed`."""
-    return servo_wall_speed(stress, target, contacts, kn_sum, area, alpha, dt_update, max_speed)
+    key = (lists.pair_capacity, lists.wall_capacity, lists.cell_capacity, lists.history_size)
+    _LIST_POOL.setdefault(key, []).append(lists)

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .files import json_default as _json_default
-from .files import publish
+from taichi_cbr import __version__
+from taichi_cbr.io.files import json_default as _json_default
+from taichi_cbr.io.files import publish
 
 CHECKPOINT_FORMAT = "taichi_cbr.checkpoint/1"
 

@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
-from .files import write_atomically
+from taichi_cbr.io.files import write_atomically
 
 if sys.platform.startswith("linux") and not os.environ.get("VTK_DEFAULT_OPENGL_WINDOW"):
     os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkOSOpenGLRenderWindow"
@@ -234,7 +234,7 @@ class RenderOptions:
 
 
 def _atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
-    """Write ``path`` atomically (see :func:`taichi_cbr.files.write_atomically`)."""
+    """Write ``path`` atomically (see :func:`taichi_cbr.io.files.write_atomically`)."""
     return write_atomically(path, write)
 
 

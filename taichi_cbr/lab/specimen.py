@@ -20,15 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from . import walls
-from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from .config import EngineConfig
-from .files import json_default
-from .gradation import SpecimenSpec, layer_split, particle_counts, sample_radii
-from .params import MicroParameters
-from .placement import place_random_nonoverlapping
-from .progress import Progress
-from .servo import ServoConfig, StressServo
+from taichi_cbr.lab import walls
+from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from taichi_cbr.engine.config import EngineConfig
+from taichi_cbr.io.files import json_default
+from taichi_cbr.lab.gradation import SpecimenSpec, layer_split, particle_counts, sample_radii
+from taichi_cbr.lab.params import MicroParameters
+from taichi_cbr.lab.placement import place_random_nonoverlapping
+from taichi_cbr.io.progress import Progress
+from taichi_cbr.lab.servo import ServoConfig, StressServo
 
 LAB_COMPACTION_STRESS_PA = 15e3 / (math.pi * 0.075**2)  # 15 kN on the 150 mm face, paper 4.1.2
 PAPER_MOULD_HEIGHT_M = 0.194  # paper 3.1 (1.6 x the 120 mm specimen, rounded up by the authors)
@@ -166,7 +166,7 @@ PRESET_DEFAULT_POROSITY = {
 
 def default_porosity(specimen: str, preset: str) -> float:
     """Default target porosity of a named specimen under a preset [-]."""
-    from .gradation import DEFAULT_POROSITY
+    from taichi_cbr.lab.gradation import DEFAULT_POROSITY
 
     table = PRESET_DEFAULT_POROSITY.get(preset, DEFAULT_POROSITY)
     if specimen not in table:
@@ -540,4 +540,4 @@ def form_specimen(spec: SpecimenSpec, protocol: FormingProtocol | str = "fast", 
     return former.run()
 
 
-from .engine import Simulation  # noqa: E402  (kept last: engine imports nothing from here)
+from taichi_cbr.engine.simulation import Simulation  # noqa: E402  (kept last: engine imports nothing from here)

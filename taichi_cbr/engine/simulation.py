@@ -23,10 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import EngineConfig
-from .runtime import ensure_taichi
+from taichi_cbr.engine.config import EngineConfig
+from taichi_cbr.engine.runtime import ensure_taichi
 
-SNAPSHOT_FORMAT = "taichi_cbr.snapshot/1"
+from taichi_cbr.engine.snapshot import READABLE_SNAPSHOT_FORMATS, SNAPSHOT_FORMAT  # noqa: F401
 
 
 class BufferOverflowError(RuntimeError):
@@ -57,7 +57,7 @@ class BodyLoad:
 
 def _release(state, handles) -> None:
     """Give a dead simulation's Taichi objects back to the pools (see state.acquire_state)."""
-    from . import state as _state
+    from taichi_cbr.engine import state as _state
 
     _state.release_state(state)
     _state.release_lists(handles["lists"])
@@ -122,7 +122,7 @@ class Simulation:
         usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         self._team_size = max(1, min(info.threads or (os.cpu_count() or 1), usable, 64))
         self._per_step_kernel = False  # tests: the GPU's one-launch-per-step kernel on the CPU
-        from . import state as _state
+        from taichi_cbr.engine import state as _state
 
         self._servo = None  # (body, ServoConfig) while the kernels run a servo (set_servo)
         self._no_record_bodies = [-1] * _state.RECORD_SLOTS
@@ -130,7 +130,9 @@ class Simulation:
 
         self._st = _state
         self.MAX_BODIES = _state.MAX_BODIES
-        self.s = _state.acquire_state(int(ball_capacity), int(facet_capacity))
+        self.s = _state.acquire_state(int(ball_capacity), int(facet_capacity), self.config.contact_model,
+                                      self.config.contact_parameters)
+        self.contact_model = self.s.model  # the contact model every contact of this simulation uses
         self._capacity = int(ball_capacity)
         self.n = 0
         self.time_s = 0.0
@@ -158,7 +160,8 @@ class Simulation:
         self._r_max = 0.0
         self._gravity = np.asarray(self.config.gravity_m_s2, dtype=np.float64)
         cap = self._capacity
-        self.lb = _state.acquire_lists(cap * self.config.neighbours_per_ball, max(cap * 4, 64), 4096)
+        self.lb = _state.acquire_lists(cap * self.config.neighbours_per_ball, max(cap * 4, 64), 4096,
+                                       self.s.history_size)
         self._pool_handles = {"lists": self.lb}
         weakref.finalize(self, _release, self.s, self._pool_handles)
         s = self.s
@@ -166,7 +169,7 @@ class Simulation:
         s.n_half[None] = 0
         s.servo_body[None] = -1
         s.wall_slot.fill(-1)
-        s.wall_shear.fill(0.0)
+        s.wall_history.fill(0.0)
         s.body_vel.fill(0.0)
         s.body_out.fill(0.0)
         s.ball_contacts.fill(0)
@@ -237,13 +240,11 @@ class Simulation:
         return self.config.dt_safety * crit
 
     def critical_timestep(self) -> float:
-        """Critical time-step estimate [s] over all balls (inf if there are none).
-
-        dt_crit = min_i min( sqrt(m_i / kn_i), sqrt(I_i / (ks_i r_i^2)) ) x (sqrt(1 + b^2) - b)
-        for the translational and rotational spring of a ball on a rigid support (a ball-ball
-        contact in series is softer, so this is conservative), reduced for a viscous damping
-        ratio b. Central differences are stable up to about 2 x this for one contact; we refuse
-        steps above it to keep a margin for balls with several contacts.
+        """Critical time-step estimate [s] over all balls (inf if there are none): the contact
+        model's rule (:meth:`taichi_cbr.contact.base.ContactModel.critical_timestep`; for the
+        linear model min_i min(sqrt(m_i / kn_i), sqrt(I_i / (ks_i r_i^2))) reduced for a viscous
+        damping ratio). Central differences are stable up to about 2 x this for one contact; we
+        refuse steps above it to keep a margin for balls with several contacts.
         """
         if self.n == 0:
             return math.inf
@@ -255,10 +256,7 @@ class Simulation:
         kn = self.s.kn.to_numpy()[: self.n]
         ks = self.s.ks.to_numpy()[: self.n]
         r = self.s.radius.to_numpy()[: self.n]
-        t_trans = np.sqrt(m / kn)
-        t_rot = np.sqrt(inertia / (ks * r * r))
-        b = self.config.normal_damping_ratio
-        crit = float(min(t_trans.min(), t_rot.min()) * (math.sqrt(1.0 + b * b) - b))
+        crit = self.contact_model.critical_timestep(m, inertia, kn, ks, r, self.config.normal_damping_ratio)
         self._critical_cache = (self.n, crit)
         return crit
 
@@ -460,11 +458,11 @@ class Simulation:
 
     def set_servo(self, role: str, config, travel_limit_m: float = math.inf) -> None:
         """Let the stepping kernels drive wall body ``role`` by the stress servo ``config``
-        (a :class:`~taichi_cbr.servo.ServoConfig`): every ``config.update_interval`` steps the
+        (a :class:`~taichi_cbr.lab.servo.ServoConfig`): every ``config.update_interval`` steps the
         body's velocity is set from its load (paper eq. 18-23), without a launch per update.
         ``travel_limit_m``: the body never moves further than this along the axis [m].
         The body's current velocity is kept until the first update."""
-        from . import servo as _servo
+        from taichi_cbr.lab import servo as _servo
 
         if not isinstance(config, _servo.ServoConfig):
             raise TypeError(f"config must be a ServoConfig, got {type(config).__name__}")
@@ -630,7 +628,7 @@ class Simulation:
                 f"or raise neighbours_per_ball"
             )
         new = self._st.acquire_lists(pair_capacity or old.pair_capacity, wall_capacity or old.wall_capacity,
-                                     cell_capacity or old.cell_capacity)
+                                     cell_capacity or old.cell_capacity, old.history_size)
         # everything already written (this rebuild's lists so far, the saved previous list, the grid)
         for name in self._st.LIST_FIELDS:
             src = getattr(old, name).to_numpy()
@@ -754,7 +752,7 @@ class Simulation:
 
     def kinetic_energy(self) -> float:
         """Translational + rotational kinetic energy of all balls [J]."""
-        from .quantities import kinetic_energy
+        from taichi_cbr.engine.quantities import kinetic_energy
 
         return kinetic_energy(self._field("mass"), self._field("vel"), self._field("inertia"), self._field("omega"))
 
@@ -779,7 +777,7 @@ class Simulation:
 
     def unbalanced_force_ratio(self) -> float:
         """Mean unbalanced force / mean contact force (PFC's ratio) [-]."""
-        from .quantities import unbalanced_force_ratio
+        from taichi_cbr.engine.quantities import unbalanced_force_ratio
 
         return unbalanced_force_ratio(self._field("force"), self._field("mass"), self._gravity,
                                       self._field("ball_force_sum"), self._field("ball_contacts"))
@@ -790,7 +788,7 @@ class Simulation:
     def porosity_in_cylinder(self, radius_m: float, z_min_m: float, z_max_m: float,
                              centre_xy_m=(0.0, 0.0)) -> float:
         """Porosity of the vertical cylinder (radius, z range) [-]; see :func:`quantities.porosity_in_cylinder`."""
-        from .quantities import porosity_in_cylinder
+        from taichi_cbr.engine.quantities import porosity_in_cylinder
 
         return porosity_in_cylinder(self._field("pos"), self._field("radius"), radius_m, z_min_m, z_max_m, centre_xy_m)
 
@@ -821,141 +819,15 @@ class Simulation:
     # ------------------------------------------------------------------ snapshot
     def snapshot(self) -> dict:
         """Full state as plain numpy (docs/snapshot-format.md); balls in stable-id order."""
-        n = self.n
-        idx = self.s.index_of_id.to_numpy()[:n]
-        get = lambda name: getattr(self.s, name).to_numpy()[idx]  # noqa: E731
-        snap = {
-            "format": SNAPSHOT_FORMAT,
-            "time": self.time_s,
-            "step": self.step_count,
-            "ball_position": get("pos"), "ball_velocity": get("vel"), "ball_angular_velocity": get("omega"),
-            "ball_radius": get("radius"), "ball_mass": get("mass"), "ball_inertia": get("inertia"),
-            "ball_kn": get("kn"), "ball_ks": get("ks"), "ball_friction": get("mu"), "ball_class": get("cls"),
-            "ball_contact_force_magnitude": get("ball_force_sum"),
-            "wall_contact_shear": self.s.wall_shear.to_numpy()[idx],
-        }
-        snap.update(self._contact_table(idx))
-        self._pull_facets()
-        snap["facet_vertices"] = self._facets.copy()
-        snap["facet_body"] = self._facet_body.copy()
-        snap["body_roles"] = [b["role"] if b is not None else "" for b in self._bodies]
-        snap["body_kn"] = np.array([b["kn"] if b else 0.0 for b in self._bodies])
-        snap["body_ks"] = np.array([b["ks"] if b else 0.0 for b in self._bodies])
-        snap["body_friction"] = np.array([b["friction"] if b else 0.0 for b in self._bodies])
-        snap["body_velocity"] = self._body_velocity.copy()
-        snap["body_force"] = self._body_out()[:, :3].copy() if self.step_count else np.zeros((self.MAX_BODIES, 3))
-        snap["gravity"] = self._gravity.copy()
-        snap["dt"] = self._dt
-        return snap
+        from taichi_cbr.engine.snapshot import take_snapshot
 
-    def _contact_table(self, idx: np.ndarray) -> dict:
-        n = self.n
-        empty = {"contact_pairs": np.zeros((0, 2), np.int32), "contact_shear_force": np.zeros((0, 3)),
-                 "contact_normal_force": np.zeros((0, 3))}
-        if n == 0:
-            return empty
-        start = self.s.nbr_start.to_numpy()[: n + 1]
-        total = int(start[n])
-        if total == 0:
-            return empty
-        nbr = self.lb.nbr_index.to_numpy()[:total]
-        shear = self.lb.nbr_shear.to_numpy()[:total]
-        owner = np.repeat(np.arange(n), np.diff(start))
-        ids = self.s.ball_id.to_numpy()[:n]
-        pos = self.s.pos.to_numpy()[:n]
-        rad = self.s.radius.to_numpy()[:n]
-        kn = self.s.kn.to_numpy()[:n]
-        d = pos[nbr] - pos[owner]
-        dist = np.linalg.norm(d, axis=1)
-        overlap = rad[owner] + rad[nbr] - dist
-        keep = (overlap > 0) & (ids[owner] < ids[nbr])
-        o, j = owner[keep], nbr[keep]
-        nrm = d[keep] / dist[keep, None]
-        kpair = kn[o] * kn[j] / (kn[o] + kn[j])
-        normal_force = -(kpair * overlap[keep])[:, None] * nrm
-        order = np.lexsort((ids[j], ids[o]))
-        return {
-            "contact_pairs": np.stack([ids[o], ids[j]], axis=1)[order].astype(np.int32),
-            "contact_shear_force": shear[keep][order],
-            "contact_normal_force": normal_force[order],
-        }
+        return take_snapshot(self)
 
     def restore(self, snap: dict) -> None:
         """Replace the whole state by a snapshot (continuation is bit-for-bit identical)."""
-        if snap.get("format") != SNAPSHOT_FORMAT:
-            raise ValueError(f"not a taichi_cbr snapshot (format {snap.get('format')!r}, expected {SNAPSHOT_FORMAT!r})")
-        n = len(snap["ball_radius"])
-        if n > self._capacity:
-            raise BufferOverflowError(f"snapshot has {n} balls, capacity is {self._capacity}")
-        cap = self.s.ball_capacity
-        def pad(a, shape_tail=()):  # noqa: E306
-            out = np.zeros((cap,) + shape_tail, dtype=a.dtype)
-            out[:n] = a
-            return out
-        s = self.s
-        for field, key in (("pos", "ball_position"), ("vel", "ball_velocity"), ("omega", "ball_angular_velocity")):
-            getattr(s, field).from_numpy(pad(np.asarray(snap[key], dtype=np.float64), (3,)))
-        for field, key in (("radius", "ball_radius"), ("mass", "ball_mass"), ("inertia", "ball_inertia"),
-                           ("kn", "ball_kn"), ("ks", "ball_ks"), ("mu", "ball_friction")):
-            getattr(s, field).from_numpy(pad(np.asarray(snap[key], dtype=np.float64)))
-        s.cls.from_numpy(pad(np.asarray(snap["ball_class"], dtype=np.int32)))
-        s.ball_id.from_numpy(pad(np.arange(n, dtype=np.int32)))
-        s.index_of_id.from_numpy(pad(np.arange(n, dtype=np.int32)))
-        ws = np.asarray(snap["wall_contact_shear"], dtype=np.float64)
-        s.wall_shear.from_numpy(pad(ws, ws.shape[1:]))
-        s.ball_force_sum.fill(0.0)
-        s.ball_contacts.fill(0)
-        s.force.fill(0.0)
-        s.torque.fill(0.0)
-        self.n = n
-        self._critical_cache = None
-        self.time_s = float(snap["time"])
-        self.step_count = int(snap["step"])
-        self._dt = snap.get("dt")
-        self._gravity = np.asarray(snap["gravity"], dtype=np.float64)
-        r = np.asarray(snap["ball_radius"])
-        self._r_min = float(r.min()) if n else math.inf
-        self._r_max = float(r.max()) if n else 0.0
-        # contact history as a full neighbour list in id (= memory) order
-        pairs = np.asarray(snap["contact_pairs"], dtype=np.int64).reshape(-1, 2)
-        shear = np.asarray(snap["contact_shear_force"], dtype=np.float64).reshape(-1, 3)
-        owner = np.concatenate([pairs[:, 0], pairs[:, 1]])
-        partner = np.concatenate([pairs[:, 1], pairs[:, 0]])
-        sh = np.concatenate([shear, -shear])
-        order = np.lexsort((partner, owner))
-        owner, partner, sh = owner[order], partner[order], sh[order]
-        start = np.zeros(cap + 1, dtype=np.int32)
-        np.add.at(start, owner + 1, 1)
-        start = np.cumsum(start).astype(np.int32)
-        if len(owner) > self.lb.pair_capacity:
-            self._grow_lists(pair_capacity=int(len(owner) * 1.3) + 16, what="neighbour pairs", needed=len(owner))
-        s.nbr_start.from_numpy(start)
-        nbr = np.zeros(self.lb.pair_capacity, dtype=np.int32)
-        nbr[: len(partner)] = partner
-        self.lb.nbr_index.from_numpy(nbr)
-        shr = np.zeros((self.lb.pair_capacity, 3))
-        shr[: len(partner)] = sh
-        self.lb.nbr_shear.from_numpy(shr)
-        # walls
-        self._bodies = [None] * self.MAX_BODIES
-        roles = list(snap["body_roles"])
-        for b, role in enumerate(roles):
-            if role:
-                self._bodies[b] = {"role": role, "kn": float(snap["body_kn"][b]), "ks": float(snap["body_ks"][b]),
-                                   "friction": float(snap["body_friction"][b])}
-                s.body_kn[b] = float(snap["body_kn"][b])
-                s.body_ks[b] = float(snap["body_ks"][b])
-                s.body_mu[b] = float(snap["body_friction"][b])
-        self._facets = np.asarray(snap["facet_vertices"], dtype=np.float64).reshape(-1, 3, 3)
-        self._facet_body = np.asarray(snap["facet_body"], dtype=np.int32)
-        self._nf = len(self._facet_body)
-        self._push_facets()
-        self._body_velocity = np.asarray(snap["body_velocity"], dtype=np.float64).copy()
-        self._last_pushed_velocity = None
-        self.s.wall_slot.fill(-1)
-        self._n_wall = 0
-        self._loads_valid = False
-        self._needs_rebuild = True
+        from taichi_cbr.engine.snapshot import restore_snapshot
+
+        restore_snapshot(self, snap)
 
     @classmethod
     def from_snapshot(cls, snap: dict, config: EngineConfig | None = None, *, ball_capacity: int | None = None,

@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cbr import format_number, validate_curve
-from .files import publish
+from taichi_cbr.lab.cbr import format_number, validate_curve
+from taichi_cbr.io.files import publish
 
 __all__ = [
     "DEPTH_COLUMNS",
@@ -242,7 +242,7 @@ def write_curve_csv(path, depth_mm, force_kN, header_comments: dict | None = Non
     Raises
     ------
     ValueError
-        if the curve breaks the rules of :func:`taichi_cbr.cbr.validate_curve`, or a
+        if the curve breaks the rules of :func:`taichi_cbr.lab.cbr.validate_curve`, or a
         comment key/value contains a line break (or the key a ``:``).
     """
     depth, force = validate_curve(depth_mm, force_kN)

@@ -1,0 +1,2 @@
+"""Files: checkpoints, exports for ParaView and pandas, off-screen rendering, atomic
+writes and progress display."""
