@@ -125,6 +125,29 @@ def _speed_m_s(args) -> float | None:
     return None if args.speed is None else args.speed * 1e-3
 
 
+def _add_physics_args(p) -> None:
+    """--contact-model and --set NAME=VALUE (the parameter registry, ``taichi-cbr parameters``)."""
+    p.add_argument("--contact-model", choices=("linear", "rolling", "hertz"), default=None,
+                   help="contact model: linear (the paper's), rolling (linear + rolling resistance), hertz "
+                        "(Hertz-Mindlin); default linear")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="settings",
+                   help="set any registered parameter, e.g. --set rolling_friction=0.2 (repeatable; "
+                        "'taichi-cbr parameters' lists names, units and ranges)")
+
+
+def _physics(args, params):
+    """``params`` with --contact-model and --set applied (ValueError with the name and range)."""
+    from taichi_cbr import registry
+
+    settings = registry.parse_settings(args.settings)
+    if args.contact_model is not None:
+        if "contact_model" in settings and settings["contact_model"] != args.contact_model:
+            raise ValueError(f"--contact-model {args.contact_model} and --set contact_model="
+                             f"{settings['contact_model']} disagree")
+        settings = {"contact_model": args.contact_model, **settings}
+    return registry.micro_parameters(settings, params)
+
+
 def _add_run_parser(subparsers) -> None:
     from taichi_cbr.lab.gradation import NAMED_SPECIMENS  # pure numpy, cheap
 
@@ -179,6 +202,7 @@ def _add_run_parser(subparsers) -> None:
                    help="also write, at the snapshot interval, VTK time series for ParaView (vtk/*.pvd: balls, "
                         "contact force chains, walls) and the tables steps.csv, balls_final.csv/.npz; "
                         "'tables' writes the tables only")
+    _add_physics_args(p)
     p.set_defaults(handler=_cmd_run)
 
 
@@ -212,6 +236,7 @@ def _cmd_run(args) -> int:
         params = MicroParameters(ball_stiffness_N_per_m=args.stiffness, ball_friction=args.friction,
                                  wall_stiffness_N_per_m=args.wall_stiffness, wall_friction=args.wall_friction,
                                  density_kg_m3=args.density)
+        params = _physics(args, params)
         if spec is not None and args.density != spec.density_kg_m3:
             from dataclasses import replace
 
@@ -412,6 +437,7 @@ def _add_calibrate_parser(subparsers) -> None:
     p.add_argument("--friction", type=float, default=0.5, help="ball friction while it is not calibrated")
     p.add_argument("--wall-stiffness", type=float, default=1e10, metavar="N_PER_M", help="wall kn = ks")
     p.add_argument("--wall-friction", type=float, default=0.7, help="wall friction")
+    _add_physics_args(p)
     _add_executor_args(p)
     p.set_defaults(handler=_cmd_calibrate)
 
@@ -426,6 +452,7 @@ def _cmd_calibrate(args) -> int:
         spec = _spec_from_args(args)
         base = MicroParameters(ball_stiffness_N_per_m=args.stiffness, ball_friction=args.friction,
                                wall_stiffness_N_per_m=args.wall_stiffness, wall_friction=args.wall_friction)
+        base = _physics(args, base)
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         executor = get_executor(args.scheduler, args.workers)
     except (ValueError, ExecutorError) as exc:
@@ -474,6 +501,7 @@ def _add_validate_parser(subparsers) -> None:
                    help="calibration.json files (one per size class) or a parameters JSON")
     p.add_argument("--tolerance", type=float, metavar="PERCENT", help="max relative error (default: the paper's)")
     p.add_argument("--out", default="runs/validation", help="output folder")
+    _add_physics_args(p)
     _add_executor_args(p)
     p.set_defaults(handler=_cmd_validate)
 
@@ -485,7 +513,7 @@ def _cmd_validate(args) -> int:
 
     try:
         spec = _spec_from_args(args)
-        params = load_calibrated_params(args.params)
+        params = _physics(args, load_calibrated_params(args.params))
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         executor = get_executor(args.scheduler, args.workers)
     except (ValueError, ExecutorError) as exc:
@@ -531,6 +559,11 @@ def _add_sweep_parser(subparsers) -> None:
     p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
                    help="indenter penetration speed (default: quasi-static for the preset, see 'run --help')")
     p.add_argument("--recording", action="append", metavar="CSV", help="rank the tests by their error against it")
+    p.add_argument("--contact-model", nargs="+", choices=("linear", "rolling", "hertz"), default=["linear"],
+                   help="contact models to sweep")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=V1[,V2...]", dest="settings",
+                   help="sweep any registered parameter over the given values, e.g. --set rolling_friction=0.1,0.2 "
+                        "(repeatable; 'taichi-cbr parameters' lists them)")
     p.add_argument("--out", default="runs/sweep", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     _add_executor_args(p)
@@ -541,10 +574,17 @@ def _cmd_sweep(args) -> int:
     from taichi_cbr.studies.executor import ExecutorError, get_executor
     from taichi_cbr.studies.sweep import build_grid, run_sweep
 
+    from taichi_cbr import registry
+
     axes = {"specimen": args.specimen, "porosity": args.porosity or [None], "seed": args.seeds,
             "ball_stiffness": args.stiffness, "ball_friction": args.friction, "wall_stiffness": args.wall_stiffness,
-            "wall_friction": args.wall_friction}
+            "wall_friction": args.wall_friction, "contact_model": args.contact_model}
     try:
+        for pair in args.settings:
+            name, sep, values = pair.partition("=")
+            if not sep or not values:
+                raise ValueError(f"--set takes NAME=V1[,V2...], got {pair!r}")
+            axes[name.strip()] = [registry.parse_value(name.strip(), v) for v in values.split(",")]
         tasks = build_grid(axes, {"preset": args.preset, "speed_mm_s": args.speed})
         executor = get_executor(args.scheduler, args.workers)
     except (ValueError, ExecutorError) as exc:
@@ -580,7 +620,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_calibrate_parser(subparsers)
     _add_validate_parser(subparsers)
     _add_sweep_parser(subparsers)
+    p = subparsers.add_parser("parameters", help="list every parameter --set accepts (unit, range, stage, default)",
+                              description="List the parameter registry: every micro-parameter and switch of a run, "
+                                          "with its default, allowed values, the stage it acts in and its meaning.")
+    p.set_defaults(handler=_cmd_parameters)
     return parser
+
+
+def _cmd_parameters(args) -> int:
+    from taichi_cbr import registry
+
+    print(registry.listing())
+    return 0
 
 
 def main(argv=None) -> int:

@@ -31,18 +31,6 @@ vec3 = ti.types.vector(3, ti.f64)
 MAX_MODEL_VALUES = 8
 
 
-def require_range(name: str, value, low: float, high: float, *, low_open=False, high_open=False, unit="") -> float:
-    """``value`` as a float if it lies in the range, else ValueError naming the field and the range."""
-    lo_b, hi_b = ("(" if low_open else "["), (")" if high_open else "]")
-    rng = f"{lo_b}{low:g}, {high:g}{hi_b}{(' ' + unit) if unit else ''}"
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok:
-        ok = (value > low if low_open else value >= low) and (value < high if high_open else value <= high)
-    if not ok:
-        raise ValueError(f"{name} must be a number in {rng}, got {value!r}")
-    return float(value)
-
-
 @dataclass(frozen=True)
 class NoParameters:
     """A model without parameters of its own."""

@@ -25,30 +25,28 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from taichi_cbr.contact.base import ContactModel, require_range, vec3
+from taichi_cbr.contact.base import ContactModel, vec3
 from taichi_cbr.contact.common import coulomb_limit, incremental_shear_force, viscous_damping_coefficient
+from taichi_cbr.declarations import check_declared, declared
 
 
 @dataclass(frozen=True)
 class HertzParameters:
-    """shear_modulus_Pa: G of the balls [Pa], in [1e6, 1e12] (limestone about 2e10).
-    poisson_ratio: nu of the balls [-], in [0, 0.5).
-    wall_shear_modulus_Pa: G of the walls [Pa], in [1e6, 1e12] (steel about 8e10).
-    wall_poisson_ratio: nu of the walls [-], in [0, 0.5).
-    reference_overlap_ratio: delta_ref / r for the time step [-], in (0, 0.2]."""
+    """Parameters of the Hertz-Mindlin model (each field declared with unit, range and stage)."""
 
-    shear_modulus_Pa: float = 2.0e10
-    poisson_ratio: float = 0.25
-    wall_shear_modulus_Pa: float = 8.0e10
-    wall_poisson_ratio: float = 0.3
-    reference_overlap_ratio: float = 0.01
+    shear_modulus_Pa: float = declared(2.0e10, unit="Pa", stage="both", low=1e6, high=1e12,
+                                       doc="shear modulus G of the balls (limestone about 2e10)")
+    poisson_ratio: float = declared(0.25, unit="-", stage="both", low=0.0, high=0.5, high_open=True,
+                                    doc="Poisson ratio of the balls")
+    wall_shear_modulus_Pa: float = declared(8.0e10, unit="Pa", stage="both", low=1e6, high=1e12,
+                                            doc="shear modulus G of the walls (steel about 8e10)")
+    wall_poisson_ratio: float = declared(0.3, unit="-", stage="both", low=0.0, high=0.5, high_open=True,
+                                         doc="Poisson ratio of the walls")
+    reference_overlap_ratio: float = declared(0.01, unit="-", stage="both", low=0.0, high=0.2, low_open=True,
+                                              doc="largest expected overlap / radius, sets the time step")
 
     def __post_init__(self):
-        require_range("shear_modulus_Pa", self.shear_modulus_Pa, 1e6, 1e12, unit="Pa")
-        require_range("poisson_ratio", self.poisson_ratio, 0.0, 0.5, high_open=True)
-        require_range("wall_shear_modulus_Pa", self.wall_shear_modulus_Pa, 1e6, 1e12, unit="Pa")
-        require_range("wall_poisson_ratio", self.wall_poisson_ratio, 0.0, 0.5, high_open=True)
-        require_range("reference_overlap_ratio", self.reference_overlap_ratio, 0.0, 0.2, low_open=True)
+        check_declared(self)
 
     def effective_moduli(self, wall: bool) -> tuple[float, float]:
         """(E*, G*) [Pa] of a ball-ball (``wall`` False) or ball-wall contact."""

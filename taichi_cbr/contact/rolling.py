@@ -22,25 +22,25 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from taichi_cbr.contact.base import ContactModel, require_range, vec3
+from taichi_cbr.contact.base import ContactModel, vec3
 from taichi_cbr.contact.common import coulomb_limit, rotate_shear_history, viscous_damping_coefficient
 from taichi_cbr.contact.linear import linear_slip_contact
+from taichi_cbr.declarations import check_declared, declared
 
 
 @dataclass(frozen=True)
 class RollingParameters:
-    """rolling_friction: mu_r [-], in [0, 1] (the limiting rolling moment is mu_r R Fn).
-    rolling_stiffness_factor: f [-], in (0, 10]: k_r = f ks R^2 (1 as PFC rrlinear).
-    twisting_friction: mu_t [-], in [0, 1]; 0 turns twisting resistance off."""
+    """Parameters of the rolling model (each field declared with unit, range and stage)."""
 
-    rolling_friction: float = 0.2
-    rolling_stiffness_factor: float = 1.0
-    twisting_friction: float = 0.0
+    rolling_friction: float = declared(0.2, unit="-", stage="both", low=0.0, high=1.0,
+                                       doc="rolling friction mu_r: the limiting rolling moment is mu_r R Fn")
+    rolling_stiffness_factor: float = declared(1.0, unit="-", stage="both", low=0.0, high=10.0, low_open=True,
+                                               doc="f in the rolling stiffness k_r = f ks R^2 (1 as PFC rrlinear)")
+    twisting_friction: float = declared(0.0, unit="-", stage="both", low=0.0, high=1.0,
+                                        doc="twisting friction mu_t: limiting twisting moment mu_t R Fn (0: off)")
 
     def __post_init__(self):
-        require_range("rolling_friction", self.rolling_friction, 0.0, 1.0)
-        require_range("rolling_stiffness_factor", self.rolling_stiffness_factor, 0.0, 10.0, low_open=True)
-        require_range("twisting_friction", self.twisting_friction, 0.0, 1.0)
+        check_declared(self)
 
 
 @ti.func

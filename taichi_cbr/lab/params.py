@@ -1,10 +1,14 @@
-"""Micro-parameters of the virtual specimen (paper Table 2-3), frozen and validated."""
+"""Micro-parameters of the virtual specimen (paper Table 2-3) and its contact model, frozen and validated."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
+
+from taichi_cbr.declarations import check_declared, declared
+
+CONTACT_MODEL_NAMES = ("linear", "rolling", "hertz")  # taichi_cbr.contact.MODELS
 
 
 def _positive(name: str, value) -> float:
@@ -15,7 +19,7 @@ def _positive(name: str, value) -> float:
 
 @dataclass(frozen=True)
 class MicroParameters:
-    """Contact micro-parameters.
+    """Contact micro-parameters and the contact model of a run.
 
     ball_stiffness_N_per_m: ball kn = ks [N/m]: None = the paper's Table 3 value per size class;
         one number for every class; or a mapping lower sieve size (mm) -> value.
@@ -24,14 +28,25 @@ class MicroParameters:
     wall_stiffness_N_per_m: wall kn = ks (paper 1e10 N/m).
     wall_friction: wall friction coefficient (paper 0.7).
     density_kg_m3: particle density (limestone 2700).
+    contact_model: the contact model of every contact (:mod:`taichi_cbr.contact`).
+    contact: values of the contact model's own parameters by name (see its ``Parameters``
+        class, e.g. ``{"rolling_friction": 0.3}``); those not given take the model's defaults
+        (the stored mapping holds every parameter of the model).
     """
 
-    ball_stiffness_N_per_m: float | Mapping | None = None
-    ball_shear_ratio: float = 1.0
-    ball_friction: float = 0.5
-    wall_stiffness_N_per_m: float = 1e10
-    wall_friction: float = 0.7
-    density_kg_m3: float = 2700.0
+    ball_stiffness_N_per_m: float | Mapping | None = declared(
+        None, unit="N/m", stage="both", low=0.0, low_open=True, optional=True,
+        doc="ball kn = ks; None: the paper's Table 3 value per size class")
+    ball_shear_ratio: float = declared(1.0, unit="-", stage="both", low=0.0, low_open=True, doc="ball ks / kn")
+    ball_friction: float = declared(0.5, unit="-", stage="both", low=0.0, high=10.0, doc="ball friction coefficient")
+    wall_stiffness_N_per_m: float = declared(1e10, unit="N/m", stage="both", low=0.0, low_open=True,
+                                             doc="wall kn = ks")
+    wall_friction: float = declared(0.7, unit="-", stage="both", low=0.0, high=10.0, doc="wall friction coefficient")
+    density_kg_m3: float = declared(2700.0, unit="kg/m^3", stage="both", low=0.0, low_open=True,
+                                    doc="particle density")
+    contact_model: str = declared("linear", unit="", stage="both", choices=CONTACT_MODEL_NAMES,
+                                  doc="contact model: linear (the paper's), rolling (+ rolling resistance), hertz")
+    contact: Mapping = field(default_factory=dict)
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -39,15 +54,42 @@ class MicroParameters:
         if isinstance(k, Mapping):
             for size, value in k.items():
                 _positive(f"ball_stiffness_N_per_m[{size}]", value)
-        elif k is not None:
-            _positive("ball_stiffness_N_per_m", k)
-        _positive("ball_shear_ratio", self.ball_shear_ratio)
-        if not (isinstance(self.ball_friction, (int, float)) and self.ball_friction >= 0):
-            raise ValueError(f"ball_friction must be >= 0, got {self.ball_friction!r}")
-        _positive("wall_stiffness_N_per_m", self.wall_stiffness_N_per_m)
-        if not (isinstance(self.wall_friction, (int, float)) and self.wall_friction >= 0):
-            raise ValueError(f"wall_friction must be >= 0, got {self.wall_friction!r}")
-        _positive("density_kg_m3", self.density_kg_m3)
+            object.__setattr__(self, "ball_stiffness_N_per_m", None)  # the declarations check the others
+            try:
+                check_declared(self)
+            finally:
+                object.__setattr__(self, "ball_stiffness_N_per_m", k)
+        else:
+            check_declared(self)
+        self._check_contact()
+
+    def _check_contact(self) -> None:
+        if not isinstance(self.contact, Mapping):
+            raise ValueError(f"contact must be a mapping of {self.contact_model} parameter names to values, "
+                             f"got {self.contact!r}")
+        # validated, and stored whole (every parameter of the model) so that equal runs compare equal
+        object.__setattr__(self, "contact", asdict(self.contact_parameters()))
+
+    def contact_parameters(self):
+        """The contact model's parameter object (its defaults where :attr:`contact` is silent)."""
+        from taichi_cbr.contact import model_class
+        from taichi_cbr.declarations import declarations
+
+        cls = model_class(self.contact_model).Parameters
+        known = declarations(cls)
+        unknown = [name for name in self.contact if name not in known]
+        if unknown:
+            raise ValueError(f"{unknown[0]} is not a parameter of contact model {self.contact_model!r}"
+                             f" (its parameters: {', '.join(known) or 'none'})")
+        return cls(**self.contact)
+
+    def with_values(self, values: Mapping) -> "MicroParameters":
+        """A copy with ``values`` (field names, or the contact model's parameter names) replaced."""
+        fields = {k: v for k, v in values.items() if k in self.to_dict() and k not in ("contact_parameters",)}
+        contact = {k: v for k, v in values.items() if k not in fields}
+        if fields.get("contact_model", self.contact_model) != self.contact_model:
+            return replace(self, **fields, contact=contact)  # another model: its defaults, then ``contact``
+        return replace(self, **fields, contact={**self.contact, **contact})
 
     def to_dict(self) -> dict:
         k = self.ball_stiffness_N_per_m
@@ -58,4 +100,14 @@ class MicroParameters:
             "wall_stiffness_N_per_m": self.wall_stiffness_N_per_m,
             "wall_friction": self.wall_friction,
             "density_kg_m3": self.density_kg_m3,
+            "contact_model": self.contact_model,
+            "contact_parameters": asdict(self.contact_parameters()),
         }
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> "MicroParameters":
+        """Inverse of :meth:`to_dict` (also reads dicts of files without the contact model)."""
+        d = dict(data)
+        contact = d.pop("contact_parameters", None) or {}
+        known = {k: v for k, v in d.items() if k in {f for f in cls.__dataclass_fields__} and k not in ("extra",)}
+        return cls(**known, contact=contact)

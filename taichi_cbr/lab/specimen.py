@@ -124,11 +124,14 @@ class FormingProtocol:
         if not self.dt_safety <= 1:
             raise ValueError(f"dt_safety must be in (0, 1], got {self.dt_safety}")
 
-    def engine_config(self) -> EngineConfig:
-        """Engine settings of this protocol (also for penetrating a specimen it formed)."""
+    def engine_config(self, params=None) -> EngineConfig:
+        """Engine settings of this protocol (also for penetrating a specimen it formed), with the
+        contact model of ``params`` (a :class:`~taichi_cbr.lab.params.MicroParameters`; None: linear)."""
+        model = dict(contact_model=params.contact_model, contact_parameters=params.contact_parameters()) \
+            if params is not None else {}
         return EngineConfig(local_damping=self.local_damping, dt_safety=self.dt_safety,
                             gravity_m_s2=(0.0, 0.0, -9.8), neighbours_per_ball=24,
-                            skin_fraction=self.verlet_skin_fraction)
+                            skin_fraction=self.verlet_skin_fraction, **model)
 
 
 # Time step of the paper and fast presets as a fraction of the engine's critical estimate
@@ -254,7 +257,7 @@ class _Former:
                                  else min(c.r_min_m for c in self.classes))
         n_total = sum(self.counts)
         res = protocol.mould_resolution
-        self.sim = Simulation(protocol.engine_config(), ball_capacity=max(n_total, 1), facet_capacity=6 * res + 400, arch=arch,
+        self.sim = Simulation(protocol.engine_config(params), ball_capacity=max(n_total, 1), facet_capacity=6 * res + 400, arch=arch,
                               threads=threads)
         wall = dict(kn=params.wall_stiffness_N_per_m, ks=params.wall_stiffness_N_per_m, friction=params.wall_friction)
         self.wall = wall

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taichi_cbr import __version__
+from taichi_cbr import __version__, registry
 from taichi_cbr.lab.cbr import STANDARDS, compute_cbr
 from taichi_cbr.io.checkpoint import load_checkpoint, save_checkpoint
 from taichi_cbr.lab.gradation import SpecimenSpec
@@ -153,11 +153,12 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         forming = meta["forming"]
         protocol_dict = meta["protocol"]
         protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in protocol_dict.items()})
-        stored = MicroParameters(**meta["params"])
+        stored = MicroParameters.from_dict(meta["params"])
         spec_info = meta["specimen"]
-        sim = Simulation.from_snapshot(snap, protocol.engine_config(), arch=arch, threads=threads,
-                                       facet_capacity=len(snap["facet_body"]) + 600)
-        if params.to_dict() == MicroParameters().to_dict():
+        use_stored = params.to_dict() == MicroParameters().to_dict()
+        sim = Simulation.from_snapshot(snap, protocol.engine_config(stored if use_stored else params), arch=arch,
+                                       threads=threads, facet_capacity=len(snap["facet_body"]) + 600)
+        if use_stored:
             params = stored
         else:
             _apply_ball_parameters(sim, snap, forming["classes"], params, stored)
@@ -236,7 +237,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         "forming": forming,
         "parameters": {"protocol": asdict(protocol), "micro": params.to_dict(), "penetration": asdict(pen_cfg),
                        "engine": sim.config.to_dict(), "dt_s": sim.dt, "standard": standard,
-                       "arch": arch, "threads": threads},
+                       "arch": arch, "threads": threads, "registry": registry.parameter_table(params)},
         "times": {"forming_wall_s": forming_wall, "penetration_wall_s": pen.wall_time_s,
                   "total_wall_s": time.perf_counter() - t_start, "render_s_per_frame": render_seconds},
         "notes": notes,

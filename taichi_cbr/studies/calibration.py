@@ -159,6 +159,12 @@ PARAMETERS = {
                                     (1e8, 1e9, 1e10, 1e11), 0.0, False, None),
     "wall_friction": ParameterInfo("wall_friction", "wall_friction", "-", "linear", (0.1, 0.3, 0.5, 0.7, 0.9),
                                    0.0, False, 0.05),
+    # contact-model parameters (the run's contact_model must be their model); they act in
+    # forming too, so every trial forms its own specimens
+    "rolling_friction": ParameterInfo("rolling_friction", "rolling_friction", "-", "log", (0.05, 0.1, 0.2, 0.4),
+                                      0.0, False, None),
+    "shear_modulus": ParameterInfo("shear_modulus", "shear_modulus_Pa", "Pa", "log", (1e8, 1e9, 1e10, 1e11),
+                                   0.0, False, None),
 }
 
 
@@ -410,7 +416,7 @@ class _Runner:
                         "penetration": asdict(replace(self.penetration, scale=protocol.diameter_scale))}
 
     def params_for(self, values: dict):
-        return replace(self.base, **{PARAMETERS[n].field: v for n, v in values.items()})
+        return self.base.with_values({PARAMETERS[n].field: v for n, v in values.items()})
 
     # -- disk
     def _specimen_path(self, key):
@@ -898,6 +904,8 @@ def calibrate(recording, spec, *, preset="fast", parameters: Sequence[str] = ("b
         message = (f"no value in range fits within {tolerance_percent:g} %: the best found is {values_text} with "
                    f"{measure}; stopped: {stopping}")
     calibrated = {PARAMETERS[n].field: v for n, v in current.items()}
+    if set(calibrated) - set(base.to_dict()):  # contact-model parameters: name their model too
+        calibrated = {"contact_model": base.contact_model, **calibrated}
     per_class = None
     if "ball_stiffness" in current:
         per_class = {f"{c.d_min_mm:g}": current["ball_stiffness"] for c in classes}
@@ -1009,7 +1017,9 @@ def load_calibrated_params(paths, base=None):
     base = base or MicroParameters()
     per_class: dict[float, float] = {}
     scalars: dict = {}
-    fields = set(base.to_dict())
+    from taichi_cbr import registry
+
+    fields = (set(base.to_dict()) - {"contact_parameters"}) | set(registry.entries())
     for p in paths:
         try:
             data = json.loads(Path(p).read_text())
@@ -1044,7 +1054,7 @@ def load_calibrated_params(paths, base=None):
             raise CalibrationError("a uniform ball stiffness and per-class stiffnesses are both given")
         scalars["ball_stiffness_N_per_m"] = per_class
     try:
-        return replace(base, **scalars)
+        return base.with_values(scalars)
     except (TypeError, ValueError) as exc:
         raise CalibrationError(f"parameters from {', '.join(map(str, paths))}: {exc}") from None
 

@@ -78,7 +78,9 @@ SWEEP_AXES = {
     "wall_stiffness": 1e10,
     "wall_friction": 0.7,
     "speed_mm_s": None,  # None = the quasi-static default (PenetrationConfig.speed_m_s)
+    "contact_model": "linear",
 }
+# besides these, any name of the parameter registry (taichi_cbr.registry) is a sweep parameter
 
 RESULT_COLUMNS = ("status", "cbr_percent", "cbr_2_5_percent", "cbr_5_0_percent", "force_2_5_kN", "force_5_kN",
                   "force_8_kN", "n_balls", "porosity_formed", "inertial_number", "forming_wall_s",
@@ -95,8 +97,12 @@ def task_inputs(task: dict):
     t = {**SWEEP_AXES, **task}
     porosity = t["porosity"] if t["porosity"] is not None else default_porosity(t["specimen"], t["preset"])
     spec = named_specimen(t["specimen"], porosity=porosity)
+    from taichi_cbr import registry
+
     params = MicroParameters(ball_stiffness_N_per_m=t["ball_stiffness"], ball_friction=t["ball_friction"],
                              wall_stiffness_N_per_m=t["wall_stiffness"], wall_friction=t["wall_friction"])
+    params = registry.micro_parameters({k: v for k, v in t.items() if k not in SWEEP_AXES or k == "contact_model"},
+                                       params)
     pen = PenetrationConfig(speed_m_s=None if t["speed_mm_s"] is None else float(t["speed_mm_s"]) * 1e-3)
     return spec, t["preset"], params, int(t["seed"]), pen
 
@@ -112,9 +118,13 @@ def build_grid(axes: dict, base: dict | None = None) -> list[dict]:
 
     The order is that of :func:`itertools.product` over the axes in the order given.
     """
-    unknown = [k for k in list(axes) + list(base or {}) if k not in SWEEP_AXES]
+    from taichi_cbr import registry
+
+    known = set(registry.entries())
+    unknown = [k for k in list(axes) + list(base or {}) if k not in SWEEP_AXES and k not in known]
     if unknown:
-        raise ValueError(f"unknown sweep parameter(s) {', '.join(unknown)}; known: {', '.join(SWEEP_AXES)}")
+        raise ValueError(f"unknown sweep parameter(s) {', '.join(unknown)}; known: {', '.join(SWEEP_AXES)} "
+                         f"and the registry's ('taichi-cbr parameters')")
     lists = {}
     for name, values in axes.items():
         values = list(values) if isinstance(values, (list, tuple)) else [values]
@@ -172,6 +182,7 @@ class SweepResult:
 
 def _row(task: dict, record: dict | None, lab=None, window_mm: float = 0.5) -> dict:
     row = {k: task.get(k) for k in SWEEP_AXES}
+    row.update({k: v for k, v in task.items() if k not in SWEEP_AXES})  # registry parameters swept
     row.update({c: None for c in RESULT_COLUMNS})
     if lab is not None:
         row.update(max_error_percent=None, mean_error_percent=None, bias_percent=None)

@@ -98,7 +98,7 @@ def penetrate_task(checkpoint: bytes, spec, preset, params, penetration=None) ->
 
     snap, meta = checkpoint_from_bytes(checkpoint)
     protocol = _protocol(preset)
-    sim = Simulation.from_snapshot(snap, protocol.engine_config(), facet_capacity=len(snap["facet_body"]) + 600)
+    sim = Simulation.from_snapshot(snap, protocol.engine_config(params), facet_capacity=len(snap["facet_body"]) + 600)
     out = _penetrate(sim, spec, protocol, params, meta["forming"]["mould_radius_m"], penetration, True)
     out["forming"] = {k: meta["forming"][k] for k in ("n_balls", "porosity", "coordination_number", "wall_time_s")}
     return out

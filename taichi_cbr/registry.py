@@ -1,0 +1,187 @@
+"""The parameter registry: every micro-parameter and switch of a run, declared once.
+
+Each entry comes from a declared field (:func:`taichi_cbr.declarations.declared`) of one of
+the run's parameter objects, with its unit, allowed values, default and the stage it acts in:
+
+* ``micro``: :class:`~taichi_cbr.lab.params.MicroParameters` (ball and wall stiffness and
+  friction, density, the contact model);
+* ``contact:<model>``: the parameters of one contact model (``rolling_friction``, ...), used
+  when the run's ``contact_model`` is that model;
+* further groups registered by the modules that own them (:func:`register_group`).
+
+The CLI's ``--set NAME=VALUE``, calibration, sweeps and the diagnosis read names from here;
+``result.json`` records the whole set (:func:`parameter_table`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from collections.abc import Iterable, Mapping
+
+from taichi_cbr.declarations import Declaration, declarations
+
+
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    """One registered parameter: ``name`` (what a user types), the ``group`` it belongs to,
+    its :class:`~taichi_cbr.declarations.Declaration` and its default."""
+
+    name: str
+    group: str
+    declaration: Declaration
+    default: object
+
+    def describe(self) -> str:
+        d = self.declaration
+        return f"{self.name} = {self.default!r} ({d.allowed()}; {d.stage}): {d.doc}"
+
+
+_GROUPS: dict[str, object] = {}  # group name -> dataclass (or a callable returning it)
+
+
+def register_group(group: str, cls) -> None:
+    """Register the declared fields of dataclass ``cls`` (or a zero-argument callable returning
+    it, imported on first use) under ``group``."""
+    _GROUPS[group] = cls
+
+
+def _group_class(group: str):
+    cls = _GROUPS[group]
+    return cls if dataclasses.is_dataclass(cls) else cls()
+
+
+def _contact_parameters(name: str):
+    def load():
+        from taichi_cbr.contact import model_class
+
+        return model_class(name).Parameters
+    return load
+
+
+def _micro():
+    from taichi_cbr.lab.params import MicroParameters
+
+    return MicroParameters
+
+
+register_group("micro", _micro)
+register_group("contact:rolling", _contact_parameters("rolling"))
+register_group("contact:hertz", _contact_parameters("hertz"))
+
+
+def entries() -> dict[str, Entry]:
+    """Every registered parameter by name."""
+    out: dict[str, Entry] = {}
+    for group in _GROUPS:
+        cls = _group_class(group)
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+        for name, decl in declarations(cls).items():
+            if name in out:
+                raise RuntimeError(f"parameter {name!r} is declared by {out[name].group} and {group}")
+            out[name] = Entry(name, group, decl, defaults[name])
+    return out
+
+
+def entry(name: str) -> Entry:
+    """The entry ``name``; ValueError naming the closest known names otherwise."""
+    known = entries()
+    if name not in known:
+        close = difflib.get_close_matches(name, known, n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else f"; known: {', '.join(sorted(known))}"
+        raise ValueError(f"unknown parameter {name!r}{hint} (taichi-cbr parameters lists them)")
+    return known[name]
+
+
+def parse_value(name: str, text: str):
+    """The value of ``NAME=VALUE`` text for parameter ``name``, converted and range-checked."""
+    decl = entry(name).declaration
+    raw = text.strip()
+    if decl.optional and raw.lower() in ("none", "default", ""):
+        return None
+    if decl.choices is not None:
+        return decl.check(name, raw)
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(f"{name} must be a number in {decl.allowed()}, got {raw!r}") from None
+    return decl.check(name, value)
+
+
+def parse_settings(pairs: Iterable[str]) -> dict:
+    """``["rolling_friction=0.2", ...]`` -> ``{"rolling_friction": 0.2, ...}`` (each checked)."""
+    out = {}
+    for pair in pairs or ():
+        name, sep, value = pair.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ValueError(f"--set takes NAME=VALUE, got {pair!r}")
+        if name in out:
+            raise ValueError(f"parameter {name} is set twice")
+        out[name] = parse_value(name, value)
+    return out
+
+
+def split_by_group(settings: Mapping) -> dict[str, dict]:
+    """Settings grouped by the group of each name: ``{"micro": {...}, "contact:rolling": {...}}``."""
+    out: dict[str, dict] = {}
+    for name, value in settings.items():
+        out.setdefault(entry(name).group, {})[name] = value
+    return out
+
+
+def micro_parameters(settings: Mapping, base=None):
+    """``base`` (default MicroParameters()) with the ``micro`` and ``contact:*`` settings applied.
+
+    A contact parameter of another model than the run's is refused with both names.
+    """
+    from taichi_cbr.lab.params import MicroParameters
+
+    params = base if base is not None else MicroParameters()
+    groups = split_by_group(settings)
+    micro = groups.pop("micro", {})
+    if micro:
+        params = params.with_values(micro)
+    contact = {}
+    for group, values in groups.items():
+        if not group.startswith("contact:"):
+            continue
+        model = group.split(":", 1)[1]
+        if model != params.contact_model:
+            name = next(iter(values))
+            raise ValueError(f"{name} is a parameter of contact model {model!r}, but the run's contact_model is "
+                             f"{params.contact_model!r} (set contact_model={model})")
+        contact.update(values)
+    return params.with_values(contact) if contact else params
+
+
+def parameter_table(params, extra: Mapping | None = None, sources: Mapping | None = None) -> dict:
+    """The whole set of a run for result files: ``{name: {"value", "unit", "stage", "source"}}``.
+
+    ``params``: the run's MicroParameters; ``extra``: values of other groups by name;
+    ``sources``: name -> "user" / "specimen file" / ... (default "default" where the value is
+    the declared default, else "set").
+    """
+    table = {}
+    values = {**params.to_dict(), **params.to_dict()["contact_parameters"], **(extra or {})}
+    for name, e in entries().items():
+        if e.group.startswith("contact:") and e.group != f"contact:{params.contact_model}":
+            continue
+        if name not in values:
+            continue
+        value = values[name]
+        source = (sources or {}).get(name) or ("default" if value == e.default else "set")
+        table[name] = {"value": value, "unit": e.declaration.unit, "stage": e.declaration.stage, "source": source}
+    return table
+
+
+def listing() -> str:
+    """Every registered parameter, a line each, grouped (``taichi-cbr parameters``)."""
+    lines = []
+    current = None
+    for name, e in entries().items():
+        if e.group != current:
+            current = e.group
+            lines.append(f"[{current}]")
+        lines.append("  " + e.describe())
+    return "\n".join(lines)

@@ -1,0 +1,121 @@
+"""The parameter registry (taichi_cbr.registry), --set and --contact-model, end to end on tiny runs."""
+
+import json
+
+import numpy as np
+import pytest
+
+from taichi_cbr import registry
+from taichi_cbr.cli import main
+from taichi_cbr.declarations import STAGES
+from taichi_cbr.lab.params import MicroParameters
+
+
+def test_every_parameter_is_declared_with_unit_range_stage_and_a_valid_default():
+    entries = registry.entries()
+    for name in ("ball_stiffness_N_per_m", "ball_friction", "wall_friction", "contact_model", "rolling_friction",
+                 "rolling_stiffness_factor", "twisting_friction", "shear_modulus_Pa", "poisson_ratio"):
+        assert name in entries
+    for name, e in entries.items():
+        assert e.declaration.stage in STAGES and e.declaration.doc
+        assert e.declaration.check(name, e.default) == e.default or e.default is None
+
+
+def test_settings_are_parsed_checked_and_routed_to_the_run_parameters():
+    s = registry.parse_settings(["contact_model=rolling", "rolling_friction=0.3", "ball_friction=0.4"])
+    p = registry.micro_parameters(s)
+    assert p.contact_model == "rolling" and p.ball_friction == 0.4
+    assert p.contact_parameters().rolling_friction == 0.3
+    d = p.to_dict()
+    assert d["contact_parameters"] == {"rolling_friction": 0.3, "rolling_stiffness_factor": 1.0,
+                                       "twisting_friction": 0.0}
+    assert MicroParameters.from_dict(d) == p
+    table = registry.parameter_table(p)
+    assert table["rolling_friction"] == {"value": 0.3, "unit": "-", "stage": "both", "source": "set"}
+    assert table["wall_friction"]["source"] == "default" and "poisson_ratio" not in table
+
+
+@pytest.mark.parametrize("pairs, message", [
+    (["rolling_frict=0.3"], r"unknown parameter 'rolling_frict'; did you mean rolling_friction"),
+    (["rolling_friction=2"], r"rolling_friction must be a number in \[0, 1\], got 2.0"),
+    (["ball_friction=abc"], r"ball_friction must be a number in \[0, 10\], got 'abc'"),
+    (["contact_model=jkr"], r"contact_model must be one of linear, rolling, hertz, got 'jkr'"),
+    (["ball_friction=0.2", "ball_friction=0.3"], "ball_friction is set twice"),
+    (["ball_friction"], "--set takes NAME=VALUE"),
+    (["poisson_ratio=0.2"], r"poisson_ratio is a parameter of contact model 'hertz', but the run's contact_model is "
+                            r"'linear' \(set contact_model=hertz\)"),
+])
+def test_bad_settings_are_refused_with_the_name_and_the_range(pairs, message):
+    with pytest.raises(ValueError, match=message):
+        registry.micro_parameters(registry.parse_settings(pairs))
+
+
+def test_cli_refuses_bad_settings_before_any_simulation(capsys, tmp_path):
+    assert main(["run", "--preset", "tiny", "--set", "rolling_friction=0.2", "--out", str(tmp_path)]) == 2
+    assert "rolling_friction is a parameter of contact model 'rolling'" in capsys.readouterr().err
+    assert main(["run", "--preset", "tiny", "--contact-model", "rolling", "--set", "rolling_friction=1.5",
+                 "--out", str(tmp_path)]) == 2
+    assert "rolling_friction must be a number in [0, 1], got 1.5" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+    assert main(["parameters"]) == 0
+    listing = capsys.readouterr().out
+    assert "[contact:rolling]" in listing and "rolling_friction = 0.2 ([0, 1]; both)" in listing
+
+
+def test_calibration_files_and_sweeps_take_registry_parameters(tmp_path):
+    from taichi_cbr.studies.calibration import PARAMETERS, load_calibrated_params
+    from taichi_cbr.studies.sweep import build_grid, task_inputs
+
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps({"contact_model": "rolling", "rolling_friction": 0.15, "ball_friction": 0.4}))
+    p = load_calibrated_params([f])
+    assert p.contact_model == "rolling" and p.contact_parameters().rolling_friction == 0.15
+    assert PARAMETERS["rolling_friction"].field == "rolling_friction"
+    tasks = build_grid({"rolling_friction": [0.1, 0.2]}, {"contact_model": "rolling", "preset": "tiny"})
+    params = [task_inputs(t)[2] for t in tasks]
+    assert [q.contact_parameters().rolling_friction for q in params] == [0.1, 0.2]
+    with pytest.raises(ValueError, match="unknown sweep parameter"):
+        build_grid({"rolling_frict": [0.1]})
+
+
+# --------------------------------------------------------------------------- end to end (tiny)
+@pytest.fixture(scope="module")
+def rolling_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rolling")
+    status = main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", "1", "--threads", "1",
+                   "--contact-model", "rolling", "--set", "rolling_friction=0.3", "--no-snapshots", "--quiet",
+                   "--out", str(out)])
+    return status, out
+
+
+def test_a_run_with_rolling_resistance_records_its_model(rolling_run):
+    status, out = rolling_run
+    assert status == 0
+    result = json.loads((out / "result.json").read_text())
+    params = result["parameters"]
+    assert params["engine"]["contact_model"] == "rolling"
+    assert params["engine"]["contact_parameters"]["rolling_friction"] == 0.3
+    assert params["registry"]["rolling_friction"]["value"] == 0.3
+    assert result["forces"]["force_at_5_mm_kN"] > 0.0
+    from taichi_cbr.io.checkpoint import load_checkpoint
+
+    snap, meta = load_checkpoint(out / "specimen.npz")
+    assert snap["contact_model"] == "rolling" and snap["contact_history"].shape[1] == 7
+    assert meta["params"]["contact_model"] == "rolling"
+
+
+def test_a_formed_specimen_is_penetrated_with_another_contact_model(rolling_run, tmp_path):
+    """The rolling specimen penetrated with Hertz-Mindlin: the shear histories carry over."""
+    status, out = rolling_run
+    assert status == 0
+    assert main(["run", "--specimen-file", str(out / "specimen.npz"), "--contact-model", "hertz", "--set",
+                 "shear_modulus_Pa=1e9", "--threads", "1", "--no-snapshots", "--quiet",
+                 "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert result["parameters"]["engine"]["contact_model"] == "hertz"
+    assert result["parameters"]["engine"]["contact_parameters"]["shear_modulus_Pa"] == 1e9
+    from taichi_cbr.lab.recording import read_recording
+
+    rec = read_recording(tmp_path / "curve.csv")  # refuses non-finite cells
+    curve = np.array([rec.depth_mm, rec.force_kN])
+    assert np.all(np.isfinite(curve)) and result["forces"]["force_at_5_mm_kN"] > 0.0
