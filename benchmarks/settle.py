@@ -52,6 +52,10 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--arch", default="cpu", choices=("cpu", "cuda"))
+    ap.add_argument("--contact-model", default="linear", choices=("linear", "rolling", "hertz"),
+                    help="contact model (rolling and hertz with their default parameters unless --set)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="settings",
+                    help="a contact-model parameter of the registry, e.g. rolling_friction=0.3")
     args = ap.parse_args(argv)
 
     t_start = time.perf_counter()
@@ -70,7 +74,11 @@ def main(argv=None) -> int:
         data = random_start(args.n, args.seed)
     n = len(data)
     top = float(np.max(data[:, 2] + data[:, 3]))
-    sim = Simulation(EngineConfig(dt_s=2e-6, local_damping=0.7, gravity_m_s2=(0.0, 0.0, -9.81)),
+    from taichi_cbr import registry
+
+    params = registry.micro_parameters({"contact_model": args.contact_model, **registry.parse_settings(args.settings)})
+    sim = Simulation(EngineConfig(dt_s=2e-6, local_damping=0.7, gravity_m_s2=(0.0, 0.0, -9.81),
+                                  contact_model=params.contact_model, contact_parameters=params.contact_parameters()),
                      ball_capacity=n, arch=args.arch, threads=args.threads)
     sim.add_wall_body("base", walls.disc(0.0751 / np.cos(np.pi / 64), 0.0, 64), kn=1e7, ks=1e7, friction=0.7)
     sim.add_wall_body("mould", walls.cylinder_side(0.075, -0.001, top + 0.01, 64), kn=1e7, ks=1e7, friction=0.7)
@@ -90,6 +98,7 @@ def main(argv=None) -> int:
     steps = args.steps - 1
     result = {
         "n": n, "start": "file" if args.positions else args.start, "steps": steps, "threads": args.threads,
+        "contact_model": params.contact_model, "contact_parameters": params.to_dict()["contact_parameters"],
         "wall_s": round(wall_s, 3), "steps_per_s": round(steps / wall_s, 1),
         "particle_steps_per_s": float(f"{n * steps / wall_s:.4g}"), "compile_s": round(compile_s, 2),
         "contacts": sim.contact_count(), "ball_ball_contacts": sim.ball_ball_contacts(),

@@ -227,6 +227,11 @@ def test_rolling_snapshot_restores_bit_for_bit():
     sim.run(4000)
     snap = sim.snapshot()
     assert snap["contact_history"].shape[1] == 7 and np.any(snap["contact_history"][:, 3:] != 0)
+    from taichi_cbr.io.export import contacts_mesh
+
+    mesh = contacts_mesh(snap)  # the rolling moments are exported with the force chains
+    pairs = len(snap["contact_pairs"])
+    np.testing.assert_array_equal(mesh.cell_data["rolling_moment_y"][:pairs], snap["contact_history"][:, 4])
     twin = Simulation.from_snapshot(snap, cfg)
     sim.run(3000)
     twin.run(3000)

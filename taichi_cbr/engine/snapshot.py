@@ -31,6 +31,7 @@ def take_snapshot(sim) -> dict:
         "step": sim.step_count,
         "contact_model": sim.contact_model.name,
         "contact_parameters": sim.config.contact_parameter_values(),
+        "contact_history_names": list(sim.contact_model.report_history()),
         "ball_position": get("pos"), "ball_velocity": get("vel"), "ball_angular_velocity": get("omega"),
         "ball_radius": get("radius"), "ball_mass": get("mass"), "ball_inertia": get("inertia"),
         "ball_kn": get("kn"), "ball_ks": get("ks"), "ball_friction": get("mu"), "ball_class": get("cls"),

@@ -200,7 +200,13 @@ def contact_table(snapshot: Mapping[str, Any]) -> dict:
     fs = np.asarray(snapshot.get("contact_shear_force", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
     w = wall_contacts(snapshot)
     nb, nw = len(pairs), len(w["ball"])
+    names = list(snapshot.get("contact_history_names", ("shear_x", "shear_y", "shear_z")))
+    pair_history = np.asarray(snapshot.get("contact_history", fs), dtype=np.float64).reshape(nb, -1)
+    wall_history = np.asarray(snapshot.get("wall_contact_history", np.zeros((0, 0, len(names)))), dtype=np.float64)
+    wall_history = wall_history[w["ball"], w["body"]] if nw else np.zeros((0, pair_history.shape[1]))
     return {
+        "history_names": names,
+        "history": np.concatenate([pair_history, wall_history.reshape(nw, -1)]),
         "kind": np.concatenate([np.zeros(nb, np.int32), np.ones(nw, np.int32)]),
         "ball_i": np.concatenate([pairs[:, 0], w["ball"]]).astype(np.int64),
         "ball_j": np.concatenate([pairs[:, 1], np.full(nw, -1)]).astype(np.int64),
@@ -303,6 +309,8 @@ def contacts_mesh(snapshot: Mapping[str, Any], table=None, info=None):
         cd["normal_force_magnitude"] = np.linalg.norm(fn, axis=1)
         cd["shear_force_magnitude"] = np.linalg.norm(fs, axis=1)
         cd["force_magnitude"] = np.linalg.norm(f, axis=1)
+        for k, name in enumerate(t.get("history_names", [])[3:], start=3):  # beyond the shear force
+            cd[name] = t["history"][:, k]
     _field_data(mesh, info or {})
     return mesh
 
