@@ -92,15 +92,17 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     sim.run(1)
     compile_s = time.perf_counter() - t0 + (t0 - t_start)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sim.run(args.steps - 1)
     wall_s = time.perf_counter() - t0
+    cpu_s = time.process_time() - c0  # CPU time of all this process's threads: less sensitive to a busy machine
     steps = args.steps - 1
     result = {
         "n": n, "start": "file" if args.positions else args.start, "steps": steps, "threads": args.threads,
         "contact_model": params.contact_model, "contact_parameters": params.to_dict()["contact_parameters"],
         "wall_s": round(wall_s, 3), "steps_per_s": round(steps / wall_s, 1),
         "particle_steps_per_s": float(f"{n * steps / wall_s:.4g}"), "compile_s": round(compile_s, 2),
+        "cpu_s": round(cpu_s, 3), "particle_steps_per_cpu_s": float(f"{n * steps / cpu_s:.4g}"),
         "contacts": sim.contact_count(), "ball_ball_contacts": sim.ball_ball_contacts(),
         "ball_wall_contacts": sim.ball_wall_contacts(), "rebuilds": sim.rebuild_count,
         "skin_m_at_end": sim.skin_m,

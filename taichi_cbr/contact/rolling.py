@@ -5,7 +5,7 @@ carries a rolling moment, a spring on the relative rolling rotation limited by a
 moment (Ai, Chen, Rotter & Ooi 2011, Powder Technol. 206:269, model type C; Iwashita & Oda
 1998), and optionally a twisting moment about the normal of the same form:
 
-    M_r <- M_r (turned into the tangent plane) - k_r omega_r dt,   |M_r| <= mu_r R Fn
+    M_r <- M_r (projected on the tangent plane) - k_r omega_r dt,  |M_r| <= mu_r R Fn
     M_t <- M_t - k_t omega_t dt,                                    |M_t| <= mu_t R Fn
     k_r = k_t = f ks R^2
 
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import taichi as ti
 
 from taichi_cbr.contact.base import ContactModel, vec3
-from taichi_cbr.contact.common import coulomb_limit, rotate_shear_history, viscous_damping_coefficient
+from taichi_cbr.contact.common import coulomb_limit, viscous_damping_coefficient
 from taichi_cbr.contact.linear import linear_slip_contact
 from taichi_cbr.declarations import check_declared, declared
 
@@ -48,11 +48,13 @@ def elastic_plastic_moment(moment_old: vec3, normal: vec3, rotation_rate: vec3, 
                            limit: ti.f64, dt: ti.f64) -> vec3:
     """Rolling moment after one step, type C (Ai et al. 2011, eq. 13-15) [N m].
 
-    M = rotate(M_old) - k_r omega_r dt, scaled back to |M| <= ``limit`` (the plastic moment
-    mu_r R Fn [N m]); the stored moment is first turned into the current tangent plane keeping
-    its magnitude, as the shear force is. ``rotation_rate`` [rad/s], ``stiffness`` [N m/rad].
+    M = P(M_old) - k_r omega_r dt, scaled back to |M| <= ``limit`` (the plastic moment
+    mu_r R Fn [N m]); P projects the stored moment onto the current tangent plane (the normal
+    turns by a small angle per step: P changes |M| only to second order in it; unlike the
+    shear force the moment is not rescaled, which saves a square root per contact).
+    ``rotation_rate`` [rad/s], ``stiffness`` [N m/rad].
     """
-    moment = rotate_shear_history(moment_old, normal) - stiffness * rotation_rate * dt
+    moment = moment_old - moment_old.dot(normal) * normal - stiffness * rotation_rate * dt
     return coulomb_limit(moment, limit, 1.0)
 
 
@@ -94,6 +96,8 @@ class RollingModel(ContactModel):
         w_roll = wrel - w_twist * normal
         roll = elastic_plastic_moment(vec3(history[3], history[4], history[5]), normal, w_roll, k_roll,
                                       self.values[0] * r_eff * fn, dt)
-        twist = twisting_moment(history[6], w_twist, k_roll, self.values[2] * r_eff * fn, dt)
+        twist = 0.0
+        if self.values[2] > 0.0:  # the same branch for every contact: twisting resistance on or off
+            twist = twisting_moment(history[6], w_twist, k_roll, self.values[2] * r_eff * fn, dt)
         new_history = ti.Vector([shear[0], shear[1], shear[2], roll[0], roll[1], roll[2], twist], dt=ti.f64)
         return fc, roll + twist * normal, fn, new_history, kn
