@@ -2,9 +2,24 @@
 
 Gradation -> particle counts (eq. 11-17) -> three layers, each generated at random in its
 zone of the mould, settled under gravity, vibrated (5 Hz; 5 cm/s in z with 1 cm/s in x,
-then in y), compacted by a servo-controlled plate to its target height (40, 80, 120 mm)
-with the stress capped at the lab's 15 kN on 150 mm (0.85 MPa), and released by lifting
-the plate slowly until it no longer touches.
+then in y), compacted by a plate to its target height (40, 80, 120 mm), and released by
+lifting the plate slowly until it no longer touches.
+
+Two compaction modes (``FormingProtocol.compaction``, :data:`COMPACTION_MODES`):
+
+* ``"stress"``: a servo-controlled plate with the stress capped at the lab's 15 kN on
+  150 mm (0.85 MPa); it never goes below the target height and the forming fails when it
+  stalls at the cap above the target (beyond the height tolerance).
+* ``"height"``: the plate is driven at constant speed to the target height, whatever the
+  stress (paper 3.2.2: "until the particles are pressed to the specified height"); the
+  stress on it is recorded at every step (peak and end of hold), with no cap.
+
+``FormingProtocol.forming_friction`` gives the balls another friction while the layers are
+generated, settled, vibrated and compacted (lubricated genesis: a low friction gives a
+denser packing, as the frictionless or low-friction generation of PFC samples, Itasca,
+and the radius expansion with friction decrease, REFD, of Yade's triaxial scripts); the
+run's ball friction (``MicroParameters.ball_friction``) is put back on every ball at the
+end of forming, before the specimen is saved and before any surcharge.
 
 ``form_specimen(spec, protocol, params, seed)`` returns the :class:`Simulation` holding the
 formed specimen and a :class:`FormingResult`.
@@ -37,6 +52,8 @@ PAPER_MOULD_HEIGHT_M = 0.194  # paper 3.1 (1.6 x the 120 mm specimen, rounded up
 # after each check)
 COMPACTION_CHECK_UPDATES = 50
 LIFT_CHUNK_STEPS = 100  # steps per launch while the plate is lifted off (loads recorded at every step)
+# FormingProtocol.compaction: "stress" (servo, stress capped) or "height" (plate driven to the height)
+COMPACTION_MODES = ("stress", "height")
 
 
 class FormingError(RuntimeError):
@@ -55,10 +72,18 @@ class FormingProtocol:
     settle_max_time_s / settle_speed_m_s: gravity stage ends when the fastest ball is slower
         than settle_speed_m_s, or after settle_max_time_s.
     vibration_*: sinusoidal velocity of mould and base; cycles per direction (x, then y).
-    compaction_stress_cap_Pa: the servo's stress limit (lab: 15 kN on the 150 mm face).
-    compaction_speed_m_s: fastest plate speed; hold_time_s: time held at the target height;
+    compaction: how the plate compacts each layer, one of :data:`COMPACTION_MODES`:
+        "stress" (servo up to compaction_stress_cap_Pa, default) or "height" (driven to the
+        target height at compaction_speed_m_s, the stress recorded, no cap).
+    compaction_stress_cap_Pa: the servo's stress limit (lab: 15 kN on the 150 mm face);
+        "stress" mode only.
+    compaction_speed_m_s: fastest plate speed ("height": the constant drive speed);
+        hold_time_s: time held at the target height;
     stall_time_s: compaction fails when the plate sits at the stress cap this long without
         progress; lift_speed_m_s: speed at which the plate is lifted off.
+    forming_friction: ball friction coefficient [-] (>= 0) while the layers are formed,
+        restored to the run's ball friction at the end of forming; None = the run's ball
+        friction throughout.
     density_scaling: multiplies the particle density (mass scaling, larger stable time step,
         quasi-static stages only; 1 = none).
     servo_update_steps: steps between servo velocity updates.
@@ -97,6 +122,8 @@ class FormingProtocol:
     servo_update_steps: int = 10
     height_tolerance_m: float | None = None
     verlet_skin_fraction: float = 0.3
+    compaction: str = "stress"
+    forming_friction: float | None = None
 
     def __post_init__(self):
         def positive(name):
@@ -123,6 +150,12 @@ class FormingProtocol:
             raise ValueError(f"local_damping must be in [0, 1), got {self.local_damping}")
         if not self.dt_safety <= 1:
             raise ValueError(f"dt_safety must be in (0, 1], got {self.dt_safety}")
+        if self.compaction not in COMPACTION_MODES:
+            raise ValueError(f"compaction must be one of {', '.join(COMPACTION_MODES)}, got {self.compaction!r}")
+        mu = self.forming_friction
+        if mu is not None and (isinstance(mu, bool) or not isinstance(mu, (int, float)) or not math.isfinite(mu)
+                               or mu < 0):
+            raise ValueError(f"forming_friction must be None or a friction coefficient >= 0, got {mu!r}")
 
     def engine_config(self, params=None) -> EngineConfig:
         """Engine settings of this protocol (also for penetrating a specimen it formed), with the
@@ -194,6 +227,17 @@ class StageRecord:
 
 @dataclass
 class LayerResult:
+    """One formed layer. Heights in m from the base, stresses in Pa (plate force / mould section).
+
+    compacted_height_m: the plate's height at the end of the compaction (or the layer's
+        surface when the plate touched nothing there); rebound_height_m: the plate's height at
+        the first step without contact while it is lifted off (the surface when it touched
+        nothing); spring_back_m = rebound - compacted, the layer's elastic recovery.
+    peak_plate_stress_Pa: highest plate stress during the compaction ("stress": at the servo's
+        updates; "height": at every step); end_plate_stress_Pa: the stress at the servo's last
+        update ("stress") or the last step ("height") before the plate is lifted.
+    """
+
     layer: int
     balls_placed: int
     generation_zone_m: tuple[float, float]
@@ -202,6 +246,8 @@ class LayerResult:
     rebound_height_m: float
     peak_plate_stress_Pa: float
     porosity: float
+    end_plate_stress_Pa: float
+    spring_back_m: float
 
 
 @dataclass
@@ -225,6 +271,9 @@ class FormingResult:
     wall_time_s: float = 0.0
     dt_s: float = 0.0
     resumed_from_layer: int = 0
+    compaction: str = "stress"
+    forming_friction: float | None = None
+    ball_friction_after_forming: list[float] = field(default_factory=list)  # distinct values on the balls
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -268,6 +317,7 @@ class _Former:
             specimen=spec.name, preset=protocol.name, seed=seed, mould_radius_m=self.radius,
             mould_height_m=self.mould_height, specimen_height_m=self.spec.height_m, target_porosity=spec.porosity,
             classes=[c.label for c in self.classes], counts_planned=self.counts, counts_placed=[0] * len(self.counts),
+            compaction=protocol.compaction, forming_friction=protocol.forming_friction,
         )
 
     # -------------------------------------------------------------- helpers
@@ -301,7 +351,7 @@ class _Former:
             cls.append(np.full(n, c))
             kn.append(np.full(n, sc.kn_N_per_m))
             ks.append(np.full(n, sc.kn_N_per_m * self.params.ball_shear_ratio))
-            mu.append(np.full(n, sc.friction))
+            mu.append(np.full(n, sc.friction if p.forming_friction is None else p.forming_friction))
         radii, cls = np.concatenate(radii), np.concatenate(cls)
         existing = (self.sim.positions(), self.sim.radii()) if self.sim.n else (None, None)
         try:
@@ -384,10 +434,52 @@ class _Former:
         plate_radius = self.radius - 5e-4
         sim.add_wall_body("plate", walls.disc(plate_radius, plate_z, self.protocol.mould_resolution), **self.wall)
         area = math.pi * self.radius**2
+        self.progress.stage(f"layer {layer} · compaction to {target * 1000:.0f} mm", None)
+        press = self._press_to_height if p.compaction == "height" else self._press_by_servo
+        plate_z, peak, end_stress = press(layer, target, plate_z, area)
+        self.record(layer, "compaction", t0s, t0w, f"{p.compaction}: peak stress {peak / 1e6:.3f} MPa, "
+                                                   f"{end_stress / 1e6:.3f} MPa before the lift")
+        compacted = plate_z
+        top = self.top_of_balls()
+        if sim.body_load("plate").contacts == 0 and target - top > self.height_tolerance:
+            raise FormingError(
+                f"{self.spec.name}, layer {layer}: too few balls to reach the target height {target * 1000:.1f} mm "
+                f"(the layer's surface is at {top * 1000:.1f} mm and the plate touches nothing there); the target "
+                f"porosity {self.spec.porosity:.3f} is too high for this packing: choose a lower --porosity"
+            )
+        touching = sim.body_load("plate").contacts > 0
+        if not touching:  # the surface lies within the tolerance below the target
+            compacted = top
+        # lift slowly until the plate no longer touches, then remove it
+        t0s, t0w = sim.time_s, time.perf_counter()
+        sim.set_body_velocity("plate", (0.0, 0.0, p.lift_speed_m_s))
+        while touching:
+            plate_contacts = sim.run_recording(LIFT_CHUNK_STEPS, "plate")[:, 0, 3]
+            free = np.flatnonzero(plate_contacts == 0)
+            if free.size:  # the height at the first step without contact (the plate goes on upwards)
+                plate_z += p.lift_speed_m_s * sim.dt * (free[0] + 1)
+                break
+            plate_z += p.lift_speed_m_s * sim.dt * LIFT_CHUNK_STEPS
+            if plate_z > compacted + 0.02:
+                raise FormingError(f"layer {layer}: the plate still touches balls 20 mm above the compacted height")
+        rebound = plate_z if touching else top
+        sim.remove_wall_body("plate")
+        self.record(layer, "plate removal", t0s, t0w, f"released at {rebound * 1000:.2f} mm")
+        self.observe("plate removal", layer)
+        porosity = sim.porosity_in_cylinder(self.radius, 0.0, rebound)
+        return LayerResult(layer, 0, (0.0, 0.0), target, compacted, rebound, peak, porosity, end_stress,
+                           rebound - compacted)
+
+    def _press_by_servo(self, layer, target, plate_z, area):
+        """Stress-capped compaction: the servo drives the plate toward compaction_stress_cap_Pa
+        and never below the target height. Returns (plate height [m], peak stress [Pa],
+        stress at the last update [Pa])."""
+        p = self.protocol
+        sim = self.sim
         servo = StressServo(sim, "plate", ServoConfig(target_stress_Pa=p.compaction_stress_cap_Pa, area_m2=area,
                                                       alpha=p.servo_alpha, max_speed_m_s=p.compaction_speed_m_s,
                                                       update_interval=p.servo_update_steps))
-        self.progress.stage(f"layer {layer} · compaction to {target * 1000:.0f} mm", None)
+        t0s = sim.time_s
         # the stepping kernels run the servo; it never takes the plate below the target height.
         # The host looks at it every COMPACTION_CHECK_UPDATES updates (hold, stall, progress).
         plate_z0 = plate_z
@@ -420,36 +512,36 @@ class _Former:
             self.observe("compaction", layer, f"plate {plate_z * 1000:.1f} mm")
         peak = servo.peak_stress()
         servo.release()
-        self.record(layer, "compaction", t0s, t0w, f"peak stress {peak / 1e6:.3f} MPa")
-        compacted = plate_z
-        top = self.top_of_balls()
-        if sim.body_load("plate").contacts == 0 and target - top > self.height_tolerance:
-            raise FormingError(
-                f"{self.spec.name}, layer {layer}: too few balls to reach the target height {target * 1000:.1f} mm "
-                f"(the layer's surface is at {top * 1000:.1f} mm and the plate touches nothing there); the target "
-                f"porosity {self.spec.porosity:.3f} is too high for this packing: choose a lower --porosity"
-            )
-        touching = sim.body_load("plate").contacts > 0
-        if not touching:  # the surface lies within the tolerance below the target
-            compacted = top
-        # lift slowly until the plate no longer touches, then remove it
-        t0s, t0w = sim.time_s, time.perf_counter()
-        sim.set_body_velocity("plate", (0.0, 0.0, p.lift_speed_m_s))
-        while touching:
-            plate_contacts = sim.run_recording(LIFT_CHUNK_STEPS, "plate")[:, 0, 3]
-            free = np.flatnonzero(plate_contacts == 0)
-            if free.size:  # the height at the first step without contact (the plate goes on upwards)
-                plate_z += p.lift_speed_m_s * sim.dt * (free[0] + 1)
-                break
-            plate_z += p.lift_speed_m_s * sim.dt * LIFT_CHUNK_STEPS
-            if plate_z > compacted + 0.02:
-                raise FormingError(f"layer {layer}: the plate still touches balls 20 mm above the compacted height")
-        rebound = plate_z if touching else top
-        sim.remove_wall_body("plate")
-        self.record(layer, "plate removal", t0s, t0w, f"released at {rebound * 1000:.2f} mm")
-        self.observe("plate removal", layer)
-        porosity = sim.porosity_in_cylinder(self.radius, 0.0, rebound)
-        return LayerResult(layer, 0, (0.0, 0.0), target, compacted, rebound, peak, porosity)
+        return plate_z, peak, state.measured_stress_Pa
+
+    def _press_to_height(self, layer, target, plate_z, area):
+        """Height-controlled compaction: the plate is driven down at constant speed v (at most
+        compaction_speed_m_s, chosen so that n whole steps end exactly at the target:
+        v = (z0 - target) / (n dt)), then held there hold_time_s, whatever the stress. The
+        stress sigma = F_z / A (F_z the balls' force on the plate [N], A the mould section
+        [m^2]) is recorded at every step. Returns (plate height [m], peak stress [Pa],
+        stress at the end of the hold [Pa])."""
+        p = self.protocol
+        sim = self.sim
+        t0s = sim.time_s
+        distance = max(plate_z - target, 0.0)
+        n_drive = int(math.ceil(distance / (p.compaction_speed_m_s * sim.dt))) if distance > 0 else 0
+        n_hold = self.steps_for(p.hold_time_s)
+        chunk = p.servo_update_steps * COMPACTION_CHECK_UPDATES
+        peak, stress, done = 0.0, 0.0, 0
+        if n_drive:
+            sim.set_body_velocity("plate", (0.0, 0.0, -distance / (n_drive * sim.dt)))
+        while done < n_drive + n_hold:
+            k = min(chunk, (n_drive if done < n_drive else n_drive + n_hold) - done)
+            fz = sim.run_recording(k, "plate")[:, 0, 2]
+            done += k
+            if done == n_drive:
+                sim.set_body_velocity("plate", (0.0, 0.0, 0.0))
+            peak, stress = max(peak, float(np.max(fz)) / area), float(fz[-1]) / area
+            plate_z = float(np.mean(sim.body_facets("plate")[:, :, 2]))
+            self.progress.advance_to(sim.time_s - t0s, plate_mm=f"{plate_z * 1000:.1f}", stress_kPa=f"{stress / 1e3:.0f}")
+            self.observe("compaction", layer, f"plate {plate_z * 1000:.1f} mm")
+        return plate_z, peak, stress
 
     # -------------------------------------------------------------- layer checkpoints
     def _checkpoint_key(self) -> dict:
@@ -493,6 +585,13 @@ class _Former:
             return layer + 1
         return 1
 
+    def _restore_run_friction(self) -> None:
+        """Give every ball its size class's friction (the run's ball friction) again."""
+        if self.protocol.forming_friction is not None:
+            cls = np.asarray(self.sim.snapshot()["ball_class"], dtype=int)
+            self.sim.set_ball_parameters(friction=np.asarray([c.friction for c in self.classes])[cls])
+        self.result.ball_friction_after_forming = sorted({float(mu) for mu in self.sim.snapshot()["ball_friction"]})
+
     def run(self):
         t_start = time.perf_counter()
         per_layer = layer_split(self.counts, 3)
@@ -511,6 +610,7 @@ class _Former:
                 self._save_layer(layer)
         finally:
             self.progress.close()
+        self._restore_run_friction()
         r = self.result
         r.n_balls = self.sim.n
         r.porosity = self.sim.porosity_in_cylinder(self.radius, 0.0, self.spec.height_m)
