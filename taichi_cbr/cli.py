@@ -175,6 +175,16 @@ def _add_run_parser(subparsers) -> None:
                         "tiny (half-diameter mould, seconds; not a prediction)")
     p.add_argument("--seed", type=int, default=1, help="random seed of particle sizes and placement")
     p.add_argument("--out", default="runs/cbr", help="output folder")
+    # forming options: fields of FormingProtocol (lab/specimen.py), validated there
+    forming = p.add_argument_group("forming options (override the preset's FormingProtocol)")
+    forming.add_argument("--forming-friction", type=float, default=None, metavar="MU",
+                         help="ball friction while the layers are generated, settled, vibrated and compacted "
+                              "(e.g. 0 or 0.05: lubricated, denser forming); the run's --friction is restored "
+                              "before the surcharge (default: --friction throughout)")
+    forming.add_argument("--compaction", default=None, metavar="stress|height",
+                         help="stress: servo plate to each layer's height with the stress capped at 0.85 MPa (the "
+                              "preset's default); height: plate driven to each layer's height, the stress recorded, "
+                              "no cap")
     p.add_argument("--porosity", type=float,
                    help="target porosity of the specimen, the input of eq. 17 (default: the specimen's own for the "
                         "preset, see the README)")
@@ -214,6 +224,18 @@ def _frame_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _forming_protocol(args):
+    """The preset's FormingProtocol with the forming options given on the command line."""
+    from taichi_cbr.lab.specimen import get_protocol
+
+    overrides = {name: value for name, value in (("forming_friction", args.forming_friction),
+                                                 ("compaction", args.compaction)) if value is not None}
+    if overrides and args.specimen_file:
+        flags = ", ".join("--" + name.replace("_", "-") for name in overrides)
+        raise ValueError(f"{flags}: forming options do not apply to a --specimen-file (it is formed already)")
+    return get_protocol(args.preset, **overrides)
+
+
 def _cmd_run(args) -> int:
     import warnings
 
@@ -246,6 +268,7 @@ def _cmd_run(args) -> int:
             warnings.warn(f"penetration speed {args.speed} mm/s: quasi-static but costly "
                           f"(~{8e-3 / speed:.0f} s of simulated time, millions of steps)", stacklevel=1)
         penetration = PenetrationConfig(speed_m_s=speed, surcharge_mass_kg=args.surcharge_mass)
+        protocol = _forming_protocol(args)
     except ValueError as exc:
         raise _CLIError(str(exc)) from None
     from taichi_cbr.io.checkpoint import CheckpointError
@@ -253,7 +276,7 @@ def _cmd_run(args) -> int:
     from taichi_cbr.lab.virtual_test import run_virtual_cbr, summary_lines
 
     try:
-        outcome = run_virtual_cbr(spec, preset=args.preset, params=params, seed=args.seed, out_dir=args.out,
+        outcome = run_virtual_cbr(spec, preset=protocol, params=params, seed=args.seed, out_dir=args.out,
                                   penetration=penetration, specimen_file=args.specimen_file,
                                   snapshots=not args.no_snapshots, snapshot_interval_s=args.snapshot_interval,
                                   frame_size=_frame_size(args.frame_size),

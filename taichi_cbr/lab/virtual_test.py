@@ -92,7 +92,8 @@ def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = 
 
 
 def _apply_ball_parameters(sim, snap, class_labels, params: MicroParameters, stored: MicroParameters) -> None:
-    """Give a loaded specimen other ball stiffness / friction (the penetration-stage calibration)."""
+    """Give a loaded specimen other ball stiffness (the penetration-stage calibration); the
+    friction is set by :func:`_set_run_friction`."""
     from taichi_cbr.lab.gradation import table3_stiffness
 
     lower_mm = [float(label.split("-")[0]) for label in class_labels]
@@ -106,8 +107,18 @@ def _apply_ball_parameters(sim, snap, class_labels, params: MicroParameters, sto
             per_class = [float(k.get(d, k.get(str(d), table3_stiffness(d)))) for d in lower_mm]
         kn = np.asarray(per_class)[np.asarray(snap["ball_class"], dtype=int)]
         sim.set_ball_parameters(kn=kn, ks=kn * params.ball_shear_ratio)
-    if params.ball_friction != stored.ball_friction:
+
+
+def _set_run_friction(sim, params: MicroParameters) -> list[float]:
+    """Give every ball the run's friction (``params.ball_friction``) unless all have it already
+    (a specimen formed with FormingProtocol.forming_friction has it back from forming; one
+    loaded from a file may have been formed with other parameters). Returns the distinct
+    friction values on the balls afterwards."""
+    friction = sim.snapshot()["ball_friction"]
+    if np.any(friction != params.ball_friction):
         sim.set_ball_parameters(friction=params.ball_friction)
+        friction = sim.snapshot()["ball_friction"]
+    return sorted({float(mu) for mu in friction})
 
 
 def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol = "fast",
@@ -186,6 +197,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     wall = dict(kn=params.wall_stiffness_N_per_m, ks=params.wall_stiffness_N_per_m, friction=params.wall_friction)
     if observer is not None:
         observer.still("specimen", sim.snapshot(), caption=f"{spec_info['name']} · formed specimen")
+    penetration_friction = _set_run_friction(sim, params)  # before the surcharge
     reference = sim.positions().copy()
     if exporter is not None:
         exporter.set_reference(reference)
@@ -233,7 +245,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         "specimen": spec_info, "preset": protocol.name, "seed": seed,
         "cbr": {k: v for k, v in cbr.to_dict().items() if k not in ("corrected_depth_mm", "corrected_force_kN")},
         "forces": forces,
-        "penetration": pen.summary(),
+        "penetration": {**pen.summary(), "ball_friction": penetration_friction},
         "forming": forming,
         "parameters": {"protocol": asdict(protocol), "micro": params.to_dict(), "penetration": asdict(pen_cfg),
                        "engine": sim.config.to_dict(), "dt_s": sim.dt, "standard": standard,
@@ -273,7 +285,8 @@ def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
         f"  force at 2.5 / 5 / 8 mm: {f['force_at_2.5_mm_kN']:.3f} / {f['force_at_5_mm_kN']:.3f} / "
         f"{f['force_at_8_mm_kN']:.3f} kN",
         f"  specimen: {fm['n_balls']} balls, porosity {fm['porosity']:.3f} (target {fm['target_porosity']:.3f}), "
-        f"coordination {fm['coordination_number']:.2f}",
+        f"coordination {fm['coordination_number']:.2f}; compaction by {fm.get('compaction', 'stress')}"
+        + ("" if fm.get("forming_friction") is None else f", forming friction {fm['forming_friction']:g}"),
         f"  penetration speed {pen['speed_m_s'] * 1e3:.3g} mm/s, inertial number "
         + ("undefined" if pen["inertial_number"] is None else f"{pen['inertial_number']:.1e}")
         + ("" if pen["static_fraction"] is None else f", static fraction {pen['static_fraction']:.2f}")
