@@ -127,8 +127,8 @@ def test_forming_options_are_validated():
     assert FormingProtocol(forming_friction=0).forming_friction == 0
     with pytest.raises(ValueError, match="compaction must be one of stress, height, got 'volume'"):
         FormingProtocol(compaction="volume")
-    for bad in (-0.1, float("nan"), True, "0.1"):
-        with pytest.raises(ValueError, match="forming_friction must be None or a friction coefficient >= 0"):
+    for bad in (-0.1, float("nan"), True, "0.1", 11.0):
+        with pytest.raises(ValueError, match=r"forming_friction must be a number in \[0, 10\] or None"):
             FormingProtocol(forming_friction=bad)
 
 
@@ -136,7 +136,7 @@ def test_cli_forming_options_errors(tmp_path, capsys):
     assert main(RUN + ["--compaction", "volume", "--out", str(tmp_path)]) == 2
     assert "compaction must be one of stress, height" in capsys.readouterr().err
     assert main(RUN + ["--forming-friction", "-1", "--out", str(tmp_path)]) == 2
-    assert "forming_friction must be None" in capsys.readouterr().err
+    assert "forming_friction must be a number in [0, 10] or None, got -1.0" in capsys.readouterr().err
     assert main(["run", "--specimen-file", str(tmp_path / "specimen.npz"), "--forming-friction", "0.05",
                  "--out", str(tmp_path)]) == 2
     assert "--forming-friction: forming options do not apply to a --specimen-file" in capsys.readouterr().err

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from taichi_cbr.declarations import check_declared, declared
 from taichi_cbr.lab import walls
 from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from taichi_cbr.engine.config import EngineConfig
@@ -122,10 +123,18 @@ class FormingProtocol:
     servo_update_steps: int = 10
     height_tolerance_m: float | None = None
     verlet_skin_fraction: float = 0.3
-    compaction: str = "stress"
-    forming_friction: float | None = None
+    # declared (taichi_cbr.declarations) but not registered in taichi_cbr.registry: --set, sweeps
+    # and calibration route only the micro and contact groups so far
+    compaction: str = declared("stress", unit="", stage="forming", choices=COMPACTION_MODES,
+                               doc="layer compaction: stress (servo capped at compaction_stress_cap_Pa) or height "
+                                   "(plate driven to the target height, stress recorded, no cap)")
+    forming_friction: float | None = declared(
+        None, unit="-", stage="forming", low=0.0, high=10.0, optional=True,
+        doc="ball friction while the layers are formed, the run's ball friction restored at the end of forming; "
+            "None: the run's ball friction throughout")
 
     def __post_init__(self):
+        check_declared(self)
         def positive(name):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -150,12 +159,6 @@ class FormingProtocol:
             raise ValueError(f"local_damping must be in [0, 1), got {self.local_damping}")
         if not self.dt_safety <= 1:
             raise ValueError(f"dt_safety must be in (0, 1], got {self.dt_safety}")
-        if self.compaction not in COMPACTION_MODES:
-            raise ValueError(f"compaction must be one of {', '.join(COMPACTION_MODES)}, got {self.compaction!r}")
-        mu = self.forming_friction
-        if mu is not None and (isinstance(mu, bool) or not isinstance(mu, (int, float)) or not math.isfinite(mu)
-                               or mu < 0):
-            raise ValueError(f"forming_friction must be None or a friction coefficient >= 0, got {mu!r}")
 
     def engine_config(self, params=None) -> EngineConfig:
         """Engine settings of this protocol (also for penetrating a specimen it formed), with the
