@@ -139,13 +139,22 @@ def _physics(args, params):
     """``params`` with --contact-model and --set applied (ValueError with the name and range)."""
     from taichi_cbr import registry
 
-    settings = registry.parse_settings(args.settings)
+    groups = registry.split_by_group(registry.parse_settings(args.settings))
+    settings = {k: v for group, values in groups.items() if group == "micro" or group.startswith("contact:")
+                for k, v in values.items()}
     if args.contact_model is not None:
         if "contact_model" in settings and settings["contact_model"] != args.contact_model:
             raise ValueError(f"--contact-model {args.contact_model} and --set contact_model="
                              f"{settings['contact_model']} disagree")
         settings = {"contact_model": args.contact_model, **settings}
     return registry.micro_parameters(settings, params)
+
+
+def _settings_protocol(args):
+    """The preset's FormingProtocol with the forming options of --set."""
+    from taichi_cbr import registry
+
+    return registry.forming_protocol(registry.parse_settings(args.settings), args.preset)
 
 
 def _add_run_parser(subparsers) -> None:
@@ -228,8 +237,15 @@ def _forming_protocol(args):
     """The preset's FormingProtocol with the forming options given on the command line."""
     from taichi_cbr.lab.specimen import get_protocol
 
+    from taichi_cbr import registry
+
     overrides = {name: value for name, value in (("forming_friction", args.forming_friction),
                                                  ("compaction", args.compaction)) if value is not None}
+    settings = registry.split_by_group(registry.parse_settings(args.settings)).get("forming", {})
+    twice = sorted(set(overrides) & set(settings))
+    if twice:
+        raise ValueError(f"{twice[0]} is given both as --{twice[0].replace('_', '-')} and with --set")
+    overrides.update(settings)
     if overrides and args.specimen_file:
         flags = ", ".join("--" + name.replace("_", "-") for name in overrides)
         raise ValueError(f"{flags}: forming options do not apply to a --specimen-file (it is formed already)")
@@ -481,7 +497,7 @@ def _cmd_calibrate(args) -> int:
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
     try:
-        result = calibrate(args.recording, spec, preset=args.preset, parameters=args.parameter or ["ball_stiffness"],
+        result = calibrate(args.recording, spec, preset=_settings_protocol(args), parameters=args.parameter or ["ball_stiffness"],
                            base_params=base, seeds=args.seeds, values=args.values, value_range=args.range,
                            method=args.method, step=args.step, tolerance_percent=args.tolerance,
                            resolution=args.resolution, max_trials=args.max_trials, window_mm=args.window,
@@ -542,7 +558,7 @@ def _cmd_validate(args) -> int:
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
     try:
-        data = validate(args.recording, spec, params, preset=args.preset, seeds=args.seeds,
+        data = validate(args.recording, spec, params, preset=_settings_protocol(args), seeds=args.seeds,
                         tolerance_percent=args.tolerance, window_mm=args.window,
                         depth_range_mm=tuple(args.depth_range), penetration=pen, executor=executor, out_dir=args.out,
                         progress=not args.quiet)

@@ -7,6 +7,8 @@ the run's parameter objects, with its unit, allowed values, default and the stag
   friction, density, the contact model);
 * ``contact:<model>``: the parameters of one contact model (``rolling_friction``, ...), used
   when the run's ``contact_model`` is that model;
+* ``forming``: the declared options of :class:`~taichi_cbr.lab.specimen.FormingProtocol`
+  (``forming_friction``, ``compaction``);
 * further groups registered by the modules that own them (:func:`register_group`).
 
 The CLI's ``--set NAME=VALUE``, calibration, sweeps and the diagnosis read names from here;
@@ -65,9 +67,16 @@ def _micro():
     return MicroParameters
 
 
+def _forming():
+    from taichi_cbr.lab.specimen import FormingProtocol
+
+    return FormingProtocol
+
+
 register_group("micro", _micro)
 register_group("contact:rolling", _contact_parameters("rolling"))
 register_group("contact:hertz", _contact_parameters("hertz"))
+register_group("forming", _forming)
 
 
 def entries() -> dict[str, Entry]:
@@ -155,10 +164,21 @@ def micro_parameters(settings: Mapping, base=None):
     return params.with_values(contact) if contact else params
 
 
+def forming_protocol(settings: Mapping, protocol):
+    """``protocol`` (a FormingProtocol or a preset name) with the ``forming`` settings applied."""
+    from taichi_cbr.lab.specimen import get_protocol
+
+    forming = split_by_group(settings).get("forming", {})
+    if isinstance(protocol, str):
+        return get_protocol(protocol, **forming)
+    return dataclasses.replace(protocol, **forming) if forming else protocol
+
+
 def parameter_table(params, extra: Mapping | None = None, sources: Mapping | None = None) -> dict:
     """The whole set of a run for result files: ``{name: {"value", "unit", "stage", "source"}}``.
 
-    ``params``: the run's MicroParameters; ``extra``: values of other groups by name;
+    ``params``: the run's MicroParameters; ``extra``: values of other groups by name (e.g. the
+    forming protocol's, :func:`declared_values`);
     ``sources``: name -> "user" / "specimen file" / ... (default "default" where the value is
     the declared default, else "set").
     """
@@ -173,6 +193,11 @@ def parameter_table(params, extra: Mapping | None = None, sources: Mapping | Non
         source = (sources or {}).get(name) or ("default" if value == e.default else "set")
         table[name] = {"value": value, "unit": e.declaration.unit, "stage": e.declaration.stage, "source": source}
     return table
+
+
+def declared_values(obj) -> dict:
+    """The declared fields of a parameter object (e.g. a FormingProtocol) by name."""
+    return {name: getattr(obj, name) for name in declarations(obj)}
 
 
 def listing() -> str:

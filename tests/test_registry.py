@@ -76,6 +76,20 @@ def test_calibration_files_and_sweeps_take_registry_parameters(tmp_path):
     assert [q.contact_parameters().rolling_friction for q in params] == [0.1, 0.2]
     with pytest.raises(ValueError, match="unknown sweep parameter"):
         build_grid({"rolling_frict": [0.1]})
+    # forming options give the preset's protocol with them
+    tasks = build_grid({"forming_friction": [0.0, 0.1]}, {"preset": "tiny"})
+    protocols = [task_inputs(t)[1] for t in tasks]
+    assert [q.forming_friction for q in protocols] == [0.0, 0.1] and protocols[0].name == "tiny"
+
+
+def test_forming_options_are_registered_and_reach_the_protocol():
+    settings = registry.parse_settings(["forming_friction=0.05", "compaction=height", "ball_friction=0.4"])
+    protocol = registry.forming_protocol(settings, "tiny")
+    assert protocol.forming_friction == 0.05 and protocol.compaction == "height"
+    assert registry.micro_parameters(settings).ball_friction == 0.4  # the micro part as before
+    assert registry.entry("compaction").declaration.stage == "forming"
+    with pytest.raises(ValueError, match="compaction must be one of stress, height"):
+        registry.parse_settings(["compaction=vibro"])
 
 
 # --------------------------------------------------------------------------- end to end (tiny)

@@ -61,7 +61,7 @@ def test_cli_run_bad_input_is_a_clear_error(tmp_path, capsys):
                  "--out", str(tmp_path)]) == 2
     assert "porosity must be in (0, 1)" in capsys.readouterr().err
     assert main(["run", "--stiffness", "0", "--out", str(tmp_path)]) == 2
-    assert "ball_stiffness_N_per_m must be a positive number" in capsys.readouterr().err
+    assert "ball_stiffness_N_per_m must be a number in (0, inf) N/m or None" in capsys.readouterr().err
 
 
 def penetrate(snap, speed, mould_radius, with_sim=False):

@@ -88,7 +88,8 @@ RESULT_COLUMNS = ("status", "cbr_percent", "cbr_2_5_percent", "cbr_5_0_percent",
 
 
 def task_inputs(task: dict):
-    """(spec, preset, params, seed, penetration) of a sweep task dict (see :data:`SWEEP_AXES`)."""
+    """(spec, protocol, params, seed, penetration) of a sweep task dict (see :data:`SWEEP_AXES`; the
+    registry's forming options give the preset's protocol with them)."""
     from taichi_cbr.lab.gradation import named_specimen
     from taichi_cbr.lab.params import MicroParameters
     from taichi_cbr.lab.penetration import PenetrationConfig
@@ -101,10 +102,11 @@ def task_inputs(task: dict):
 
     params = MicroParameters(ball_stiffness_N_per_m=t["ball_stiffness"], ball_friction=t["ball_friction"],
                              wall_stiffness_N_per_m=t["wall_stiffness"], wall_friction=t["wall_friction"])
-    params = registry.micro_parameters({k: v for k, v in t.items() if k not in SWEEP_AXES or k == "contact_model"},
-                                       params)
+    swept = {k: v for k, v in t.items() if k not in SWEEP_AXES or k == "contact_model"}
+    params = registry.micro_parameters(swept, params)
+    protocol = registry.forming_protocol(swept, t["preset"])
     pen = PenetrationConfig(speed_m_s=None if t["speed_mm_s"] is None else float(t["speed_mm_s"]) * 1e-3)
-    return spec, t["preset"], params, int(t["seed"]), pen
+    return spec, protocol, params, int(t["seed"]), pen
 
 
 def sweep_task(task: dict) -> dict:
