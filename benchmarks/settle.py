@@ -49,7 +49,13 @@ def main(argv=None) -> int:
     ap.add_argument("--start", choices=("random", "bed"), default="random")
     ap.add_argument("--positions", help="start state file: lines 'x y z r' [m]")
     ap.add_argument("--steps", type=int, default=20000)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", default="auto",
+                    help="'auto' (the engine picks the team size from measured throughput) or a number")
+    ap.add_argument("--load", type=int, default=0, metavar="N",
+                    help="run N CPU-bound background processes (this machine only) while measuring")
+    ap.add_argument("--compare", action="store_true",
+                    help="run threads auto, 1 and 2, each without and with --load, in separate processes, "
+                         "and print the table")
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--arch", default="cpu", choices=("cpu", "cuda"))
     ap.add_argument("--contact-model", default="linear", choices=("linear", "rolling", "hertz"),
@@ -57,7 +63,65 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="settings",
                     help="a contact-model parameter of the registry, e.g. rolling_friction=0.3")
     args = ap.parse_args(argv)
+    if args.compare:
+        return compare(args, argv if argv is not None else sys.argv[1:])
+    threads = None if args.threads == "auto" else int(args.threads)
+    busy = start_load(args.load)
+    try:
+        return measure(args, threads)
+    finally:
+        stop_load(busy)
 
+
+def start_load(n: int) -> list:
+    """N busy-looping Python processes (stopped by :func:`stop_load`)."""
+    import subprocess
+
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(max(0, n))]
+
+
+def stop_load(procs: list) -> None:
+    for p in procs:
+        p.kill()
+    for p in procs:
+        p.wait()
+
+
+def compare(args, argv: list) -> int:
+    """Threads auto / 1 / 2, without and with the load, each in its own process (Taichi's thread
+    count is fixed per process); prints one JSON line per run, then a table."""
+    import subprocess
+
+    base = [a for a in argv if a != "--compare"]
+    drop = {"--threads", "--load"}
+    cleaned, skip = [], False
+    for a in base:
+        if skip:
+            skip = False
+            continue
+        if a in drop:
+            skip = True
+            continue
+        if not any(a.startswith(d + "=") for d in drop):
+            cleaned.append(a)
+    rows = []
+    for load in (0, args.load):
+        for threads in ("auto", "1", "2"):
+            out = subprocess.run([sys.executable, os.path.abspath(__file__), *cleaned, "--threads", threads,
+                                  "--load", str(load)], capture_output=True, text=True)
+            line = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else "{}"
+            print(line, flush=True)
+            rows.append(json.loads(line))
+        if args.load == 0:
+            break
+    print(f"{'load':>4} {'threads':>7} {'particle-steps/s':>17} {'cpu_s':>7} {'team at end':>11}")
+    for r in rows:
+        print(f"{r.get('load', '?'):>4} {str(r.get('threads')):>7} {r.get('particle_steps_per_s', 0):>17.4g} "
+              f"{r.get('cpu_s', 0):>7.2f} {str(r.get('thread_choice', {}).get('current_team')):>11}")
+    return 0
+
+
+def measure(args, threads) -> int:
     t_start = time.perf_counter()
     from taichi_cbr.lab import walls
     from taichi_cbr.engine.config import EngineConfig
@@ -79,7 +143,7 @@ def main(argv=None) -> int:
     params = registry.micro_parameters({"contact_model": args.contact_model, **registry.parse_settings(args.settings)})
     sim = Simulation(EngineConfig(dt_s=2e-6, local_damping=0.7, gravity_m_s2=(0.0, 0.0, -9.81),
                                   contact_model=params.contact_model, contact_parameters=params.contact_parameters()),
-                     ball_capacity=n, arch=args.arch, threads=args.threads)
+                     ball_capacity=n, arch=args.arch, threads=threads)
     sim.add_wall_body("base", walls.disc(0.0751 / np.cos(np.pi / 64), 0.0, 64), kn=1e7, ks=1e7, friction=0.7)
     sim.add_wall_body("mould", walls.cylinder_side(0.075, -0.001, top + 0.01, 64), kn=1e7, ks=1e7, friction=0.7)
     # wall stiffness 1e7 with the series rule would halve it; the workload asks for a 1e7 contact,
@@ -99,6 +163,7 @@ def main(argv=None) -> int:
     steps = args.steps - 1
     result = {
         "n": n, "start": "file" if args.positions else args.start, "steps": steps, "threads": args.threads,
+        "load": args.load, "thread_choice": sim.thread_choice(),
         "contact_model": params.contact_model, "contact_parameters": params.to_dict()["contact_parameters"],
         "wall_s": round(wall_s, 3), "steps_per_s": round(steps / wall_s, 1),
         "particle_steps_per_s": float(f"{n * steps / wall_s:.4g}"), "compile_s": round(compile_s, 2),

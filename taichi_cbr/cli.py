@@ -125,6 +125,19 @@ def _speed_m_s(args) -> float | None:
     return None if args.speed is None else args.speed * 1e-3
 
 
+def _threads(text: str):
+    """``--threads``: "auto" (None) or a whole number >= 1."""
+    if text == "auto":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be 'auto' or a whole number >= 1, got {text!r}")
+    return value
+
+
 def _add_physics_args(p) -> None:
     """--contact-model and --set NAME=VALUE (the parameter registry, ``taichi-cbr parameters``)."""
     p.add_argument("--contact-model", choices=("linear", "rolling", "hertz"), default=None,
@@ -214,7 +227,9 @@ def _add_run_parser(subparsers) -> None:
     p.add_argument("--snapshot-interval", type=float, default=0.02, metavar="S",
                    help="simulated seconds between animation frames")
     p.add_argument("--frame-size", default="800x600", metavar="WxH", help="size of stills and animation frames, pixels")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    p.add_argument("--threads", type=_threads, default="auto", metavar="auto|N",
+                   help="CPU threads: auto (default) steps on a team of all cores while that is faster and on one "
+                        "thread while the machine is busy, measured as it runs; N fixes the team size")
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="Taichi backend")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--export", choices=("vtk", "tables"), default=None,

@@ -25,6 +25,7 @@ import numpy as np
 
 from taichi_cbr.engine.config import EngineConfig
 from taichi_cbr.engine.runtime import ensure_taichi
+from taichi_cbr.engine.threads import TeamChooser
 
 from taichi_cbr.engine.snapshot import READABLE_SNAPSHOT_FORMATS, SNAPSHOT_FORMAT  # noqa: F401
 
@@ -121,6 +122,8 @@ class Simulation:
         # thread count (the team would wait for a member that never starts) nor the usable cores
         usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         self._team_size = max(1, min(info.threads or (os.cpu_count() or 1), usable, 64))
+        # threads left automatic (None): the team size of each launch follows measured throughput
+        self._teams = TeamChooser(self._team_size, fixed=info.threads)
         self._per_step_kernel = False  # tests: the GPU's one-launch-per-step kernel on the CPU
         from taichi_cbr.engine import state as _state
 
@@ -176,6 +179,10 @@ class Simulation:
         s.ball_force_sum.fill(0.0)
         s.force.fill(0.0)
         s.torque.fill(0.0)
+
+    def thread_choice(self) -> dict:
+        """How the stepping team size is chosen and what was measured (:class:`TeamChooser.summary`)."""
+        return self._teams.summary()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -646,7 +653,9 @@ class Simulation:
 
         On a CPU many steps run per kernel launch (until the neighbour list goes stale or the
         next callback is due): on one thread for models below ``EngineConfig.parallel_threshold``
-        balls, otherwise by a team of all the Taichi threads. On a GPU one launch per step.
+        balls, otherwise by a team of the Taichi threads: the thread count given at start-up, or,
+        left automatic, the team size whose measured throughput is best at the moment (one
+        thread on a busy machine; :mod:`taichi_cbr.engine.threads`). On a GPU one launch per step.
         """
         self._advance(int(n_steps), callback, callback_interval, None)
 
@@ -705,10 +714,14 @@ class Simulation:
                         if b >= 0:
                             record[1][done, slot] = s.body_load_of(self._n_wall, b).to_numpy()
             else:
-                team = 1 if self.n < cfg.parallel_threshold else min(self._team_size, _TEAM_LIMIT[0])
+                team, most = 1, None
+                if self.n >= cfg.parallel_threshold and _TEAM_LIMIT[0] > 1:
+                    team, most = self._teams.choose()
+                    team = min(team, _TEAM_LIMIT[0])
+                stop = next_stop if most is None else min(next_stop, done + most)
                 args = (self.lb, self.n, self._nf, int(moving))
                 bodies, records = record if record is not None else (self._no_record_bodies, self._no_record)
-                tail = (next_stop - done, skin, self._body_disp_since_build, body_speed * dt, self._n_wall, bodies,
+                tail = (stop - done, skin, self._body_disp_since_build, body_speed * dt, self._n_wall, bodies,
                         records, done if record is not None else 0)
                 k = s.step_team(*args, team, *tail) if team > 1 else s.step_serial(*args, *tail)
                 if k < 0:  # the threads did not start together; nothing was changed
@@ -718,6 +731,8 @@ class Simulation:
                     continue
                 self._body_disp_since_build += body_speed * dt * k
                 max_disp = math.sqrt(s.max_disp2[None])
+                if most is not None:
+                    self._teams.record(team, k, time.perf_counter() - launched)
             self._list_stepping_s += time.perf_counter() - launched
             done += k
             self._list_steps += k
