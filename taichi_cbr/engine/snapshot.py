@@ -115,8 +115,11 @@ def _history(snap: dict, history_key: str, shear_key: str, size: int, shape_lead
     data = snap.get(history_key)
     if data is None:
         data = snap[shear_key]
-    data = np.asarray(data, dtype=np.float64).reshape(*shape_lead, -1)
     out = np.zeros((*shape_lead, size))
+    data = np.asarray(data, dtype=np.float64)
+    if data.size == 0:  # no contacts (reshape cannot infer the length of an empty axis)
+        return out
+    data = data.reshape(*shape_lead, -1)
     k = min(size, data.shape[-1])
     out[..., :k] = data[..., :k]
     return out
