@@ -56,11 +56,11 @@ class BodyLoad:
     mean_kn_N_per_m: float
 
 
-def _release(state, handles) -> None:
+def _release(handles) -> None:
     """Give a dead simulation's Taichi objects back to the pools (see state.acquire_state)."""
     from taichi_cbr.engine import state as _state
 
-    _state.release_state(state)
+    _state.release_state(handles["state"])
     _state.release_lists(handles["lists"])
 
 
@@ -165,8 +165,13 @@ class Simulation:
         cap = self._capacity
         self.lb = _state.acquire_lists(cap * self.config.neighbours_per_ball, max(cap * 4, 64), 4096,
                                        self.s.history_size)
-        self._pool_handles = {"lists": self.lb}
-        weakref.finalize(self, _release, self.s, self._pool_handles)
+        self._pool_handles = {"lists": self.lb, "state": self.s}
+        weakref.finalize(self, _release, self._pool_handles)
+        self._clear_state()
+
+    def _clear_state(self) -> None:
+        """Empty lists, no servo, no wall slots, histories and forces zero (a borrowed state may
+        hold another simulation's values)."""
         s = self.s
         s.nbr_start.fill(0)
         s.n_half[None] = 0
@@ -368,6 +373,83 @@ class Simulation:
         if self._dt is not None:
             self._check_dt(self._dt)
         self._needs_rebuild = True
+
+    def replace_balls(self, ids, new_balls: dict | None = None, *, parents=None):
+        """Remove the balls ``ids`` (stable ids) and add ``new_balls``, between two steps of a run;
+        returns the :class:`~taichi_cbr.engine.snapshot.BallRenumbering`.
+
+        ``new_balls``: dict of per-ball arrays named as the snapshot's
+        (:data:`~taichi_cbr.engine.snapshot.NEW_BALL_KEYS`: position [m], velocity [m/s], angular
+        velocity [rad/s], radius [m], mass [kg], inertia [kg m^2], kn, ks [N/m], friction [-], size
+        class); ``parents``: per added ball the id of the removed ball it comes from (or -1), kept
+        in the renumbering. Added balls are not checked against the walls (a fragment lies inside
+        its parent, which may touch a wall).
+
+        Ids change: the balls that stay keep their order and are numbered 0..n_kept-1, the added
+        ones follow in the given order. Every contact of a removed ball is dropped; every other
+        ball keeps its contact histories (ball-ball and ball-wall), so the run goes on as a
+        restore of the edited snapshot would. The forces of the last step (:meth:`body_load`,
+        the snapshot's contact forces) are those of the next step from here on.
+
+        Implemented through the snapshot: one :meth:`snapshot`, the rows and contacts edited in
+        numpy (:func:`~taichi_cbr.engine.snapshot.replace_in_snapshot`), one :meth:`restore` and a
+        neighbour-list rebuild at the next step, so it costs O(balls + contacts) host copies
+        whatever the number of balls replaced. Above the ball capacity, the capacity doubles
+        (with ``EngineConfig.grow_buffers``; else BufferOverflowError), which past the capacity of
+        the Taichi state allocates a new one, whose kernels compile at their first launch.
+        With a fixed time step, new balls whose critical step is below it raise TimestepError
+        (nothing is changed); with the automatic one, the step follows the new balls.
+        """
+        return self._replace_balls(self.snapshot(), ids, new_balls, parents)
+
+    def remove_balls(self, ids):
+        """Remove the balls ``ids`` during a run (see :meth:`replace_balls`); returns the renumbering."""
+        return self._replace_balls(self.snapshot(), ids, None, None)
+
+    def _replace_balls(self, snap: dict, ids, new_balls, parents):
+        """:meth:`replace_balls` on ``snap``, a snapshot of this simulation taken since the last step."""
+        from taichi_cbr.engine.snapshot import replace_in_snapshot
+
+        edited, renumbering = replace_in_snapshot(snap, ids, new_balls, parents)
+        added = len(renumbering.added_ids)
+        if added and self._dt is not None:
+            crit = self.contact_model.critical_timestep(
+                *(np.asarray(new_balls[key], dtype=np.float64) for key in ("ball_mass", "ball_inertia", "ball_kn",
+                                                                           "ball_ks", "ball_radius")),
+                self.config.normal_damping_ratio)
+            if self._dt > crit:
+                raise TimestepError(f"time step {self._dt:.3e} s is above the stable limit {crit:.3e} s of the balls "
+                                    f"to add; use a smaller fixed step or the automatic one (dt_s=None)")
+        n_new = len(edited["ball_radius"])
+        if n_new > self._capacity:
+            if not self.config.grow_buffers:
+                raise BufferOverflowError(f"ball capacity {self._capacity} exceeded: {n_new} balls after the "
+                                          f"replacement; enable EngineConfig.grow_buffers or create the Simulation "
+                                          f"with ball_capacity >= {n_new}")
+            self._grow_ball_capacity(max(n_new, 2 * self._capacity))
+        self.restore(edited)
+        return renumbering
+
+    def _grow_ball_capacity(self, capacity: int) -> None:
+        """Room for ``capacity`` balls; a new Taichi state (servo settings carried over) if the
+        present one is too small. The caller restores a snapshot into it."""
+        self._capacity = int(capacity)
+        if self._capacity <= self.s.ball_capacity:
+            return
+        old = self.s
+        new = self._st.acquire_state(self._capacity, old.facet_capacity, self.config.contact_model,
+                                     self.config.contact_parameters)
+        self.s = new
+        self._pool_handles["state"] = new
+        self._clear_state()
+        new.servo_body[None] = old.servo_body[None]
+        new.servo_cfg.from_numpy(old.servo_cfg.to_numpy())
+        new.servo_out.from_numpy(old.servo_out.to_numpy())
+        self._st.release_state(old)
+        self.contact_model = new.model
+        self._params_on_device = None
+        self._last_pushed_velocity = None
+        self.buffer_growths += 1
 
     def _write_rows(self, first: int, values: dict) -> None:
         """Write host arrays into rows first.. of per-ball fields (read-modify-write)."""
