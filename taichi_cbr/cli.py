@@ -237,7 +237,35 @@ def _add_run_parser(subparsers) -> None:
                         "contact force chains, walls) and the tables steps.csv, balls_final.csv/.npz; "
                         "'tables' writes the tables only")
     _add_physics_args(p)
+    _add_crushing_args(p)
     p.set_defaults(handler=_cmd_run)
+
+
+def _add_crushing_args(p) -> None:
+    """--crushing-sigma0 (turns crushing on) and --crushing-weibull-m; the other crushing
+    parameters keep the defaults of taichi_cbr.engine.crushing.CrushingConfig, where they are
+    declared with their units and ranges (CRUSHING_PARAMETERS)."""
+    from taichi_cbr.engine.crushing import CRUSHING_PARAMETERS, CrushingConfig  # numpy only
+
+    spec = {q.name: q for q in CRUSHING_PARAMETERS}
+    default = CrushingConfig()
+    p.add_argument("--crushing-sigma0", type=float, default=None, metavar="PA",
+                   help=f"crush balls during the penetration (None: no crushing): characteristic strength "
+                        f"sigma0, {spec['sigma0_Pa'].range_text()}, of balls of {default.reference_diameter_m * 1e3:g} "
+                        f"mm; a ball breaks into 4 when the octahedral shear stress of its contact forces exceeds "
+                        f"its Weibull strength (see taichi_cbr.engine.crushing)")
+    p.add_argument("--crushing-weibull-m", type=float, default=default.weibull_modulus, metavar="M",
+                   help=f"Weibull modulus of the ball strengths, {spec['weibull_modulus'].range_text()} "
+                        f"(with --crushing-sigma0)")
+
+
+def _crushing_from_args(args, seed: int):
+    """The CrushingConfig of --crushing-sigma0 / --crushing-weibull-m (None without them)."""
+    if args.crushing_sigma0 is None:
+        return None
+    from taichi_cbr.engine.crushing import CrushingConfig
+
+    return CrushingConfig(sigma0_Pa=args.crushing_sigma0, weibull_modulus=args.crushing_weibull_m, seed=seed)
 
 
 def _frame_size(text: str) -> tuple[int, int]:
@@ -300,6 +328,7 @@ def _cmd_run(args) -> int:
                           f"(~{8e-3 / speed:.0f} s of simulated time, millions of steps)", stacklevel=1)
         penetration = PenetrationConfig(speed_m_s=speed, surcharge_mass_kg=args.surcharge_mass)
         protocol = _forming_protocol(args)
+        crushing = _crushing_from_args(args, args.seed)
     except ValueError as exc:
         raise _CLIError(str(exc)) from None
     from taichi_cbr.io.checkpoint import CheckpointError
@@ -312,7 +341,7 @@ def _cmd_run(args) -> int:
                                   snapshots=not args.no_snapshots, snapshot_interval_s=args.snapshot_interval,
                                   frame_size=_frame_size(args.frame_size),
                                   standard=args.standard, progress=not args.quiet, arch=args.arch,
-                                  threads=args.threads, export=args.export)
+                                  threads=args.threads, export=args.export, crushing=crushing)
     except (FormingError, CheckpointError, ValueError) as exc:
         raise _CLIError(str(exc)) from None
     print("\n".join(summary_lines(outcome)))

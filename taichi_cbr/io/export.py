@@ -110,6 +110,7 @@ STEP_COLUMNS = {
     "contact_count": "ball-ball + ball-wall contacts (every diagnostics_interval_steps steps, NaN between)",
     "unbalanced_force_ratio": "mean unbalanced force / mean contact force, - (every diagnostics_interval_steps "
                               "steps, NaN between)",
+    "crushed_balls": "balls crushed (replaced by their fragments) since the previous row (only with crushing)",
 }
 
 #: Columns of ``balls_final.csv`` / keys of ``balls_final.npz``.
@@ -128,7 +129,7 @@ BALL_COLUMNS = {
     "contacts": "number of ball-ball and ball-wall contacts",
 }
 
-_INT_COLUMNS = {"id", "size_class", "contacts", "servo_held"}
+_INT_COLUMNS = {"id", "size_class", "contacts", "servo_held", "crushed_balls"}
 
 
 # --------------------------------------------------------------------------- files
@@ -391,6 +392,13 @@ class ObserverList:
             used = bool(o.observe(stage, sim_time_s, once, caption, movie, **kwargs)) or used
         return used
 
+    def balls_replaced(self, renumbering) -> None:
+        """Pass a change of the ball ids on to the observers that keep per-ball arrays."""
+        for o in self.observers:
+            hook = getattr(o, "balls_replaced", None)
+            if hook is not None:
+                hook(renumbering)
+
 
 def combine_observers(*observers):
     """None, the only observer, or an :class:`ObserverList` of the ones that are not None."""
@@ -441,6 +449,15 @@ class Exporter:
     def set_reference(self, positions) -> None:
         """Positions (N,3), m, that ``displacement`` is measured from in the frames that follow."""
         self.reference = None if positions is None else np.array(positions, dtype=np.float64).reshape(-1, 3)
+
+    def balls_replaced(self, renumbering) -> None:
+        """The ball ids changed (:class:`~taichi_cbr.engine.snapshot.BallRenumbering`): carry the
+        reference positions over, so that a fragment inherits its parent's displacement."""
+        if self.reference is not None:
+            self.reference = renumbering.carry_positions(self.reference)
+        for series in self._series.values():
+            if series.reference is not None:
+                series.reference = renumbering.carry_positions(series.reference)
 
     @property
     def frames(self) -> list[dict]:

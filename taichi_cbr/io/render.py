@@ -467,6 +467,13 @@ class SnapshotObserver:
         self.render_seconds_total = 0.0
         self._movies: dict[str, _Movie] = {}
 
+    def balls_replaced(self, renumbering) -> None:
+        """The ball ids changed (:class:`~taichi_cbr.engine.snapshot.BallRenumbering`): carry each
+        movie's reference positions over (a fragment inherits its parent's displacement)."""
+        for movie in self._movies.values():
+            if movie.reference is not None:
+                movie.reference = renumbering.carry_positions(movie.reference)
+
     @property
     def seconds_per_frame(self) -> float:
         """Mean wall-clock render time per frame, s (0 before the first frame)."""

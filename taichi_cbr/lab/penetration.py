@@ -5,6 +5,11 @@ specimen and held by the servo at the stress of its 5 kg of load blocks (49.05 N
 0.01555 m^2 = 3.15 kPa). A closed-cylinder indenter (D 50 mm, H 50 mm) is lowered onto the
 centre, and from its first contact with the specimen it is pushed at constant speed to 8 mm
 penetration. The force the balls exert on it is recorded every step.
+
+With a crushing config (:mod:`taichi_cbr.engine.crushing`) the balls are checked for crushing
+every ``check_interval_steps`` steps of the penetration and of the hold after it (not while the
+surcharge settles or the indenter approaches): a ball over its strength is replaced by its
+fragments, the per-step record gets the column ``crushed_balls`` and the result the counts.
 """
 
 from __future__ import annotations
@@ -151,10 +156,15 @@ class PenetrationResult:
     moving_force_kN: float = math.nan
     held_force_kN: float = math.nan
     static_fraction: float = math.nan
+    # particle crushing (None: off): Crusher.summary() plus the balls before and after, the depth
+    # of the first crushing [mm] and the time step at the end [s]; the renumberings of the
+    # crushing events, in order (to carry per-ball arrays such as reference positions)
+    crushing: dict | None = None
+    renumberings: list = field(default_factory=list, repr=False)
 
     def summary(self) -> dict:
         d = asdict(self)
-        for key in ("depth_mm", "force_kN", "time_s", "surcharge_stress_Pa", "table"):
+        for key in ("depth_mm", "force_kN", "time_s", "surcharge_stress_Pa", "table", "renumberings"):
             d.pop(key)
         for key in ("inertial_number", "moving_force_kN", "held_force_kN", "static_fraction"):  # None, not NaN
             d[key] = None if math.isnan(d[key]) else d[key]
@@ -201,10 +211,31 @@ def _highest_top(sim, r_min: float, r_max: float) -> float:
     return float(np.max(pos[sel, 2] + rad[sel])) if np.any(sel) else float(np.max(pos[:, 2] + rad))
 
 
+def _balls_replaced(observer, renumbering) -> None:
+    """Tell an observer that keeps per-ball arrays (reference positions) how the ids changed."""
+    hook = getattr(observer, "balls_replaced", None)
+    if hook is not None:
+        hook(renumbering)
+
+
 def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wall_params: dict,
-                    observer=None, progress: bool = True) -> PenetrationResult:
-    """Surcharge + indenter penetration on the specimen held by ``sim``."""
+                    observer=None, progress: bool = True, crushing=None) -> PenetrationResult:
+    """Surcharge + indenter penetration on the specimen held by ``sim``.
+
+    ``crushing``: a :class:`~taichi_cbr.engine.crushing.CrushingConfig` (or a ready
+    :class:`~taichi_cbr.engine.crushing.Crusher`) to crush balls during the penetration and the
+    hold (module docstring); None = no crushing. After a crushing event the time step is read
+    again (the automatic step follows the fragments) and the steps left to the last depth
+    are counted again.
+    """
+    from taichi_cbr.engine.crushing import Crusher, CrushingConfig
+
+    if isinstance(crushing, CrushingConfig):
+        crushing = Crusher(crushing)
+    elif crushing is not None and not isinstance(crushing, Crusher):
+        raise TypeError(f"crushing must be a CrushingConfig, a Crusher or None, got {type(crushing).__name__}")
     t_wall = time.perf_counter()
+    balls_before = sim.n
     t_sim0 = sim.time_s
     bar = Progress(progress)
     s = config.scale
@@ -249,7 +280,10 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     depth, force, times, surcharge = [], [], [], []
     extra = {"surcharge_stress_kPa": [], "servo_velocity_mm_s": [], "servo_held": [], "kinetic_energy_J": [],
              "contact_count": [], "unbalanced_force_ratio": []}
-    track = {"z": z_ind, "contact_z": None, "servo_steps": 0, "sv": servo.state, "done": 0, "recorded": 0}
+    if crushing is not None:
+        extra["crushed_balls"] = []
+    track = {"z": z_ind, "contact_z": None, "servo_steps": 0, "sv": servo.state, "done": 0, "recorded": 0,
+             "dt": dt, "crushed_pending": 0, "first_crush_mm": None}
 
     def take(loads, speed, n_total):
         """Per-step records after first contact: depth, force, the surcharge servo's states
@@ -257,6 +291,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         k = len(loads)
         if k == 0:
             return
+        dt = track["dt"]  # the step of this launch (crushing events change it between launches)
         step = np.arange(1, k + 1)
         done = track["done"] + step
         z = track["z"] - speed * dt * step
@@ -280,6 +315,10 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         extra["servo_held"].extend(held_flags)
         for key in ("kinetic_energy_J", "contact_count", "unbalanced_force_ratio"):
             extra[key].extend([math.nan] * len(kept))
+        if crushing is not None and len(kept):
+            extra["crushed_balls"].extend([0] * len(kept))
+            extra["crushed_balls"][-len(kept)] = track["crushed_pending"]
+            track["crushed_pending"] = 0
         if states:
             track["sv"] = states[-1]
         track["done"] += k
@@ -287,6 +326,31 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         track["z"] = float(z[-1])
         if len(kept):
             track["recorded"] = int(done[kept[-1]])
+
+    def crush(n_total, penetrating):
+        """The crushing check after a launch, when due; returns the steps of the stage (n_total;
+        while ``penetrating``, counted again from the depth reached if the time step changed).
+        The balls crushed count in the record's row of this step, or in the next row if this
+        step has none."""
+        if crushing is None or not crushing.due(sim):
+            return n_total
+        event = crushing.check(sim)
+        if not event.crushed:
+            return n_total
+        if track["recorded"] == track["done"] and extra["crushed_balls"]:
+            extra["crushed_balls"][-1] += event.crushed
+        else:
+            track["crushed_pending"] += event.crushed
+        if track["first_crush_mm"] is None:
+            track["first_crush_mm"] = (contact_z - track["z"]) * 1e3
+        _balls_replaced(observer, event.renumbering)
+        dt_new = sim.dt
+        if dt_new != track["dt"]:
+            track["dt"] = dt_new
+            if penetrating:  # the steps to the last depth at the new step
+                left = config.max_depth_mm * 1e-3 - (contact_z - track["z"])
+                n_total = track["done"] + int(math.ceil(max(left, 0.0) / (v * dt_new)))
+        return n_total
 
     # approach in launches of APPROACH_CHUNK_STEPS steps, loads recorded at every step: the
     # depth counts from the first step with an indenter contact; the rest of that launch (at
@@ -318,12 +382,16 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     bar.stage(f"penetration at {v * 1000:.3g} mm/s", n_steps * dt)
     t0 = sim.time_s
     diag_every, observe_every = int(config.diagnostics_interval_steps), int(config.observe_interval_steps)
-    launch_most = max(int(LAUNCH_DEPTH_MM * 1e-3 / (v * dt)), 1)
     while track["done"] < n_steps:
         done = track["done"]
-        # one launch per diagnostics interval, or per LAUNCH_DEPTH_MM of depth if that is fewer steps
+        # one launch per diagnostics interval, or per LAUNCH_DEPTH_MM of depth if that is fewer
+        # steps, ending at the next crushing check
+        launch_most = max(int(LAUNCH_DEPTH_MM * 1e-3 / (v * track["dt"])), 1)
         k = min(diag_every - done % diag_every, n_steps - done, launch_most)
+        if crushing is not None:
+            k = min(k, crushing.steps_to_next_check(sim))
         take(sim.run_recording(k, "indenter", "surcharge"), v, n_steps)
+        n_steps = crush(n_steps, True)
         done = track["done"]
         if done % diag_every == 0 and track["recorded"] == done:  # diagnostics of the state after this step
             extra["kinetic_energy_J"][-1] = sim.kinetic_energy()
@@ -339,15 +407,21 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     stages.append({"stage": "penetration", "sim_time_s": sim.time_s - t0 + len(tail) * dt})
     moving = held = static_fraction = math.nan
     if config.hold_time_s > 0:  # indenter held still at the last depth, surcharge still servo-held
-        n_hold = max(int(math.ceil(config.hold_time_s / dt)), 10)
-        bar.stage("hold", n_hold * dt)
-        take(sim.run_recording(n_hold, "indenter", "surcharge"), 0.0, n_steps + n_hold)
-        bar.advance_to(n_hold * dt)
+        n_hold = max(int(math.ceil(config.hold_time_s / track["dt"])), 10)
+        bar.stage("hold", n_hold * track["dt"])
+        t_hold = sim.time_s
+        end = n_steps + n_hold
+        while track["done"] < end:  # in launches ending at the crushing checks
+            k = end - track["done"] if crushing is None else min(end - track["done"], crushing.steps_to_next_check(sim))
+            take(sim.run_recording(k, "indenter", "surcharge"), 0.0, end)
+            crush(end, False)
+        n_hold_time = sim.time_s - t_hold
+        bar.advance_to(n_hold_time)
         held_force = np.asarray(force[n_curve:])
         moving = force_at_depth(depth_a, force_a, float(depth_a[-1]) - 0.05, 0.1)
         held = float(np.mean(held_force[-max(len(held_force) // 10, 1):]))
         static_fraction = max(held, 0.0) / moving if moving > 0 else math.nan
-        stages.append({"stage": "hold", "sim_time_s": n_hold * dt, "moving_force_kN": moving,
+        stages.append({"stage": "hold", "sim_time_s": n_hold_time, "moving_force_kN": moving,
                        "held_force_kN": held})
     bar.close()
     servo.stop()
@@ -356,8 +430,14 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     p5 = force_at_depth(depth_a, force_a, 5.0) * 1e3 / (math.pi * rind**2)
     inertial = (v / rind) * 2.0 * float(np.mean(snap_r)) * math.sqrt(rho / p5) if p5 > 0 else math.nan
     table = {"time_s": np.asarray(times), "depth_mm": np.asarray(depth), "force_kN": np.asarray(force),
-             **{key: np.asarray(val, dtype=np.int32 if key == "servo_held" else np.float64)
+             **{key: np.asarray(val, dtype=np.int32 if key in ("servo_held", "crushed_balls") else np.float64)
                 for key, val in extra.items()}}
+    crushing_summary = None
+    if crushing is not None:
+        crushing_summary = {**crushing.summary(), "balls_before": balls_before, "balls_after": sim.n,
+                            "first_crushing_depth_mm": track["first_crush_mm"], "dt_s_after": sim.dt}
     return PenetrationResult(depth_a, force_a, times_a, np.asarray(surcharge), contact_z, v, inertial,
                              sim.time_s - t_sim0, time.perf_counter() - t_wall, n_steps, stages, table,
-                             moving_force_kN=moving, held_force_kN=held, static_fraction=static_fraction)
+                             moving_force_kN=moving, held_force_kN=held, static_fraction=static_fraction,
+                             crushing=crushing_summary,
+                             renumberings=[e.renumbering for e in crushing.events] if crushing is not None else [])

@@ -126,8 +126,14 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                     penetration: PenetrationConfig | None = None, specimen_file=None, snapshots: bool = True,
                     snapshot_interval_s: float | None = None, frame_size: tuple[int, int] = (800, 600),
                     standard: str = "gbt50123", progress: bool = True,
-                    arch: str = "cpu", threads: int | None = None, export: str | None = None) -> VirtualTestOutcome:
-    """Run the virtual CBR test and write its outputs; see the module docstring."""
+                    arch: str = "cpu", threads: int | None = None, export: str | None = None,
+                    crushing=None) -> VirtualTestOutcome:
+    """Run the virtual CBR test and write its outputs; see the module docstring.
+
+    ``crushing``: a :class:`~taichi_cbr.engine.crushing.CrushingConfig` to crush balls during the
+    penetration (:func:`~taichi_cbr.lab.penetration.run_penetration`); its counts go into
+    ``result.json`` (``penetration.crushing``) and the per-step table (``crushed_balls``).
+    """
     from taichi_cbr.engine.simulation import Simulation
 
     out = Path(out_dir)
@@ -202,7 +208,9 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     if exporter is not None:
         exporter.set_reference(reference)
     pen = run_penetration(sim, pen_cfg, mould_radius_m=forming["mould_radius_m"], wall_params=wall,
-                          observer=stage_observer, progress=progress)
+                          observer=stage_observer, progress=progress, crushing=crushing)
+    for renumbering in pen.renumberings:  # crushed balls: the ids changed
+        reference = renumbering.carry_positions(reference)
     if exporter is not None:
         snap_end = sim.snapshot()
         if exporter.vtk:
@@ -248,6 +256,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         "penetration": {**pen.summary(), "ball_friction": penetration_friction},
         "forming": forming,
         "parameters": {"protocol": asdict(protocol), "micro": params.to_dict(), "penetration": asdict(pen_cfg),
+                       "crushing": crushing.to_dict() if crushing is not None else None,
                        "engine": sim.config.to_dict(), "dt_s": sim.dt, "standard": standard,
                        "arch": arch, "threads": threads, "registry": registry.parameter_table(params, registry.declared_values(protocol))},
         "times": {"forming_wall_s": forming_wall, "penetration_wall_s": pen.wall_time_s,
@@ -295,6 +304,11 @@ def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
         f"total {t['total_wall_s']:.1f} s" + (f", {t['render_s_per_frame']:.2f} s per frame"
                                                if t.get("render_s_per_frame") else ""),
     ]
+    crushed = pen.get("crushing")
+    if crushed:
+        lines.append(f"  crushing: {crushed['crushed_balls']} balls crushed in {crushed['crushing_events']} of "
+                     f"{crushed['checks']} checks ({crushed['balls_before']} -> {crushed['balls_after']} balls, "
+                     f"{crushed['wall_s']:.1f} s)")
     lines += [f"  note: {n}" for n in r["notes"]]
     lines.append(f"  outputs in {outcome.out_dir}/")
     return lines
