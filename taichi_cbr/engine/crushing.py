@@ -107,7 +107,12 @@ class CrushingConfig:
         it is not calibrated.
     weibull_modulus: m [-], [0.5, 50].
     reference_diameter_m: d0 [m], (0, 1].
-    check_interval_steps: steps between two checks, [1, 1e7].
+    check_interval_steps: steps between two checks, [1, 1e7]. A check reads the contact forces
+        (about 13 field copies) and computes the stresses in numpy; measured on the tiny
+        single-9.5 specimen (312 balls, 2 loaded cores): 1.8 ms, the time of 75 steps. A check
+        that crushes also takes a snapshot (3 ms), replaces the balls (2.4 ms) and rebuilds the
+        neighbour list at the next step (2.2 ms): about 10 ms, 400 steps. The default 500 keeps
+        the checks at about 15 % of the stepping.
     fragment_pattern: one of FRAGMENT_PATTERNS.
     min_fragment_radius_m: [m], [0, 1]; a ball of radius R crushes only if
         FRAGMENT_RADIUS_RATIO x R >= this.
@@ -117,7 +122,7 @@ class CrushingConfig:
     sigma0_Pa: float = 20e6
     weibull_modulus: float = 3.0
     reference_diameter_m: float = 0.01
-    check_interval_steps: int = 100
+    check_interval_steps: int = 500
     fragment_pattern: str = "tetrahedral4"
     min_fragment_radius_m: float = 1e-3
     seed: int = 1
@@ -235,7 +240,8 @@ FRAGMENTERS = {"tetrahedral4": tetrahedral_fragments}
 class CrushEvent:
     """One check: the step and time after which it ran, the balls it crushed (their ids before
     the check, stress and strength [Pa]), the renumbering (None if nothing crushed) and its
-    wall time [s] (the snapshot, the stresses and the replacement)."""
+    wall time [s] (reading the contact forces, the stresses and, if any ball crushed, the
+    snapshot and the replacement)."""
 
     step: int
     time_s: float
@@ -278,9 +284,11 @@ class Crusher:
     def check(self, sim) -> CrushEvent:
         """Crush every ball of ``sim`` whose octahedral shear stress in the last step is above
         its strength; returns the event (kept in ``events`` if it crushed any)."""
+        from taichi_cbr.engine.snapshot import take_contact_forces
+
         started = time.perf_counter()
-        snap = sim.snapshot()
-        radius = np.asarray(snap["ball_radius"])
+        forces = take_contact_forces(sim)
+        radius = np.asarray(forces["ball_radius"])
         n = len(radius)
         if n < len(self.strengths_Pa):
             raise RuntimeError(f"the simulation holds {n} balls, fewer than the {len(self.strengths_Pa)} this crusher "
@@ -289,10 +297,11 @@ class Crusher:
         if n > len(self.strengths_Pa):
             self.strengths_Pa = np.concatenate([self.strengths_Pa,
                                                 draw_strengths(radius[len(self.strengths_Pa):], self.config, rng)])
-        stress = octahedral_shear_stress(ball_stress_tensors(snap))
+        stress = octahedral_shear_stress(ball_stress_tensors(forces))
         over = np.flatnonzero(stress > self.strengths_Pa)
         event = CrushEvent(sim.step_count, sim.time_s, over, stress[over], self.strengths_Pa[over])
         if over.size:
+            snap = sim.snapshot()  # the whole state, to edit
             new, parents = FRAGMENTERS[self.config.fragment_pattern](snap, over)
             renumbering = sim._replace_balls(snap, over, new, parents)
             self.strengths_Pa = renumbering.carry(self.strengths_Pa,

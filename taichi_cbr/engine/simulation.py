@@ -394,9 +394,10 @@ class Simulation:
         Implemented through the snapshot: one :meth:`snapshot`, the rows and contacts edited in
         numpy (:func:`~taichi_cbr.engine.snapshot.replace_in_snapshot`), one :meth:`restore` and a
         neighbour-list rebuild at the next step, so it costs O(balls + contacts) host copies
-        whatever the number of balls replaced. Above the ball capacity, the capacity doubles
-        (with ``EngineConfig.grow_buffers``; else BufferOverflowError), which past the capacity of
-        the Taichi state allocates a new one, whose kernels compile at their first launch.
+        whatever the number of balls replaced. Above the ball capacity the capacity grows (with
+        ``EngineConfig.grow_buffers``; else BufferOverflowError): first to that of the Taichi
+        state (a power of two), then into a new state of twice its capacity, whose kernels
+        compile at their first launch (seconds).
         With a fixed time step, new balls whose critical step is below it raise TimestepError
         (nothing is changed); with the automatic one, the step follows the new balls.
         """
@@ -426,19 +427,21 @@ class Simulation:
                 raise BufferOverflowError(f"ball capacity {self._capacity} exceeded: {n_new} balls after the "
                                           f"replacement; enable EngineConfig.grow_buffers or create the Simulation "
                                           f"with ball_capacity >= {n_new}")
-            self._grow_ball_capacity(max(n_new, 2 * self._capacity))
+            self._grow_ball_capacity(n_new)
         self.restore(edited)
         return renumbering
 
-    def _grow_ball_capacity(self, capacity: int) -> None:
-        """Room for ``capacity`` balls; a new Taichi state (servo settings carried over) if the
-        present one is too small. The caller restores a snapshot into it."""
-        self._capacity = int(capacity)
-        if self._capacity <= self.s.ball_capacity:
+    def _grow_ball_capacity(self, needed: int) -> None:
+        """Room for ``needed`` balls: the whole of the present Taichi state (its capacity is a
+        power of two), else a new state of twice that capacity or more (servo settings carried
+        over). The caller restores a snapshot into it."""
+        if needed <= self.s.ball_capacity:
+            self._capacity = self.s.ball_capacity
             return
         old = self.s
-        new = self._st.acquire_state(self._capacity, old.facet_capacity, self.config.contact_model,
-                                     self.config.contact_parameters)
+        new = self._st.acquire_state(max(int(needed), 2 * old.ball_capacity), old.facet_capacity,
+                                     self.config.contact_model, self.config.contact_parameters)
+        self._capacity = new.ball_capacity
         self.s = new
         self._pool_handles["state"] = new
         self._clear_state()

@@ -56,6 +56,19 @@ def take_snapshot(sim) -> dict:
     return snap
 
 
+def take_contact_forces(sim) -> dict:
+    """The part of :func:`take_snapshot` a load measure needs, at about half its cost: the keys
+    ``ball_position``, ``ball_radius``, ``contact_pairs``, ``contact_shear_force``,
+    ``contact_normal_force``, ``contact_history``, ``wall_contact_force`` and
+    ``wall_contact_point``, with the same values."""
+    n = sim.n
+    idx = sim.s.index_of_id.to_numpy()[:n]
+    out = {"ball_position": sim.s.pos.to_numpy()[idx], "ball_radius": sim.s.radius.to_numpy()[idx]}
+    out.update(_pair_contacts(sim, idx))
+    out.update(_wall_contacts(sim, idx))
+    return out
+
+
 def _pair_contacts(sim, idx: np.ndarray) -> dict:
     """Ball pairs that touched in the last step or keep a history, from the kernels' results.
 

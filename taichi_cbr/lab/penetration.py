@@ -391,7 +391,6 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         if crushing is not None:
             k = min(k, crushing.steps_to_next_check(sim))
         take(sim.run_recording(k, "indenter", "surcharge"), v, n_steps)
-        n_steps = crush(n_steps, True)
         done = track["done"]
         if done % diag_every == 0 and track["recorded"] == done:  # diagnostics of the state after this step
             extra["kinetic_energy_J"][-1] = sim.kinetic_energy()
@@ -401,6 +400,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
             bar.advance_to(sim.time_s - t0, depth_mm=f"{depth[-1]:.2f}", force_kN=f"{force[-1]:.3f}")
         if done % observe_every < k:
             observe("penetration", f"penetration · depth {depth[-1]:.2f} mm · F = {force[-1]:.2f} kN")
+        n_steps = crush(n_steps, True)  # after the diagnostics and frames of the state the record saw
     sim.set_body_velocity("indenter", (0.0, 0.0, 0.0))
     n_curve = len(depth)  # the force-depth curve; the hold's rows follow in the per-step table only
     depth_a, force_a, times_a = np.asarray(depth), np.asarray(force), np.asarray(times)
