@@ -193,6 +193,7 @@ def test_ball_between_platens_breaks_at_the_force_its_strength_gives():
     # the platen goes on down by 2.8 mm (the fragments span 1.53 R = 7.7 mm in z): they carry it,
     # none escapes, none crushes
     sim.set_body_velocity("top", (0.0, 0.0, -0.1))
+    crusher.config = replace(crusher.config, check_interval_steps=20)
     carried = 0.0
     for _ in range(int(2.8e-3 / (0.1 * sim.dt)) // 20):
         crusher.run(sim, 20)
