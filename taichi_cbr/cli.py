@@ -243,19 +243,20 @@ def _add_run_parser(subparsers) -> None:
 
 def _add_crushing_args(p) -> None:
     """--crushing-sigma0 (turns crushing on) and --crushing-weibull-m; the other crushing
-    parameters keep the defaults of taichi_cbr.engine.crushing.CrushingConfig, where they are
-    declared with their units and ranges (CRUSHING_PARAMETERS)."""
-    from taichi_cbr.engine.crushing import CRUSHING_PARAMETERS, CrushingConfig  # numpy only
+    parameters keep the defaults of taichi_cbr.engine.crushing.CrushingConfig, whose fields are
+    declared there with their units and ranges."""
+    from taichi_cbr.declarations import declarations
+    from taichi_cbr.engine.crushing import CrushingConfig  # numpy only
 
-    spec = {q.name: q for q in CRUSHING_PARAMETERS}
+    spec = declarations(CrushingConfig)
     default = CrushingConfig()
     p.add_argument("--crushing-sigma0", type=float, default=None, metavar="PA",
                    help=f"crush balls during the penetration (None: no crushing): characteristic strength "
-                        f"sigma0, {spec['sigma0_Pa'].range_text()}, of balls of {default.reference_diameter_m * 1e3:g} "
+                        f"sigma0, {spec['sigma0_Pa'].allowed()}, of balls of {default.reference_diameter_m * 1e3:g} "
                         f"mm; a ball breaks into 4 when the octahedral shear stress of its contact forces exceeds "
                         f"its Weibull strength (see taichi_cbr.engine.crushing)")
     p.add_argument("--crushing-weibull-m", type=float, default=default.weibull_modulus, metavar="M",
-                   help=f"Weibull modulus of the ball strengths, {spec['weibull_modulus'].range_text()} "
+                   help=f"Weibull modulus of the ball strengths, {spec['weibull_modulus'].allowed()} "
                         f"(with --crushing-sigma0)")
 
 

@@ -47,7 +47,8 @@ def kinetic_energy(snap):
     ("check_interval_steps", 2.5, "check_interval_steps must be an integer in [1, 1e+07] steps"),
     ("min_fragment_radius_m", -1e-3, "min_fragment_radius_m must be a number in [0, 1] m"),
     ("seed", -1, "seed must be an integer in [0, "),
-    ("fragment_pattern", "cubes", "fragment_pattern must be one of ('tetrahedral4',)"),
+    ("seed", 1.5, "seed must be an integer in [0, "),
+    ("fragment_pattern", "cubes", "fragment_pattern must be one of tetrahedral4, got 'cubes'"),
 ])
 def test_crushing_config_names_the_bad_field_and_its_range(field, value, message):
     with pytest.raises(ValueError, match=re.escape(message)):

@@ -47,91 +47,70 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from taichi_cbr.declarations import check_declared, declarations, declared
+
 
 # --------------------------------------------------------------------------- parameters
-@dataclass(frozen=True)
-class Parameter:
-    """Declaration of one crushing parameter: unit, allowed range and meaning."""
-
-    name: str
-    unit: str
-    low: float
-    high: float
-    low_open: bool
-    integer: bool
-    doc: str
-
-    def range_text(self) -> str:
-        return f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}]" + (f" {self.unit}" if self.unit != "-" else "")
-
-    def check(self, value) -> None:
-        """ValueError naming the parameter and its range if ``value`` is not allowed."""
-        ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
-        if ok and self.integer:
-            ok = float(value).is_integer()
-        if ok:
-            ok = (value > self.low if self.low_open else value >= self.low) and value <= self.high
-        if not ok:
-            kind = "an integer" if self.integer else "a number"
-            raise ValueError(f"{self.name} must be {kind} in {self.range_text()}, got {value!r}")
-
-
-#: the numeric parameters of :class:`CrushingConfig` (name, unit, allowed range, meaning)
-CRUSHING_PARAMETERS = (
-    Parameter("sigma0_Pa", "Pa", 0.0, 1e10, True, False,
-              "characteristic strength of balls of the reference diameter: 37 % of them survive it"),
-    Parameter("weibull_modulus", "-", 0.5, 50.0, False, False,
-              "Weibull modulus m: the smaller, the wider the scatter of the strengths (and the stronger "
-              "the size effect, sigma_c ~ d^(-3/m))"),
-    Parameter("reference_diameter_m", "m", 0.0, 1.0, True, False, "diameter d0 that sigma0 refers to"),
-    Parameter("check_interval_steps", "steps", 1, 10**7, False, True,
-              "steps between two checks of the balls' stresses (a ball breaks at the first check "
-              "after its stress passed its strength)"),
-    Parameter("min_fragment_radius_m", "m", 0.0, 1.0, False, False,
-              "balls whose fragments would be smaller than this never crush"),
-    Parameter("seed", "-", 0, 2**63 - 1, False, True, "seed of the strengths"),
-)
 FRAGMENT_PATTERNS = ("tetrahedral4",)
 #: fragment radius over parent radius of the tetrahedral pattern: 1 / (1 + sqrt(3/2))
 FRAGMENT_RADIUS_RATIO = 1.0 / (1.0 + math.sqrt(1.5))
 # corners of a regular tetrahedron on the unit sphere (the cube diagonals)
 _TETRAHEDRON = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]]) / math.sqrt(3.0)
+_INTEGER_FIELDS = ("check_interval_steps", "seed")
 
 
 @dataclass(frozen=True)
 class CrushingConfig:
-    """Settings of particle crushing (module docstring; ranges in :data:`CRUSHING_PARAMETERS`).
+    """Settings of particle crushing (module docstring). Every field is declared with its unit,
+    allowed values and stage (:mod:`taichi_cbr.declarations`; listed by
+    ``declarations(CrushingConfig)``); a value out of range is a ValueError naming the field and
+    the range. The fields are not registered in :mod:`taichi_cbr.registry` (``--set`` does not
+    route them; ``taichi-cbr run`` takes ``--crushing-sigma0`` and ``--crushing-weibull-m``).
 
-    sigma0_Pa: characteristic strength [Pa] of balls of diameter ``reference_diameter_m``, (0, 1e10].
-        The default (20 MPa at 10 mm) is of the order of the tensile strength of rock grains;
-        it is not calibrated.
-    weibull_modulus: m [-], [0.5, 50].
-    reference_diameter_m: d0 [m], (0, 1].
-    check_interval_steps: steps between two checks, [1, 1e7]. A check reads the contact forces
-        (about 13 field copies) and computes the stresses in numpy; measured on the tiny
-        single-9.5 specimen (312 balls, 2 loaded cores): 1.8 ms, the time of 75 steps. A check
-        that crushes also takes a snapshot (3 ms), replaces the balls (2.4 ms) and rebuilds the
-        neighbour list at the next step (2.2 ms): about 10 ms, 400 steps. The default 500 keeps
-        the checks at about 15 % of the stepping.
-    fragment_pattern: one of FRAGMENT_PATTERNS.
-    min_fragment_radius_m: [m], [0, 1]; a ball of radius R crushes only if
-        FRAGMENT_RADIUS_RATIO x R >= this.
-    seed: of the strengths, integer >= 0.
+    sigma0_Pa: the default (20 MPa at 10 mm) is of the order of the tensile strength of rock
+        grains; it is not calibrated.
+    check_interval_steps: a check reads the contact forces (about 13 field copies) and computes
+        the stresses in numpy; measured on the tiny single-9.5 specimen (312 balls, 2 loaded
+        cores) 3-12 ms, the time of about 100-250 of its steps. A check that crushes also takes
+        a snapshot, replaces the balls and rebuilds the neighbour list at the next step: 21-29
+        ms (the first check and the first crushing of a process about 0.3 s: Taichi compiles
+        its copy kernels). At the default 500 the checks took 0.9-1.4 s of 13-26 s penetrations.
     """
 
-    sigma0_Pa: float = 20e6
-    weibull_modulus: float = 3.0
-    reference_diameter_m: float = 0.01
-    check_interval_steps: int = 500
-    fragment_pattern: str = "tetrahedral4"
-    min_fragment_radius_m: float = 1e-3
-    seed: int = 1
+    sigma0_Pa: float = declared(20e6, unit="Pa", stage="penetration", low=0.0, low_open=True, high=1e10,
+                                doc="characteristic strength of balls of the reference diameter (37 % survive it)")
+    weibull_modulus: float = declared(3.0, unit="-", stage="penetration", low=0.5, high=50.0,
+                                      doc="Weibull modulus m: the smaller, the wider the scatter of the strengths "
+                                          "and the stronger the size effect sigma_c ~ d^(-3/m)")
+    reference_diameter_m: float = declared(0.01, unit="m", stage="penetration", low=0.0, low_open=True, high=1.0,
+                                           doc="diameter d0 that sigma0 refers to")
+    check_interval_steps: int = declared(500, unit="steps", stage="penetration", low=1, high=1e7,
+                                         doc="steps between two checks (an integer); a ball breaks at the first "
+                                             "check after its stress passed its strength")
+    fragment_pattern: str = declared("tetrahedral4", unit="", stage="penetration", choices=FRAGMENT_PATTERNS,
+                                     doc="fragments of a crushed ball (module docstring)")
+    min_fragment_radius_m: float = declared(1e-3, unit="m", stage="penetration", low=0.0, high=1.0,
+                                            doc="a ball of radius R crushes only if FRAGMENT_RADIUS_RATIO x R "
+                                                "is at least this")
+    seed: int = declared(1, unit="-", stage="penetration", low=0, high=2.0**63 - 1,
+                         doc="seed of the strengths (an integer)")
 
     def __post_init__(self) -> None:
-        for p in CRUSHING_PARAMETERS:
-            p.check(getattr(self, p.name))
-        if self.fragment_pattern not in FRAGMENT_PATTERNS:
-            raise ValueError(f"fragment_pattern must be one of {FRAGMENT_PATTERNS}, got {self.fragment_pattern!r}")
+        spec = declarations(self)
+        for name in _INTEGER_FIELDS:
+            value = getattr(self, name)
+            whole = not isinstance(value, bool) and (isinstance(value, numbers.Integral)
+                                                     or (isinstance(value, float) and value.is_integer()))
+            try:
+                whole = whole and spec[name].check(name, float(value)) is not None
+            except ValueError:
+                whole = False
+            if not whole:
+                raise ValueError(f"{name} must be an integer in {spec[name].allowed()}, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        check_declared(self)
+        for name in _INTEGER_FIELDS:  # check_declared stores numbers as floats
+            object.__setattr__(self, name, int(getattr(self, name)))
 
     def to_dict(self) -> dict:
         return asdict(self)
