@@ -261,12 +261,17 @@ def _add_crushing_args(p) -> None:
 
 
 def _crushing_from_args(args, seed: int):
-    """The CrushingConfig of --crushing-sigma0 / --crushing-weibull-m (None without them)."""
-    if args.crushing_sigma0 is None:
-        return None
-    from taichi_cbr.engine.crushing import CrushingConfig
+    """The CrushingConfig of --crushing-sigma0 / --crushing-weibull-m and the crushing names of
+    --set (None without any of them)."""
+    from taichi_cbr import registry
 
-    return CrushingConfig(sigma0_Pa=args.crushing_sigma0, weibull_modulus=args.crushing_weibull_m, seed=seed)
+    settings = registry.parse_settings(args.settings)
+    base = None
+    if args.crushing_sigma0 is not None:
+        from taichi_cbr.engine.crushing import CrushingConfig
+
+        base = CrushingConfig(sigma0_Pa=args.crushing_sigma0, weibull_modulus=args.crushing_weibull_m)
+    return registry.crushing_config(settings, base, seed)
 
 
 def _frame_size(text: str) -> tuple[int, int]:

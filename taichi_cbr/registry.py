@@ -9,6 +9,8 @@ the run's parameter objects, with its unit, allowed values, default and the stag
   when the run's ``contact_model`` is that model;
 * ``forming``: the declared options of :class:`~taichi_cbr.lab.specimen.FormingProtocol`
   (``forming_friction``, ``compaction``);
+* ``crushing``: :class:`~taichi_cbr.engine.crushing.CrushingConfig` (``sigma0_Pa``, ...): any of
+  them set turns particle crushing on;
 * further groups registered by the modules that own them (:func:`register_group`).
 
 The CLI's ``--set NAME=VALUE``, calibration, sweeps and the diagnosis read names from here;
@@ -76,7 +78,14 @@ def _forming():
 register_group("micro", _micro)
 register_group("contact:rolling", _contact_parameters("rolling"))
 register_group("contact:hertz", _contact_parameters("hertz"))
+def _crushing():
+    from taichi_cbr.engine.crushing import CrushingConfig
+
+    return CrushingConfig
+
+
 register_group("forming", _forming)
+register_group("crushing", _crushing)
 
 
 def entries() -> dict[str, Entry]:
@@ -172,6 +181,18 @@ def forming_protocol(settings: Mapping, protocol):
     if isinstance(protocol, str):
         return get_protocol(protocol, **forming)
     return dataclasses.replace(protocol, **forming) if forming else protocol
+
+
+def crushing_config(settings: Mapping, base=None, seed: int | None = None):
+    """The CrushingConfig of the ``crushing`` settings over ``base`` (None: off unless a crushing
+    setting is given, then the defaults with them); ``seed`` draws the strengths when given."""
+    crushing = split_by_group(settings).get("crushing", {})
+    if not crushing and base is None:
+        return None
+    from taichi_cbr.engine.crushing import CrushingConfig
+
+    extra = {} if seed is None or "seed" in crushing else {"seed": seed}
+    return dataclasses.replace(base if base is not None else CrushingConfig(), **crushing, **extra)
 
 
 def parameter_table(params, extra: Mapping | None = None, sources: Mapping | None = None) -> dict:

@@ -82,6 +82,17 @@ def test_calibration_files_and_sweeps_take_registry_parameters(tmp_path):
     assert [q.forming_friction for q in protocols] == [0.0, 0.1] and protocols[0].name == "tiny"
 
 
+def test_crushing_parameters_turn_crushing_on():
+    from taichi_cbr.studies.sweep import build_grid, task_inputs
+
+    assert registry.crushing_config({}) is None
+    c = registry.crushing_config(registry.parse_settings(["sigma0_Pa=5e6", "weibull_modulus=4"]), seed=3)
+    assert c.sigma0_Pa == 5e6 and c.weibull_modulus == 4 and c.seed == 3
+    tasks = build_grid({"sigma0_Pa": [1e6, 1e7]}, {"preset": "tiny"})
+    assert [task_inputs(t)[5].sigma0_Pa for t in tasks] == [1e6, 1e7]
+    assert task_inputs(build_grid({"seed": [1]})[0])[5] is None
+
+
 def test_forming_options_are_registered_and_reach_the_protocol():
     settings = registry.parse_settings(["forming_friction=0.05", "compaction=height", "ball_friction=0.4"])
     protocol = registry.forming_protocol(settings, "tiny")

@@ -258,7 +258,9 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         "parameters": {"protocol": asdict(protocol), "micro": params.to_dict(), "penetration": asdict(pen_cfg),
                        "crushing": crushing.to_dict() if crushing is not None else None,
                        "engine": sim.config.to_dict(), "dt_s": sim.dt, "standard": standard,
-                       "arch": arch, "threads": threads, "registry": registry.parameter_table(params, registry.declared_values(protocol))},
+                       "arch": arch, "threads": threads, "registry": registry.parameter_table(
+                           params, {**registry.declared_values(protocol),
+                                    **(registry.declared_values(crushing) if crushing is not None else {})})},
         "times": {"forming_wall_s": forming_wall, "penetration_wall_s": pen.wall_time_s,
                   "total_wall_s": time.perf_counter() - t_start, "render_s_per_frame": render_seconds},
         "notes": notes,

@@ -88,7 +88,7 @@ RESULT_COLUMNS = ("status", "cbr_percent", "cbr_2_5_percent", "cbr_5_0_percent",
 
 
 def task_inputs(task: dict):
-    """(spec, protocol, params, seed, penetration) of a sweep task dict (see :data:`SWEEP_AXES`; the
+    """(spec, protocol, params, seed, penetration, crushing) of a sweep task dict (see :data:`SWEEP_AXES`; the
     registry's forming options give the preset's protocol with them)."""
     from taichi_cbr.lab.gradation import named_specimen
     from taichi_cbr.lab.params import MicroParameters
@@ -106,7 +106,8 @@ def task_inputs(task: dict):
     params = registry.micro_parameters(swept, params)
     protocol = registry.forming_protocol(swept, t["preset"])
     pen = PenetrationConfig(speed_m_s=None if t["speed_mm_s"] is None else float(t["speed_mm_s"]) * 1e-3)
-    return spec, protocol, params, int(t["seed"]), pen
+    crushing = registry.crushing_config(swept, seed=int(t["seed"]))
+    return spec, protocol, params, int(t["seed"]), pen, crushing
 
 
 def sweep_task(task: dict) -> dict:

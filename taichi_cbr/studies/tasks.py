@@ -62,7 +62,8 @@ def form_specimen_task(spec, preset, params, seed: int) -> dict:
             "wall_s": time.perf_counter() - t0}
 
 
-def _penetrate(sim, spec, protocol, params, mould_radius_m: float, penetration, set_balls: bool) -> dict:
+def _penetrate(sim, spec, protocol, params, mould_radius_m: float, penetration, set_balls: bool,
+               crushing=None) -> dict:
     from taichi_cbr.lab.penetration import PenetrationConfig, binned_curve, force_at_depth, run_penetration
 
     t0 = time.perf_counter()
@@ -73,7 +74,8 @@ def _penetrate(sim, spec, protocol, params, mould_radius_m: float, penetration, 
         sim.set_ball_parameters(kn=kn, ks=kn * params.ball_shear_ratio, friction=params.ball_friction)
     cfg = replace(penetration or PenetrationConfig(), scale=protocol.diameter_scale)
     wall = dict(kn=params.wall_stiffness_N_per_m, ks=params.wall_stiffness_N_per_m, friction=params.wall_friction)
-    pen = run_penetration(sim, cfg, mould_radius_m=mould_radius_m, wall_params=wall, progress=False)
+    pen = run_penetration(sim, cfg, mould_radius_m=mould_radius_m, wall_params=wall, progress=False,
+                          crushing=crushing)
     depth, force = binned_curve(pen.depth_mm, pen.force_kN, 0.02)
     forces = {f"{d:g}": force_at_depth(pen.depth_mm, pen.force_kN, d) for d in (2.5, 5.0, 8.0)}
     cbr = None
@@ -88,7 +90,7 @@ def _penetrate(sim, spec, protocol, params, mould_radius_m: float, penetration, 
             "penetration": pen.summary(), "dt_s": sim.dt, "wall_s": time.perf_counter() - t0}
 
 
-def penetrate_task(checkpoint: bytes, spec, preset, params, penetration=None) -> dict:
+def penetrate_task(checkpoint: bytes, spec, preset, params, penetration=None, crushing=None) -> dict:
     """Surcharge + penetration on a formed specimen (checkpoint bytes) with ``params``.
 
     The balls' kn, ks and friction are set from ``params`` before the surcharge (per size class
@@ -99,18 +101,19 @@ def penetrate_task(checkpoint: bytes, spec, preset, params, penetration=None) ->
     snap, meta = checkpoint_from_bytes(checkpoint)
     protocol = _protocol(preset)
     sim = Simulation.from_snapshot(snap, protocol.engine_config(params), facet_capacity=len(snap["facet_body"]) + 600)
-    out = _penetrate(sim, spec, protocol, params, meta["forming"]["mould_radius_m"], penetration, True)
+    out = _penetrate(sim, spec, protocol, params, meta["forming"]["mould_radius_m"], penetration, True, crushing)
     out["forming"] = {k: meta["forming"][k] for k in ("n_balls", "porosity", "coordination_number", "wall_time_s")}
     return out
 
 
-def virtual_test_task(spec, preset, params, seed: int, penetration=None) -> dict:
-    """Form a specimen and penetrate it (no files); returns the penetration result and forming summary."""
+def virtual_test_task(spec, preset, params, seed: int, penetration=None, crushing=None) -> dict:
+    """Form a specimen and penetrate it (no files); returns the penetration result and forming summary.
+    ``crushing``: a :class:`~taichi_cbr.engine.crushing.CrushingConfig` (None: no crushing)."""
     from taichi_cbr.lab.specimen import form_specimen
 
     protocol = _protocol(preset)
     sim, result = form_specimen(spec, protocol, params, seed, progress=False)
-    out = _penetrate(sim, spec, protocol, params, result.mould_radius_m, penetration, False)
+    out = _penetrate(sim, spec, protocol, params, result.mould_radius_m, penetration, False, crushing)
     out["forming"] = {"n_balls": result.n_balls, "porosity": result.porosity,
                       "coordination_number": result.coordination_number, "wall_time_s": result.wall_time_s}
     return out
