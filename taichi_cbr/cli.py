@@ -164,10 +164,15 @@ def _physics(args, params):
 
 
 def _settings_protocol(args):
-    """The preset's FormingProtocol with the forming options of --set."""
+    """The preset's FormingProtocol with the forming options of --set (calibrate, validate: the
+    crushing parameters, which these commands do not apply, are refused)."""
     from taichi_cbr import registry
 
-    return registry.forming_protocol(registry.parse_settings(args.settings), args.preset)
+    settings = registry.parse_settings(args.settings)
+    crushing = registry.split_by_group(settings).get("crushing")
+    if crushing:
+        raise ValueError(f"{next(iter(crushing))}: crushing parameters apply to 'run' and 'sweep', not here")
+    return registry.forming_protocol(settings, args.preset)
 
 
 def _add_run_parser(subparsers) -> None:
