@@ -56,6 +56,9 @@ def main(argv=None) -> int:
     ap.add_argument("--compare", action="store_true",
                     help="run threads auto, 1 and 2, each without and with --load, in separate processes, "
                          "and print the table")
+    ap.add_argument("--lammps-python", metavar="PYTHON",
+                    help="with --compare: also run benchmarks/lammps_settle.py with this interpreter (one that "
+                         "has the lammps package) on the same start state, in the same run")
     ap.add_argument("--seed", type=int, default=12345)
     ap.add_argument("--arch", default="cpu", choices=("cpu", "cuda"))
     ap.add_argument("--contact-model", default="linear", choices=("linear", "rolling", "hertz"),
@@ -93,7 +96,7 @@ def compare(args, argv: list) -> int:
     import subprocess
 
     base = [a for a in argv if a != "--compare"]
-    drop = {"--threads", "--load"}
+    drop = {"--threads", "--load", "--lammps-python"}
     cleaned, skip = [], False
     for a in base:
         if skip:
@@ -112,6 +115,13 @@ def compare(args, argv: list) -> int:
             line = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else "{}"
             print(line, flush=True)
             rows.append(json.loads(line))
+        if args.lammps_python:
+            positions = args.positions or os.path.join(HERE, "..", "..", "shared", "bench", f"bed_{args.n}_cyl.txt")
+            out = subprocess.run([args.lammps_python, os.path.join(HERE, "lammps_settle.py"), "--positions", positions,
+                                  "--steps", str(args.steps), "--load", str(load)], capture_output=True, text=True)
+            line = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else "{}"
+            print(line, flush=True)
+            rows.append({**json.loads(line), "threads": "lammps"})
         if args.load == 0:
             break
     print(f"{'load':>4} {'threads':>7} {'particle-steps/s':>17} {'cpu_s':>7} {'team at end':>11}")
