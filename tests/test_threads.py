@@ -18,18 +18,24 @@ def test_the_chooser_falls_back_to_one_thread_and_returns_to_the_team(monkeypatc
     monkeypatch.setattr(th.time, "perf_counter", lambda: clock[0])
     monkeypatch.setattr(th, "free_cores", lambda usable: usable)
     c = TeamChooser(2)
-    assert c.choose() == (2, th.LAUNCH_STEPS)  # a quiet machine: start with the team
-    c.record(2, 500, 500 * 4e-3)  # busy: the team takes 4 ms a step
+    assert c.choose() == (2, th.PROBE_STEPS)  # a quiet machine: start with the team, briefly
+    c.record(2, 10, 10 * 4e-3)  # busy: the team takes 4 ms a step
     assert c.choose() == (1, th.PROBE_STEPS)  # the other size is probed at once
-    c.record(1, 50, 50 * 1e-3)
+    c.record(1, 10, 10 * 1e-3)
     assert c.current == 1 and c.switches == 1
     for _ in range(5):  # until the next probe, one thread
         assert c.choose() == (1, th.LAUNCH_STEPS)
         c.record(1, 500, 500 * 1e-3)
     clock[0] += th.PROBE_INTERVAL_S
+    assert c.choose() == (2, th.PROBE_STEPS)  # still busy: the probe loses
+    c.record(2, 10, 10 * 4e-3)
+    assert c.current == 1
+    clock[0] += th.PROBE_INTERVAL_S
+    assert c.choose() == (1, th.LAUNCH_STEPS)  # the next probe waits twice as long
+    clock[0] += th.PROBE_INTERVAL_S
     assert c.choose() == (2, th.PROBE_STEPS)  # quiet again: the team is faster
-    c.record(2, 50, 50 * 0.55e-3)
-    assert c.current == 2 and c.switches == 2 and c.probes == 2
+    c.record(2, 10, 10 * 0.55e-3)
+    assert c.current == 2 and c.switches == 2 and c.probes == 3
 
 
 def test_results_do_not_depend_on_the_team_choice(monkeypatch):

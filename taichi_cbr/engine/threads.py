@@ -6,8 +6,8 @@ on a busy one a member whose partner has been descheduled spins until the partne
 and the team can be several times slower than one thread. Taichi kernels cannot yield the CPU,
 so the remedy is on the host: with ``threads`` left automatic, :class:`TeamChooser` times every
 launch, keeps the recent cost per step of each team size, runs the cheaper one, and probes the
-other with a short launch now and then, so that it goes back to the team when the machine is
-quiet again. Results do not depend on the team size (bit for bit), so neither the choice nor
+other with a short launch now and then (after 1 s, the wait doubling after every probe that
+loses, up to a minute), so that it goes back to the team when the machine is quiet again. Results do not depend on the team size (bit for bit), so neither the choice nor
 the probes change a trajectory.
 """
 
@@ -17,9 +17,10 @@ import collections
 import os
 import time
 
-PROBE_STEPS = 50  # length of a probe launch [steps]
+PROBE_STEPS = 10  # length of a probe launch, and of the first launch of each size [steps]
 LAUNCH_STEPS = 500  # longest launch while choosing [steps]: a wrong choice costs at most this
-PROBE_INTERVAL_S = 1.0  # wall time between probes of the other team size [s]
+PROBE_INTERVAL_S = 1.0  # wall time before the first probe of the other size, and after a switch [s]
+MAX_PROBE_INTERVAL_S = 60.0  # a probe that loses doubles the wait before the next, up to this [s]
 HISTORY = 3  # launches whose median cost per step is compared
 
 
@@ -45,6 +46,7 @@ class TeamChooser:
         self.costs = {t: collections.deque(maxlen=HISTORY) for t in {1, self.max_team}}
         self.current = self.max_team if free_cores(self.max_team) >= self.max_team else 1
         self._last_probe = time.perf_counter()
+        self._interval = PROBE_INTERVAL_S
         self._probing = False
         self.switches = 0
         self.probes = 0
@@ -61,13 +63,14 @@ class TeamChooser:
             return 1, None
         other = 1 if self.current != 1 else self.max_team
         now = time.perf_counter()
-        if not self.costs[other] or now - self._last_probe >= PROBE_INTERVAL_S:
-            if self.costs[self.current]:  # measure the current one first
-                self.costs[other].clear()  # what it cost a while ago says little about now
-                self._probing = True
-                self._last_probe = now
-                self.probes += 1
-                return other, PROBE_STEPS
+        if not self.costs[self.current]:  # measure the current size first, briefly
+            return self.current, PROBE_STEPS
+        if not self.costs[other] or now - self._last_probe >= self._interval:
+            self.costs[other].clear()  # what it cost a while ago says little about now
+            self._probing = True
+            self._last_probe = now
+            self.probes += 1
+            return other, PROBE_STEPS
         self._probing = False
         return self.current, LAUNCH_STEPS
 
@@ -81,6 +84,9 @@ class TeamChooser:
             if best != self.current:
                 self.current = best
                 self.switches += 1
+                self._interval = PROBE_INTERVAL_S
+            elif self._probing:  # the probe lost: probe less often while the machine stays so
+                self._interval = min(2.0 * self._interval, MAX_PROBE_INTERVAL_S)
         self._probing = False
 
     def summary(self) -> dict:
