@@ -49,8 +49,11 @@ def _add_cbr_parser(subparsers) -> None:
             "pressure on the 50 mm piston at the standard depths over the standard "
             "pressure x 100 (GB/T 50123-2019: 7000 / 10500 kPa at 2.5 / 5.0 mm; ASTM "
             "D1883: 6900 / 10300 kPa at 2.54 / 5.08 mm). The recording is a CSV file "
-            "with a header naming a depth column (depth_mm, mm) and a force column "
-            "(force_kN, kN); '#' lines are comments."
+            "with a header naming a depth column (depth_mm, Depth (in), ...) and a force column "
+            "(force_kN, force_N, Force (lbf), ...); '#' lines are comments. Units: depth mm or in, "
+            "force N, kN, kgf or lbf, from the header or --depth-unit / --force-unit; a column "
+            "without a unit is read as mm / kN unless that is implausible (depths ending below 0.5 "
+            "are inches, forces giving a CBR above 1000 %% are newtons), and the output says so."
         ),
     )
     p.add_argument("recording", metavar="RECORDING.csv", help="force-depth recording (CSV)")
@@ -67,6 +70,11 @@ def _add_cbr_parser(subparsers) -> None:
         help="seating correction of a concave-upward start: auto (only when the curve "
         "needs it, default), on (any positive tangent offset), off",
     )
+    p.add_argument("--force-unit", metavar="UNIT", default=None,
+                   help="unit of the force column: N, kN, kgf or lbf (default: the header's, else kN "
+                        "unless implausible)")
+    p.add_argument("--depth-unit", metavar="UNIT", default=None,
+                   help="unit of the depth column: mm or in (default: the header's, else mm unless implausible)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     p.set_defaults(handler=_cmd_cbr)
 
@@ -79,19 +87,36 @@ def _cmd_cbr(args) -> int:
     from taichi_cbr.lab.cbr import format_number, compute_cbr
     from taichi_cbr.lab.recording import read_recording
 
+    from taichi_cbr.units import IMPLAUSIBLE_CBR_PERCENT
+
     try:
-        rec = read_recording(args.recording)
+        rec = read_recording(args.recording, force_unit=args.force_unit, depth_unit=args.depth_unit)
         result = compute_cbr(rec.depth_mm, rec.force_kN, standard=args.standard, seating=args.seating)
     except ValueError as exc:  # RecordingError is a ValueError
         message = str(exc)
+        if "the curve ends at" in message and "CBR needs" in message:
+            u = rec.units
+            message += (f" (depths read as {u['depth']}, {'from the header' if u['depth_source'] == 'header' else u['depth_source']}"
+                        f" {rec.source_columns[0]!r}; if they are {'mm' if u['depth'] == 'in' else 'inches'}, give "
+                        f"--depth-unit {'mm' if u['depth'] == 'in' else 'in'})")
         if not message.startswith(str(args.recording)):
             message = f"{args.recording}: {message}"
         raise _CLIError(message) from None
+    notes = list(rec.notes) + list(result.notes)
+    if result.cbr_percent > IMPLAUSIBLE_CBR_PERCENT:
+        u = rec.units
+        warning = (f"CBR {result.cbr_percent:.1f} % is above {IMPLAUSIBLE_CBR_PERCENT:g} %, beyond any soil or crushed "
+                   f"stone: check the force unit (read as {u['force']}, {u['force_source']}); give --force-unit N if "
+                   "the forces are newtons")
+        notes.append(warning)
+        print(f"{PROG}: warning: {warning}", file=sys.stderr)
 
     if args.json:
         out = result.to_dict()
+        out["notes"] = notes
         out["recording"] = rec.path
-        print(json.dumps(out))
+        out["units"] = dict(rec.units)
+        print(json.dumps(out, allow_nan=False))
         return 0
 
     d1, d2 = result.depths_mm
@@ -110,7 +135,7 @@ def _cmd_cbr(args) -> int:
         f"CBR {_fmt(result.cbr_5_0_percent, '.1f', '%')}",
         f"  CBR = {result.cbr_percent:.1f} % (governing depth {format_number(result.governing_depth_mm)} mm)",
     ]
-    lines += [f"  note: {note}" for note in result.notes]
+    lines += [f"  note: {note}" for note in notes]
     print("\n".join(lines))
     return 0
 

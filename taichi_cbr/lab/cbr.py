@@ -123,11 +123,16 @@ def format_number(value) -> str:
     return text if any(c in text for c in ".en") else text + ".0"
 
 
+MAX_CURVE_VALUE = 1e6  # largest |depth| [mm] and force [kN] a curve may hold
+
+
 def validate_curve(depth_mm, force_kN) -> tuple[np.ndarray, np.ndarray]:
     """Check a force–depth curve and return it as two float64 arrays.
 
     Rules: same length, at least 2 points, finite values, depth (mm) strictly
-    increasing, force (kN) not negative.  Rows in messages are counted from 1.
+    increasing, force (kN) not negative, both at most :data:`MAX_CURVE_VALUE` in size (1 km of
+    depth, 1 GN of force: larger numbers are no measurement and overflow the seating fit).
+    Rows in messages are counted from 1.
 
     Raises
     ------
@@ -148,6 +153,12 @@ def validate_curve(depth_mm, force_kN) -> tuple[np.ndarray, np.ndarray]:
         if bad.size:
             i = bad[0]
             raise ValueError(f"{name} must be finite; row {i + 1} has {format_number(values[i])}")
+    for name, values, unit in (("depth_mm", depth, "mm"), ("force_kN", force, "kN")):
+        bad = np.flatnonzero(np.abs(values) > MAX_CURVE_VALUE)
+        if bad.size:
+            i = bad[0]
+            raise ValueError(f"{name} must be at most {MAX_CURVE_VALUE:g} {unit} in size; row {i + 1} has "
+                             f"{format_number(values[i])} {unit}: check the column and its unit")
     steps = np.diff(depth)
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
@@ -490,6 +501,13 @@ def compute_cbr(
             f"the curve ends at {format_number(end_mm)} mm{shifted}, before {format_number(d2)} mm: CBR at {format_number(d2)} mm "
             f"not computed; the {format_number(d1)} mm value is reported"
         )
+
+    for label, value in ((f"CBR at {format_number(d1)} mm", cbr1), (f"CBR at {format_number(d2)} mm", cbr2)):
+        if value is not None and not math.isfinite(value):
+            raise ValueError(
+                f"the {label} is not a finite number ({value} %): forces up to {float(np.max(c_force)):.4g} kN "
+                "are too large to compute a CBR; check the force column and its unit"
+            )
 
     if cbr2 is not None and cbr2 > cbr1:
         cbr, governing = cbr2, d2

@@ -1,17 +1,23 @@
 """Force–depth recordings of CBR penetration tests (lab or virtual), as CSV files.
 
 A recording is a CSV file with a header row and one row per reading, typically every
-0.5 mm of penetration in the lab (GB/T 50123-2019, ASTM D1883).  Units: penetration
-depth in **mm**, force on the 50 mm piston in **kN**.
+0.5 mm of penetration in the lab (GB/T 50123-2019, ASTM D1883).  A :class:`Recording`
+holds penetration depth in **mm** and force on the piston in **kN**, whatever the file's units.
 
-Accepted column names (case-insensitive, surrounding spaces ignored):
-
-* depth: ``depth_mm``, ``depth``, ``penetration_mm``, ``penetration_depth_mm``
-* force: ``force_kN``, ``force``, ``load_kN``, ``penetration_force_kN``
+Accepted column names (case-insensitive, surrounding spaces ignored): a depth column
+``depth``, ``penetration`` or ``penetration_depth`` and a force column ``force``, ``load``
+or ``penetration_force``, each bare or with a unit (``depth_mm``, ``Depth (in)``,
+``force_N``, ``Force (kN)``, ``load [lbf]``; see :func:`taichi_cbr.units.parse_column`).
+Depth units: mm, in; force units: N, kN, kgf, lbf.  Units given to :func:`read_recording`
+(``--force-unit``, ``--depth-unit``) win over the header's.  A column without a unit is
+read as mm / kN unless that is implausible: depths that end below 0.5 are read as inches,
+forces that would give a CBR above 1000 % as newtons; :attr:`Recording.notes` says what
+was assumed and :attr:`Recording.units` where each unit came from.
 
 Other columns are ignored.  Blank lines and lines starting with ``#`` are skipped;
 ``# key: value`` lines are kept as :attr:`Recording.comments`.  The delimiter is a comma
-(a semicolon or a tab is accepted when the header has no comma).
+(a semicolon or a tab is accepted when the header has no comma); decimal commas
+(``0,5`` between semicolons, or quoted) are read as decimal points, with a note.
 
 Example::
 
@@ -31,8 +37,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from taichi_cbr.lab.cbr import format_number, validate_curve
+from taichi_cbr import units as _units
 from taichi_cbr.io.files import publish
+from taichi_cbr.lab.cbr import STANDARDS, format_number, validate_curve
 
 __all__ = [
     "DEPTH_COLUMNS",
@@ -74,6 +81,13 @@ class Recording:
         ``(depth column, force column)`` as spelled in the file's header.
     comments:
         ``key -> value`` from ``# key: value`` comment lines (strings).
+    units:
+        ``{"depth": unit, "force": unit, "depth_source": ..., "force_source": ...}``: the
+        units of the file's columns and where they came from (``"given"``: an argument of
+        :func:`read_recording`, ``"header"``, ``"assumed"``: the header names none and the
+        default was plausible, ``"detected"``: the default was implausible).
+    notes:
+        What was assumed or converted while reading (units, decimal commas).
     """
 
     depth_mm: np.ndarray
@@ -81,27 +95,33 @@ class Recording:
     path: str
     source_columns: tuple
     comments: dict = field(default_factory=dict)
+    units: dict = field(default_factory=dict)
+    notes: tuple = ()
 
 
-def _find_column(header_lower, accepted):
-    for name in accepted:
-        if name in header_lower:
-            return header_lower.index(name)
-    return None
+def read_recording(path, *, force_unit: str | None = None, depth_unit: str | None = None,
+                   detect_units: bool = True) -> Recording:
+    """Read a force–depth recording from a CSV file; returns depth in mm and force in kN.
 
-
-def read_recording(path) -> Recording:
-    """Read a force–depth recording (depth mm, force kN) from a CSV file.
+    ``force_unit`` (N, kN, kgf, lbf) and ``depth_unit`` (mm, in) state the file's units and
+    win over its header; None = the header's, else mm / kN, with ``detect_units`` the
+    plausibility rules of the module docstring.
 
     Raises
     ------
     RecordingError
         with the file path and the problem: missing or unreadable file, not a CSV file
-        or no header row, missing columns, a non-numeric or non-finite cell (line and
-        column named), no data rows, depth not strictly increasing, a negative force.
+        or no header row, missing columns, an unknown unit, a non-numeric or non-finite
+        cell (line and column named), a row with more cells than the header, no data rows,
+        depth not strictly increasing, a negative force, forces implausible in kN and in N.
         Line numbers are those of the file, counted from 1.
     """
     path = str(path)
+    try:
+        given_force = None if force_unit is None else _units.normalise_force_unit(force_unit)
+        given_depth = None if depth_unit is None else _units.normalise_depth_unit(depth_unit)
+    except _units.UnitError as exc:
+        raise RecordingError(path, str(exc)) from None
     try:
         with open(path, "r", encoding="utf-8-sig", newline="") as fh:
             text = fh.read()
@@ -150,27 +170,40 @@ def read_recording(path) -> Recording:
             f"({header_line.strip()[:60]!r}); expected comma-separated columns such as "
             "'depth_mm,force_kN'",
         )
-    header_lower = [c.lower() for c in header]
-    i_depth = _find_column(header_lower, DEPTH_COLUMNS)
-    i_force = _find_column(header_lower, FORCE_COLUMNS)
+    parsed = [_units.parse_column(c) for c in header]
+    i_depth = next((i for i, p in enumerate(parsed) if p[0] == "depth"), None)
+    i_force = next((i for i, p in enumerate(parsed) if p[0] == "force"), None)
     missing = []
     if i_depth is None:
-        missing.append(f"a depth column (one of {', '.join(DEPTH_COLUMNS)})")
+        missing.append(f"a depth column (one of {', '.join(DEPTH_COLUMNS)}, or depth with a unit: mm, in)")
     if i_force is None:
-        missing.append(f"a force column (one of {', '.join(_FORCE_COLUMNS_SHOWN)})")
+        missing.append(f"a force column (one of {', '.join(_FORCE_COLUMNS_SHOWN)}, or force with a unit: "
+                       f"{', '.join(_units.FORCE_UNITS)})")
     if missing:
+        unknown = [f"{c!r} names the unit {p[2]!r}, which is not one of mm, in, N, kN, kgf, lbf"
+                   for c, p in zip(header, parsed) if p[2]]
         raise RecordingError(
             path,
             f"missing {' and '.join(missing)}; found columns: {', '.join(header)} "
-            "(names are matched case-insensitively)",
+            "(names are matched case-insensitively)" + ("; " + "; ".join(unknown) if unknown else ""),
         )
     depth_name, force_name = header[i_depth], header[i_force]
+    header_depth_unit, header_force_unit = parsed[i_depth][1], parsed[i_force][1]
+    notes: list[str] = []
+    comma_lines: list[int] = []
 
     depths: list[float] = []
     forces: list[float] = []
     lines: list[int] = []
     for lineno, line in rows[1:]:
         cells = next(csv.reader([line], delimiter=delimiter))
+        if len(cells) > len(header) and any(c.strip() for c in cells[len(header):]):
+            hint = (" (decimal commas in a comma-separated file? separate the columns with ';' or write "
+                    "decimal points)" if delimiter == "," else "")
+            raise RecordingError(
+                path, f"line {lineno} has {len(cells)} cells but the header on line {header_lineno} names "
+                      f"{len(header)} columns{hint}"
+            )
         values = []
         for i, name in ((i_depth, depth_name), (i_force, force_name)):
             if i >= len(cells):
@@ -179,7 +212,9 @@ def read_recording(path) -> Recording:
                 )
             cell = cells[i].strip()
             try:
-                value = float(cell)
+                value, comma = _units.parse_decimal(cell)
+                if comma:
+                    comma_lines.append(lineno)
             except ValueError:
                 shown = repr(cell) if cell else "an empty cell"
                 raise RecordingError(
@@ -196,21 +231,31 @@ def read_recording(path) -> Recording:
     if not depths:
         raise RecordingError(path, f"empty: the header on line {header_lineno} has no data rows")
 
+    d_unit = given_depth or header_depth_unit
+    f_unit = given_force or header_force_unit
+    d_shown = f" {d_unit}" if d_unit else ""
+    f_shown = f" {f_unit}" if f_unit else ""
     for k in range(1, len(depths)):
         if depths[k] <= depths[k - 1]:
             raise RecordingError(
                 path,
-                f"depth must increase strictly; line {lines[k]} has {format_number(depths[k])} mm after "
-                f"{format_number(depths[k - 1])} mm (column {depth_name!r})",
+                f"depth must increase strictly; line {lines[k]} has {format_number(depths[k])}{d_shown} after "
+                f"{format_number(depths[k - 1])}{d_shown} (column {depth_name!r})",
             )
     for k, value in enumerate(forces):
         if value < 0:
             raise RecordingError(
-                path, f"negative force {format_number(value)} kN on line {lines[k]} (column {force_name!r})"
+                path, f"negative force {format_number(value)}{f_shown} on line {lines[k]} (column {force_name!r})"
             )
+    if comma_lines:
+        notes.append(f"decimal commas read as decimal points ({len(comma_lines)} lines, first line {comma_lines[0]})")
 
     depth_arr = np.array(depths, dtype=float)
     force_arr = np.array(forces, dtype=float)
+    unit_info = _resolve_units(path, depth_arr, force_arr, depth_name, force_name, given_depth, given_force,
+                               header_depth_unit, header_force_unit, detect_units, notes)
+    depth_arr = depth_arr * _units.DEPTH_UNITS[unit_info["depth"]]
+    force_arr = force_arr * _units.FORCE_UNITS[unit_info["force"]]
     depth_arr.setflags(write=False)
     force_arr.setflags(write=False)
     return Recording(
@@ -219,7 +264,64 @@ def read_recording(path) -> Recording:
         path=path,
         source_columns=(depth_name, force_name),
         comments=comments,
+        units=unit_info,
+        notes=tuple(notes),
     )
+
+
+def _cbr_ratio_gbt(depth_mm: np.ndarray, force_kN: np.ndarray) -> float:
+    """CBR (percent) at the first GB/T 50123 depth a curve reaches, without seating; 0 if none."""
+    std = STANDARDS["gbt50123"]
+    best = 0.0
+    for d, p in zip(std.depths_mm, std.standard_pressures_kPa):
+        if depth_mm[0] <= d <= depth_mm[-1]:
+            best = max(best, float(np.interp(d, depth_mm, force_kN)) / std.piston_area_m2 / p * 100.0)
+    return best
+
+
+def _resolve_units(path, depth, force, depth_name, force_name, given_depth, given_force, header_depth,
+                   header_force, detect, notes) -> dict:
+    """The units of the depth and force columns and their sources (see :attr:`Recording.units`)."""
+    info = {}
+    if given_depth:
+        info["depth"], info["depth_source"] = given_depth, "given"
+        if header_depth and header_depth != given_depth:
+            notes.append(f"depths read as {given_depth} as given, although the header {depth_name!r} says {header_depth}")
+    elif header_depth:
+        info["depth"], info["depth_source"] = header_depth, "header"
+    elif detect and float(depth[-1]) < _units.INCH_DEPTH_BOUND_MM:
+        info["depth"], info["depth_source"] = "in", "detected"
+        notes.append(f"the depth column {depth_name!r} names no unit and ends at {format_number(depth[-1])}, too short "
+                     f"for mm (a CBR needs 2.5 mm): read as inches (x 25.4); give --depth-unit mm if they are mm")
+    else:
+        info["depth"], info["depth_source"] = "mm", "assumed"
+        notes.append(f"the depth column {depth_name!r} names no unit: read as mm (give --depth-unit in for inches)")
+    depth_mm = depth * _units.DEPTH_UNITS[info["depth"]]
+    if given_force:
+        info["force"], info["force_source"] = given_force, "given"
+        if header_force and header_force != given_force:
+            notes.append(f"forces read as {given_force} as given, although the header {force_name!r} says {header_force}")
+    elif header_force:
+        info["force"], info["force_source"] = header_force, "header"
+    else:
+        as_kN = _cbr_ratio_gbt(depth_mm, force)
+        if detect and not as_kN <= _units.IMPLAUSIBLE_CBR_PERCENT:
+            as_N = _cbr_ratio_gbt(depth_mm, force * 1e-3)
+            if not as_N <= _units.IMPLAUSIBLE_CBR_PERCENT:
+                raise RecordingError(
+                    path, f"the force column {force_name!r} names no unit and its forces (up to "
+                          f"{float(np.max(force)):.4g}) give a CBR of {as_kN:.4g} % read as kN and {as_N:.4g} % read "
+                          f"as N, above {_units.IMPLAUSIBLE_CBR_PERCENT:g} % either way: check the column, or give "
+                          f"its unit (--force-unit {'|'.join(_units.FORCE_UNITS)})")
+            info["force"], info["force_source"] = "N", "detected"
+            notes.append(f"the force column {force_name!r} names no unit; read as kN the CBR would be {as_kN:.4g} %, "
+                         f"above {_units.IMPLAUSIBLE_CBR_PERCENT:g} %: read as N; give --force-unit if they are kN, kgf "
+                         f"or lbf")
+        else:
+            info["force"], info["force_source"] = "kN", "assumed"
+            notes.append(f"the force column {force_name!r} names no unit: read as kN (give --force-unit N, kgf or "
+                         f"lbf otherwise)")
+    return info
 
 
 def _is_number(text: str) -> bool:

@@ -1,0 +1,152 @@
+"""Hostile input: every mistake a lab makes gets exit status 2 and one line that names the field,
+the file and what to do; no traceback, and no non-finite number in any JSON written or printed.
+
+The run checks here stop before any simulation (they cost a parse and a file check each)."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taichi_cbr.cli import main
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def write(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def error_line(capsys, argv):
+    """Run the CLI; it must exit 2 with a single 'taichi-cbr: error:' line and no traceback."""
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("taichi-cbr: error: ")
+    assert "Traceback" not in captured.err and "Traceback" not in captured.out
+    return lines[0]
+
+
+def finite_json(text):
+    """Parse JSON refusing NaN and Infinity, and check every number in it is finite."""
+    def refuse(token):
+        raise AssertionError(f"non-finite number {token} in JSON")
+
+    data = json.loads(text, parse_constant=refuse)
+
+    def walk(v):
+        if isinstance(v, float):
+            assert math.isfinite(v)
+        elif isinstance(v, dict):
+            for x in v.values():
+                walk(x)
+        elif isinstance(v, list):
+            for x in v:
+                walk(x)
+
+    walk(data)
+    return data
+
+
+# --- recordings: units ------------------------------------------------------------------
+
+LINEAR_KN = [(d, 5.0 * d) for d in np.arange(0.0, 8.01, 0.5)]  # 5 kN/mm: CBR 121 % (GB/T 50123)
+
+
+def csv_text(header, rows, sep=","):
+    return header + "\n" + "\n".join(sep.join(repr(float(v)) for v in row) for row in rows) + "\n"
+
+
+def cbr_json(capsys, argv):
+    assert main(argv) == 0
+    return finite_json(capsys.readouterr().out)
+
+
+def test_newtons_under_a_bare_header_are_detected_and_said(tmp_path, capsys):
+    path = write(tmp_path, "lab_N.csv", csv_text("depth,force", [(d, f * 1000) for d, f in LINEAR_KN]))
+    data = cbr_json(capsys, ["cbr", str(path), "--json"])
+    assert data["cbr_percent"] == pytest.approx(121.2609, rel=1e-5)  # the kN recording's value
+    assert data["units"] == {"depth": "mm", "depth_source": "assumed", "force": "N", "force_source": "detected"}
+    assert any("read as N" in n and "above 1000 %" in n for n in data["notes"])
+
+
+def test_explicit_force_unit_wins_and_implausible_cbr_is_warned(tmp_path, capsys):
+    path = write(tmp_path, "lab_N.csv", csv_text("depth,force", [(d, f * 1000) for d, f in LINEAR_KN]))
+    assert main(["cbr", str(path), "--force-unit", "kN", "--json"]) == 0
+    captured = capsys.readouterr()
+    data = finite_json(captured.out)
+    assert data["cbr_percent"] > 1e5 and data["units"]["force_source"] == "given"
+    assert "warning: CBR" in captured.err and "--force-unit N" in captured.err
+    assert any("above 1000 %" in n for n in data["notes"])
+
+
+@pytest.mark.parametrize("header, factor, unit", [
+    ("depth_mm,force_N", 1000.0, "N"), ("Depth (mm),Force (kN)", 1.0, "kN"),
+    ("depth_mm,load [kgf]", 1 / 9.80665e-3, "kgf"), ("penetration_mm,force_lbf", 1 / 4.4482216152605e-3, "lbf"),
+])
+def test_units_in_the_header(tmp_path, capsys, header, factor, unit):
+    path = write(tmp_path, "lab.csv", csv_text(header, [(d, f * factor) for d, f in LINEAR_KN]))
+    data = cbr_json(capsys, ["cbr", str(path), "--json"])
+    assert data["cbr_percent"] == pytest.approx(121.2609, rel=1e-5)
+    assert data["units"]["force"] == unit and data["units"]["force_source"] == "header"
+
+
+def test_inches_detected_from_a_short_bare_depth_and_given_explicitly(tmp_path, capsys):
+    rows = [(d / 25.4, f) for d, f in LINEAR_KN]
+    bare = write(tmp_path, "inch.csv", csv_text("depth,force_kN", rows))
+    data = cbr_json(capsys, ["cbr", str(bare), "--json"])
+    assert data["cbr_percent"] == pytest.approx(121.2609, rel=1e-5)
+    assert data["units"]["depth"] == "in" and data["units"]["depth_source"] == "detected"
+    assert any("read as inches" in n for n in data["notes"])
+    assert cbr_json(capsys, ["cbr", str(bare), "--depth-unit", "in", "--json"])["units"]["depth_source"] == "given"
+    # depths in inches under a header that says mm: the error speaks of units and says what to do
+    labelled = write(tmp_path, "inch_mm.csv", csv_text("depth_mm,force_kN", rows))
+    line = error_line(capsys, ["cbr", str(labelled)])
+    assert str(labelled) in line and "depths read as mm" in line and "--depth-unit in" in line
+
+
+def test_decimal_commas(tmp_path, capsys):
+    text = "Depth (mm);Force (kN)\n" + "\n".join(f"{d:.1f};{f:.2f}".replace(".", ",") for d, f in LINEAR_KN) + "\n"
+    data = cbr_json(capsys, ["cbr", str(write(tmp_path, "comma.csv", text)), "--json"])
+    assert data["cbr_percent"] == pytest.approx(121.2609, rel=1e-5)
+    assert any("decimal commas" in n for n in data["notes"])
+    # decimal commas in a comma-separated file cannot be read: said so, not misread
+    text = "depth_mm,force_kN\n" + "\n".join(f"{d:.1f},{f:.2f}".replace(".", ",") for d, f in LINEAR_KN[1:]) + "\n"
+    bad = write(tmp_path, "comma_comma.csv", "depth_mm,force_kN\n0,0\n" + text.split("\n", 1)[1])
+    line = error_line(capsys, ["cbr", str(bad)])
+    assert str(bad) in line and "decimal commas" in line and "';'" in line
+
+
+@pytest.mark.parametrize("argv_extra", [[], ["--force-unit", "kN"], ["--force-unit", "N"]])
+def test_huge_forces_are_an_error_never_infinity(tmp_path, capsys, argv_extra):
+    path = write(tmp_path, "huge.csv", "depth,force\n0,0\n1,1e308\n2.5,1e308\n5,1e308\n")
+    line = error_line(capsys, ["cbr", str(path), "--json", *argv_extra])
+    assert str(path) in line and "force" in line and ("unit" in line)
+
+
+def test_unknown_units(tmp_path, capsys):
+    path = write(tmp_path, "t.csv", csv_text("depth_mm,force_t", LINEAR_KN))
+    line = error_line(capsys, ["cbr", str(path)])
+    assert "'force_t'" in line and "'t'" in line and "kN" in line
+    good = write(tmp_path, "g.csv", csv_text("depth_mm,force_kN", LINEAR_KN))
+    line = error_line(capsys, ["cbr", str(good), "--force-unit", "stone"])
+    assert str(good) in line and "unknown force unit 'stone'" in line and "N, kN, kgf, lbf" in line
+    line = error_line(capsys, ["cbr", str(good), "--depth-unit", "ft"])
+    assert "unknown depth unit 'ft'" in line and "mm, in" in line
+
+
+def test_cbr_errors_print_no_traceback_as_a_process(tmp_path):
+    path = write(tmp_path, "huge.csv", "depth,force\n0,0\n1,1e308\n2.5,1e308\n5,1e308\n")
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+    proc = subprocess.run([sys.executable, "-m", "taichi_cbr", "cbr", str(path), "--json", "--force-unit", "kN"],
+                          capture_output=True, text=True, env=env, timeout=60)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr and "Warning" not in proc.stderr
