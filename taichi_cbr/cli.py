@@ -46,9 +46,9 @@ def _add_cbr_parser(subparsers) -> None:
         help="compute the CBR of a force-depth recording (CSV)",
         description=(
             "Compute the California Bearing Ratio of a force-depth recording: unit "
-            "pressure on the 50 mm piston at the standard depths over the standard "
-            "pressure x 100 (GB/T 50123-2019: 7000 / 10500 kPa at 2.5 / 5.0 mm; ASTM "
-            "D1883: 6900 / 10300 kPa at 2.54 / 5.08 mm). The recording is a CSV file "
+            "pressure on the piston at the standard depths over the standard "
+            "pressure x 100 (GB/T 50123-2019: 50 mm piston, 7000 / 10500 kPa at 2.5 / 5.0 mm; ASTM "
+            "D1883: 3 in^2 piston (49.64 mm), 6900 / 10300 kPa at 2.54 / 5.08 mm). The recording is a CSV file "
             "with a header naming a depth column (depth_mm, Depth (in), ...) and a force column "
             "(force_kN, force_N, Force (lbf), ...); '#' lines are comments. Units: depth mm or in, "
             "force N, kN, kgf or lbf, from the header or --depth-unit / --force-unit; a column "
@@ -70,6 +70,9 @@ def _add_cbr_parser(subparsers) -> None:
         help="seating correction of a concave-upward start: auto (only when the curve "
         "needs it, default), on (any positive tangent offset), off",
     )
+    p.add_argument("--piston-diameter", type=float, default=None, metavar="MM",
+                   help="diameter of the piston the force was measured on, mm, 10-200 (default: the standard's, "
+                        "50 mm for gbt50123, 49.64 mm = 3 in^2 for astm-d1883)")
     p.add_argument("--force-unit", metavar="UNIT", default=None,
                    help="unit of the force column: N, kN, kgf or lbf (default: the header's, else kN "
                         "unless implausible)")
@@ -91,9 +94,12 @@ def _cmd_cbr(args) -> int:
 
     try:
         rec = read_recording(args.recording, force_unit=args.force_unit, depth_unit=args.depth_unit)
-        result = compute_cbr(rec.depth_mm, rec.force_kN, standard=args.standard, seating=args.seating)
+        result = compute_cbr(rec.depth_mm, rec.force_kN, standard=args.standard, seating=args.seating,
+                             piston_diameter_mm=args.piston_diameter)
     except ValueError as exc:  # RecordingError is a ValueError
         message = str(exc)
+        if message.startswith("piston diameter"):
+            raise _CLIError(f"--piston-diameter: {message}") from None
         if "the curve ends at" in message and "CBR needs" in message:
             u = rec.units
             message += (f" (depths read as {u['depth']}, {'from the header' if u['depth_source'] == 'header' else u['depth_source']}"
@@ -125,7 +131,8 @@ def _cmd_cbr(args) -> int:
     else:
         seating = "not applied (offset 0 mm)"
     lines = [
-        f"CBR of {rec.path} ({result.standard})",
+        f"CBR of {rec.path} ({result.standard}, piston {result.piston_diameter_mm:.2f} mm, "
+        f"{result.piston_area_mm2:.0f} mm^2)",
         f"  seating correction: {seating}",
         f"  at {format_number(d1)} mm: force {_fmt(result.force_2_5_kN, '.3f', 'kN')}, "
         f"pressure {_fmt(result.pressure_2_5_kPa, '.0f', 'kPa')}, "

@@ -1,9 +1,11 @@
 """CBR arithmetic (GB/T 50123-2019, ASTM D1883) on hand-made force–depth curves.
 
-Hand numbers: piston area A = pi * 0.025^2 = 1.963495e-3 m^2.
+Hand numbers: GB/T 50123 piston area A = pi * 0.025^2 = 1.963495e-3 m^2; ASTM D1883 piston
+3 in^2 = 1.93548e-3 m^2.
 Linear curve F = 5 kN/mm * depth:
   GB/T 50123  F(2.5) = 12.5 kN -> 6366.20 kPa -> 90.946 %;  F(5.0) = 25 kN -> 12732.40 kPa -> 121.261 %
-  ASTM D1883  F(2.54) = 12.7 kN -> 6468.06 kPa -> 93.740 %; F(5.08) = 25.4 kN -> 12936.11 kPa -> 125.593 %
+  ASTM D1883  F(2.54) = 12.7 kN -> 6561.68 kPa -> 95.097 %; F(5.08) = 25.4 kN -> 13123.36 kPa -> 127.411 %
+  (on a 50 mm piston the ASTM values would be 93.740 % and 125.593 %, 1.45 % lower)
 """
 
 import json
@@ -15,6 +17,7 @@ import pytest
 from taichi_cbr.lab.cbr import STANDARDS, CBRStandard, compute_cbr, seating_correction, validate_curve
 
 AREA_M2 = math.pi * 0.025**2
+ASTM_AREA_M2 = 3 * 0.0254**2
 
 
 def linear_curve(step_mm=0.5, end_mm=8.0, slope_kN_per_mm=5.0):
@@ -73,11 +76,25 @@ def test_linear_curve_astm():
     assert r.depths_mm == (2.54, 5.08)
     assert r.force_2_5_kN == pytest.approx(12.7)
     assert r.force_5_0_kN == pytest.approx(25.4)
-    assert r.cbr_2_5_percent == pytest.approx(12.7 / AREA_M2 / 6900 * 100, rel=1e-9)
-    assert r.cbr_2_5_percent == pytest.approx(93.7400, rel=1e-5)
-    assert r.cbr_5_0_percent == pytest.approx(125.5933, rel=1e-5)
-    assert r.cbr_percent == pytest.approx(125.5933, rel=1e-5)
+    assert r.cbr_2_5_percent == pytest.approx(12.7 / ASTM_AREA_M2 / 6900 * 100, rel=1e-9)
+    assert r.cbr_2_5_percent == pytest.approx(95.0968, rel=1e-5)
+    assert r.cbr_5_0_percent == pytest.approx(127.4113, rel=1e-5)
+    assert r.cbr_percent == pytest.approx(127.4113, rel=1e-5)
     assert r.governing_depth_mm == 5.08
+    assert r.piston_area_mm2 == pytest.approx(1935.48, rel=1e-9)
+    assert r.piston_diameter_mm == pytest.approx(49.642, abs=1e-3)
+
+
+def test_a_laboratory_piston_of_its_own():
+    depth, force = linear_curve(step_mm=0.01)
+    r = compute_cbr(depth, force, standard="astm-d1883", piston_diameter_mm=50.0)
+    assert r.cbr_2_5_percent == pytest.approx(93.7400, rel=1e-5)  # the 50 mm piston
+    assert r.piston_area_mm2 == pytest.approx(AREA_M2 * 1e6)
+    r = compute_cbr(depth, force, piston_diameter_mm=100.0)
+    assert r.pressure_2_5_kPa == pytest.approx(12.5 / (math.pi * 0.05**2))
+    for bad in (0.0, -50.0, 5.0, 500.0, float("nan")):
+        with pytest.raises(ValueError, match=r"piston diameter must be in \[10, 200\] mm"):
+            compute_cbr(depth, force, piston_diameter_mm=bad)
 
 
 def test_custom_standard_object():

@@ -73,7 +73,10 @@ def test_json_astm_and_seating(toe_csv, capsys):
     assert data["seating_applied"] is True
     assert data["seating_offset_mm"] == pytest.approx(0.6, abs=0.05)
     assert data["force_2_5_kN"] == pytest.approx(12.7, abs=0.01)  # 5 kN/mm * 2.54 mm
-    assert data["cbr_2_5_percent"] == pytest.approx(93.740, rel=1e-3)
+    assert data["cbr_2_5_percent"] == pytest.approx(95.097, rel=1e-3)  # on ASTM's 3 in^2 piston
+    assert data["piston_area_mm2"] == pytest.approx(1935.48)
+    assert main(["cbr", str(toe_csv), "--standard", "astm-d1883", "--piston-diameter", "50", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["cbr_2_5_percent"] == pytest.approx(93.740, rel=1e-3)
     assert main(["cbr", str(toe_csv), "--seating", "off", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["seating_offset_mm"] == 0.0

@@ -143,6 +143,13 @@ def test_unknown_units(tmp_path, capsys):
     assert "unknown depth unit 'ft'" in line and "mm, in" in line
 
 
+@pytest.mark.parametrize("value", ["0", "-50", "nan", "1e9"])
+def test_piston_diameter_out_of_range(tmp_path, capsys, value):
+    good = write(tmp_path, "g.csv", csv_text("depth_mm,force_kN", LINEAR_KN))
+    line = error_line(capsys, ["cbr", str(good), "--piston-diameter", value])
+    assert "--piston-diameter" in line and "[10, 200] mm" in line
+
+
 def test_cbr_errors_print_no_traceback_as_a_process(tmp_path):
     path = write(tmp_path, "huge.csv", "depth,force\n0,0\n1,1e308\n2.5,1e308\n5,1e308\n")
     env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))

@@ -6,8 +6,10 @@ piston in **kN**, unit pressure in **kPa** (kN/m^2), CBR in **percent**.
 The rules follow GB/T 50123-2019 (Standard for geotechnical testing method, CBR test)
 and ASTM D1883 (CBR of laboratory-compacted soils):
 
-* CBR at a standard depth = unit pressure on the 50 mm piston at that depth /
+* CBR at a standard depth = unit pressure on the piston at that depth /
   standard pressure at that depth x 100.
+* The piston: GB/T 50123-2019 50 mm (1963.5 mm^2); ASTM D1883 3 in^2 (1935.5 mm^2, diameter
+  49.64 mm). A laboratory's own piston can be given (``piston_diameter_mm``).
 * GB/T 50123-2019: 7000 kPa at 2.5 mm and 10500 kPa at 5.0 mm.
   ASTM D1883: 6900 kPa at 2.54 mm (0.1 in) and 10300 kPa at 5.08 mm (0.2 in).
 * The value at the first standard depth is the CBR, unless the value at the second
@@ -25,7 +27,7 @@ ASTM D1883 these are 2.54 mm and 5.08 mm (``CBRResult.depths_mm`` says which).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -57,7 +59,8 @@ class CBRStandard:
     standard_pressures_kPa:
         Standard unit pressures at those depths, kPa.
     piston_diameter_mm:
-        Diameter of the penetration piston, mm (50 mm in both standards).
+        Diameter of the penetration piston, mm: 50 mm (GB/T 50123-2019), or
+        :data:`ASTM_PISTON_DIAMETER_MM` (49.64 mm, the 3 in^2 piston of ASTM D1883).
     """
 
     name: str
@@ -77,7 +80,7 @@ class CBRStandard:
 
     @property
     def piston_area_m2(self) -> float:
-        """Piston face area, m^2 (pi * 0.025^2 = 1.9635e-3 m^2 for 50 mm)."""
+        """Piston face area, m^2 (pi * 0.025^2 = 1.9635e-3 m^2 for 50 mm; 1.9355e-3 m^2 for ASTM D1883)."""
         radius_m = self.piston_diameter_mm / 2000.0
         return math.pi * radius_m**2
 
@@ -86,6 +89,11 @@ class CBRStandard:
         """Standard pressures times piston area, kN (13.74 / 20.62 kN for GB/T 50123)."""
         return tuple(p * self.piston_area_m2 for p in self.standard_pressures_kPa)
 
+
+#: ASTM D1883's piston has a face of 3 in^2 = 1935.48 mm^2: diameter 49.64 mm
+ASTM_PISTON_DIAMETER_MM = math.sqrt(4.0 * 3.0 * 25.4**2 / math.pi)
+#: --piston-diameter is accepted in this range [mm] (the standards' pistons are about 50 mm)
+PISTON_DIAMETER_RANGE_MM = (10.0, 200.0)
 
 STANDARDS: dict[str, CBRStandard] = {
     "gbt50123": CBRStandard(
@@ -97,6 +105,7 @@ STANDARDS: dict[str, CBRStandard] = {
         name="ASTM D1883",
         depths_mm=(2.54, 5.08),
         standard_pressures_kPa=(6900.0, 10300.0),
+        piston_diameter_mm=ASTM_PISTON_DIAMETER_MM,
     ),
 }
 
@@ -349,6 +358,8 @@ class CBRResult:
         Unit pressure on the piston at the standard depths, kPa.
     standard:
         Name of the standard, e.g. ``"GB/T 50123-2019"``.
+    piston_diameter_mm, piston_area_mm2:
+        The piston the pressures were computed on.
     depths_mm, standard_pressures_kPa:
         The standard depths (mm) and standard pressures (kPa) used.
     corrected_depth_mm, corrected_force_kN:
@@ -373,6 +384,8 @@ class CBRResult:
     corrected_depth_mm: np.ndarray = field(repr=False)
     corrected_force_kN: np.ndarray = field(repr=False)
     notes: tuple = ()
+    piston_diameter_mm: float = 50.0
+    piston_area_mm2: float = math.pi * 25.0**2
 
     def to_dict(self) -> dict:
         """Plain, JSON-serialisable dict (arrays as lists, missing values as None)."""
@@ -390,6 +403,8 @@ class CBRResult:
             "standard": self.standard,
             "depths_mm": list(self.depths_mm),
             "standard_pressures_kPa": list(self.standard_pressures_kPa),
+            "piston_diameter_mm": self.piston_diameter_mm,
+            "piston_area_mm2": self.piston_area_mm2,
             "corrected_depth_mm": [float(v) for v in self.corrected_depth_mm],
             "corrected_force_kN": [float(v) for v in self.corrected_force_kN],
             "notes": list(self.notes),
@@ -401,6 +416,7 @@ def compute_cbr(
     force_kN,
     standard: str | CBRStandard = "gbt50123",
     seating: str = "auto",
+    piston_diameter_mm: float | None = None,
 ) -> CBRResult:
     """CBR (percent) of a force–depth curve, per GB/T 50123-2019 or ASTM D1883.
 
@@ -417,6 +433,10 @@ def compute_cbr(
         ``"auto"``: seating correction only when the start is concave upward and the
         offset exceeds 0.05 mm (see :func:`seating_correction`); ``"on"``: apply any
         positive tangent offset; ``"off"``: never.
+    piston_diameter_mm:
+        Diameter of the piston the force was measured on, mm; None = the standard's
+        (50 mm GB/T 50123-2019, 49.64 mm = 3 in^2 ASTM D1883). Accepted in
+        :data:`PISTON_DIAMETER_RANGE_MM`.
 
     The force at a standard depth is linearly interpolated on the corrected curve;
     unit pressure (kPa) = force (kN) / piston area (m^2); CBR = pressure / standard
@@ -435,6 +455,11 @@ def compute_cbr(
         curve that does not cover the first standard depth.
     """
     std = _get_standard(standard)
+    if piston_diameter_mm is not None:
+        lo, hi = PISTON_DIAMETER_RANGE_MM
+        if not (isinstance(piston_diameter_mm, (int, float)) and lo <= piston_diameter_mm <= hi):
+            raise ValueError(f"piston diameter must be in [{lo:g}, {hi:g}] mm, got {piston_diameter_mm!r}")
+        std = replace(std, piston_diameter_mm=float(piston_diameter_mm))
     if seating not in ("auto", "on", "off"):
         raise ValueError(f"seating must be 'auto', 'on' or 'off'; got {seating!r}")
     depth, force = validate_curve(depth_mm, force_kN)
@@ -536,4 +561,6 @@ def compute_cbr(
         corrected_depth_mm=_readonly(c_depth),
         corrected_force_kN=_readonly(c_force),
         notes=tuple(notes),
+        piston_diameter_mm=float(std.piston_diameter_mm),
+        piston_area_mm2=float(area_m2 * 1e6),
     )

@@ -61,7 +61,7 @@ def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = 
     if cbr.seating_applied:
         ax.plot(cbr.corrected_depth_mm + cbr.seating_offset_mm, cbr.corrected_force_kN, ":", color="#1f4e79",
                 lw=1, label=f"seating-corrected (offset {cbr.seating_offset_mm:.2f} mm)")
-    std_force = [p * 1e3 * std.piston_area_m2 / 1e3 for p in std.standard_pressures_kPa]
+    std_force = [p * cbr.piston_area_mm2 * 1e-6 for p in std.standard_pressures_kPa]  # on the run's piston
     top = float(np.max(force_kN)) if len(force_kN) else 0.0
     off_scale = 0.0 < top < 0.2 * std_force[-1]
     std_label = f"standard (CBR 100 %, {std.name})"
@@ -219,7 +219,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         files["steps_csv"] = str(exporter.write_steps(pen.table))
         files["balls_final_csv"], files["balls_final_npz"] = (str(p) for p in exporter.write_balls(snap_end))
     depth, force = binned_curve(pen.depth_mm, pen.force_kN, 0.02)
-    cbr = compute_cbr(depth, force, standard=standard)
+    cbr = compute_cbr(depth, force, standard=standard, piston_diameter_mm=pen_cfg.indenter_diameter_m * 1e3)
     notes = list(cbr.notes)
     if protocol.name == "tiny":
         notes.append(NOT_A_PREDICTION)
