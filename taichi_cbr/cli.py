@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 PROG = "taichi-cbr"
@@ -269,6 +270,9 @@ def _add_run_parser(subparsers) -> None:
                         "thread while the machine is busy, measured as it runs; N fixes the team size")
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="Taichi backend")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--yes", action="store_true",
+                   help="run even when the estimate (printed before the run) exceeds 1 hour of wall time or half "
+                        "of this machine's memory")
     p.add_argument("--export", choices=("vtk", "tables"), default=None,
                    help="also write, at the snapshot interval, VTK time series for ParaView (vtk/*.pvd: balls, "
                         "contact force chains, walls) and the tables steps.csv, balls_final.csv/.npz; "
@@ -338,6 +342,34 @@ def _forming_protocol(args):
     return get_protocol(args.preset, **overrides)
 
 
+# allowed ranges of the run's plain numbers that are not micro-parameters (those are declared in the
+# parameter registry and checked by MicroParameters): (flag, attribute, low, high, low_open, unit)
+RUN_RANGES = (
+    ("--speed", "speed", 0.0, math.inf, True, "mm/s"),  # its upper bound depends on the time step (estimate.py)
+    ("--surcharge-mass", "surcharge_mass", 0.0, 50.0, False, "kg"),
+    ("--snapshot-interval", "snapshot_interval", 0.0, 10.0, True, "s"),
+    ("--threads", "threads", 1, 1024, False, ""),
+    ("--seed", "seed", 0, 2**63 - 1, False, ""),
+)
+
+
+def _check_run_ranges(args) -> None:
+    """Refuse a run value outside its range (named, with the range) before anything runs."""
+    for flag, attr, lo, hi, low_open, unit in RUN_RANGES:
+        value = getattr(args, attr, None)
+        if value is None:
+            continue
+        ok = math.isfinite(value) and (lo < value if low_open else lo <= value) and value <= hi
+        if not ok:
+            bracket = "(" if low_open else "["
+            u = f" {unit}" if unit else ""
+            allowed = f"> {lo:g}{u}" if math.isinf(hi) else f"in {bracket}{lo:g}, {hi:g}]{u}"
+            raise _CLIError(f"{flag} must be {allowed}, got {value:g}")
+    w, h = _frame_size(args.frame_size)
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise _CLIError(f"--frame-size must be between 16x16 and 8192x8192 pixels, got {args.frame_size}")
+
+
 def _cmd_run(args) -> int:
     import warnings
 
@@ -345,6 +377,7 @@ def _cmd_run(args) -> int:
     from taichi_cbr.lab.params import MicroParameters
     from taichi_cbr.lab.penetration import PenetrationConfig
 
+    _check_run_ranges(args)
     try:
         if args.specimen_file:
             spec = None
@@ -372,6 +405,7 @@ def _cmd_run(args) -> int:
         penetration = PenetrationConfig(speed_m_s=speed, surcharge_mass_kg=args.surcharge_mass)
         protocol = _forming_protocol(args)
         crushing = _crushing_from_args(args, args.seed)
+        estimate = _estimate_run(args, spec, params, penetration, protocol)
     except ValueError as exc:
         raise _CLIError(str(exc)) from None
     from taichi_cbr.io.checkpoint import CheckpointError
@@ -384,11 +418,30 @@ def _cmd_run(args) -> int:
                                   snapshots=not args.no_snapshots, snapshot_interval_s=args.snapshot_interval,
                                   frame_size=_frame_size(args.frame_size),
                                   standard=args.standard, progress=not args.quiet, arch=args.arch,
-                                  threads=args.threads, export=args.export, crushing=crushing)
+                                  threads=args.threads, export=args.export, crushing=crushing,
+                                  estimate=estimate.to_dict())
     except (FormingError, CheckpointError, ValueError) as exc:
         raise _CLIError(str(exc)) from None
     print("\n".join(summary_lines(outcome)))
     return 0
+
+
+def _estimate_run(args, spec, params, penetration, protocol):
+    """Estimate the run's cost, print it, and refuse what cannot (or may not without --yes) run."""
+    from taichi_cbr.estimate import check_run, estimate_penetration, estimate_run
+
+    if spec is not None:
+        est = estimate_run(spec, protocol, params, penetration)
+    else:
+        from taichi_cbr.io.checkpoint import load_checkpoint
+        from taichi_cbr.lab.specimen import FormingProtocol
+
+        snap, meta = load_checkpoint(args.specimen_file)
+        protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["protocol"].items()})
+        est = estimate_penetration(snap, protocol, penetration, params)
+    print(est.summary(), flush=True)
+    check_run(est, yes=args.yes)
+    return est
 
 
 # ---------------------------------------------------------------------------

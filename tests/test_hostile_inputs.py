@@ -157,3 +157,73 @@ def test_cbr_errors_print_no_traceback_as_a_process(tmp_path):
                           capture_output=True, text=True, env=env, timeout=60)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr and "Warning" not in proc.stderr
+
+
+# --- run values and what a run would cost --------------------------------------------------
+
+
+@pytest.mark.parametrize("argv, field, allowed", [
+    (["--speed", "0"], "--speed", "> 0 mm/s"),
+    (["--speed", "-3"], "--speed", "> 0 mm/s"),
+    (["--speed", "nan"], "--speed", "> 0 mm/s"),
+    (["--surcharge-mass", "1e9"], "--surcharge-mass", "[0, 50] kg"),
+    (["--surcharge-mass", "-1"], "--surcharge-mass", "[0, 50] kg"),
+    # micro-parameters: the parameter registry's declared names and ranges
+    (["--friction", "inf"], "ball_friction", "[0, 10]"),
+    (["--wall-friction", "-0.1"], "wall_friction", "[0, 10]"),
+    (["--density", "0"], "density_kg_m3", "(0, inf) kg/m^3"),
+    (["--stiffness", "-1"], "ball_stiffness_N_per_m", "(0, inf) N/m"),
+    (["--snapshot-interval", "0"], "--snapshot-interval", "(0, 10] s"),
+    (["--threads", "5000"], "--threads", "[1, 1024]"),
+    (["--seed", "-1"], "--seed", "[0, "),
+    (["--frame-size", "0x0"], "--frame-size", "16x16 and 8192x8192"),
+    (["--frame-size", "big"], "--frame-size", "800x600"),
+])
+def test_run_values_out_of_range(tmp_path, capsys, argv, field, allowed):
+    line = error_line(capsys, ["run", "--preset", "tiny", "--out", str(tmp_path / "o"), *argv])
+    assert field in line and allowed in line
+    assert not (tmp_path / "o").exists()  # refused before the output folder is made
+
+
+def test_a_speed_that_jumps_balls_is_refused_with_the_allowed_range(tmp_path, capsys):
+    line = error_line(capsys, ["run", "--specimen", "single-9.5", "--preset", "tiny", "--speed", "1e6",
+                               "--out", str(tmp_path / "o")])
+    assert "--speed 1e+06 mm/s" in line and "per time step" in line and "allowed range is (0, 225.1] mm/s" in line
+
+
+def test_a_gradation_of_a_billion_balls_is_refused_with_its_figures(tmp_path, capsys):
+    fine = write(tmp_path, "fine.csv", "sieve_mm,passing_percent\n0.075,0\n0.15,100\n")
+    line = error_line(capsys, ["run", "--gradation-file", str(fine), "--preset", "fast", "--out", str(tmp_path / "o")])
+    assert "cannot run here" in line and "balls" in line and "TB of memory" in line and "this machine has" in line
+    assert "--porosity" in line  # what to do
+
+
+@pytest.mark.parametrize("argv", [["--gradation-file", "G12"], ["--specimen", "single-9.5", "--stiffness", "1e15"]])
+def test_costly_runs_need_yes(tmp_path, capsys, argv):
+    g12 = write(tmp_path, "g12.csv", "sieve_mm,passing_percent\n1,0\n2,100\n")
+    argv = [str(g12) if a == "G12" else a for a in argv]
+    line = error_line(capsys, ["run", "--preset", "tiny", *argv, "--out", str(tmp_path / "o")])
+    assert "more than 1 h of wall time; give --yes" in line and "steps" in line
+
+
+def test_estimate_follows_the_engine_time_step_and_yes_lifts_only_the_confirmation():
+    from taichi_cbr.estimate import RunRefused, check_run, estimate_run
+    from taichi_cbr.gradation import named_specimen
+    from taichi_cbr.params import MicroParameters
+    from taichi_cbr.penetration import PenetrationConfig
+    from taichi_cbr.specimen import default_porosity, get_protocol
+
+    spec = named_specimen("single-9.5", porosity=default_porosity("single-9.5", "tiny"))
+    est = estimate_run(spec, get_protocol("tiny"), MicroParameters(), PenetrationConfig())
+    # a tiny run of single-9.5 (seed 1) had 270 balls and a time step of 2.1148e-05 s (its smallest ball
+    # is a little larger than the class's lower size, which the estimate takes)
+    assert est.n_balls == 270
+    assert 0.97 * 2.1148e-05 <= est.dt_s <= 2.1148e-05
+    assert est.penetration_steps == pytest.approx((0.1 + 8e-3 / 2e-3 + 0.01) / est.dt_s, rel=1e-3)
+    stiff = estimate_run(spec, get_protocol("tiny"), MicroParameters(ball_stiffness_N_per_m=1e15), PenetrationConfig())
+    assert stiff.dt_s == pytest.approx(est.dt_s * (0.98e7 / 1e15) ** 0.5, rel=1e-9)
+    with pytest.raises(RunRefused, match="give --yes"):
+        check_run(stiff)
+    check_run(stiff, yes=True)  # a confirmed long run goes ahead
+    with pytest.raises(RunRefused, match="cannot run here"):
+        check_run(est, yes=True, memory_bytes=1e8)  # more memory than the machine has: never

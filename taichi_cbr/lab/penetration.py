@@ -275,6 +275,13 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     dt = sim.dt
     rho = particle_density(sim)
     va, v = config.approach_speed_m_s, config.speed_for_density(rho)
+    from taichi_cbr.estimate import MAX_INDENTER_STEP_FRACTION
+
+    step_limit = MAX_INDENTER_STEP_FRACTION * float(np.min(sim.radii()))
+    if max(v, va) * dt > step_limit:
+        raise ValueError(f"penetration speed {max(v, va) * 1e3:.4g} mm/s moves the indenter {max(v, va) * dt * 1e6:.3g} um "
+                         f"per step ({dt:.3g} s), more than {MAX_INDENTER_STEP_FRACTION:.1%} of the smallest ball radius: "
+                         f"the allowed range is (0, {step_limit / dt * 1e3:.4g}] mm/s")
     update_every = int(config.servo_update_steps)
     rec = int(config.record_interval_steps)
     depth, force, times, surcharge = [], [], [], []

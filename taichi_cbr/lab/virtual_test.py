@@ -127,7 +127,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                     snapshot_interval_s: float | None = None, frame_size: tuple[int, int] = (800, 600),
                     standard: str = "gbt50123", progress: bool = True,
                     arch: str = "cpu", threads: int | None = None, export: str | None = None,
-                    crushing=None) -> VirtualTestOutcome:
+                    crushing=None, estimate: dict | None = None) -> VirtualTestOutcome:
     """Run the virtual CBR test and write its outputs; see the module docstring.
 
     ``crushing``: a :class:`~taichi_cbr.engine.crushing.CrushingConfig` to crush balls during the
@@ -261,6 +261,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                        "arch": arch, "threads": threads, "registry": registry.parameter_table(
                            params, {**registry.declared_values(protocol),
                                     **(registry.declared_values(crushing) if crushing is not None else {})})},
+        "estimate": estimate,
         "times": {"forming_wall_s": forming_wall, "penetration_wall_s": pen.wall_time_s,
                   "total_wall_s": time.perf_counter() - t_start, "render_s_per_frame": render_seconds},
         "notes": notes,

@@ -1,0 +1,188 @@
+"""What a virtual CBR test will cost, estimated before anything is allocated.
+
+:func:`estimate_run` gives the number of balls (eq. 11-17 at the preset's scale), the memory,
+the time step (the engine's rule: ``dt_safety`` x the critical step of the smallest, stiffest
+ball), the number of steps of forming and penetration, and the wall time. :func:`check_run`
+refuses what cannot run here and asks for ``yes`` above :data:`CONFIRM_WALL_TIME_S` or
+:data:`CONFIRM_MEMORY_FRACTION` of the memory.
+
+The cost figures are measurements on 2 CPU cores (README, "Presets and their cost"): a step
+costs about :data:`STEP_OVERHEAD_S` plus :data:`BALL_STEP_S` per ball (fast gradation one,
+2711 balls: 2.3e-4 s per step; a bed of 8000 balls: 4.7e-4 s), and the engine holds about
+:data:`BYTES_PER_BALL` per ball (ball fields, 24 neighbour slots of 152 bytes, wall-contact
+slots) over a fixed :data:`BASE_MEMORY_BYTES` (Python, Taichi, NumPy). The forming time
+counts every stage at its longest (settling to ``settle_max_time_s``) and
+:data:`COMPACTION_TIME_S` per layer (0.13-0.41 s measured with tiny), so it is an upper
+estimate; the figures are good to a factor of about 2.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+STEP_OVERHEAD_S = 1.2e-4
+BALL_STEP_S = 4.4e-8
+BYTES_PER_BALL = 5000.0
+BASE_MEMORY_BYTES = 0.6e9
+COMPACTION_TIME_S = 0.3  # simulated seconds per layer for compaction, hold and lift-off
+SURCHARGE_AND_APPROACH_S = 0.1  # simulated seconds before the indenter's first contact (upper estimate)
+#: a run estimated above this wall time needs an explicit yes (--yes) [s]
+CONFIRM_WALL_TIME_S = 3600.0
+#: ... or above this fraction of the machine's memory; above all of it, it is refused
+CONFIRM_MEMORY_FRACTION = 0.5
+#: the indenter may move at most this fraction of the smallest ball radius per step
+MAX_INDENTER_STEP_FRACTION = 1e-3
+MAX_BALLS = 2**31 - 1  # the engine indexes balls with 32-bit integers
+
+
+class RunRefused(ValueError):
+    """A run that cannot be done here, or needs ``yes``; the message has the figures."""
+
+
+@dataclass(frozen=True)
+class RunEstimate:
+    n_balls: int
+    memory_bytes: float
+    dt_s: float
+    r_min_m: float
+    forming_steps: int
+    penetration_steps: int
+    wall_time_s: float
+    speed_m_s: float
+
+    @property
+    def steps(self) -> int:
+        return self.forming_steps + self.penetration_steps
+
+    @property
+    def indenter_step_m(self) -> float:
+        """How far the indenter moves per step at the penetration speed [m]."""
+        return self.speed_m_s * self.dt_s
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["steps"] = self.steps
+        return d
+
+    def summary(self) -> str:
+        return (f"estimate: {self.n_balls:,} balls, {_bytes(self.memory_bytes)} of memory, time step {self.dt_s:.3g} s, "
+                f"{self.forming_steps:,} forming + {self.penetration_steps:,} penetration steps, "
+                f"about {_duration(self.wall_time_s)} of wall time on 2 cores")
+
+
+def _bytes(n: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n / 1e3:.3g} kB"
+
+
+def _duration(s: float) -> str:
+    if not math.isfinite(s):
+        return "forever"
+    for unit, size in (("years", 3.15e7), ("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if s >= size:
+            return f"{s / size:.3g} {unit}"
+    return f"{s:.3g} s"
+
+
+def machine_memory_bytes() -> float | None:
+    """Physical memory of this machine [bytes], None where the system does not say."""
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _critical_step(params, mass, inertia, kn, ks, radius, damping_ratio: float) -> float:
+    """The engine's critical step (Simulation.critical_timestep: the contact model's rule) for
+    balls with these arrays, without allocating the model's Taichi fields (no ti.init here)."""
+    from taichi_cbr.contact import model_class
+
+    cls = model_class(params.contact_model)
+    model = cls.__new__(cls)  # the host-side rule only needs the parameters
+    model.parameters = params.contact_parameters()
+    arrays = (np.asarray(a, dtype=float) for a in (mass, inertia, kn, ks, radius))
+    return float(cls.critical_timestep(model, *arrays, damping_ratio))
+
+
+def _cost(n: int, forming_s: float, penetration_s: float, dt: float, speed: float, r_min: float) -> RunEstimate:
+    forming_steps = int(math.ceil(forming_s / dt))
+    penetration_steps = int(math.ceil(penetration_s / dt))
+    wall = (forming_steps + penetration_steps) * (STEP_OVERHEAD_S + BALL_STEP_S * n)
+    return RunEstimate(int(n), BASE_MEMORY_BYTES + BYTES_PER_BALL * n, dt, r_min, forming_steps, penetration_steps,
+                       wall, speed)
+
+
+def _penetration_time_s(penetration, speed: float) -> float:
+    return SURCHARGE_AND_APPROACH_S + penetration.max_depth_mm * 1e-3 / speed + penetration.hold_time_s
+
+
+def estimate_run(spec, protocol, params, penetration) -> RunEstimate:
+    """Cost of forming ``spec`` with ``protocol`` and ``params`` and penetrating it with
+    ``penetration`` (a PenetrationConfig); pure arithmetic, nothing allocated per ball."""
+    from taichi_cbr.lab.gradation import particle_counts
+    from taichi_cbr.lab.specimen import scaled_spec
+
+    sspec = scaled_spec(spec, protocol)
+    n = int(sum(particle_counts(sspec)))
+    classes = sspec.size_classes(stiffness=params.ball_stiffness_N_per_m, friction=params.ball_friction)
+    rho = params.density_kg_m3 * protocol.density_scaling
+    r = np.array([c.r_min_m for c in classes])
+    kn = np.array([c.kn_N_per_m for c in classes])
+    mass = rho * 4.0 / 3.0 * math.pi * r**3
+    cfg = protocol.engine_config()
+    dt = cfg.dt_safety * _critical_step(params, mass, 0.4 * mass * r**2, kn, kn * params.ball_shear_ratio, r,
+                                        cfg.normal_damping_ratio)
+    layer = protocol.settle_max_time_s + COMPACTION_TIME_S
+    if protocol.vibration_cycles:
+        layer += 2.0 * protocol.vibration_cycles / protocol.vibration_frequency_hz + protocol.settle_max_time_s
+    speed = penetration.speed_for_density(rho)
+    return _cost(n, 3.0 * layer, _penetration_time_s(penetration, speed), dt, speed, float(r.min()))
+
+
+def estimate_penetration(snapshot: dict, protocol, penetration, params) -> RunEstimate:
+    """Cost of penetrating a formed specimen (a checkpoint's snapshot) with ``penetration`` and the
+    contact model of ``params``."""
+    mass = np.asarray(snapshot["ball_mass"], dtype=float)
+    radius = np.asarray(snapshot["ball_radius"], dtype=float)
+    cfg = protocol.engine_config()
+    dt = cfg.dt_safety * _critical_step(params, mass, snapshot["ball_inertia"], snapshot["ball_kn"], snapshot["ball_ks"],
+                                        radius, cfg.normal_damping_ratio)
+    rho = float(np.mean(mass / (4.0 / 3.0 * math.pi * radius**3)))
+    speed = penetration.speed_for_density(rho)
+    return _cost(len(radius), 0.0, _penetration_time_s(penetration, speed), dt, speed, float(radius.min()))
+
+
+def check_run(est: RunEstimate, *, yes: bool = False, memory_bytes: float | None = None) -> None:
+    """Refuse a run that cannot be done on this machine, or that needs ``yes`` and has none.
+
+    Raises :class:`RunRefused` naming the figures: more than :data:`MAX_BALLS` balls or more
+    memory than the machine has (always refused); an indenter moving more than
+    :data:`MAX_INDENTER_STEP_FRACTION` of the smallest radius per step (always refused);
+    more than :data:`CONFIRM_WALL_TIME_S` or :data:`CONFIRM_MEMORY_FRACTION` of the memory
+    without ``yes``.
+    """
+    memory = machine_memory_bytes() if memory_bytes is None else memory_bytes
+    if est.n_balls > MAX_BALLS or (memory is not None and est.memory_bytes > memory):
+        have = f"this machine has {_bytes(memory)}" if memory is not None else "the engine holds at most 2^31 balls"
+        raise RunRefused(f"cannot run here: {est.summary()}; {have}. Choose coarser sizes (the finest sieve sets "
+                         f"the count), a higher --porosity or a smaller preset")
+    step_limit = MAX_INDENTER_STEP_FRACTION * est.r_min_m
+    if est.indenter_step_m > step_limit:
+        fastest = step_limit / est.dt_s * 1e3
+        raise RunRefused(f"--speed {est.speed_m_s * 1e3:.4g} mm/s moves the indenter {est.indenter_step_m * 1e6:.3g} um "
+                         f"per time step ({est.dt_s:.3g} s), more than {MAX_INDENTER_STEP_FRACTION:.1%} of the smallest "
+                         f"ball radius ({est.r_min_m * 1e3:.3g} mm): the allowed range is (0, {fastest:.4g}] mm/s here")
+    big_memory = memory is not None and est.memory_bytes > CONFIRM_MEMORY_FRACTION * memory
+    if not yes and (est.wall_time_s > CONFIRM_WALL_TIME_S or big_memory):
+        why = []
+        if est.wall_time_s > CONFIRM_WALL_TIME_S:
+            why.append(f"more than {_duration(CONFIRM_WALL_TIME_S)} of wall time")
+        if big_memory:
+            why.append(f"more than {CONFIRM_MEMORY_FRACTION:.0%} of this machine's {_bytes(memory)}")
+        raise RunRefused(f"{est.summary()}: {' and '.join(why)}; give --yes to run it anyway")
