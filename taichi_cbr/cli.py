@@ -818,6 +818,9 @@ def main(argv=None) -> int:
 
     Errors in the input print ``taichi-cbr: error: <message>`` to stderr and return 2.
     """
+    import warnings
+
+    warnings.formatwarning = lambda message, *rest, **kw: f"{PROG}: warning: {message}\n"
     parser = build_parser()
     args = parser.parse_args(argv)
     handler = getattr(args, "handler", None)

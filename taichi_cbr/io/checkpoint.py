@@ -62,4 +62,13 @@ def load_checkpoint(path) -> tuple[dict, dict]:
     snap.update(meta["snapshot_scalars"])
     if "body_roles" in snap:
         snap["body_roles"] = [str(r) for r in snap["body_roles"]]
-    return snap, meta["metadata"]
+    metadata = meta["metadata"]
+    if isinstance(metadata, dict):
+        from .run_folder import foreign_file_warning
+
+        warning = foreign_file_warning(path, metadata.get("run_id"))
+        if warning:
+            import warnings
+
+            warnings.warn(warning, stacklevel=2)
+    return snap, metadata

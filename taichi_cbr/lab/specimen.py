@@ -298,6 +298,7 @@ class _Former:
         self.rng = np.random.default_rng(seed)
         self.seed = seed
         self.checkpoint_dir = None
+        self.run_id = None  # the run folder's run id, kept in the layer checkpoints (run_folder.py)
         self.resumed_from_layer = 0
         self.observer = observer
         self.progress = Progress(progress)
@@ -561,7 +562,7 @@ class _Former:
         if path is None:
             return
         meta = {"key": self._checkpoint_key(), "layer": layer, "rng_state": self.rng.bit_generator.state,
-                "result": self.result.to_dict()}
+                "result": self.result.to_dict(), "run_id": self.run_id}
         save_checkpoint(path, self.sim.snapshot(), meta)
 
     def _resume(self) -> int:
@@ -628,12 +629,13 @@ class _Former:
 
 def form_specimen(spec: SpecimenSpec, protocol: FormingProtocol | str = "fast", params: MicroParameters | None = None,
                   seed: int = 1, *, observer=None, progress: bool = True, arch: str = "cpu",
-                  threads: int | None = None, checkpoint_dir=None):
+                  threads: int | None = None, checkpoint_dir=None, run_id: str | None = None):
     """Form the three-layer specimen; returns ``(simulation, FormingResult)``.
 
     With ``checkpoint_dir`` each finished layer is saved there (``forming_layer<k>.npz``) and
     a new call with the same inputs resumes after the last saved layer, continuing exactly as
     the interrupted run would have (the engine and the random generator are restored).
+    ``run_id``: the run folder's id (:mod:`taichi_cbr.run_folder`), kept in every layer checkpoint.
 
     Raises :class:`FormingError` when a layer's balls do not fit in their generation zone or
     the compaction stalls above the target height (porosity too low for the packing).
@@ -643,6 +645,7 @@ def form_specimen(spec: SpecimenSpec, protocol: FormingProtocol | str = "fast", 
     params = params or MicroParameters()
     former = _Former(spec, protocol, params, seed, observer, progress, arch, threads)
     former.checkpoint_dir = checkpoint_dir
+    former.run_id = run_id
     return former.run()
 
 

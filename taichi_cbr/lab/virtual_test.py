@@ -2,11 +2,15 @@
 
 ``run_virtual_cbr(...)`` writes into ``out_dir``:
 
+* ``manifest.json`` - written first: the run id, the configuration and its key, the attempts
+  (:mod:`taichi_cbr.run_folder`: outputs of another configuration are moved to
+  ``superseded/<run id>/`` first, and every output carries the run id),
 * ``specimen.npz`` - checkpoint of the formed specimen (reusable with ``--specimen-file``),
 * ``forming_layer<k>.npz`` - checkpoint after each formed layer: running the same command
   again after an interruption resumes after the last finished layer,
 * ``curve.csv``    - ``depth_mm,force_kN`` (binned every 0.02 mm; parameters as # comments),
-* ``result.json``  - CBR values and forces, specimen summary, every parameter, seed, version,
+* ``result.json``  - CBR values and forces, specimen summary, every parameter, seed, version;
+  written last, so that its presence means the run finished,
 * ``curve.png``    - force-depth plot with the 2.5 / 5 mm points and the standard curve,
 * ``forming.gif``, ``penetration.gif``, ``specimen.png``, ``section.png`` unless snapshots are off,
 * with ``export="vtk"``: ``vtk/*.pvd`` time series for ParaView and the tables below; with
@@ -136,10 +140,20 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     """
     from taichi_cbr.engine.simulation import Simulation
 
+    from .run_folder import claim_run_folder, file_sha256
+
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     protocol = get_protocol(preset) if isinstance(preset, str) else preset
     params = params or MicroParameters()
+    if specimen_file is not None and Path(specimen_file).resolve().parent == out.resolve():
+        raise ValueError(f"--out {out} is the folder of --specimen-file {specimen_file}: the new run's outputs would "
+                         "replace those of the run that formed it; give another --out")
+    config = {"specimen": None if spec is None else asdict(spec), "preset": asdict(protocol),
+              "params": params.to_dict(), "seed": seed, "penetration": asdict(penetration or PenetrationConfig()),
+              "standard": standard, "arch": arch,
+              "specimen_file": None if specimen_file is None else {"path": str(specimen_file),
+                                                                   "sha256": file_sha256(specimen_file)}}
+    claim = claim_run_folder(out, config)
     t_start = time.perf_counter()
     observer = None
     if snapshots:
@@ -186,7 +200,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         if spec is None:
             raise ValueError("give a specimen (spec) or a specimen_file")
         sim, forming_result = form_specimen(spec, protocol, params, seed, observer=stage_observer, progress=progress,
-                                            arch=arch, threads=threads, checkpoint_dir=out)
+                                            arch=arch, threads=threads, checkpoint_dir=out, run_id=claim.run_id)
         forming = forming_result.to_dict()
         forming_wall = forming_result.wall_time_s
         sspec = scaled_spec(spec, protocol)
@@ -195,7 +209,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                      "porosity_target": spec.porosity, "diameter_m": sspec.diameter_m, "height_m": sspec.height_m,
                      "density_kg_m3": spec.density_kg_m3}
         meta = {"forming": forming, "protocol": asdict(protocol), "params": params.to_dict(), "specimen": spec_info,
-                "seed": seed, "package_version": __version__}
+                "seed": seed, "package_version": __version__, "run_id": claim.run_id}
         path = save_checkpoint(out / "specimen.npz", sim.snapshot(), meta)
         files["specimen_checkpoint"] = str(path)
     pen_cfg = penetration or PenetrationConfig()
@@ -220,7 +234,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         files["balls_final_csv"], files["balls_final_npz"] = (str(p) for p in exporter.write_balls(snap_end))
     depth, force = binned_curve(pen.depth_mm, pen.force_kN, 0.02)
     cbr = compute_cbr(depth, force, standard=standard, piston_diameter_mm=pen_cfg.indenter_diameter_m * 1e3)
-    notes = list(cbr.notes)
+    notes = claim.notes() + list(cbr.notes)
     if protocol.name == "tiny":
         notes.append(NOT_A_PREDICTION)
     if protocol.density_scaling != 1.0:
@@ -250,6 +264,8 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     forces = {f"force_at_{d:g}_mm_kN": force_at_depth(pen.depth_mm, pen.force_kN, d) for d in (2.5, 5.0, 8.0)}
     result = {
         "package": "taichi_cbr", "package_version": __version__,
+        "run": {"run_id": claim.run_id, "config_key": claim.config_key, "attempt": claim.attempt,
+                "resumed": claim.resumed, "superseded": None if claim.moved_aside is None else str(claim.moved_aside)},
         "specimen": spec_info, "preset": protocol.name, "seed": seed,
         "cbr": {k: v for k, v in cbr.to_dict().items() if k not in ("corrected_depth_mm", "corrected_force_kN")},
         "forces": forces,
@@ -266,7 +282,8 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                   "total_wall_s": time.perf_counter() - t_start, "render_s_per_frame": render_seconds},
         "notes": notes,
     }
-    comments = {"package": f"taichi_cbr {__version__}", "specimen": spec_info["name"], "preset": protocol.name,
+    comments = {"package": f"taichi_cbr {__version__}", "run_id": claim.run_id, "specimen": spec_info["name"],
+                "preset": protocol.name,
                 "seed": seed, "cbr_percent": f"{cbr.cbr_percent:.2f}", "standard": standard}
     write_curve_csv(out / "curve.csv", depth, force, header_comments=comments)
     files["curve_csv"] = str(out / "curve.csv")
