@@ -382,7 +382,10 @@ def _cmd_run(args) -> int:
         if args.specimen_file:
             spec = None
         elif args.gradation_file:
-            gradation = load_gradation(args.gradation_file)
+            try:
+                gradation = load_gradation(args.gradation_file)
+            except ValueError as exc:
+                raise ValueError(f"--gradation-file {exc}") from None
             spec = SpecimenSpec(name=gradation.name, gradation=gradation,
                                 porosity=args.porosity if args.porosity is not None else CUSTOM_GRADATION_POROSITY)
         else:
@@ -406,6 +409,9 @@ def _cmd_run(args) -> int:
         protocol = _forming_protocol(args)
         crushing = _crushing_from_args(args, args.seed)
         estimate = _estimate_run(args, spec, params, penetration, protocol)
+        from taichi_cbr.run_folder import check_out_dir
+
+        check_out_dir(args.out)
     except ValueError as exc:
         raise _CLIError(str(exc)) from None
     from taichi_cbr.io.checkpoint import CheckpointError
@@ -436,7 +442,15 @@ def _estimate_run(args, spec, params, penetration, protocol):
         from taichi_cbr.io.checkpoint import load_checkpoint
         from taichi_cbr.lab.specimen import FormingProtocol
 
-        snap, meta = load_checkpoint(args.specimen_file)
+        from .virtual_test import _check_formed_specimen
+
+        from .checkpoint import CheckpointError
+
+        try:
+            snap, meta = load_checkpoint(args.specimen_file)
+        except CheckpointError as exc:
+            raise CheckpointError(f"--specimen-file {exc}") from None
+        _check_formed_specimen(args.specimen_file, meta)
         protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["protocol"].items()})
         est = estimate_penetration(snap, protocol, penetration, params)
     print(est.summary(), flush=True)
@@ -832,6 +846,29 @@ def main(argv=None) -> int:
     except _CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted (Ctrl-C). {_what_is_kept(args)}", file=sys.stderr)
+        return 130
+
+
+def _what_is_kept(args) -> str:
+    """What an interrupted command leaves behind and how to go on, in one sentence."""
+    from pathlib import Path
+
+    out = getattr(args, "out", None)
+    if args.command != "run" or out is None or not Path(out).is_dir():
+        return "Nothing was finished; run the command again."
+    folder = Path(out)
+    layers = sorted(folder.glob("forming_layer*.npz"))
+    done = "the run finished" if (folder / "result.json").exists() else None
+    if (folder / "specimen.npz").exists():
+        kept = f"the formed specimen is kept ({folder / 'specimen.npz'})"
+    elif layers:
+        kept = f"the finished layers are kept ({', '.join(p.name for p in layers)} in {folder})"
+    else:
+        kept = "no layer was finished"
+    return (f"{kept[0].upper()}{kept[1:]}{'; ' + done if done else ''}; run the same command again to resume "
+            "(every file in the folder is complete; result.json is written only when a run finishes).")
 
 
 if __name__ == "__main__":

@@ -227,3 +227,86 @@ def test_estimate_follows_the_engine_time_step_and_yes_lifts_only_the_confirmati
     check_run(stiff, yes=True)  # a confirmed long run goes ahead
     with pytest.raises(RunRefused, match="cannot run here"):
         check_run(est, yes=True, memory_bytes=1e8)  # more memory than the machine has: never
+
+
+# --- files named on the command line -------------------------------------------------------
+
+
+def test_gradation_file_missing_a_folder_or_binary(tmp_path, capsys):
+    out = str(tmp_path / "o")
+    line = error_line(capsys, ["run", "--gradation-file", str(tmp_path / "nope.csv"), "--out", out])
+    assert f"--gradation-file {tmp_path / 'nope.csv'}: no such gradation file" in line and ".csv" in line
+    line = error_line(capsys, ["run", "--gradation-file", str(tmp_path), "--out", out])
+    assert "--gradation-file" in line and "is a folder" in line
+    binary = tmp_path / "g.csv"
+    binary.write_bytes(b"\xff\xfe\x00\x01" * 10)
+    line = error_line(capsys, ["run", "--gradation-file", str(binary), "--out", out])
+    assert "--gradation-file" in line and "not a text file" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_out_that_is_a_file_is_refused_before_any_simulation(tmp_path, capsys):
+    f = write(tmp_path, "taken", "x")
+    line = error_line(capsys, ["run", "--specimen", "single-9.5", "--preset", "tiny", "--out", str(f)])
+    assert f"--out {f} is a file, not a folder: give a folder" in line
+    line = error_line(capsys, ["run", "--specimen", "single-9.5", "--preset", "tiny", "--out", str(f / "sub")])
+    assert "--out" in line and "cannot create the folder" in line
+    assert f.read_text() == "x"
+
+
+def _npz(tmp_path, name, **arrays):
+    path = tmp_path / name
+    np.savez(path, **arrays)
+    return path
+
+
+def _checkpoint(tmp_path, name, snap, meta):
+    from taichi_cbr.checkpoint import save_checkpoint
+
+    return save_checkpoint(tmp_path / name, snap, meta)
+
+
+FORMED_META = {"forming": {"mould_radius_m": 0.0375, "classes": ["9.5-13.2"]}, "protocol": {"name": "tiny"},
+               "params": {}, "specimen": {"name": "x"}}
+
+
+def test_specimen_files_that_are_not_formed_specimens(tmp_path, capsys):
+    from conftest import make_snapshot
+
+    cases = {
+        "missing": (tmp_path / "missing.npz", "no such checkpoint file"),
+        "folder": (tmp_path, "is a folder, not a checkpoint file"),
+        "other": (_npz(tmp_path, "other.npz", a=np.ones(3)), "without taichi_cbr's meta_json entry"),
+        "objects": (_npz(tmp_path, "obj.npz", meta_json=np.array([{"a": 1}], dtype=object)),
+                    "holds Python objects, which are never loaded"),
+        "text": (write(tmp_path, "text.npz", "not a zip"), "not a readable taichi_cbr checkpoint"),
+        "layer": (_checkpoint(tmp_path, "forming_layer2.npz", make_snapshot(), {"key": {}, "layer": 2}),
+                  "a checkpoint of forming layer 2 (of an unfinished forming), not a formed specimen"),
+        "bare": (_checkpoint(tmp_path, "bare.npz", make_snapshot(), {}), "without the formed specimen's forming"),
+    }
+    for name, (path, expected) in cases.items():
+        line = error_line(capsys, ["run", "--specimen-file", str(path), "--out", str(tmp_path / "o")])
+        assert f"--specimen-file {path}" in line and expected in line, (name, line)
+        assert "specimen.npz" in line or "form the specimen again" in line, (name, line)  # what to do
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("damage, expected", [
+    (lambda s: s["ball_position"].__setitem__((1, 2), np.nan), "ball_position[1, 2] is nan"),
+    (lambda s: s["ball_velocity"].__setitem__((0, 0), np.inf), "ball_velocity[0, 0] is inf"),
+    (lambda s: s.__setitem__("ball_velocity", s["ball_velocity"][:2]), "ball_velocity has shape (2, 3), expected"),
+    (lambda s: s.__setitem__("ball_radius", -s["ball_radius"]), "ball_radius[0] is -0.005, must be > 0"),
+    (lambda s: s.__setitem__("contact_pairs", np.array([[0, 9]], dtype=np.int32)), "contact_pairs names balls"),
+    (lambda s: s.pop("ball_kn"), "missing ball_kn"),
+])
+def test_damaged_checkpoints_are_refused_by_every_reader(tmp_path, capsys, damage, expected):
+    from conftest import make_snapshot
+
+    snap = make_snapshot()
+    damage(snap)
+    path = _checkpoint(tmp_path, "specimen.npz", snap, FORMED_META)
+    for argv in (["run", "--specimen-file", str(path), "--out", str(tmp_path / "o")],
+                 ["render", str(path), "--out", str(tmp_path / "r")],
+                 ["export", str(path), "--out", str(tmp_path / "e")]):
+        line = error_line(capsys, argv)
+        assert str(path) in line and expected in line, line

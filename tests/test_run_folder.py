@@ -7,6 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
+from conftest import make_snapshot
 from taichi_cbr.checkpoint import load_checkpoint, save_checkpoint
 from taichi_cbr.recording import read_recording, write_curve_csv
 from taichi_cbr.run_folder import MANIFEST, OutDirError, check_out_dir, claim_run_folder, read_manifest
@@ -76,7 +77,7 @@ def test_out_dir_that_is_a_file_or_unwritable(tmp_path):
 def test_readers_report_a_file_of_another_run(tmp_path):
     out = tmp_path / "run"
     claim = claim_run_folder(out, {"seed": 1})
-    snap = {"ball_radius": np.ones(2)}
+    snap = make_snapshot()
     save_checkpoint(out / "specimen.npz", snap, {"run_id": claim.run_id})
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -47,19 +47,59 @@ def save_checkpoint(path, snapshot: dict, metadata: dict | None = None) -> Path:
 
 
 def load_checkpoint(path) -> tuple[dict, dict]:
-    """Return ``(snapshot, metadata)`` from a file written by :func:`save_checkpoint`."""
+    """Return ``(snapshot, metadata)`` from a file written by :func:`save_checkpoint`.
+
+    Every array is checked before it is returned (:func:`taichi_cbr.snapshot_check.validate_snapshot`:
+    keys, shapes, finite values, ranges). Raises :class:`CheckpointError` with the path and the
+    problem: no such file, a folder, not an ``.npz``, an ``.npz`` that is no taichi_cbr checkpoint
+    (no ``meta_json``), Python objects inside (never loaded), or an invalid snapshot.
+    """
+    from .snapshot_check import SnapshotInvalid, validate_snapshot
+
     path = Path(path)
+    hint = "give a specimen.npz written by 'taichi-cbr run'"
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a folder, not a checkpoint file; {hint}")
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(6)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no such checkpoint file; {hint}") from None
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot read the file ({exc.strerror or exc}); {hint}") from None
+    if not magic.startswith((b"PK\x03\x04", b"PK\x05\x06", b"\x93NUMPY")):
+        raise CheckpointError(f"{path}: not a readable taichi_cbr checkpoint (not a NumPy .npz archive); {hint}")
     try:
         with np.load(path, allow_pickle=False) as data:
+            if not hasattr(data, "files"):
+                raise CheckpointError(f"{path}: a single NumPy array (.npy), not a taichi_cbr checkpoint; {hint}")
+            if "meta_json" not in data.files:
+                raise CheckpointError(f"{path}: an .npz archive without taichi_cbr's meta_json entry (it holds "
+                                      f"{', '.join(sorted(data.files)[:6]) or 'nothing'}): not a taichi_cbr checkpoint; {hint}")
             meta = json.loads(bytes(data["meta_json"]).decode())
             snap = {k[len("snap__"):]: data[k] for k in data.files if k.startswith("snap__")}
+    except CheckpointError:
+        raise
     except FileNotFoundError:
-        raise CheckpointError(f"{path}: no such checkpoint file") from None
-    except Exception as exc:  # zip errors, missing keys, bad JSON
-        raise CheckpointError(f"{path}: not a readable taichi_cbr checkpoint ({exc})") from None
-    if meta.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: unknown checkpoint format {meta.get('format')!r}")
+        raise CheckpointError(f"{path}: no such checkpoint file; {hint}") from None
+    except ValueError as exc:
+        if "allow_pickle" in str(exc):
+            raise CheckpointError(f"{path}: holds Python objects, which are never loaded (a checkpoint holds only "
+                                  f"numbers); {hint}") from None
+        raise CheckpointError(f"{path}: not a readable taichi_cbr checkpoint ({exc}); {hint}") from None
+    except Exception as exc:  # zip errors, bad JSON, unreadable file
+        raise CheckpointError(f"{path}: not a readable taichi_cbr checkpoint ({type(exc).__name__}: {exc}); "
+                              f"{hint}") from None
+    if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
+        got = meta.get("format") if isinstance(meta, dict) else None
+        raise CheckpointError(f"{path}: unknown checkpoint format {got!r}; {hint}")
+    if not isinstance(meta.get("snapshot_scalars"), dict):
+        raise CheckpointError(f"{path}: the checkpoint's metadata has no snapshot_scalars; {hint}")
     snap.update(meta["snapshot_scalars"])
+    try:
+        validate_snapshot(snap, str(path))
+    except SnapshotInvalid as exc:
+        raise CheckpointError(str(exc)) from None
     if "body_roles" in snap:
         snap["body_roles"] = [str(r) for r in snap["body_roles"]]
     metadata = meta["metadata"]

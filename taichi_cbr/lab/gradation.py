@@ -625,12 +625,22 @@ def load_gradation(path) -> Gradation:
         GradationFileError (a ValueError) naming the file and what is wrong.
     """
     path = Path(path)
+    if path.is_dir():
+        raise GradationFileError(f"{path}: is a folder, not a gradation file; give a .toml, .json or .csv file")
+    if not path.exists():
+        raise GradationFileError(f"{path}: no such gradation file; give a .toml, .json or .csv file")
     loader = _LOADERS.get(path.suffix.lower())
     if loader is None:
         raise GradationFileError(
             f"{path}: unknown gradation file type {path.suffix!r}; use .toml, .json or .csv"
         )
-    data = loader(path)
+    try:
+        data = loader(path)
+    except UnicodeDecodeError:
+        raise GradationFileError(f"{path}: not a text file (cannot decode as UTF-8); give a .toml, .json or .csv "
+                                 "gradation") from None
+    except OSError as exc:
+        raise GradationFileError(f"{path}: cannot read the file ({exc.strerror or exc})") from None
     try:
         return gradation_from_mapping(data, default_name=path.stem)
     except GradationFileError as exc:

@@ -574,7 +574,8 @@ class _Former:
                 continue
             try:
                 snap, meta = load_checkpoint(path)
-            except CheckpointError:
+            except CheckpointError as exc:
+                print(f"taichi-cbr: warning: not resuming from {path.name}: {exc}", flush=True)
                 continue
             if meta.get("key") != key:
                 continue
@@ -586,6 +587,8 @@ class _Former:
                                   for L in done["layers"]]
             self.result.stages = [StageRecord(**st) for st in done["stages"]]
             self.resumed_from_layer = layer
+            more = f"; forming goes on with layer {layer + 1}" if layer < 3 else "; forming is complete"
+            print(f"resumed: layer{'s 1-' if layer > 1 else ' '}{layer} of this specimen read from {path}{more}", flush=True)
             return layer + 1
         return 1
 

@@ -125,6 +125,30 @@ def _set_run_friction(sim, params: MicroParameters) -> list[float]:
     return sorted({float(mu) for mu in friction})
 
 
+def _check_formed_specimen(path, meta) -> None:
+    """Refuse a checkpoint that is not a formed specimen (a layer checkpoint, another file's metadata)."""
+    from .checkpoint import CheckpointError
+    from .snapshot_check import FORMED_SPECIMEN_KEYS
+
+    if isinstance(meta, dict) and "layer" in meta and "key" in meta:
+        raise CheckpointError(
+            f"--specimen-file {path}: a checkpoint of forming layer {meta['layer']} (of an unfinished forming), not a "
+            "formed specimen: give the run's specimen.npz, or run the forming command again into that folder to "
+            "finish the specimen")
+    missing = [k for k in FORMED_SPECIMEN_KEYS if not isinstance(meta, dict) or k not in meta]
+    if missing:
+        raise CheckpointError(f"--specimen-file {path}: a checkpoint without the formed specimen's {', '.join(missing)}: "
+                              "give a specimen.npz written by 'taichi-cbr run'")
+    try:
+        FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["protocol"].items()})
+        MicroParameters(**meta["params"])
+        float(meta["forming"]["mould_radius_m"])
+        list(meta["forming"]["classes"])
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise CheckpointError(f"--specimen-file {path}: its forming metadata is damaged ({type(exc).__name__}: {exc}); "
+                              "form the specimen again") from None
+
+
 def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol = "fast",
                     params: MicroParameters | None = None, seed: int = 1, out_dir="runs/cbr",
                     penetration: PenetrationConfig | None = None, specimen_file=None, snapshots: bool = True,
@@ -181,6 +205,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     files = {}
     if specimen_file is not None:
         snap, meta = load_checkpoint(specimen_file)
+        _check_formed_specimen(specimen_file, meta)
         forming = meta["forming"]
         protocol_dict = meta["protocol"]
         protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in protocol_dict.items()})
@@ -235,6 +260,9 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     depth, force = binned_curve(pen.depth_mm, pen.force_kN, 0.02)
     cbr = compute_cbr(depth, force, standard=standard, piston_diameter_mm=pen_cfg.indenter_diameter_m * 1e3)
     notes = claim.notes() + list(cbr.notes)
+    if forming.get("resumed_from_layer"):
+        notes.insert(0, f"resumed: an earlier attempt of this run was interrupted; forming went on after layer "
+                        f"{forming['resumed_from_layer']} (forming_layer{forming['resumed_from_layer']}.npz)")
     if protocol.name == "tiny":
         notes.append(NOT_A_PREDICTION)
     if protocol.density_scaling != 1.0:
