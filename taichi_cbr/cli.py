@@ -230,10 +230,10 @@ def _add_run_parser(subparsers) -> None:
                      help="your own gradation: TOML/JSON (name, sieve_mm, passing_percent) or CSV (sieve_mm,passing_percent)")
     src.add_argument("--specimen-file", metavar="CHECKPOINT",
                      help="reuse a formed specimen (specimen.npz of an earlier run): penetration only")
-    p.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"),
+    p.add_argument("--preset", default=None, choices=("paper", "fast", "tiny"),
                    help="forming protocol: paper (as written), fast (fewer vibration cycles, mass scaling), "
-                        "tiny (half-diameter mould, seconds; not a prediction)")
-    p.add_argument("--seed", type=int, default=1, help="random seed of particle sizes and placement")
+                        "tiny (half-diameter mould, seconds; not a prediction); default fast")
+    p.add_argument("--seed", type=int, default=None, help="random seed of particle sizes and placement (default 1)")
     p.add_argument("--out", default="runs/cbr", help="output folder")
     # forming options: fields of FormingProtocol (lab/specimen.py), validated there
     forming = p.add_argument_group("forming options (override the preset's FormingProtocol)")
@@ -250,10 +250,16 @@ def _add_run_parser(subparsers) -> None:
                         "preset, see the README)")
     p.add_argument("--stiffness", type=float, metavar="N_PER_M",
                    help="ball normal = shear stiffness for every class (default: paper Table 3 per class)")
-    p.add_argument("--friction", type=float, default=0.5, help="ball friction coefficient")
-    p.add_argument("--wall-stiffness", type=float, default=1e10, metavar="N_PER_M", help="wall kn = ks")
-    p.add_argument("--wall-friction", type=float, default=0.7, help="wall friction coefficient")
-    p.add_argument("--density", type=float, default=2700.0, metavar="KG_PER_M3", help="particle density")
+    # micro-parameters default to None so that a value the user gives is known as given, even when it
+    # equals the default (with --specimen-file the specimen's own values are the defaults)
+    p.add_argument("--friction", type=float, default=None,
+                   help="ball friction coefficient (default: 0.5, or the specimen file's)")
+    p.add_argument("--wall-stiffness", type=float, default=None, metavar="N_PER_M",
+                   help="wall kn = ks (default: 1e10, or the specimen file's)")
+    p.add_argument("--wall-friction", type=float, default=None,
+                   help="wall friction coefficient (default: 0.7, or the specimen file's)")
+    p.add_argument("--density", type=float, default=None, metavar="KG_PER_M3",
+                   help="particle density (default: 2700; a specimen file keeps its own)")
     p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
                    help="indenter penetration speed in mm/s (default: quasi-static, 20 mm/s x sqrt(2700 / "
                         "particle density): 20 mm/s with the paper preset, 6.3 mm/s with fast's mass scaling x10; "
@@ -370,6 +376,12 @@ def _check_run_ranges(args) -> None:
         raise _CLIError(f"--frame-size must be between 16x16 and 8192x8192 pixels, got {args.frame_size}")
 
 
+# run flag -> MicroParameters field
+RUN_MICRO_FLAGS = (("--stiffness", "stiffness", "ball_stiffness_N_per_m"), ("--friction", "friction", "ball_friction"),
+                   ("--wall-stiffness", "wall_stiffness", "wall_stiffness_N_per_m"),
+                   ("--wall-friction", "wall_friction", "wall_friction"), ("--density", "density", "density_kg_m3"))
+
+
 def _cmd_run(args) -> int:
     import warnings
 
@@ -378,6 +390,14 @@ def _cmd_run(args) -> int:
     from taichi_cbr.lab.penetration import PenetrationConfig
 
     _check_run_ranges(args)
+    if args.specimen_file:
+        for flag, attr in (("--preset", "preset"), ("--seed", "seed"), ("--porosity", "porosity")):
+            if getattr(args, attr) is not None:
+                raise _CLIError(f"{flag} does not apply to --specimen-file: the specimen is formed already (its "
+                                f"{attr} is in the file); drop {flag}, or form a new specimen with --specimen")
+    args.preset = args.preset or "fast"
+    args.seed = 1 if args.seed is None else args.seed
+    given = {field: getattr(args, attr) for _, attr, field in RUN_MICRO_FLAGS if getattr(args, attr) is not None}
     try:
         if args.specimen_file:
             spec = None
@@ -393,14 +413,15 @@ def _cmd_run(args) -> int:
 
             porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
             spec = named_specimen(args.specimen, porosity=porosity)
-        params = MicroParameters(ball_stiffness_N_per_m=args.stiffness, ball_friction=args.friction,
-                                 wall_stiffness_N_per_m=args.wall_stiffness, wall_friction=args.wall_friction,
-                                 density_kg_m3=args.density)
-        params = _physics(args, params)
-        if spec is not None and args.density != spec.density_kg_m3:
+        from taichi_cbr import registry
+
+        params = _physics(args, MicroParameters(**given))
+        given_names = set(given) | set(registry.parse_settings(args.settings)) | (
+            {"contact_model"} if args.contact_model is not None else set())
+        if spec is not None and params.density_kg_m3 != spec.density_kg_m3:
             from dataclasses import replace
 
-            spec = replace(spec, density_kg_m3=args.density)
+            spec = replace(spec, density_kg_m3=params.density_kg_m3)
         speed = _speed_m_s(args)
         if speed is not None and speed < 1e-3:
             warnings.warn(f"penetration speed {args.speed} mm/s: quasi-static but costly "
@@ -419,7 +440,8 @@ def _cmd_run(args) -> int:
     from taichi_cbr.lab.virtual_test import run_virtual_cbr, summary_lines
 
     try:
-        outcome = run_virtual_cbr(spec, preset=protocol, params=params, seed=args.seed, out_dir=args.out,
+        outcome = run_virtual_cbr(spec, preset=protocol, params=params, params_given=given_names, seed=args.seed,
+                                  out_dir=args.out,
                                   penetration=penetration, specimen_file=args.specimen_file,
                                   snapshots=not args.no_snapshots, snapshot_interval_s=args.snapshot_interval,
                                   frame_size=_frame_size(args.frame_size),
@@ -442,9 +464,9 @@ def _estimate_run(args, spec, params, penetration, protocol):
         from taichi_cbr.io.checkpoint import load_checkpoint
         from taichi_cbr.lab.specimen import FormingProtocol
 
-        from .virtual_test import _check_formed_specimen
+        from taichi_cbr.lab.virtual_test import _check_formed_specimen
 
-        from .checkpoint import CheckpointError
+        from taichi_cbr.io.checkpoint import CheckpointError
 
         try:
             snap, meta = load_checkpoint(args.specimen_file)
@@ -452,7 +474,7 @@ def _estimate_run(args, spec, params, penetration, protocol):
             raise CheckpointError(f"--specimen-file {exc}") from None
         _check_formed_specimen(args.specimen_file, meta)
         protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["protocol"].items()})
-        est = estimate_penetration(snap, protocol, penetration, params)
+        est = estimate_penetration(snap, protocol, penetration, params, ball_stiffness_N_per_m=args.stiffness)
     print(est.summary(), flush=True)
     check_run(est, yes=args.yes)
     return est
@@ -834,15 +856,20 @@ def main(argv=None) -> int:
     """
     import warnings
 
-    warnings.formatwarning = lambda message, *rest, **kw: f"{PROG}: warning: {message}\n"
     parser = build_parser()
     args = parser.parse_args(argv)
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.print_help(sys.stderr)
         return 2
+
+    def show(message, category, filename, lineno, file=None, line=None):  # one line, no source
+        print(f"{PROG}: warning: {message}", file=sys.stderr)
+
     try:
-        return handler(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = show
+            return handler(args)
     except _CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2

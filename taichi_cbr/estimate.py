@@ -145,14 +145,19 @@ def estimate_run(spec, protocol, params, penetration) -> RunEstimate:
     return _cost(n, 3.0 * layer, _penetration_time_s(penetration, speed), dt, speed, float(r.min()))
 
 
-def estimate_penetration(snapshot: dict, protocol, penetration, params) -> RunEstimate:
+def estimate_penetration(snapshot: dict, protocol, penetration, params, ball_stiffness_N_per_m=None,
+                         shear_ratio: float = 1.0) -> RunEstimate:
     """Cost of penetrating a formed specimen (a checkpoint's snapshot) with ``penetration`` and the
-    contact model of ``params``."""
+    contact model of ``params``; ``ball_stiffness_N_per_m``: one stiffness given for every ball
+    (None: the snapshot's)."""
     mass = np.asarray(snapshot["ball_mass"], dtype=float)
     radius = np.asarray(snapshot["ball_radius"], dtype=float)
+    kn, ks = np.asarray(snapshot["ball_kn"], dtype=float), np.asarray(snapshot["ball_ks"], dtype=float)
+    if isinstance(ball_stiffness_N_per_m, (int, float)):
+        kn = np.full_like(kn, float(ball_stiffness_N_per_m))
+        ks = kn * shear_ratio
     cfg = protocol.engine_config()
-    dt = cfg.dt_safety * _critical_step(params, mass, snapshot["ball_inertia"], snapshot["ball_kn"], snapshot["ball_ks"],
-                                        radius, cfg.normal_damping_ratio)
+    dt = cfg.dt_safety * _critical_step(params, mass, snapshot["ball_inertia"], kn, ks, radius, cfg.normal_damping_ratio)
     rho = float(np.mean(mass / (4.0 / 3.0 * math.pi * radius**3)))
     speed = penetration.speed_for_density(rho)
     return _cost(len(radius), 0.0, _penetration_time_s(penetration, speed), dt, speed, float(radius.min()))

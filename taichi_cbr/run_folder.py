@@ -35,7 +35,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .files import json_default, write_json
+from taichi_cbr.io.files import json_default, write_json
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "taichi_cbr.run/1"
@@ -134,7 +134,7 @@ class RunClaim:
 
 def claim_run_folder(out_dir, config: dict) -> RunClaim:
     """Take ``out_dir`` for a run of ``config`` (see the module docstring); returns the claim."""
-    from . import __version__
+    from taichi_cbr import __version__
 
     out = check_out_dir(out_dir)
     removed = []

@@ -54,7 +54,7 @@ def load_checkpoint(path) -> tuple[dict, dict]:
     problem: no such file, a folder, not an ``.npz``, an ``.npz`` that is no taichi_cbr checkpoint
     (no ``meta_json``), Python objects inside (never loaded), or an invalid snapshot.
     """
-    from .snapshot_check import SnapshotInvalid, validate_snapshot
+    from taichi_cbr.snapshot_check import SnapshotInvalid, validate_snapshot
 
     path = Path(path)
     hint = "give a specimen.npz written by 'taichi-cbr run'"
@@ -104,7 +104,7 @@ def load_checkpoint(path) -> tuple[dict, dict]:
         snap["body_roles"] = [str(r) for r in snap["body_roles"]]
     metadata = meta["metadata"]
     if isinstance(metadata, dict):
-        from .run_folder import foreign_file_warning
+        from taichi_cbr.run_folder import foreign_file_warning
 
         warning = foreign_file_warning(path, metadata.get("run_id"))
         if warning:

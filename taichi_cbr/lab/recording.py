@@ -254,7 +254,7 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
     force_arr = np.array(forces, dtype=float)
     unit_info = _resolve_units(path, depth_arr, force_arr, depth_name, force_name, given_depth, given_force,
                                header_depth_unit, header_force_unit, detect_units, notes)
-    from .run_folder import foreign_file_warning
+    from taichi_cbr.run_folder import foreign_file_warning
 
     foreign = foreign_file_warning(path, comments.get("run_id"))
     if foreign:

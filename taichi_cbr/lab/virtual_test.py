@@ -125,10 +125,16 @@ def _set_run_friction(sim, params: MicroParameters) -> list[float]:
     return sorted({float(mu) for mu in friction})
 
 
+def _parameter_sources(params: MicroParameters, given, otherwise: str) -> dict:
+    """``{name: "user" or otherwise}`` for every micro-parameter and contact-model parameter of ``params``."""
+    names = [k for k in params.to_dict() if k != "contact_parameters"] + list(params.contact)
+    return {name: "user" if name in given else otherwise for name in names}
+
+
 def _check_formed_specimen(path, meta) -> None:
     """Refuse a checkpoint that is not a formed specimen (a layer checkpoint, another file's metadata)."""
-    from .checkpoint import CheckpointError
-    from .snapshot_check import FORMED_SPECIMEN_KEYS
+    from taichi_cbr.io.checkpoint import CheckpointError
+    from taichi_cbr.snapshot_check import FORMED_SPECIMEN_KEYS
 
     if isinstance(meta, dict) and "layer" in meta and "key" in meta:
         raise CheckpointError(
@@ -141,7 +147,7 @@ def _check_formed_specimen(path, meta) -> None:
                               "give a specimen.npz written by 'taichi-cbr run'")
     try:
         FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["protocol"].items()})
-        MicroParameters(**meta["params"])
+        MicroParameters.from_dict(meta["params"])
         float(meta["forming"]["mould_radius_m"])
         list(meta["forming"]["classes"])
     except (TypeError, ValueError, KeyError, AttributeError) as exc:
@@ -155,25 +161,41 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                     snapshot_interval_s: float | None = None, frame_size: tuple[int, int] = (800, 600),
                     standard: str = "gbt50123", progress: bool = True,
                     arch: str = "cpu", threads: int | None = None, export: str | None = None,
-                    crushing=None, estimate: dict | None = None) -> VirtualTestOutcome:
+                    crushing=None, estimate: dict | None = None, params_given=None) -> VirtualTestOutcome:
     """Run the virtual CBR test and write its outputs; see the module docstring.
 
     ``crushing``: a :class:`~taichi_cbr.engine.crushing.CrushingConfig` to crush balls during the
     penetration (:func:`~taichi_cbr.lab.penetration.run_penetration`); its counts go into
     ``result.json`` (``penetration.crushing``) and the per-step table (``crushed_balls``).
+
+    ``params_given``: the names of the :class:`MicroParameters` fields the user gave (the CLI's
+    flags); None = every field when ``params`` is given, none when it is not. With a
+    ``specimen_file`` the given fields replace the file's values (ball stiffness and friction,
+    wall stiffness and friction, on the mould too) and the others keep the file's; a given
+    density other than the file's is refused (it is in the stored ball masses).
+    ``result.json`` records under ``parameter_sources`` where each value came from: ``user``,
+    ``specimen file`` or ``default``.
     """
     from taichi_cbr.engine.simulation import Simulation
 
-    from .run_folder import claim_run_folder, file_sha256
+    from taichi_cbr.run_folder import claim_run_folder, file_sha256
 
     out = Path(out_dir)
     protocol = get_protocol(preset) if isinstance(preset, str) else preset
+    base_fields = [k for k in MicroParameters().to_dict() if k != "contact_parameters"]
+    if params_given is None:
+        params_given = set(base_fields) if params is not None else set()
+    params_given = set(params_given)
     params = params or MicroParameters()
+    unknown = params_given - set(base_fields) - set(params.contact)
+    if unknown:
+        raise ValueError(f"params_given names no parameter of MicroParameters or of contact model "
+                         f"{params.contact_model!r}: {sorted(unknown)}")
     if specimen_file is not None and Path(specimen_file).resolve().parent == out.resolve():
         raise ValueError(f"--out {out} is the folder of --specimen-file {specimen_file}: the new run's outputs would "
                          "replace those of the run that formed it; give another --out")
     config = {"specimen": None if spec is None else asdict(spec), "preset": asdict(protocol),
-              "params": params.to_dict(), "seed": seed, "penetration": asdict(penetration or PenetrationConfig()),
+              "params": params.to_dict(), "params_given": sorted(params_given), "seed": seed, "penetration": asdict(penetration or PenetrationConfig()),
               "standard": standard, "arch": arch,
               "specimen_file": None if specimen_file is None else {"path": str(specimen_file),
                                                                    "sha256": file_sha256(specimen_file)}}
@@ -210,20 +232,29 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         protocol_dict = meta["protocol"]
         protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in protocol_dict.items()})
         stored = MicroParameters.from_dict(meta["params"])
+        given = {k: (getattr(params, k) if k in base_fields else params.contact[k]) for k in params_given}
+        if "density_kg_m3" in given and given["density_kg_m3"] != stored.density_kg_m3:
+            raise ValueError(f"--density {given['density_kg_m3']:g} cannot change the formed specimen of "
+                             f"--specimen-file {specimen_file} (its balls were formed at {stored.density_kg_m3:g} "
+                             "kg/m^3, the masses are stored): drop --density, or form a new specimen")
+        params = stored.with_values(given)
+        sources = _parameter_sources(params, params_given, "specimen file")
         spec_info = meta["specimen"]
-        use_stored = params.to_dict() == MicroParameters().to_dict()
-        sim = Simulation.from_snapshot(snap, protocol.engine_config(stored if use_stored else params), arch=arch,
-                                       threads=threads, facet_capacity=len(snap["facet_body"]) + 600)
-        if use_stored:
-            params = stored
-        else:
-            _apply_ball_parameters(sim, snap, forming["classes"], params, stored)
+        if given.keys() & {"wall_stiffness_N_per_m", "wall_friction"}:  # the mould and base take them too
+            used = np.array([bool(r) for r in snap["body_roles"]])
+            for key, value in (("body_kn", params.wall_stiffness_N_per_m), ("body_ks", params.wall_stiffness_N_per_m),
+                               ("body_friction", params.wall_friction)):
+                snap[key] = np.where(used, value, np.asarray(snap[key], dtype=float))
+        sim = Simulation.from_snapshot(snap, protocol.engine_config(params), arch=arch, threads=threads,
+                                       facet_capacity=len(snap["facet_body"]) + 600)
+        _apply_ball_parameters(sim, snap, forming["classes"], params, stored)
         seed = meta.get("seed", seed)
         files["specimen_checkpoint"] = str(specimen_file)
         forming_wall = 0.0
     else:
         if spec is None:
             raise ValueError("give a specimen (spec) or a specimen_file")
+        sources = _parameter_sources(params, params_given, "default")
         sim, forming_result = form_specimen(spec, protocol, params, seed, observer=stage_observer, progress=progress,
                                             arch=arch, threads=threads, checkpoint_dir=out, run_id=claim.run_id)
         forming = forming_result.to_dict()
@@ -299,12 +330,14 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         "forces": forces,
         "penetration": {**pen.summary(), "ball_friction": penetration_friction},
         "forming": forming,
+        "parameter_sources": sources,
         "parameters": {"protocol": asdict(protocol), "micro": params.to_dict(), "penetration": asdict(pen_cfg),
                        "crushing": crushing.to_dict() if crushing is not None else None,
                        "engine": sim.config.to_dict(), "dt_s": sim.dt, "standard": standard,
                        "arch": arch, "threads": threads, "registry": registry.parameter_table(
                            params, {**registry.declared_values(protocol),
-                                    **(registry.declared_values(crushing) if crushing is not None else {})})},
+                                    **(registry.declared_values(crushing) if crushing is not None else {})},
+                           sources=sources)},
         "estimate": estimate,
         "times": {"forming_wall_s": forming_wall, "penetration_wall_s": pen.wall_time_s,
                   "total_wall_s": time.perf_counter() - t_start, "render_s_per_frame": render_seconds},
