@@ -218,7 +218,7 @@ def _add_run_parser(subparsers) -> None:
             "Run the virtual CBR test of the paper: the gradation gives the number of balls per "
             "size class (eq. 11-17); the specimen is formed in three layers (gravity, vibration at "
             "5 Hz, plate compaction by servo to 40/80/120 mm at most 0.85 MPa); the 5 kg surcharge "
-            "ring is held by servo; the 50 mm indenter penetrates 8 mm at constant speed. Writes "
+            "ring rests on the specimen as a dead weight; the 50 mm indenter penetrates 8 mm at constant speed. Writes "
             "curve.csv, result.json, curve.png, specimen.npz (and snapshots) into --out."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,

@@ -551,7 +551,9 @@ class Simulation:
     def set_servo(self, role: str, config, travel_limit_m: float = math.inf) -> None:
         """Let the stepping kernels drive wall body ``role`` by the stress servo ``config``
         (a :class:`~taichi_cbr.lab.servo.ServoConfig`): every ``config.update_interval`` steps the
-        body's velocity is set from its load (paper eq. 18-23), without a launch per update.
+        body's velocity is set from its load (paper eq. 18-23), without a launch per update; with
+        ``config.mass_kg`` the body is a dead weight of that mass instead, loaded with
+        ``target_stress_Pa x area_m2`` and moved by it and the balls every step.
         ``travel_limit_m``: the body never moves further than this along the axis [m].
         The body's current velocity is kept until the first update."""
         from taichi_cbr.lab import servo as _servo
@@ -562,7 +564,7 @@ class Simulation:
             raise ValueError(f"travel_limit_m must be >= 0 m, got {travel_limit_m!r}")
         b = self.body_index(role)
         st = self._st
-        cfg = np.zeros(10)
+        cfg = np.zeros(st.SERVO_CFG_SIZE)
         cfg[st.SERVO_AXIS: st.SERVO_AXIS + 3] = config.axis
         cfg[st.SERVO_TARGET] = config.target_stress_Pa
         cfg[st.SERVO_AREA] = config.area_m2
@@ -571,6 +573,7 @@ class Simulation:
         cfg[st.SERVO_TOLERANCE] = config.tolerance
         cfg[st.SERVO_INTERVAL] = int(config.update_interval)
         cfg[st.SERVO_TRAVEL_LIMIT] = min(float(travel_limit_m), 1e300)
+        cfg[st.SERVO_MASS] = 0.0 if config.mass_kg is None else float(config.mass_kg)  # > 0: a dead weight
         self.s.servo_cfg.from_numpy(cfg)
         self.s.servo_out.from_numpy(np.zeros(7))
         self.s.servo_body[None] = b

@@ -42,7 +42,8 @@ TEAM_RUN_POLLS = 1 << 62  # no limit once all members run
 RECORD_SLOTS = 2  # wall bodies whose load a stepping kernel can record after every step
 # stress servo run by the stepping kernels (DemState.servo_cfg / servo_out entries)
 SERVO_AXIS, SERVO_TARGET, SERVO_AREA, SERVO_ALPHA, SERVO_MAX_SPEED, SERVO_TOLERANCE, SERVO_INTERVAL, \
-    SERVO_TRAVEL_LIMIT = 0, 3, 4, 5, 6, 7, 8, 9
+    SERVO_TRAVEL_LIMIT, SERVO_MASS = 0, 3, 4, 5, 6, 7, 8, 9, 10
+SERVO_CFG_SIZE = 11
 SERVO_STRESS, SERVO_SPEED, SERVO_CONTACTS, SERVO_HELD, SERVO_TRAVEL, SERVO_STEPS, SERVO_PEAK = range(7)
 
 # per-ball fields that follow a ball when the balls are re-ordered in memory
@@ -201,7 +202,7 @@ class DemState:
         # stress [Pa], speed [m/s], contacts, held (0/1), travel along the axis [m], steps since
         # set, peak stress [Pa]
         self.servo_body = ti.field(ti.i32, shape=())
-        self.servo_cfg = ti.field(ti.f64, 10)
+        self.servo_cfg = ti.field(ti.f64, SERVO_CFG_SIZE)
         self.servo_out = ti.field(ti.f64, 7)
         # step parameters: dt [s], normal damping ratio, local damping, gravity x, y, z [m/s^2]
         self.params = ti.field(ti.f64, 8)
@@ -392,7 +393,12 @@ class DemState:
     def _servo_step(self, n_wall, dt):
         """After a step: the servo wall's travel, and every SERVO_INTERVAL steps its new velocity
         from the load of this step (paper eq. 18-23, :func:`laws.servo_wall_speed`), never
-        beyond SERVO_TRAVEL_LIMIT along its axis (a plate lands on its target height)."""
+        beyond SERVO_TRAVEL_LIMIT along its axis (a plate lands on its target height).
+
+        With SERVO_MASS > 0 the wall is a dead weight instead: every step its velocity along the
+        axis changes by dt x (weight - the balls' push) / mass, the weight being SERVO_TARGET x
+        SERVO_AREA, undamped, the speed clipped at SERVO_MAX_SPEED; the updates every
+        SERVO_INTERVAL steps then only report."""
         b = self.servo_body[None]
         if b >= 0:
             cfg = ti.static(self.servo_cfg)
@@ -402,19 +408,33 @@ class DemState:
             # per-thread sum that Taichi writes back only when the launch ends
             out[SERVO_TRAVEL] = out[SERVO_TRAVEL] + self.body_vel[b].dot(axis) * dt
             out[SERVO_STEPS] = out[SERVO_STEPS] + 1.0
+            mass = cfg[SERVO_MASS]
+            area = cfg[SERVO_AREA]
+            target = cfg[SERVO_TARGET]
+            max_speed = cfg[SERVO_MAX_SPEED]
+            if mass > 0.0:
+                now = self._body_load(n_wall, b)
+                push = -(now[0] * axis[0] + now[1] * axis[1] + now[2] * axis[2])
+                net = target * area - push
+                v = self.body_vel[b].dot(axis)
+                v = ti.min(ti.max(v + net / mass * dt, -max_speed), max_speed)
+                left = cfg[SERVO_TRAVEL_LIMIT] - out[SERVO_TRAVEL]
+                if v * dt >= left:
+                    v = ti.max(left / dt, 0.0)
+                self.body_vel[b] = v * axis
             interval = cfg[SERVO_INTERVAL]
             if out[SERVO_STEPS] - ti.floor(out[SERVO_STEPS] / interval) * interval == 0.0:
                 load = self._body_load(n_wall, b)
-                area = cfg[SERVO_AREA]
-                target = cfg[SERVO_TARGET]
                 stress = -(load[0] * axis[0] + load[1] * axis[1] + load[2] * axis[2]) / area
                 dt_update = dt * interval
-                speed = servo_wall_speed(stress, target, load[3], load[4], area, cfg[SERVO_ALPHA], dt_update,
-                                         cfg[SERVO_MAX_SPEED])
-                remaining = cfg[SERVO_TRAVEL_LIMIT] - out[SERVO_TRAVEL]
-                if speed * dt_update >= remaining:
-                    speed = ti.max(remaining / dt_update, 0.0)
-                self.body_vel[b] = speed * axis
+                speed = self.body_vel[b].dot(axis)
+                if mass <= 0.0:
+                    speed = servo_wall_speed(stress, target, load[3], load[4], area, cfg[SERVO_ALPHA], dt_update,
+                                             max_speed)
+                    remaining = cfg[SERVO_TRAVEL_LIMIT] - out[SERVO_TRAVEL]
+                    if speed * dt_update >= remaining:
+                        speed = ti.max(remaining / dt_update, 0.0)
+                    self.body_vel[b] = speed * axis
                 out[SERVO_STRESS] = stress
                 out[SERVO_SPEED] = speed
                 out[SERVO_CONTACTS] = load[3]

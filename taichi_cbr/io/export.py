@@ -103,9 +103,10 @@ STEP_COLUMNS = {
     "depth_mm": "penetration depth below the first contact of the indenter, mm (constant in the rows of the "
                 "hold at the end, where the indenter stands still)",
     "force_kN": "vertical force of the balls on the indenter, kN",
-    "surcharge_stress_kPa": "stress on the surcharge ring at the last servo update, kPa",
-    "servo_velocity_mm_s": "surcharge ring velocity set by the servo, mm/s (positive = downwards, loading)",
-    "servo_held": "1 when the servo held the surcharge stress within its tolerance at the last update, else 0",
+    "surcharge_stress_kPa": "stress the balls exert on the surcharge ring (a dead weight) at this step, kPa",
+    "servo_velocity_mm_s": "surcharge ring velocity, mean over the stepping launch, mm/s (positive = downwards)",
+    "servo_held": "1 when the mean surcharge stress over this row's window (1 mm of depth, or the hold) was within "
+                  "the tolerance of the target (taichi_cbr.penetration.check_surcharge), else 0",
     "kinetic_energy_J": "kinetic energy of all balls, J (every diagnostics_interval_steps steps, NaN between)",
     "contact_count": "ball-ball + ball-wall contacts (every diagnostics_interval_steps steps, NaN between)",
     "unbalanced_force_ratio": "mean unbalanced force / mean contact force, - (every diagnostics_interval_steps "

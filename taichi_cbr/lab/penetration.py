@@ -1,8 +1,12 @@
 """Stage 2: the CBR penetration test on a formed specimen (paper 3.4, design.md section 1).
 
 An annular surcharge plate (outer D 150 mm, hole D 52 mm, 36 segments) is put on the
-specimen and held by the servo at the stress of its 5 kg of load blocks (49.05 N on
-0.01555 m^2 = 3.15 kPa). A closed-cylinder indenter (D 50 mm, H 50 mm) is lowered onto the
+specimen as a dead weight, as the lab's load blocks are: a free body of their mass, loaded with
+their weight (5 kg: 49.05 N on 0.01555 m^2 = 3.15 kPa; the tiny preset's narrower ring carries
+the same stress), moved every step by that weight and the balls' push (taichi_cbr.servo,
+ServoConfig.mass_kg). The stress it exerts is checked over every millimetre of penetration:
+its mean must lie within SURCHARGE_TOLERANCE of the target (``surcharge_check`` of the result).
+A closed-cylinder indenter (D 50 mm, H 50 mm) is lowered onto the
 centre, and from its first contact with the specimen it is pushed at constant speed to 8 mm
 penetration. The force the balls exert on it is recorded every step.
 
@@ -34,9 +38,20 @@ G = 9.81
 # seeds 1 and 3 gave 0.039 and 0.102 kN: halving the default changes the force less than the seeds.
 QUASI_STATIC_SPEED_M_S = 0.02
 REFERENCE_DENSITY_KG_M3 = 2700.0
-SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the surcharge ring (a held state is caught sooner)
+SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the settling surcharge ring
 APPROACH_CHUNK_STEPS = 100  # steps per launch while the indenter approaches (its load recorded at every step)
 LAUNCH_DEPTH_MM = 0.25  # most depth per stepping launch during the penetration (progress and movie frames)
+# The surcharge ring was a stress servo (eq. 18-23) until the tiny and fast runs showed it was not held
+# ("held": false after the surcharge stage in every tiny run; mean stress during penetration 3.8 Pa to
+# 9.4 kPa against 3.15 kPa): the ring rests on 1-3 balls; after losing contact it approached at its
+# 50 mm/s limit, 10.6 um per 10-step update against an overlap of 0.7 um at the target (the stress
+# then jumped to 35-41 kPa, 13 x the target, in every millimetre), and on a ball that gave way the
+# servo's gain (which assumes a rigid support) closed the error only slowly (1.2-1.7 kPa held for
+# whole millimetres). A dead weight has neither problem: its mean push equals its weight unless it
+# accelerates on average.
+SURCHARGE_TOLERANCE = 0.05  # the mean surcharge stress over every window must be within 5 % of the target
+SURCHARGE_WINDOW_MM = 1.0  # windows of penetration depth (the hold is one more window)
+SURCHARGE_MAX_SPEED_M_S = 0.1  # speed limit of the ring, far above what it reaches (it moves with the surface)
 
 
 @dataclass(frozen=True)
@@ -65,8 +80,8 @@ class PenetrationConfig:
         fast gradation one at the default speed penetrated in 60.4 s with 1000, 57.5 s with 5000.
     observe_interval_steps: steps between calls of the observer during the penetration (the
         observer itself decides whether a frame is due, by simulated time).
-    hold_time_s: after the last depth the indenter stops and is held this long (surcharge still
-        held by its servo); the force at the end of the hold over the force while moving is the
+    hold_time_s: after the last depth the indenter stops and is held this long (the surcharge
+        resting on the specimen); the force at the end of the hold over the force while moving is the
         static fraction of the resistance (1 = the specimen carries the load at rest, near 0 = the
         packing creeps away under a held indenter, as the built-in specimens do: 0.06-0.41 after
         10 ms in the paper study). 0 = no hold.
@@ -161,6 +176,8 @@ class PenetrationResult:
     # crushing events, in order (to carry per-ball arrays such as reference positions)
     crushing: dict | None = None
     renumberings: list = field(default_factory=list, repr=False)
+    # the surcharge stress during penetration and hold, per window (see check_surcharge)
+    surcharge_check: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         d = asdict(self)
@@ -171,6 +188,38 @@ class PenetrationResult:
         d["records"] = int(len(self.depth_mm))
         d["mean_surcharge_stress_Pa"] = float(np.mean(self.surcharge_stress_Pa)) if len(self.surcharge_stress_Pa) else 0.0
         return d
+
+
+def check_surcharge(depth_mm, stress_Pa, target_Pa: float, n_curve: int, tolerance: float = SURCHARGE_TOLERANCE,
+                    window_mm: float = SURCHARGE_WINDOW_MM) -> dict:
+    """Was the surcharge held? The mean per-step stress on the ring over every ``window_mm`` of
+    penetration depth (rows ``[:n_curve]``) and over the hold (rows ``[n_curve:]``), against
+    ``target_Pa``: held when every window's mean is within ``tolerance`` (relative) of it."""
+    depth = np.asarray(depth_mm, dtype=float)
+    stress = np.asarray(stress_Pa, dtype=float)
+    windows = []
+    top = float(depth[:n_curve].max()) if n_curve else 0.0
+    n_windows = max(int(round(top / window_mm)), 1)  # the last one takes the remainder (8.0003 mm: 8 windows)
+    edges = np.linspace(0.0, top, n_windows + 1)
+    for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        sel = np.zeros(len(depth), bool)
+        last = k == n_windows - 1
+        sel[:n_curve] = (depth[:n_curve] >= lo) & ((depth[:n_curve] <= hi) if last else (depth[:n_curve] < hi))
+        if sel.any():
+            windows.append({"from_mm": float(lo), "to_mm": float(hi),
+                            "mean_Pa": float(stress[sel].mean()), "min_Pa": float(stress[sel].min()),
+                            "max_Pa": float(stress[sel].max())})
+    if len(stress) > n_curve:
+        hold = stress[n_curve:]
+        windows.append({"from_mm": top, "to_mm": top, "hold": True, "mean_Pa": float(hold.mean()),
+                        "min_Pa": float(hold.min()), "max_Pa": float(hold.max())})
+    errors = [abs(w["mean_Pa"] - target_Pa) / target_Pa for w in windows] if target_Pa > 0 else [0.0]
+    worst = int(np.argmax(errors)) if windows else 0
+    return {"target_Pa": float(target_Pa), "tolerance": float(tolerance), "window_mm": float(window_mm),
+            "mean_Pa": float(stress.mean()) if len(stress) else 0.0,
+            "worst_error": float(max(errors)) if windows else 0.0,
+            "worst_window": windows[worst] if windows else None,
+            "held": bool(windows) and max(errors) <= tolerance, "windows": windows}
 
 
 def force_at_depth(depth_mm: np.ndarray, force_kN: np.ndarray, at_mm: float, window_mm: float = 0.1) -> float:
@@ -248,25 +297,40 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         if observer is not None:
             observer.observe(stage, sim.time_s, sim.snapshot, caption, movie="penetration")
 
-    # surcharge ring, held by the servo at m g / A
-    z_ring = _highest_top(sim, ri, ro) + 5e-4
+    # surcharge ring: a dead weight of the load blocks' mass (on the scaled ring: the same stress)
+    target = config.surcharge_stress_Pa
+    area = config.surcharge_area_m2
+    axis = np.array([0.0, 0.0, -1.0])
+    z_ring = _highest_top(sim, ri, ro) + (1e-4 if target > 0 else 0.05)  # no load: a ring kept clear
     sim.add_wall_body("surcharge", walls.annulus(ro, ri, z_ring, config.surcharge_segments), **wall_params)
+    # the ring's mass: the load blocks', or more where a light ring on stiff contacts would be unstable
+    # (omega dt <= 0.5 on ten contacts of the stiffest ball)
+    kn_max = float(np.max(sim._field("kn")))
+    mass = max(target * area / G, 10.0 * kn_max * (2.0 * sim.dt) ** 2)
     servo = StressServo(sim, "surcharge", ServoConfig(
-        target_stress_Pa=config.surcharge_stress_Pa, area_m2=config.surcharge_area_m2, alpha=0.5,
-        tolerance=0.1, max_speed_m_s=0.05, update_interval=config.servo_update_steps))
+        target_stress_Pa=target, area_m2=area, alpha=0.5, tolerance=SURCHARGE_TOLERANCE,
+        max_speed_m_s=SURCHARGE_MAX_SPEED_M_S, update_interval=config.servo_update_steps,
+        mass_kg=mass))
     t0 = sim.time_s
     max_wait = max(5.0 * config.surcharge_settle_time_s, 0.05)
-    bar.stage("surcharge", max_wait)
-    servo.engage()
-    while True:
-        st = servo.run(config.servo_update_steps * SURCHARGE_CHECK_UPDATES)
-        bar.advance_to(sim.time_s - t0)
-        held_long = st.held and sim.time_s - t0 >= config.surcharge_settle_time_s
-        if held_long or sim.time_s - t0 >= max_wait:
-            break
-    stages.append({"stage": "surcharge", "sim_time_s": sim.time_s - t0, "stress_Pa": st.measured_stress_Pa,
-                   "held": bool(st.held)})
-    observe("surcharge", f"surcharge · {st.measured_stress_Pa / 1e3:.2f} kPa")
+    settle_steps = max(int(math.ceil(config.surcharge_settle_time_s / sim.dt)), 10)
+    chunk = config.servo_update_steps * SURCHARGE_CHECK_UPDATES
+    recent = []  # per-step ring stress of the last settle_steps steps
+    settled, mean = target <= 0, 0.0
+    if target > 0:
+        bar.stage("surcharge", max_wait)
+        servo.engage()
+        while True:
+            loads = sim.run_recording(chunk, "surcharge")[:, 0]
+            recent = (recent + list(-(loads[:, :3] @ axis) / area))[-settle_steps:]
+            bar.advance_to(sim.time_s - t0)
+            mean = float(np.mean(recent))
+            settled = len(recent) == settle_steps and abs(mean - target) <= SURCHARGE_TOLERANCE * target
+            if settled or sim.time_s - t0 >= max_wait:
+                break
+    stages.append({"stage": "surcharge", "sim_time_s": sim.time_s - t0, "stress_Pa": mean,
+                   "stress_averaged_over_s": len(recent) * sim.dt, "held": bool(settled), "ring_mass_kg": mass})
+    observe("surcharge", f"surcharge · {mean / 1e3:.2f} kPa")
 
     # indenter: approach, then constant speed from first contact
     z_ind = _highest_top(sim, 0.0, rind) + 5e-4
@@ -282,19 +346,19 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         raise ValueError(f"penetration speed {max(v, va) * 1e3:.4g} mm/s moves the indenter {max(v, va) * dt * 1e6:.3g} um "
                          f"per step ({dt:.3g} s), more than {MAX_INDENTER_STEP_FRACTION:.1%} of the smallest ball radius: "
                          f"the allowed range is (0, {step_limit / dt * 1e3:.4g}] mm/s")
-    update_every = int(config.servo_update_steps)
     rec = int(config.record_interval_steps)
     depth, force, times, surcharge = [], [], [], []
     extra = {"surcharge_stress_kPa": [], "servo_velocity_mm_s": [], "servo_held": [], "kinetic_energy_J": [],
              "contact_count": [], "unbalanced_force_ratio": []}
     if crushing is not None:
         extra["crushed_balls"] = []
-    track = {"z": z_ind, "contact_z": None, "servo_steps": 0, "sv": servo.state, "done": 0, "recorded": 0,
+    travel = (lambda: servo.travel()) if servo.engaged else (lambda: 0.0)
+    track = {"z": z_ind, "contact_z": None, "done": 0, "recorded": 0, "travel": travel(),
              "dt": dt, "crushed_pending": 0, "first_crush_mm": None}
 
     def take(loads, speed, n_total):
-        """Per-step records after first contact: depth, force, the surcharge servo's states
-        re-evaluated on the host from the recorded ring loads (the kernels ran the servo)."""
+        """Per-step records after first contact: depth, force, the stress on the surcharge ring
+        (from the recorded ring loads) and the ring's mean velocity over the launch."""
         k = len(loads)
         if k == 0:
             return
@@ -302,17 +366,14 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         step = np.arange(1, k + 1)
         done = track["done"] + step
         z = track["z"] - speed * dt * step
-        servo_step = track["servo_steps"] + step
-        evaluated = np.flatnonzero(servo_step % update_every == 0)  # servo updates inside this launch
-        states = [servo.evaluate(loads[j, 1]) for j in evaluated]
-        surcharge.extend(sv.measured_stress_Pa for sv in states)
         kept = np.flatnonzero((done % rec == 0) | (done >= n_total))
-        # the servo state each kept step saw: index 0 = the state carried in from before this launch
-        seen = np.searchsorted(evaluated, kept, side="right")
-        known = [track["sv"]] + states
-        stress_kPa = np.array([sv.measured_stress_Pa / 1e3 for sv in known])[seen]
-        velocity_mm_s = np.array([sv.velocity_m_s * 1e3 for sv in known])[seen]
-        held_flags = np.array([int(sv.held) for sv in known])[seen]
+        stress = -(loads[kept, 1, :3] @ axis) / area
+        surcharge.extend(stress)
+        now = travel()
+        stress_kPa = stress / 1e3
+        velocity_mm_s = np.full(len(kept), (now - track["travel"]) / (k * dt) * 1e3)
+        track["travel"] = now
+        held_flags = np.zeros(len(kept), dtype=np.int32)  # set per window after the record (check_surcharge)
         depth.extend((track["contact_z"] - z[kept]) * 1e3)
         force.extend(loads[kept, 0, 2] / 1e3)
         t_end = sim.time_s
@@ -326,10 +387,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
             extra["crushed_balls"].extend([0] * len(kept))
             extra["crushed_balls"][-len(kept)] = track["crushed_pending"]
             track["crushed_pending"] = 0
-        if states:
-            track["sv"] = states[-1]
         track["done"] += k
-        track["servo_steps"] += k
         track["z"] = float(z[-1])
         if len(kept):
             track["recorded"] = int(done[kept[-1]])
@@ -379,7 +437,6 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
             raise RuntimeError("the indenter found no specimen surface within 50 mm")
     contact_z = track["contact_z"]
     stages.append({"stage": "approach", "sim_time_s": sim.time_s - t0 - len(tail) * dt})
-    track["servo_steps"] = sim.servo_state()["steps"] - len(tail)  # the kernels' servo steps at first contact
     tail_depth = len(tail) * va * dt
     n_steps = len(tail) + int(math.ceil(max(config.max_depth_mm * 1e-3 - tail_depth, 0.0) / (v * dt)))
     take(tail, va, n_steps)
@@ -439,6 +496,16 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     table = {"time_s": np.asarray(times), "depth_mm": np.asarray(depth), "force_kN": np.asarray(force),
              **{key: np.asarray(val, dtype=np.int32 if key in ("servo_held", "crushed_balls") else np.float64)
                 for key, val in extra.items()}}
+    check = check_surcharge(table["depth_mm"], table["surcharge_stress_kPa"] * 1e3, target, n_curve)
+    within = [abs(w["mean_Pa"] - target) <= SURCHARGE_TOLERANCE * target if target > 0 else True
+              for w in check["windows"]]
+    for w, ok in zip(check["windows"], within):  # servo_held: the row's window was held on average
+        rows = np.zeros(len(depth), bool)
+        if w.get("hold"):
+            rows[n_curve:] = True
+        else:
+            rows[:n_curve] = (table["depth_mm"][:n_curve] >= w["from_mm"]) & (table["depth_mm"][:n_curve] <= w["to_mm"])
+        table["servo_held"][rows] = int(ok)
     crushing_summary = None
     if crushing is not None:
         crushing_summary = {**crushing.summary(), "balls_before": balls_before, "balls_after": sim.n,
@@ -447,4 +514,5 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
                              sim.time_s - t_sim0, time.perf_counter() - t_wall, n_steps, stages, table,
                              moving_force_kN=moving, held_force_kN=held, static_fraction=static_fraction,
                              crushing=crushing_summary,
-                             renumberings=[e.renumbering for e in crushing.events] if crushing is not None else [])
+                             renumberings=[e.renumbering for e in crushing.events] if crushing is not None else [],
+                             surcharge_check=check)

@@ -22,7 +22,16 @@ class ServoConfig:
     alpha: safety factor of eq. 21, in (0, 1); tolerance: relative stress error at which
     the stress counts as held, (0, 1); max_speed_m_s: speed limit (also the approach speed
     while the wall touches nothing) [m/s]; update_interval: steps between velocity updates
-    (G uses dt x update_interval)."""
+    (G uses dt x update_interval).
+
+    mass_kg: None = the stress servo above; a mass [kg] = a dead weight instead (a surcharge of
+    load blocks, which holds its stress on average however few balls it rests on): the wall is a
+    free body of this mass, loaded with target_stress_Pa x area_m2 along the axis and pushed back
+    by the balls, its velocity integrated every step, undamped, and clipped at max_speed_m_s
+    (choose it so high that it does not bind: a bound speed would carry part of the weight, and
+    so would a damping: Cundall's local damping 0.7 on the ring gave a mean of 2.42 kPa against
+    3.15 kPa where the undamped ring gave 3.16 kPa); the updates every update_interval steps only
+    report its state."""
 
     target_stress_Pa: float
     area_m2: float
@@ -31,6 +40,7 @@ class ServoConfig:
     tolerance: float = 0.02
     max_speed_m_s: float = 0.1
     update_interval: int = 1
+    mass_kg: float | None = None
 
     def __post_init__(self):
         if not (math.isfinite(self.target_stress_Pa) and self.target_stress_Pa >= 0):
@@ -43,6 +53,8 @@ class ServoConfig:
             raise ValueError(f"tolerance must be in (0, 1), got {self.tolerance!r}")
         if not (math.isfinite(self.max_speed_m_s) and self.max_speed_m_s > 0):
             raise ValueError(f"max_speed_m_s must be > 0 m/s, got {self.max_speed_m_s!r}")
+        if self.mass_kg is not None and not (math.isfinite(self.mass_kg) and self.mass_kg > 0):
+            raise ValueError(f"mass_kg must be None or > 0 kg, got {self.mass_kg!r}")
         if int(self.update_interval) < 1:
             raise ValueError(f"update_interval must be >= 1 step, got {self.update_interval!r}")
         a = np.asarray(self.axis, dtype=float)
@@ -120,8 +132,11 @@ class StressServo:
         """Set the velocity from the current load, then hand the loop to the stepping kernels:
         they update the velocity every ``update_interval`` steps (the same law, in
         :func:`taichi_cbr.contact.laws.servo_wall_speed`) and never move the wall further than
-        ``travel_limit_m`` along the axis [m]."""
-        state = self.update()
+        ``travel_limit_m`` along the axis [m]. A dead weight (``mass_kg``) starts at rest."""
+        if self.config.mass_kg is not None:
+            self.sim.set_body_velocity(self.role, (0.0, 0.0, 0.0))
+            self.state = self.evaluate()
+        state = self.state if self.config.mass_kg is not None else self.update()
         self.sim.set_servo(self.role, self.config, travel_limit_m)
         self.engaged = True
         return state

@@ -309,6 +309,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                      f"{pen.moving_force_kN:.3f} to {pen.held_force_kN:.3f} kN ({pen.static_fraction * 100:.0f} % held): the "
                      "specimen creeps under the indenter, so the curve is its resistance to penetration at this "
                      "speed, not a load it carries at rest")
+    notes.extend(surcharge_notes(pen.surcharge_check))
     render_seconds = None
     if observer is not None:
         from taichi_cbr.io.render import RenderOptions
@@ -360,6 +361,17 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     return VirtualTestOutcome(out, result, depth, force, files)
 
 
+def surcharge_notes(check: dict) -> list[str]:
+    """A note when the surcharge was not held within its tolerance (penetration.check_surcharge)."""
+    if not check or check.get("held", True):
+        return []
+    w = check["worst_window"]
+    where = "during the hold" if w.get("hold") else f"over {w['from_mm']:.1f}-{w['to_mm']:.1f} mm"
+    return [f"the surcharge was not held: its mean stress {where} was {w['mean_Pa'] / 1e3:.3f} kPa against "
+            f"{check['target_Pa'] / 1e3:.3f} kPa ({check['worst_error']:.0%} off, tolerance {check['tolerance']:.0%}); "
+            "the ring is kicked by the specimen (a slower --speed holds it better)"]
+
+
 def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
     r = outcome.result
     c = r["cbr"]
@@ -381,6 +393,10 @@ def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
         + ("undefined" if pen["inertial_number"] is None else f"{pen['inertial_number']:.1e}")
         + ("" if pen["static_fraction"] is None else f", static fraction {pen['static_fraction']:.2f}")
         + f"; time step {r['parameters']['dt_s']:.2e} s",
+        *([f"  surcharge {pen['surcharge_check']['mean_Pa'] / 1e3:.3f} kPa on average (target "
+           f"{pen['surcharge_check']['target_Pa'] / 1e3:.3f} kPa), every {pen['surcharge_check']['window_mm']:g} mm "
+           f"within {pen['surcharge_check']['worst_error']:.1%}: "
+           + ("held" if pen['surcharge_check']['held'] else "NOT held")] if pen.get("surcharge_check") else []),
         f"  wall time: forming {t['forming_wall_s']:.1f} s, penetration {t['penetration_wall_s']:.1f} s, "
         f"total {t['total_wall_s']:.1f} s" + (f", {t['render_s_per_frame']:.2f} s per frame"
                                                if t.get("render_s_per_frame") else ""),

@@ -1,0 +1,53 @@
+"""The surcharge ring is a dead weight: its stress, averaged over every millimetre of penetration
+and over the hold, stays within the stated tolerance (5 %) of the load blocks' 3.15 kPa."""
+
+import numpy as np
+import pytest
+
+from taichi_cbr.engine import Simulation
+from taichi_cbr.gradation import named_specimen
+from taichi_cbr.penetration import SURCHARGE_TOLERANCE, PenetrationConfig, check_surcharge, run_penetration
+from taichi_cbr.specimen import form_specimen
+from taichi_cbr.virtual_test import surcharge_notes
+
+
+def test_surcharge_held_on_tiny_at_the_default_speed():
+    """Measured (single-9.5, porosity 0.55, seed 1): the servo-held ring of before gave 2.76 kPa on average
+    at this speed, with spikes of 41 kPa and whole millimetres near 1.5 kPa; the dead weight gives
+    3.155 kPa in every millimetre (worst 0.4 %, the hold)."""
+    spec = named_specimen("single-9.5", porosity=0.55)
+    sim, res = form_specimen(spec, "tiny", seed=1, progress=False, threads=1)
+    cfg = PenetrationConfig(scale=0.5)
+    pen = run_penetration(sim, cfg, mould_radius_m=res.mould_radius_m,
+                          wall_params=dict(kn=1e10, ks=1e10, friction=0.7), progress=False)
+    assert pen.speed_m_s == pytest.approx(0.002)  # the quasi-static default of tiny
+    surcharge = pen.stages[0]
+    assert surcharge["stage"] == "surcharge" and surcharge["held"] is True
+    check = pen.surcharge_check
+    target = cfg.surcharge_stress_Pa
+    assert check["target_Pa"] == pytest.approx(target) and target == pytest.approx(3154.8, abs=0.1)
+    assert check["held"] is True and check["worst_error"] <= SURCHARGE_TOLERANCE
+    assert len(check["windows"]) == 9 and check["windows"][-1]["hold"] is True  # 8 mm and the hold
+    for w in check["windows"]:
+        assert abs(w["mean_Pa"] - target) <= SURCHARGE_TOLERANCE * target, w
+    # the record holds the per-step stress: its mean is the check's, and the flags say held
+    stress = pen.table["surcharge_stress_kPa"] * 1e3
+    assert np.mean(stress) == pytest.approx(check["mean_Pa"]) and abs(np.mean(stress) - target) < 0.01 * target
+    assert np.all(pen.table["servo_held"] == 1)
+    assert np.isfinite(pen.table["servo_velocity_mm_s"]).all()
+    assert surcharge_notes(check) == []
+
+
+def test_check_surcharge_finds_a_window_that_was_not_held_and_the_run_says_so():
+    depth = np.linspace(0.0, 8.0, 801)
+    stress = np.full(801, 3000.0)
+    stress[(depth >= 4.0) & (depth < 5.0)] = 2000.0  # one millimetre at two thirds of the load
+    stress = np.concatenate([stress, np.full(50, 3000.0)])  # the hold
+    depth = np.concatenate([depth, np.full(50, 8.0)])
+    check = check_surcharge(depth, stress, 3000.0, n_curve=801)
+    assert not check["held"] and check["worst_error"] == pytest.approx(1 / 3, rel=0.05)
+    assert check["worst_window"]["from_mm"] == pytest.approx(4.0)
+    assert len(check["windows"]) == 9
+    (note,) = surcharge_notes(check)
+    assert "the surcharge was not held" in note and "over 4.0-5.0 mm" in note and "tolerance 5%" in note
+    assert check_surcharge(depth, np.full(len(depth), 3100.0), 3000.0, n_curve=801)["held"]  # 3.3 % off
