@@ -36,10 +36,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
-    from taichi_cbr.gradation import named_specimen
-    from taichi_cbr.penetration import PenetrationConfig
-    from taichi_cbr.specimen import default_porosity
-    from taichi_cbr.virtual_test import run_virtual_cbr
+    from taichi_cbr.lab.gradation import named_specimen
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.lab.specimen import default_porosity
+    from taichi_cbr.lab.virtual_test import run_virtual_cbr
 
     spec = None
     if args.specimen_file is None:

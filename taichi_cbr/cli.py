@@ -869,6 +869,7 @@ def main(argv=None) -> int:
     try:
         with warnings.catch_warnings():
             warnings.showwarning = show
+            warnings.simplefilter("ignore", DeprecationWarning)  # libraries' notes to developers, not to a lab
             return handler(args)
     except _CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)

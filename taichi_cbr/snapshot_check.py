@@ -2,7 +2,9 @@
 
 :func:`validate_snapshot` raises :class:`SnapshotInvalid` (a ValueError) naming the array and
 the first bad entry. The rules follow what :meth:`taichi_cbr.engine.Simulation.restore` reads
-(docs/snapshot-format.md): ``n`` balls, ``m`` contacts, ``F`` facets, ``B`` wall-body slots.
+(docs/snapshot-format.md): ``n`` balls, ``m`` contacts, ``F`` facets, ``B`` wall-body slots; the
+contact models' histories (``contact_history`` (m, h), ``wall_contact_history`` (n, B, h)) when
+present.
 """
 
 from __future__ import annotations
@@ -87,6 +89,17 @@ def validate_snapshot(snap: dict, where: str = "checkpoint") -> None:
             fail(f"{key} names balls outside 0..{dims['n'] - 1}")
         if rule == "body" and flat.size and (flat.min() < 0 or flat.max() >= dims["B"]):
             fail(f"{key} names wall bodies outside 0..{dims['B'] - 1}")
+    for key, lead in (("contact_history", (dims["m"],)), ("wall_contact_history", (dims["n"], dims["B"]))):
+        if key not in snap:  # contact models' histories (files of earlier versions have none)
+            continue
+        a = np.asarray(snap[key])
+        if a.dtype.kind not in "fiu" or a.shape[:len(lead)] != lead or a.ndim != len(lead) + 1:
+            fail(f"{key} has shape {a.shape} and dtype {a.dtype}, expected numbers of shape {lead + ('h',)}")
+        bad = np.flatnonzero(~np.isfinite(a.reshape(-1)))
+        if bad.size:
+            idx = [int(i) for i in np.unravel_index(bad[0], a.shape)]
+            fail(f"{key}{idx} is {a.reshape(-1)[bad[0]]}: the checkpoint holds non-finite values ({bad.size} in {key}) "
+                 "and cannot be used; form the specimen again")
     if len(list(snap["body_roles"])) != dims["B"]:
         fail(f"body_roles has {len(list(snap['body_roles']))} entries, expected {dims['B']}")
     for key in ("time", "step"):

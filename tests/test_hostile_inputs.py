@@ -208,10 +208,10 @@ def test_costly_runs_need_yes(tmp_path, capsys, argv):
 
 def test_estimate_follows_the_engine_time_step_and_yes_lifts_only_the_confirmation():
     from taichi_cbr.estimate import RunRefused, check_run, estimate_run
-    from taichi_cbr.gradation import named_specimen
-    from taichi_cbr.params import MicroParameters
-    from taichi_cbr.penetration import PenetrationConfig
-    from taichi_cbr.specimen import default_porosity, get_protocol
+    from taichi_cbr.lab.gradation import named_specimen
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.lab.specimen import default_porosity, get_protocol
 
     spec = named_specimen("single-9.5", porosity=default_porosity("single-9.5", "tiny"))
     est = estimate_run(spec, get_protocol("tiny"), MicroParameters(), PenetrationConfig())
@@ -261,7 +261,7 @@ def _npz(tmp_path, name, **arrays):
 
 
 def _checkpoint(tmp_path, name, snap, meta):
-    from taichi_cbr.checkpoint import save_checkpoint
+    from taichi_cbr.io.checkpoint import save_checkpoint
 
     return save_checkpoint(tmp_path / name, snap, meta)
 

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from taichi_cbr.checkpoint import load_checkpoint
-from taichi_cbr.recording import read_recording
+from taichi_cbr.io.checkpoint import load_checkpoint
+from taichi_cbr.lab.recording import read_recording
 from taichi_cbr.run_folder import MANIFEST, read_manifest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import make_snapshot
-from taichi_cbr.checkpoint import load_checkpoint, save_checkpoint
-from taichi_cbr.recording import read_recording, write_curve_csv
+from taichi_cbr.io.checkpoint import load_checkpoint, save_checkpoint
+from taichi_cbr.lab.recording import read_recording, write_curve_csv
 from taichi_cbr.run_folder import MANIFEST, OutDirError, check_out_dir, claim_run_folder, read_manifest
 
 

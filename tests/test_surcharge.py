@@ -4,11 +4,11 @@ and over the hold, stays within the stated tolerance (5 %) of the load blocks' 3
 import numpy as np
 import pytest
 
-from taichi_cbr.engine import Simulation
-from taichi_cbr.gradation import named_specimen
-from taichi_cbr.penetration import SURCHARGE_TOLERANCE, PenetrationConfig, check_surcharge, run_penetration
-from taichi_cbr.specimen import form_specimen
-from taichi_cbr.virtual_test import surcharge_notes
+from taichi_cbr.engine.simulation import Simulation
+from taichi_cbr.lab.gradation import named_specimen
+from taichi_cbr.lab.penetration import SURCHARGE_TOLERANCE, PenetrationConfig, check_surcharge, run_penetration
+from taichi_cbr.lab.specimen import form_specimen
+from taichi_cbr.lab.virtual_test import surcharge_notes
 
 
 def test_surcharge_held_on_tiny_at_the_default_speed():
