@@ -7,7 +7,7 @@ import pytest
 
 from taichi_cbr.cli import main
 
-RUN = ["--speed", "50", "--threads", "1", "--no-snapshots", "--quiet"]
+RUN = ["--speed", "50", "--no-snapshots", "--quiet"]  # no --threads: one Taichi configuration per test process
 
 
 @pytest.fixture(scope="module")

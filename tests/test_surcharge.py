@@ -16,7 +16,7 @@ def test_surcharge_held_on_tiny_at_the_default_speed():
     at this speed, with spikes of 41 kPa and whole millimetres near 1.5 kPa; the dead weight gives
     3.155 kPa in every millimetre (worst 0.4 %, the hold)."""
     spec = named_specimen("single-9.5", porosity=0.55)
-    sim, res = form_specimen(spec, "tiny", seed=1, progress=False, threads=1)
+    sim, res = form_specimen(spec, "tiny", seed=1, progress=False)
     cfg = PenetrationConfig(scale=0.5)
     pen = run_penetration(sim, cfg, mould_radius_m=res.mould_radius_m,
                           wall_params=dict(kn=1e10, ks=1e10, friction=0.7), progress=False)
