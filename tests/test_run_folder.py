@@ -4,7 +4,6 @@ files cleaned, a file of another run reported by its reader (no simulation here)
 import json
 import warnings
 
-import numpy as np
 import pytest
 
 from conftest import make_snapshot

@@ -4,7 +4,6 @@ and over the hold, stays within the stated tolerance (5 %) of the load blocks' 3
 import numpy as np
 import pytest
 
-from taichi_cbr.engine.simulation import Simulation
 from taichi_cbr.lab.gradation import named_specimen
 from taichi_cbr.lab.penetration import SURCHARGE_TOLERANCE, PenetrationConfig, check_surcharge, run_penetration
 from taichi_cbr.lab.specimen import form_specimen
