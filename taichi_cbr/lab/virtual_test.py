@@ -195,7 +195,8 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         raise ValueError(f"--out {out} is the folder of --specimen-file {specimen_file}: the new run's outputs would "
                          "replace those of the run that formed it; give another --out")
     config = {"specimen": None if spec is None else asdict(spec), "preset": asdict(protocol),
-              "params": params.to_dict(), "params_given": sorted(params_given), "seed": seed, "penetration": asdict(penetration or PenetrationConfig()),
+              "params": params.to_dict(), "params_given": sorted(params_given), "seed": seed,
+              "penetration": asdict(penetration or PenetrationConfig()),
               "standard": standard, "arch": arch,
               "specimen_file": None if specimen_file is None else {"path": str(specimen_file),
                                                                    "sha256": file_sha256(specimen_file)}}
