@@ -416,8 +416,10 @@ def _cmd_run(args) -> int:
         from taichi_cbr import registry
 
         params = _physics(args, MicroParameters(**given))
-        given_names = set(given) | set(registry.parse_settings(args.settings)) | (
-            {"contact_model"} if args.contact_model is not None else set())
+        groups = registry.split_by_group(registry.parse_settings(args.settings))
+        given_names = set(given) | {name for group, values in groups.items() if group == "micro"
+                                    or group.startswith("contact:") for name in values} | (
+            {"contact_model"} if args.contact_model is not None else set())  # the micro-parameters given
         if spec is not None and params.density_kg_m3 != spec.density_kg_m3:
             from dataclasses import replace
 
