@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 PROG = "taichi-cbr"
@@ -46,11 +47,14 @@ def _add_cbr_parser(subparsers) -> None:
         help="compute the CBR of a force-depth recording (CSV)",
         description=(
             "Compute the California Bearing Ratio of a force-depth recording: unit "
-            "pressure on the 50 mm piston at the standard depths over the standard "
-            "pressure x 100 (GB/T 50123-2019: 7000 / 10500 kPa at 2.5 / 5.0 mm; ASTM "
-            "D1883: 6900 / 10300 kPa at 2.54 / 5.08 mm). The recording is a CSV file "
-            "with a header naming a depth column (depth_mm, mm) and a force column "
-            "(force_kN, kN); '#' lines are comments."
+            "pressure on the piston at the standard depths over the standard "
+            "pressure x 100 (GB/T 50123-2019: 50 mm piston, 7000 / 10500 kPa at 2.5 / 5.0 mm; ASTM "
+            "D1883: 3 in^2 piston (49.64 mm), 6900 / 10300 kPa at 2.54 / 5.08 mm). The recording is a CSV file "
+            "with a header naming a depth column (depth_mm, Depth (in), ...) and a force column "
+            "(force_kN, force_N, Force (lbf), ...); '#' lines are comments. Units: depth mm or in, "
+            "force N, kN, kgf or lbf, from the header or --depth-unit / --force-unit; a column "
+            "without a unit is read as mm / kN unless that is implausible (depths ending below 0.5 "
+            "are inches, forces giving a CBR above 1000 %% are newtons), and the output says so."
         ),
     )
     p.add_argument("recording", metavar="RECORDING.csv", help="force-depth recording (CSV)")
@@ -67,6 +71,14 @@ def _add_cbr_parser(subparsers) -> None:
         help="seating correction of a concave-upward start: auto (only when the curve "
         "needs it, default), on (any positive tangent offset), off",
     )
+    p.add_argument("--piston-diameter", type=float, default=None, metavar="MM",
+                   help="diameter of the piston the force was measured on, mm, 10-200 (default: the standard's, "
+                        "50 mm for gbt50123, 49.64 mm = 3 in^2 for astm-d1883)")
+    p.add_argument("--force-unit", metavar="UNIT", default=None,
+                   help="unit of the force column: N, kN, kgf or lbf (default: the header's, else kN "
+                        "unless implausible)")
+    p.add_argument("--depth-unit", metavar="UNIT", default=None,
+                   help="unit of the depth column: mm or in (default: the header's, else mm unless implausible)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     p.set_defaults(handler=_cmd_cbr)
 
@@ -79,19 +91,39 @@ def _cmd_cbr(args) -> int:
     from taichi_cbr.lab.cbr import format_number, compute_cbr
     from taichi_cbr.lab.recording import read_recording
 
+    from taichi_cbr.units import IMPLAUSIBLE_CBR_PERCENT
+
     try:
-        rec = read_recording(args.recording)
-        result = compute_cbr(rec.depth_mm, rec.force_kN, standard=args.standard, seating=args.seating)
+        rec = read_recording(args.recording, force_unit=args.force_unit, depth_unit=args.depth_unit)
+        result = compute_cbr(rec.depth_mm, rec.force_kN, standard=args.standard, seating=args.seating,
+                             piston_diameter_mm=args.piston_diameter)
     except ValueError as exc:  # RecordingError is a ValueError
         message = str(exc)
+        if message.startswith("piston diameter"):
+            raise _CLIError(f"--piston-diameter: {message}") from None
+        if "the curve ends at" in message and "CBR needs" in message:
+            u = rec.units
+            message += (f" (depths read as {u['depth']}, {'from the header' if u['depth_source'] == 'header' else u['depth_source']}"
+                        f" {rec.source_columns[0]!r}; if they are {'mm' if u['depth'] == 'in' else 'inches'}, give "
+                        f"--depth-unit {'mm' if u['depth'] == 'in' else 'in'})")
         if not message.startswith(str(args.recording)):
             message = f"{args.recording}: {message}"
         raise _CLIError(message) from None
+    notes = list(rec.notes) + list(result.notes)
+    if result.cbr_percent > IMPLAUSIBLE_CBR_PERCENT:
+        u = rec.units
+        warning = (f"CBR {result.cbr_percent:.1f} % is above {IMPLAUSIBLE_CBR_PERCENT:g} %, beyond any soil or crushed "
+                   f"stone: check the force unit (read as {u['force']}, {u['force_source']}); give --force-unit N if "
+                   "the forces are newtons")
+        notes.append(warning)
+        print(f"{PROG}: warning: {warning}", file=sys.stderr)
 
     if args.json:
         out = result.to_dict()
+        out["notes"] = notes
         out["recording"] = rec.path
-        print(json.dumps(out))
+        out["units"] = dict(rec.units)
+        print(json.dumps(out, allow_nan=False))
         return 0
 
     d1, d2 = result.depths_mm
@@ -100,7 +132,8 @@ def _cmd_cbr(args) -> int:
     else:
         seating = "not applied (offset 0 mm)"
     lines = [
-        f"CBR of {rec.path} ({result.standard})",
+        f"CBR of {rec.path} ({result.standard}, piston {result.piston_diameter_mm:.2f} mm, "
+        f"{result.piston_area_mm2:.0f} mm^2)",
         f"  seating correction: {seating}",
         f"  at {format_number(d1)} mm: force {_fmt(result.force_2_5_kN, '.3f', 'kN')}, "
         f"pressure {_fmt(result.pressure_2_5_kPa, '.0f', 'kPa')}, "
@@ -110,7 +143,7 @@ def _cmd_cbr(args) -> int:
         f"CBR {_fmt(result.cbr_5_0_percent, '.1f', '%')}",
         f"  CBR = {result.cbr_percent:.1f} % (governing depth {format_number(result.governing_depth_mm)} mm)",
     ]
-    lines += [f"  note: {note}" for note in result.notes]
+    lines += [f"  note: {note}" for note in notes]
     print("\n".join(lines))
     return 0
 
@@ -185,7 +218,7 @@ def _add_run_parser(subparsers) -> None:
             "Run the virtual CBR test of the paper: the gradation gives the number of balls per "
             "size class (eq. 11-17); the specimen is formed in three layers (gravity, vibration at "
             "5 Hz, plate compaction by servo to 40/80/120 mm at most 0.85 MPa); the 5 kg surcharge "
-            "ring is held by servo; the 50 mm indenter penetrates 8 mm at constant speed. Writes "
+            "ring rests on the specimen as a dead weight; the 50 mm indenter penetrates 8 mm at constant speed. Writes "
             "curve.csv, result.json, curve.png, specimen.npz (and snapshots) into --out."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
@@ -197,10 +230,10 @@ def _add_run_parser(subparsers) -> None:
                      help="your own gradation: TOML/JSON (name, sieve_mm, passing_percent) or CSV (sieve_mm,passing_percent)")
     src.add_argument("--specimen-file", metavar="CHECKPOINT",
                      help="reuse a formed specimen (specimen.npz of an earlier run): penetration only")
-    p.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"),
+    p.add_argument("--preset", default=None, choices=("paper", "fast", "tiny"),
                    help="forming protocol: paper (as written), fast (fewer vibration cycles, mass scaling), "
-                        "tiny (half-diameter mould, seconds; not a prediction)")
-    p.add_argument("--seed", type=int, default=1, help="random seed of particle sizes and placement")
+                        "tiny (half-diameter mould, seconds; not a prediction); default fast")
+    p.add_argument("--seed", type=int, default=None, help="random seed of particle sizes and placement (default 1)")
     p.add_argument("--out", default="runs/cbr", help="output folder")
     # forming options: fields of FormingProtocol (lab/specimen.py), validated there
     forming = p.add_argument_group("forming options (override the preset's FormingProtocol)")
@@ -217,10 +250,16 @@ def _add_run_parser(subparsers) -> None:
                         "preset, see the README)")
     p.add_argument("--stiffness", type=float, metavar="N_PER_M",
                    help="ball normal = shear stiffness for every class (default: paper Table 3 per class)")
-    p.add_argument("--friction", type=float, default=0.5, help="ball friction coefficient")
-    p.add_argument("--wall-stiffness", type=float, default=1e10, metavar="N_PER_M", help="wall kn = ks")
-    p.add_argument("--wall-friction", type=float, default=0.7, help="wall friction coefficient")
-    p.add_argument("--density", type=float, default=2700.0, metavar="KG_PER_M3", help="particle density")
+    # micro-parameters default to None so that a value the user gives is known as given, even when it
+    # equals the default (with --specimen-file the specimen's own values are the defaults)
+    p.add_argument("--friction", type=float, default=None,
+                   help="ball friction coefficient (default: 0.5, or the specimen file's)")
+    p.add_argument("--wall-stiffness", type=float, default=None, metavar="N_PER_M",
+                   help="wall kn = ks (default: 1e10, or the specimen file's)")
+    p.add_argument("--wall-friction", type=float, default=None,
+                   help="wall friction coefficient (default: 0.7, or the specimen file's)")
+    p.add_argument("--density", type=float, default=None, metavar="KG_PER_M3",
+                   help="particle density (default: 2700; a specimen file keeps its own)")
     p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
                    help="indenter penetration speed in mm/s (default: quasi-static, 20 mm/s x sqrt(2700 / "
                         "particle density): 20 mm/s with the paper preset, 6.3 mm/s with fast's mass scaling x10; "
@@ -237,6 +276,9 @@ def _add_run_parser(subparsers) -> None:
                         "thread while the machine is busy, measured as it runs; N fixes the team size")
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="Taichi backend")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--yes", action="store_true",
+                   help="run even when the estimate (printed before the run) exceeds 1 hour of wall time or half "
+                        "of this machine's memory")
     p.add_argument("--export", choices=("vtk", "tables"), default=None,
                    help="also write, at the snapshot interval, VTK time series for ParaView (vtk/*.pvd: balls, "
                         "contact force chains, walls) and the tables steps.csv, balls_final.csv/.npz; "
@@ -306,6 +348,40 @@ def _forming_protocol(args):
     return get_protocol(args.preset, **overrides)
 
 
+# allowed ranges of the run's plain numbers that are not micro-parameters (those are declared in the
+# parameter registry and checked by MicroParameters): (flag, attribute, low, high, low_open, unit)
+RUN_RANGES = (
+    ("--speed", "speed", 0.0, math.inf, True, "mm/s"),  # its upper bound depends on the time step (estimate.py)
+    ("--surcharge-mass", "surcharge_mass", 0.0, 50.0, False, "kg"),
+    ("--snapshot-interval", "snapshot_interval", 0.0, 10.0, True, "s"),
+    ("--threads", "threads", 1, 1024, False, ""),
+    ("--seed", "seed", 0, 2**63 - 1, False, ""),
+)
+
+
+def _check_run_ranges(args) -> None:
+    """Refuse a run value outside its range (named, with the range) before anything runs."""
+    for flag, attr, lo, hi, low_open, unit in RUN_RANGES:
+        value = getattr(args, attr, None)
+        if value is None:
+            continue
+        ok = math.isfinite(value) and (lo < value if low_open else lo <= value) and value <= hi
+        if not ok:
+            bracket = "(" if low_open else "["
+            u = f" {unit}" if unit else ""
+            allowed = f"> {lo:g}{u}" if math.isinf(hi) else f"in {bracket}{lo:g}, {hi:g}]{u}"
+            raise _CLIError(f"{flag} must be {allowed}, got {value:g}")
+    w, h = _frame_size(args.frame_size)
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise _CLIError(f"--frame-size must be between 16x16 and 8192x8192 pixels, got {args.frame_size}")
+
+
+# run flag -> MicroParameters field
+RUN_MICRO_FLAGS = (("--stiffness", "stiffness", "ball_stiffness_N_per_m"), ("--friction", "friction", "ball_friction"),
+                   ("--wall-stiffness", "wall_stiffness", "wall_stiffness_N_per_m"),
+                   ("--wall-friction", "wall_friction", "wall_friction"), ("--density", "density", "density_kg_m3"))
+
+
 def _cmd_run(args) -> int:
     import warnings
 
@@ -313,11 +389,23 @@ def _cmd_run(args) -> int:
     from taichi_cbr.lab.params import MicroParameters
     from taichi_cbr.lab.penetration import PenetrationConfig
 
+    _check_run_ranges(args)
+    if args.specimen_file:
+        for flag, attr in (("--preset", "preset"), ("--seed", "seed"), ("--porosity", "porosity")):
+            if getattr(args, attr) is not None:
+                raise _CLIError(f"{flag} does not apply to --specimen-file: the specimen is formed already (its "
+                                f"{attr} is in the file); drop {flag}, or form a new specimen with --specimen")
+    args.preset = args.preset or "fast"
+    args.seed = 1 if args.seed is None else args.seed
+    given = {field: getattr(args, attr) for _, attr, field in RUN_MICRO_FLAGS if getattr(args, attr) is not None}
     try:
         if args.specimen_file:
             spec = None
         elif args.gradation_file:
-            gradation = load_gradation(args.gradation_file)
+            try:
+                gradation = load_gradation(args.gradation_file)
+            except ValueError as exc:
+                raise ValueError(f"--gradation-file {exc}") from None
             spec = SpecimenSpec(name=gradation.name, gradation=gradation,
                                 porosity=args.porosity if args.porosity is not None else CUSTOM_GRADATION_POROSITY)
         else:
@@ -325,14 +413,17 @@ def _cmd_run(args) -> int:
 
             porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
             spec = named_specimen(args.specimen, porosity=porosity)
-        params = MicroParameters(ball_stiffness_N_per_m=args.stiffness, ball_friction=args.friction,
-                                 wall_stiffness_N_per_m=args.wall_stiffness, wall_friction=args.wall_friction,
-                                 density_kg_m3=args.density)
-        params = _physics(args, params)
-        if spec is not None and args.density != spec.density_kg_m3:
+        from taichi_cbr import registry
+
+        params = _physics(args, MicroParameters(**given))
+        groups = registry.split_by_group(registry.parse_settings(args.settings))
+        given_names = set(given) | {name for group, values in groups.items() if group == "micro"
+                                    or group.startswith("contact:") for name in values} | (
+            {"contact_model"} if args.contact_model is not None else set())  # the micro-parameters given
+        if spec is not None and params.density_kg_m3 != spec.density_kg_m3:
             from dataclasses import replace
 
-            spec = replace(spec, density_kg_m3=args.density)
+            spec = replace(spec, density_kg_m3=params.density_kg_m3)
         speed = _speed_m_s(args)
         if speed is not None and speed < 1e-3:
             warnings.warn(f"penetration speed {args.speed} mm/s: quasi-static but costly "
@@ -340,6 +431,10 @@ def _cmd_run(args) -> int:
         penetration = PenetrationConfig(speed_m_s=speed, surcharge_mass_kg=args.surcharge_mass)
         protocol = _forming_protocol(args)
         crushing = _crushing_from_args(args, args.seed)
+        estimate = _estimate_run(args, spec, params, penetration, protocol)
+        from taichi_cbr.run_folder import check_out_dir
+
+        check_out_dir(args.out)
     except ValueError as exc:
         raise _CLIError(str(exc)) from None
     from taichi_cbr.io.checkpoint import CheckpointError
@@ -347,16 +442,44 @@ def _cmd_run(args) -> int:
     from taichi_cbr.lab.virtual_test import run_virtual_cbr, summary_lines
 
     try:
-        outcome = run_virtual_cbr(spec, preset=protocol, params=params, seed=args.seed, out_dir=args.out,
+        outcome = run_virtual_cbr(spec, preset=protocol, params=params, params_given=given_names, seed=args.seed,
+                                  out_dir=args.out,
                                   penetration=penetration, specimen_file=args.specimen_file,
                                   snapshots=not args.no_snapshots, snapshot_interval_s=args.snapshot_interval,
                                   frame_size=_frame_size(args.frame_size),
                                   standard=args.standard, progress=not args.quiet, arch=args.arch,
-                                  threads=args.threads, export=args.export, crushing=crushing)
+                                  threads=args.threads, export=args.export, crushing=crushing,
+                                  estimate=estimate.to_dict())
     except (FormingError, CheckpointError, ValueError) as exc:
         raise _CLIError(str(exc)) from None
     print("\n".join(summary_lines(outcome)))
     return 0
+
+
+def _estimate_run(args, spec, params, penetration, protocol):
+    """Estimate the run's cost, print it, and refuse what cannot (or may not without --yes) run."""
+    from taichi_cbr.estimate import check_run, estimate_penetration, estimate_run
+
+    if spec is not None:
+        est = estimate_run(spec, protocol, params, penetration)
+    else:
+        from taichi_cbr.io.checkpoint import load_checkpoint
+        from taichi_cbr.lab.specimen import FormingProtocol
+
+        from taichi_cbr.lab.virtual_test import _check_formed_specimen
+
+        from taichi_cbr.io.checkpoint import CheckpointError
+
+        try:
+            snap, meta = load_checkpoint(args.specimen_file)
+        except CheckpointError as exc:
+            raise CheckpointError(f"--specimen-file {exc}") from None
+        _check_formed_specimen(args.specimen_file, meta)
+        protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["protocol"].items()})
+        est = estimate_penetration(snap, protocol, penetration, params, ball_stiffness_N_per_m=args.stiffness)
+    print(est.summary(), flush=True)
+    check_run(est, yes=args.yes)
+    return est
 
 
 # ---------------------------------------------------------------------------
@@ -733,17 +856,49 @@ def main(argv=None) -> int:
 
     Errors in the input print ``taichi-cbr: error: <message>`` to stderr and return 2.
     """
+    import warnings
+
     parser = build_parser()
     args = parser.parse_args(argv)
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.print_help(sys.stderr)
         return 2
+
+    def show(message, category, filename, lineno, file=None, line=None):  # one line, no source
+        print(f"{PROG}: warning: {message}", file=sys.stderr)
+
     try:
-        return handler(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = show
+            warnings.simplefilter("ignore", DeprecationWarning)  # libraries' notes to developers, not to a lab
+            return handler(args)
     except _CLIError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted (Ctrl-C). {_what_is_kept(args)}", file=sys.stderr)
+        return 130
+
+
+def _what_is_kept(args) -> str:
+    """What an interrupted command leaves behind and how to go on, in one sentence."""
+    from pathlib import Path
+
+    out = getattr(args, "out", None)
+    if args.command != "run" or out is None or not Path(out).is_dir():
+        return "Nothing was finished; run the command again."
+    folder = Path(out)
+    layers = sorted(folder.glob("forming_layer*.npz"))
+    done = "the run finished" if (folder / "result.json").exists() else None
+    if (folder / "specimen.npz").exists():
+        kept = f"the formed specimen is kept ({folder / 'specimen.npz'})"
+    elif layers:
+        kept = f"the finished layers are kept ({', '.join(p.name for p in layers)} in {folder})"
+    else:
+        kept = "no layer was finished"
+    return (f"{kept[0].upper()}{kept[1:]}{'; ' + done if done else ''}; run the same command again to resume "
+            "(every file in the folder is complete; result.json is written only when a run finishes).")
 
 
 if __name__ == "__main__":

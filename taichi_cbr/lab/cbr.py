@@ -6,8 +6,10 @@ piston in **kN**, unit pressure in **kPa** (kN/m^2), CBR in **percent**.
 The rules follow GB/T 50123-2019 (Standard for geotechnical testing method, CBR test)
 and ASTM D1883 (CBR of laboratory-compacted soils):
 
-* CBR at a standard depth = unit pressure on the 50 mm piston at that depth /
+* CBR at a standard depth = unit pressure on the piston at that depth /
   standard pressure at that depth x 100.
+* The piston: GB/T 50123-2019 50 mm (1963.5 mm^2); ASTM D1883 3 in^2 (1935.5 mm^2, diameter
+  49.64 mm). A laboratory's own piston can be given (``piston_diameter_mm``).
 * GB/T 50123-2019: 7000 kPa at 2.5 mm and 10500 kPa at 5.0 mm.
   ASTM D1883: 6900 kPa at 2.54 mm (0.1 in) and 10300 kPa at 5.08 mm (0.2 in).
 * The value at the first standard depth is the CBR, unless the value at the second
@@ -25,7 +27,7 @@ ASTM D1883 these are 2.54 mm and 5.08 mm (``CBRResult.depths_mm`` says which).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -57,7 +59,8 @@ class CBRStandard:
     standard_pressures_kPa:
         Standard unit pressures at those depths, kPa.
     piston_diameter_mm:
-        Diameter of the penetration piston, mm (50 mm in both standards).
+        Diameter of the penetration piston, mm: 50 mm (GB/T 50123-2019), or
+        :data:`ASTM_PISTON_DIAMETER_MM` (49.64 mm, the 3 in^2 piston of ASTM D1883).
     """
 
     name: str
@@ -77,7 +80,7 @@ class CBRStandard:
 
     @property
     def piston_area_m2(self) -> float:
-        """Piston face area, m^2 (pi * 0.025^2 = 1.9635e-3 m^2 for 50 mm)."""
+        """Piston face area, m^2 (pi * 0.025^2 = 1.9635e-3 m^2 for 50 mm; 1.9355e-3 m^2 for ASTM D1883)."""
         radius_m = self.piston_diameter_mm / 2000.0
         return math.pi * radius_m**2
 
@@ -86,6 +89,11 @@ class CBRStandard:
         """Standard pressures times piston area, kN (13.74 / 20.62 kN for GB/T 50123)."""
         return tuple(p * self.piston_area_m2 for p in self.standard_pressures_kPa)
 
+
+#: ASTM D1883's piston has a face of 3 in^2 = 1935.48 mm^2: diameter 49.64 mm
+ASTM_PISTON_DIAMETER_MM = math.sqrt(4.0 * 3.0 * 25.4**2 / math.pi)
+#: --piston-diameter is accepted in this range [mm] (the standards' pistons are about 50 mm)
+PISTON_DIAMETER_RANGE_MM = (10.0, 200.0)
 
 STANDARDS: dict[str, CBRStandard] = {
     "gbt50123": CBRStandard(
@@ -97,6 +105,7 @@ STANDARDS: dict[str, CBRStandard] = {
         name="ASTM D1883",
         depths_mm=(2.54, 5.08),
         standard_pressures_kPa=(6900.0, 10300.0),
+        piston_diameter_mm=ASTM_PISTON_DIAMETER_MM,
     ),
 }
 
@@ -123,11 +132,16 @@ def format_number(value) -> str:
     return text if any(c in text for c in ".en") else text + ".0"
 
 
+MAX_CURVE_VALUE = 1e6  # largest |depth| [mm] and force [kN] a curve may hold
+
+
 def validate_curve(depth_mm, force_kN) -> tuple[np.ndarray, np.ndarray]:
     """Check a force–depth curve and return it as two float64 arrays.
 
     Rules: same length, at least 2 points, finite values, depth (mm) strictly
-    increasing, force (kN) not negative.  Rows in messages are counted from 1.
+    increasing, force (kN) not negative, both at most :data:`MAX_CURVE_VALUE` in size (1 km of
+    depth, 1 GN of force: larger numbers are no measurement and overflow the seating fit).
+    Rows in messages are counted from 1.
 
     Raises
     ------
@@ -148,6 +162,12 @@ def validate_curve(depth_mm, force_kN) -> tuple[np.ndarray, np.ndarray]:
         if bad.size:
             i = bad[0]
             raise ValueError(f"{name} must be finite; row {i + 1} has {format_number(values[i])}")
+    for name, values, unit in (("depth_mm", depth, "mm"), ("force_kN", force, "kN")):
+        bad = np.flatnonzero(np.abs(values) > MAX_CURVE_VALUE)
+        if bad.size:
+            i = bad[0]
+            raise ValueError(f"{name} must be at most {MAX_CURVE_VALUE:g} {unit} in size; row {i + 1} has "
+                             f"{format_number(values[i])} {unit}: check the column and its unit")
     steps = np.diff(depth)
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
@@ -338,6 +358,8 @@ class CBRResult:
         Unit pressure on the piston at the standard depths, kPa.
     standard:
         Name of the standard, e.g. ``"GB/T 50123-2019"``.
+    piston_diameter_mm, piston_area_mm2:
+        The piston the pressures were computed on.
     depths_mm, standard_pressures_kPa:
         The standard depths (mm) and standard pressures (kPa) used.
     corrected_depth_mm, corrected_force_kN:
@@ -362,6 +384,8 @@ class CBRResult:
     corrected_depth_mm: np.ndarray = field(repr=False)
     corrected_force_kN: np.ndarray = field(repr=False)
     notes: tuple = ()
+    piston_diameter_mm: float = 50.0
+    piston_area_mm2: float = math.pi * 25.0**2
 
     def to_dict(self) -> dict:
         """Plain, JSON-serialisable dict (arrays as lists, missing values as None)."""
@@ -379,6 +403,8 @@ class CBRResult:
             "standard": self.standard,
             "depths_mm": list(self.depths_mm),
             "standard_pressures_kPa": list(self.standard_pressures_kPa),
+            "piston_diameter_mm": self.piston_diameter_mm,
+            "piston_area_mm2": self.piston_area_mm2,
             "corrected_depth_mm": [float(v) for v in self.corrected_depth_mm],
             "corrected_force_kN": [float(v) for v in self.corrected_force_kN],
             "notes": list(self.notes),
@@ -390,6 +416,7 @@ def compute_cbr(
     force_kN,
     standard: str | CBRStandard = "gbt50123",
     seating: str = "auto",
+    piston_diameter_mm: float | None = None,
 ) -> CBRResult:
     """CBR (percent) of a force–depth curve, per GB/T 50123-2019 or ASTM D1883.
 
@@ -406,6 +433,10 @@ def compute_cbr(
         ``"auto"``: seating correction only when the start is concave upward and the
         offset exceeds 0.05 mm (see :func:`seating_correction`); ``"on"``: apply any
         positive tangent offset; ``"off"``: never.
+    piston_diameter_mm:
+        Diameter of the piston the force was measured on, mm; None = the standard's
+        (50 mm GB/T 50123-2019, 49.64 mm = 3 in^2 ASTM D1883). Accepted in
+        :data:`PISTON_DIAMETER_RANGE_MM`.
 
     The force at a standard depth is linearly interpolated on the corrected curve;
     unit pressure (kPa) = force (kN) / piston area (m^2); CBR = pressure / standard
@@ -424,6 +455,11 @@ def compute_cbr(
         curve that does not cover the first standard depth.
     """
     std = _get_standard(standard)
+    if piston_diameter_mm is not None:
+        lo, hi = PISTON_DIAMETER_RANGE_MM
+        if not (isinstance(piston_diameter_mm, (int, float)) and lo <= piston_diameter_mm <= hi):
+            raise ValueError(f"piston diameter must be in [{lo:g}, {hi:g}] mm, got {piston_diameter_mm!r}")
+        std = replace(std, piston_diameter_mm=float(piston_diameter_mm))
     if seating not in ("auto", "on", "off"):
         raise ValueError(f"seating must be 'auto', 'on' or 'off'; got {seating!r}")
     depth, force = validate_curve(depth_mm, force_kN)
@@ -491,6 +527,13 @@ def compute_cbr(
             f"not computed; the {format_number(d1)} mm value is reported"
         )
 
+    for label, value in ((f"CBR at {format_number(d1)} mm", cbr1), (f"CBR at {format_number(d2)} mm", cbr2)):
+        if value is not None and not math.isfinite(value):
+            raise ValueError(
+                f"the {label} is not a finite number ({value} %): forces up to {float(np.max(c_force)):.4g} kN "
+                "are too large to compute a CBR; check the force column and its unit"
+            )
+
     if cbr2 is not None and cbr2 > cbr1:
         cbr, governing = cbr2, d2
         notes.append(
@@ -518,4 +561,6 @@ def compute_cbr(
         corrected_depth_mm=_readonly(c_depth),
         corrected_force_kN=_readonly(c_force),
         notes=tuple(notes),
+        piston_diameter_mm=float(std.piston_diameter_mm),
+        piston_area_mm2=float(area_m2 * 1e6),
     )

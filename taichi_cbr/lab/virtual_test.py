@@ -2,11 +2,15 @@
 
 ``run_virtual_cbr(...)`` writes into ``out_dir``:
 
+* ``manifest.json`` - written first: the run id, the configuration and its key, the attempts
+  (:mod:`taichi_cbr.run_folder`: outputs of another configuration are moved to
+  ``superseded/<run id>/`` first, and every output carries the run id),
 * ``specimen.npz`` - checkpoint of the formed specimen (reusable with ``--specimen-file``),
 * ``forming_layer<k>.npz`` - checkpoint after each formed layer: running the same command
   again after an interruption resumes after the last finished layer,
 * ``curve.csv``    - ``depth_mm,force_kN`` (binned every 0.02 mm; parameters as # comments),
-* ``result.json``  - CBR values and forces, specimen summary, every parameter, seed, version,
+* ``result.json``  - CBR values and forces, specimen summary, every parameter, seed, version;
+  written last, so that its presence means the run finished,
 * ``curve.png``    - force-depth plot with the 2.5 / 5 mm points and the standard curve,
 * ``forming.gif``, ``penetration.gif``, ``specimen.png``, ``section.png`` unless snapshots are off,
 * with ``export="vtk"``: ``vtk/*.pvd`` time series for ParaView and the tables below; with
@@ -61,7 +65,7 @@ def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = 
     if cbr.seating_applied:
         ax.plot(cbr.corrected_depth_mm + cbr.seating_offset_mm, cbr.corrected_force_kN, ":", color="#1f4e79",
                 lw=1, label=f"seating-corrected (offset {cbr.seating_offset_mm:.2f} mm)")
-    std_force = [p * 1e3 * std.piston_area_m2 / 1e3 for p in std.standard_pressures_kPa]
+    std_force = [p * cbr.piston_area_mm2 * 1e-6 for p in std.standard_pressures_kPa]  # on the run's piston
     top = float(np.max(force_kN)) if len(force_kN) else 0.0
     off_scale = 0.0 < top < 0.2 * std_force[-1]
     std_label = f"standard (CBR 100 %, {std.name})"
@@ -121,25 +125,82 @@ def _set_run_friction(sim, params: MicroParameters) -> list[float]:
     return sorted({float(mu) for mu in friction})
 
 
+def _parameter_sources(params: MicroParameters, given, otherwise: str) -> dict:
+    """``{name: "user" or otherwise}`` for every micro-parameter and contact-model parameter of ``params``."""
+    names = [k for k in params.to_dict() if k != "contact_parameters"] + list(params.contact)
+    return {name: "user" if name in given else otherwise for name in names}
+
+
+def _check_formed_specimen(path, meta) -> None:
+    """Refuse a checkpoint that is not a formed specimen (a layer checkpoint, another file's metadata)."""
+    from taichi_cbr.io.checkpoint import CheckpointError
+    from taichi_cbr.snapshot_check import FORMED_SPECIMEN_KEYS
+
+    if isinstance(meta, dict) and "layer" in meta and "key" in meta:
+        raise CheckpointError(
+            f"--specimen-file {path}: a checkpoint of forming layer {meta['layer']} (of an unfinished forming), not a "
+            "formed specimen: give the run's specimen.npz, or run the forming command again into that folder to "
+            "finish the specimen")
+    missing = [k for k in FORMED_SPECIMEN_KEYS if not isinstance(meta, dict) or k not in meta]
+    if missing:
+        raise CheckpointError(f"--specimen-file {path}: a checkpoint without the formed specimen's {', '.join(missing)}: "
+                              "give a specimen.npz written by 'taichi-cbr run'")
+    try:
+        FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta["protocol"].items()})
+        MicroParameters.from_dict(meta["params"])
+        float(meta["forming"]["mould_radius_m"])
+        list(meta["forming"]["classes"])
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise CheckpointError(f"--specimen-file {path}: its forming metadata is damaged ({type(exc).__name__}: {exc}); "
+                              "form the specimen again") from None
+
+
 def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol = "fast",
                     params: MicroParameters | None = None, seed: int = 1, out_dir="runs/cbr",
                     penetration: PenetrationConfig | None = None, specimen_file=None, snapshots: bool = True,
                     snapshot_interval_s: float | None = None, frame_size: tuple[int, int] = (800, 600),
                     standard: str = "gbt50123", progress: bool = True,
                     arch: str = "cpu", threads: int | None = None, export: str | None = None,
-                    crushing=None) -> VirtualTestOutcome:
+                    crushing=None, estimate: dict | None = None, params_given=None) -> VirtualTestOutcome:
     """Run the virtual CBR test and write its outputs; see the module docstring.
 
     ``crushing``: a :class:`~taichi_cbr.engine.crushing.CrushingConfig` to crush balls during the
     penetration (:func:`~taichi_cbr.lab.penetration.run_penetration`); its counts go into
     ``result.json`` (``penetration.crushing``) and the per-step table (``crushed_balls``).
+
+    ``params_given``: the names of the :class:`MicroParameters` fields the user gave (the CLI's
+    flags); None = every field when ``params`` is given, none when it is not. With a
+    ``specimen_file`` the given fields replace the file's values (ball stiffness and friction,
+    wall stiffness and friction, on the mould too) and the others keep the file's; a given
+    density other than the file's is refused (it is in the stored ball masses).
+    ``result.json`` records under ``parameter_sources`` where each value came from: ``user``,
+    ``specimen file`` or ``default``.
     """
     from taichi_cbr.engine.simulation import Simulation
 
+    from taichi_cbr.run_folder import claim_run_folder, file_sha256
+
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     protocol = get_protocol(preset) if isinstance(preset, str) else preset
+    base_fields = [k for k in MicroParameters().to_dict() if k != "contact_parameters"]
+    if params_given is None:
+        params_given = set(base_fields) if params is not None else set()
+    params_given = set(params_given)
     params = params or MicroParameters()
+    unknown = params_given - set(base_fields) - set(params.contact)
+    if unknown:
+        raise ValueError(f"params_given names no parameter of MicroParameters or of contact model "
+                         f"{params.contact_model!r}: {sorted(unknown)}")
+    if specimen_file is not None and Path(specimen_file).resolve().parent == out.resolve():
+        raise ValueError(f"--out {out} is the folder of --specimen-file {specimen_file}: the new run's outputs would "
+                         "replace those of the run that formed it; give another --out")
+    config = {"specimen": None if spec is None else asdict(spec), "preset": asdict(protocol),
+              "params": params.to_dict(), "params_given": sorted(params_given), "seed": seed,
+              "penetration": asdict(penetration or PenetrationConfig()),
+              "standard": standard, "arch": arch,
+              "specimen_file": None if specimen_file is None else {"path": str(specimen_file),
+                                                                   "sha256": file_sha256(specimen_file)}}
+    claim = claim_run_folder(out, config)
     t_start = time.perf_counter()
     observer = None
     if snapshots:
@@ -167,26 +228,36 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     files = {}
     if specimen_file is not None:
         snap, meta = load_checkpoint(specimen_file)
+        _check_formed_specimen(specimen_file, meta)
         forming = meta["forming"]
         protocol_dict = meta["protocol"]
         protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in protocol_dict.items()})
         stored = MicroParameters.from_dict(meta["params"])
+        given = {k: (getattr(params, k) if k in base_fields else params.contact[k]) for k in params_given}
+        if "density_kg_m3" in given and given["density_kg_m3"] != stored.density_kg_m3:
+            raise ValueError(f"--density {given['density_kg_m3']:g} cannot change the formed specimen of "
+                             f"--specimen-file {specimen_file} (its balls were formed at {stored.density_kg_m3:g} "
+                             "kg/m^3, the masses are stored): drop --density, or form a new specimen")
+        params = stored.with_values(given)
+        sources = _parameter_sources(params, params_given, "specimen file")
         spec_info = meta["specimen"]
-        use_stored = params.to_dict() == MicroParameters().to_dict()
-        sim = Simulation.from_snapshot(snap, protocol.engine_config(stored if use_stored else params), arch=arch,
-                                       threads=threads, facet_capacity=len(snap["facet_body"]) + 600)
-        if use_stored:
-            params = stored
-        else:
-            _apply_ball_parameters(sim, snap, forming["classes"], params, stored)
+        if given.keys() & {"wall_stiffness_N_per_m", "wall_friction"}:  # the mould and base take them too
+            used = np.array([bool(r) for r in snap["body_roles"]])
+            for key, value in (("body_kn", params.wall_stiffness_N_per_m), ("body_ks", params.wall_stiffness_N_per_m),
+                               ("body_friction", params.wall_friction)):
+                snap[key] = np.where(used, value, np.asarray(snap[key], dtype=float))
+        sim = Simulation.from_snapshot(snap, protocol.engine_config(params), arch=arch, threads=threads,
+                                       facet_capacity=len(snap["facet_body"]) + 600)
+        _apply_ball_parameters(sim, snap, forming["classes"], params, stored)
         seed = meta.get("seed", seed)
         files["specimen_checkpoint"] = str(specimen_file)
         forming_wall = 0.0
     else:
         if spec is None:
             raise ValueError("give a specimen (spec) or a specimen_file")
+        sources = _parameter_sources(params, params_given, "default")
         sim, forming_result = form_specimen(spec, protocol, params, seed, observer=stage_observer, progress=progress,
-                                            arch=arch, threads=threads, checkpoint_dir=out)
+                                            arch=arch, threads=threads, checkpoint_dir=out, run_id=claim.run_id)
         forming = forming_result.to_dict()
         forming_wall = forming_result.wall_time_s
         sspec = scaled_spec(spec, protocol)
@@ -195,7 +266,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                      "porosity_target": spec.porosity, "diameter_m": sspec.diameter_m, "height_m": sspec.height_m,
                      "density_kg_m3": spec.density_kg_m3}
         meta = {"forming": forming, "protocol": asdict(protocol), "params": params.to_dict(), "specimen": spec_info,
-                "seed": seed, "package_version": __version__}
+                "seed": seed, "package_version": __version__, "run_id": claim.run_id}
         path = save_checkpoint(out / "specimen.npz", sim.snapshot(), meta)
         files["specimen_checkpoint"] = str(path)
     pen_cfg = penetration or PenetrationConfig()
@@ -219,8 +290,11 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         files["steps_csv"] = str(exporter.write_steps(pen.table))
         files["balls_final_csv"], files["balls_final_npz"] = (str(p) for p in exporter.write_balls(snap_end))
     depth, force = binned_curve(pen.depth_mm, pen.force_kN, 0.02)
-    cbr = compute_cbr(depth, force, standard=standard)
-    notes = list(cbr.notes)
+    cbr = compute_cbr(depth, force, standard=standard, piston_diameter_mm=pen_cfg.indenter_diameter_m * 1e3)
+    notes = claim.notes() + list(cbr.notes)
+    if forming.get("resumed_from_layer"):
+        notes.insert(0, f"resumed: an earlier attempt of this run was interrupted; forming went on after layer "
+                        f"{forming['resumed_from_layer']} (forming_layer{forming['resumed_from_layer']}.npz)")
     if protocol.name == "tiny":
         notes.append(NOT_A_PREDICTION)
     if protocol.density_scaling != 1.0:
@@ -236,6 +310,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                      f"{pen.moving_force_kN:.3f} to {pen.held_force_kN:.3f} kN ({pen.static_fraction * 100:.0f} % held): the "
                      "specimen creeps under the indenter, so the curve is its resistance to penetration at this "
                      "speed, not a load it carries at rest")
+    notes.extend(surcharge_notes(pen.surcharge_check))
     render_seconds = None
     if observer is not None:
         from taichi_cbr.io.render import RenderOptions
@@ -250,22 +325,28 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     forces = {f"force_at_{d:g}_mm_kN": force_at_depth(pen.depth_mm, pen.force_kN, d) for d in (2.5, 5.0, 8.0)}
     result = {
         "package": "taichi_cbr", "package_version": __version__,
+        "run": {"run_id": claim.run_id, "config_key": claim.config_key, "attempt": claim.attempt,
+                "resumed": claim.resumed, "superseded": None if claim.moved_aside is None else str(claim.moved_aside)},
         "specimen": spec_info, "preset": protocol.name, "seed": seed,
         "cbr": {k: v for k, v in cbr.to_dict().items() if k not in ("corrected_depth_mm", "corrected_force_kN")},
         "forces": forces,
         "penetration": {**pen.summary(), "ball_friction": penetration_friction},
         "forming": forming,
+        "parameter_sources": sources,
         "parameters": {"protocol": asdict(protocol), "micro": params.to_dict(), "penetration": asdict(pen_cfg),
                        "crushing": crushing.to_dict() if crushing is not None else None,
                        "engine": sim.config.to_dict(), "dt_s": sim.dt, "standard": standard,
                        "arch": arch, "threads": threads, "registry": registry.parameter_table(
                            params, {**registry.declared_values(protocol),
-                                    **(registry.declared_values(crushing) if crushing is not None else {})})},
+                                    **(registry.declared_values(crushing) if crushing is not None else {})},
+                           sources=sources)},
+        "estimate": estimate,
         "times": {"forming_wall_s": forming_wall, "penetration_wall_s": pen.wall_time_s,
                   "total_wall_s": time.perf_counter() - t_start, "render_s_per_frame": render_seconds},
         "notes": notes,
     }
-    comments = {"package": f"taichi_cbr {__version__}", "specimen": spec_info["name"], "preset": protocol.name,
+    comments = {"package": f"taichi_cbr {__version__}", "run_id": claim.run_id, "specimen": spec_info["name"],
+                "preset": protocol.name,
                 "seed": seed, "cbr_percent": f"{cbr.cbr_percent:.2f}", "standard": standard}
     write_curve_csv(out / "curve.csv", depth, force, header_comments=comments)
     files["curve_csv"] = str(out / "curve.csv")
@@ -279,6 +360,17 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     result["files"] = files
     write_json(out / "result.json", result, indent=2)
     return VirtualTestOutcome(out, result, depth, force, files)
+
+
+def surcharge_notes(check: dict) -> list[str]:
+    """A note when the surcharge was not held within its tolerance (penetration.check_surcharge)."""
+    if not check or check.get("held", True):
+        return []
+    w = check["worst_window"]
+    where = "during the hold" if w.get("hold") else f"over {w['from_mm']:.1f}-{w['to_mm']:.1f} mm"
+    return [f"the surcharge was not held: its mean stress {where} was {w['mean_Pa'] / 1e3:.3f} kPa against "
+            f"{check['target_Pa'] / 1e3:.3f} kPa ({check['worst_error']:.0%} off, tolerance {check['tolerance']:.0%}); "
+            "the ring is kicked by the specimen (a slower --speed holds it better)"]
 
 
 def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
@@ -302,6 +394,10 @@ def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
         + ("undefined" if pen["inertial_number"] is None else f"{pen['inertial_number']:.1e}")
         + ("" if pen["static_fraction"] is None else f", static fraction {pen['static_fraction']:.2f}")
         + f"; time step {r['parameters']['dt_s']:.2e} s",
+        *([f"  surcharge {pen['surcharge_check']['mean_Pa'] / 1e3:.3f} kPa on average (target "
+           f"{pen['surcharge_check']['target_Pa'] / 1e3:.3f} kPa), every {pen['surcharge_check']['window_mm']:g} mm "
+           f"within {pen['surcharge_check']['worst_error']:.1%}: "
+           + ("held" if pen['surcharge_check']['held'] else "NOT held")] if pen.get("surcharge_check") else []),
         f"  wall time: forming {t['forming_wall_s']:.1f} s, penetration {t['penetration_wall_s']:.1f} s, "
         f"total {t['total_wall_s']:.1f} s" + (f", {t['render_s_per_frame']:.2f} s per frame"
                                                if t.get("render_s_per_frame") else ""),
