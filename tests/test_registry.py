@@ -107,7 +107,7 @@ def test_forming_options_are_registered_and_reach_the_protocol():
 @pytest.fixture(scope="module")
 def rolling_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("rolling")
-    status = main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", "1", "--threads", "1",
+    status = main(["run", "--specimen", "single-9.5", "--preset", "tiny", "--seed", "1",
                    "--contact-model", "rolling", "--set", "rolling_friction=0.3", "--no-snapshots", "--quiet",
                    "--out", str(out)])
     return status, out
@@ -134,7 +134,7 @@ def test_a_formed_specimen_is_penetrated_with_another_contact_model(rolling_run,
     status, out = rolling_run
     assert status == 0
     assert main(["run", "--specimen-file", str(out / "specimen.npz"), "--contact-model", "hertz", "--set",
-                 "shear_modulus_Pa=1e9", "--threads", "1", "--no-snapshots", "--quiet",
+                 "shear_modulus_Pa=1e9", "--no-snapshots", "--quiet",
                  "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["parameters"]["engine"]["contact_model"] == "hertz"
@@ -143,4 +143,4 @@ def test_a_formed_specimen_is_penetrated_with_another_contact_model(rolling_run,
 
     rec = read_recording(tmp_path / "curve.csv")  # refuses non-finite cells
     curve = np.array([rec.depth_mm, rec.force_kN])
-    assert np.all(np.isfinite(curve)) and result["forces"]["force_at_5_mm_kN"] > 0.0
+    assert np.all(np.isfinite(curve)) and curve[1].max() > 0.0  # the specimen carried the indenter

@@ -30,20 +30,25 @@ def ensure_taichi(arch: str = "cpu", threads: int | None = None) -> RuntimeInfo:
     """Initialise Taichi once per process (f64, offline cache on).
 
     ``arch``: ``"cpu"`` (default, x86 LLVM backend) or ``"cuda"``. ``threads``: CPU worker
-    threads (``None`` = all cores). A second call with a different arch or thread count is
-    refused, because ``ti.init`` would discard every existing field and ndarray.
+    threads (``None`` = all cores). Once Taichi runs, a call for fewer threads than it has is
+    answered with that number (a simulation then steps on a team of that size); one for another
+    arch or for more threads is refused, because ``ti.init`` would discard every existing field
+    and ndarray.
     """
     if arch not in SUPPORTED_ARCHS:
         raise ValueError(f"arch must be one of {SUPPORTED_ARCHS}, got {arch!r}")
     if threads is not None and threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
     if _STATE["arch"] is not None:
-        if _STATE["arch"] != arch or (threads is not None and threads != _STATE["threads"]):
+        running = _STATE["threads"]
+        fewer = threads is None or threads == running or (
+            threads < (running if running is not None else (os.cpu_count() or 1)) and arch == "cpu")
+        if _STATE["arch"] != arch or not fewer:
             raise RuntimeError(
-                f"Taichi is already running with arch={_STATE['arch']!r}, threads={_STATE['threads']}; "
+                f"Taichi is already running with arch={_STATE['arch']!r}, threads={running}; "
                 f"one process can hold one configuration (asked for arch={arch!r}, threads={threads})"
             )
-        return RuntimeInfo(_STATE["arch"], _STATE["threads"])
+        return RuntimeInfo(_STATE["arch"], running if threads is None else threads)
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     os.environ.setdefault("TI_OFFLINE_CACHE_FILE_PATH", _default_cache_dir())
     import taichi as ti

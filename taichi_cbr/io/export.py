@@ -203,7 +203,8 @@ def contact_table(snapshot: Mapping[str, Any]) -> dict:
     w = wall_contacts(snapshot)
     nb, nw = len(pairs), len(w["ball"])
     names = list(snapshot.get("contact_history_names", ("shear_x", "shear_y", "shear_z")))
-    pair_history = np.asarray(snapshot.get("contact_history", fs), dtype=np.float64).reshape(nb, -1)
+    pair_history = np.asarray(snapshot.get("contact_history", fs), dtype=np.float64).reshape(nb, -1) if nb \
+        else np.zeros((0, len(names)))
     wall_history = np.asarray(snapshot.get("wall_contact_history", np.zeros((0, 0, len(names)))), dtype=np.float64)
     wall_history = wall_history[w["ball"], w["body"]] if nw else np.zeros((0, pair_history.shape[1]))
     return {
