@@ -23,9 +23,13 @@ def test_the_chooser_falls_back_to_one_thread_and_returns_to_the_team(monkeypatc
     assert c.choose() == (1, th.PROBE_STEPS)  # the other size is probed at once
     c.record(1, 10, 10 * 1e-3)
     assert c.current == 1 and c.switches == 1
-    for _ in range(5):  # until the next probe, one thread
-        assert c.choose() == (1, th.LAUNCH_STEPS)
-        c.record(1, 500, 500 * 1e-3)
+    lengths = []
+    for _ in range(7):  # until the next probe, one thread, in launches growing after the switch
+        team, steps = c.choose()
+        assert team == 1
+        lengths.append(steps)
+        c.record(1, steps, steps * 1e-3)
+    assert lengths == [10, 20, 40, 80, 160, 320, th.LAUNCH_STEPS]
     clock[0] += th.PROBE_INTERVAL_S
     assert c.choose() == (2, th.PROBE_STEPS)  # still busy: the probe loses
     c.record(2, 10, 10 * 4e-3)
@@ -33,9 +37,14 @@ def test_the_chooser_falls_back_to_one_thread_and_returns_to_the_team(monkeypatc
     clock[0] += th.PROBE_INTERVAL_S
     assert c.choose() == (1, th.LAUNCH_STEPS)  # the next probe waits twice as long
     clock[0] += th.PROBE_INTERVAL_S
-    assert c.choose() == (2, th.PROBE_STEPS)  # quiet again: the team is faster
-    c.record(2, 10, 10 * 0.55e-3)
-    assert c.current == 2 and c.switches == 2 and c.probes == 3
+    assert c.choose() == (2, th.PROBE_STEPS)  # quieter
+    c.record(2, 10, 10 * 0.95e-3)  # 5 % cheaper is within the margin: no switch
+    assert c.current == 1
+    clock[0] += 4 * th.PROBE_INTERVAL_S
+    assert c.choose() == (2, th.PROBE_STEPS)
+    c.record(2, 10, 10 * 0.55e-3)  # clearly cheaper: the team again, from a short launch
+    assert c.current == 2 and c.switches == 2 and c.probes == 4
+    assert c.choose() == (2, th.PROBE_STEPS)
 
 
 def test_results_do_not_depend_on_the_team_choice(monkeypatch):

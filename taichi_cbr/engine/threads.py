@@ -5,8 +5,9 @@ barriers twice a step. On a quiet machine a team of two is about 1.9x faster tha
 on a busy one a member whose partner has been descheduled spins until the partner runs again,
 and the team can be several times slower than one thread. Taichi kernels cannot yield the CPU,
 so the remedy is on the host: with ``threads`` left automatic, :class:`TeamChooser` times every
-launch, keeps the recent cost per step of each team size, runs the cheaper one, and probes the
-other with a short launch now and then (after 1 s, the wait doubling after every probe that
+launch, keeps the recent cost per step of each team size, runs the cheaper one (switching when
+the other costs less than 90 % of it, with launches that grow again from 10 steps after a
+switch, so that a wrong switch costs little), and probes the other with a short launch now and then (after 1 s, the wait doubling after every probe that
 loses, up to a minute), so that it goes back to the team when the machine is quiet again. Results do not depend on the team size (bit for bit), so neither the choice nor
 the probes change a trajectory.
 """
@@ -22,6 +23,7 @@ LAUNCH_STEPS = 500  # longest launch while choosing [steps]: a wrong choice cost
 PROBE_INTERVAL_S = 1.0  # wall time before the first probe of the other size, and after a switch [s]
 MAX_PROBE_INTERVAL_S = 60.0  # a probe that loses doubles the wait before the next, up to this [s]
 HISTORY = 3  # launches whose median cost per step is compared
+SWITCH_MARGIN = 0.9  # the other size must cost less than this fraction of the current one
 
 
 def free_cores(usable: int) -> int:
@@ -47,6 +49,7 @@ class TeamChooser:
         self.current = self.max_team if free_cores(self.max_team) >= self.max_team else 1
         self._last_probe = time.perf_counter()
         self._interval = PROBE_INTERVAL_S
+        self._launch = PROBE_STEPS  # launches grow from this after a switch, doubling to LAUNCH_STEPS
         self._probing = False
         self.switches = 0
         self.probes = 0
@@ -72,7 +75,9 @@ class TeamChooser:
             self.probes += 1
             return other, PROBE_STEPS
         self._probing = False
-        return self.current, LAUNCH_STEPS
+        steps = self._launch
+        self._launch = min(2 * self._launch, LAUNCH_STEPS)
+        return self.current, steps
 
     def record(self, team: int, steps: int, seconds: float) -> None:
         """A launch of ``team`` threads ran ``steps`` steps in ``seconds`` of wall time."""
@@ -80,11 +85,13 @@ class TeamChooser:
             return
         self.costs[team].append(seconds / steps)
         if self._probing or len(self.costs[self.current]) >= HISTORY:
-            best = min((t for t in self.costs if self.costs[t]), key=lambda t: _median(self.costs[t]))
-            if best != self.current:
-                self.current = best
+            other = 1 if self.current != 1 else self.max_team
+            if self.costs[other] and self.costs[self.current] and \
+                    _median(self.costs[other]) < SWITCH_MARGIN * _median(self.costs[self.current]):
+                self.current = other
                 self.switches += 1
                 self._interval = PROBE_INTERVAL_S
+                self._launch = PROBE_STEPS  # a wrong switch costs little: launches grow again
             elif self._probing:  # the probe lost: probe less often while the machine stays so
                 self._interval = min(2.0 * self._interval, MAX_PROBE_INTERVAL_S)
         self._probing = False
