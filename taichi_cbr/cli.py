@@ -29,7 +29,8 @@ and penetrated by a 50 mm piston, giving a force-depth curve like a lab test.
 --export vtk, ParaView time series and pandas tables); 'render' draws a saved specimen and
 'export' writes it for ParaView and pandas. The 'cbr' subcommand computes the CBR of a lab or virtual force-depth recording
 (CSV: depth in mm, force in kN) per GB/T 50123-2019 or ASTM D1883, with the
-seating correction of a concave-upward start."""
+seating correction of a concave-upward start. Every command that writes results into
+--out also writes report.html there, one self-contained page; 'report' rebuilds it."""
 
 
 class _CLIError(Exception):
@@ -453,6 +454,7 @@ def _cmd_run(args) -> int:
     except (FormingError, CheckpointError, ValueError) as exc:
         raise _CLIError(str(exc)) from None
     print("\n".join(summary_lines(outcome)))
+    _write_report(args.out)
     return 0
 
 
@@ -685,6 +687,7 @@ def _cmd_calibrate(args) -> int:
                            out_dir=args.out, cache_dir=args.cache, progress=not args.quiet)
     except NoFitInRange as exc:
         print(f"{PROG}: no fit: {exc}\n  outputs in {args.out}/", file=sys.stderr)
+        _write_report(args.out)
         return 1
     except ValueError as exc:  # CalibrationError, RecordingError
         raise _CLIError(str(exc)) from None
@@ -697,6 +700,7 @@ def _cmd_calibrate(args) -> int:
                  f"{c['specimens_formed']} specimens formed; {result.wall_s:.1f} s")
     lines.append(f"  outputs in {args.out}/ (calibration.json, calibration.png)")
     print("\n".join(lines))
+    _write_report(args.out)
     return 0 if result.status == "fit" else 1
 
 
@@ -746,6 +750,7 @@ def _cmd_validate(args) -> int:
         executor.close()
     print(data["message"])
     print(f"  outputs in {args.out}/ (validation.json, validation.png)")
+    _write_report(args.out)
     return 0 if data["within_tolerance"] else 1
 
 
@@ -814,7 +819,45 @@ def _cmd_sweep(args) -> int:
         executor.close()
     print(f"sweep: {len(tasks)} tasks ({result.executed} run, {result.from_disk} from disk, {result.failed} failed) "
           f"in {result.wall_s:.1f} s; table {result.table_path}")
+    _write_report(args.out)
     return 0 if result.failed == 0 else 1
+
+
+# ---------------------------------------------------------------------------
+# report (taichi_cbr.report)
+# ---------------------------------------------------------------------------
+
+
+def _add_report_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "report",
+        help="(re)build report.html, one self-contained page, from the files of an output folder",
+        description=(
+            "Build DIR/report.html from the files that 'run', 'calibrate', 'validate' or 'sweep' wrote into DIR "
+            "(result.json, calibration.json, validation.json, sweep.csv and the files beside them), for a finished "
+            "or a resumed folder. The page embeds its images and animations, needs no network and no script, "
+            "and prints. Those commands write it themselves at the end."
+        ),
+    )
+    p.add_argument("folder", metavar="DIR", help="output folder of a taichi-cbr command")
+    p.set_defaults(handler=_cmd_report)
+
+
+def _write_report(folder):
+    """Write folder/report.html and print its path; a folder it cannot be built from is a CLI error."""
+    from taichi_cbr.report import ReportError, write_report
+
+    try:
+        path = write_report(folder)
+    except ReportError as exc:
+        raise _CLIError(str(exc)) from None
+    print(f"  report: {path}")
+    return path
+
+
+def _cmd_report(args) -> int:
+    _write_report(args.folder)
+    return 0
 
 
 # ---------------------------------------------------------------------------
@@ -841,6 +884,7 @@ def build_parser() -> argparse.ArgumentParser:
                               description="List the parameter registry: every micro-parameter and switch of a run, "
                                           "with its default, allowed values, the stage it acts in and its meaning.")
     p.set_defaults(handler=_cmd_parameters)
+    _add_report_parser(subparsers)
     return parser
 
 
