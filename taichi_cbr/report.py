@@ -345,10 +345,12 @@ def _run_page(folder: Path) -> dict:
     elif params.get("snapshots") is False:
         pictures = [_para("No pictures: this run was made without snapshots (--no-snapshots), so there are no stills "
                           "or animations to show.")]
+    elif params.get("snapshots"):
+        pictures = [_para("No pictures: the run asked for snapshots but off-screen rendering was unavailable (see the "
+                          "notes), so there are no stills or animations to show.")]
     else:
         pictures = [_para("No pictures: none of specimen.png, section_8mm.png, forming.gif, penetration.gif is in "
-                          "this folder (the run was made with --no-snapshots, or off-screen rendering was "
-                          "unavailable, which the run printed as a warning).")]
+                          "this folder.")]
     pictures_section = _section("Specimen and animations", *pictures, anchor="pictures")
 
     fm = r["forming"]

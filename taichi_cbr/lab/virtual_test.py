@@ -203,6 +203,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     claim = claim_run_folder(out, config)
     t_start = time.perf_counter()
     observer = None
+    snapshot_warning = None
     if snapshots:
         from taichi_cbr.io.render import RenderingUnavailable, SnapshotObserver, check_rendering_available
 
@@ -213,7 +214,8 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
             observer = SnapshotObserver(out, snapshot_interval_s or 0.02,
                                         options=RenderOptions(window_size=tuple(frame_size)))
         except RenderingUnavailable as exc:
-            print(f"taichi-cbr: warning: snapshots off: {exc}")
+            snapshot_warning = f"snapshots off: {exc}"
+            print(f"taichi-cbr: warning: {snapshot_warning}")
     exporter = None
     if export is not None:
         from taichi_cbr.io.export import EXPORT_CHOICES, Exporter
@@ -295,6 +297,8 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     if forming.get("resumed_from_layer"):
         notes.insert(0, f"resumed: an earlier attempt of this run was interrupted; forming went on after layer "
                         f"{forming['resumed_from_layer']} (forming_layer{forming['resumed_from_layer']}.npz)")
+    if snapshot_warning:
+        notes.append(snapshot_warning)
     if protocol.name == "tiny":
         notes.append(NOT_A_PREDICTION)
     if protocol.density_scaling != 1.0:
@@ -336,7 +340,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         "parameters": {"protocol": asdict(protocol), "micro": params.to_dict(), "penetration": asdict(pen_cfg),
                        "crushing": crushing.to_dict() if crushing is not None else None,
                        "engine": sim.config.to_dict(), "dt_s": sim.dt, "standard": standard,
-                       "arch": arch, "threads": threads, "registry": registry.parameter_table(
+                       "arch": arch, "threads": threads, "snapshots": snapshots, "registry": registry.parameter_table(
                            params, {**registry.declared_values(protocol),
                                     **(registry.declared_values(crushing) if crushing is not None else {})},
                            sources=sources)},

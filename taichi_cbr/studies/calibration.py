@@ -944,7 +944,8 @@ def calibrate(recording, spec, *, preset="fast", parameters: Sequence[str] = ("b
         "settings": {"method": method, "step": step, "resolution": resolution, "max_trials": max_trials,
                      "reuse_specimens": reuse_specimens, "forming_stiffness_N_per_m": forming_stiffness,
                      "confirm": confirm, "cycles": cycles, "points_per_round": per_round,
-                     "penetration": asdict(runner.penetration), "executor": executor.name},
+                     "penetration": asdict(runner.penetration), "executor": executor.name,
+                     "cache_dir": None if cache_dir is None else str(cache_dir)},
         "trials": [t.to_dict() for t in runner.trials],
         "counts": dict(runner.counts), "wall_s": result.wall_s,
     }
@@ -1097,6 +1098,7 @@ def validate(recording, spec, params, *, preset="fast", seeds: Sequence[int] = (
             "tolerance_percent": tol, "within_tolerance": ok, "message": message,
             "seed_band_percent": trial.band, "recordings": list(lab.paths),
             "curve_error": trial.error.to_dict(), "per_seed": trial.per_seed, "counts": dict(runner.counts),
+            "cache_dir": None if cache_dir is None else str(cache_dir),
             "wall_s": time.perf_counter() - t0}
     if out_dir is not None:
         out = Path(out_dir)
