@@ -554,12 +554,11 @@ def _calibration_page(folder: Path) -> dict:
     fit = _section(
         "Fit",
         calibrated,
-        _envelope_plot(lab, data["final_error"], curves, f"{spec.get('name')} · {data['preset']} · {trial_label}",
-                       trial_label),
-        _figure_from_file(folder, "calibration.png", "The coarse trials, the best and the confirmation against the "
-                                                      "recording (calibration.png)", notices),
-        _error_table(data["final_error"]),
-        _per_seed_table(final.get("per_seed", [])),
+        _row([_envelope_plot(lab, data["final_error"], curves,
+                             f"{spec.get('name')} · {data['preset']} · {trial_label}", trial_label),
+              _figure_from_file(folder, "calibration.png", "The coarse trials, the best and the confirmation against "
+                                                            "the recording (calibration.png)", notices)], "figures"),
+        _row([_error_table(data["final_error"]), _per_seed_table(final.get("per_seed", []))]),
         anchor="fit")
     scatter = data.get("scatter") or {}
     trials = _section(
@@ -568,7 +567,9 @@ def _calibration_page(folder: Path) -> dict:
                 "reused specimens"],
                [[t["index"], t["phase"], _text(t["values"]), _fmt(t["max_error_percent"], ".1f"),
                  _fmt(t["mean_error_percent"], ".1f"), _fmt(t["bias_percent"], "+.1f"),
-                 _fmt(t.get("seed_band_percent"), ".1f"), t.get("reused_specimens")] for t in data["trials"]]),
+                 _fmt(t.get("seed_band_percent"), ".1f"), t.get("reused_specimens")] for t in data["trials"]],
+               "Every trial, in the order run (values: the parameters it set; errors of the mean curve over the "
+               "seeds)"),
         _table(["parameter", "method", "bracket", "best value", "stopping reason", "trials"],
                [[s["parameter"], s["method"], s.get("bracket"), s.get("best_value"), s.get("stopping_reason"),
                  s.get("trials")] for s in data.get("search", [])], "Searches"),
@@ -617,12 +618,11 @@ def _validation_page(folder: Path) -> dict:
     curves = _seed_curves([folder] + ([Path(cache)] if cache else []), data["per_seed"])
     fit = _section(
         "Fit",
-        _envelope_plot(lab, data["curve_error"], curves, f"validation · {spec.get('name')} · {data['preset']}",
-                       "validation run"),
-        _figure_from_file(folder, "validation.png", "The virtual curve against the recording (validation.png)",
-                          notices),
-        _error_table(data["curve_error"]),
-        _per_seed_table(data["per_seed"]),
+        _row([_envelope_plot(lab, data["curve_error"], curves,
+                             f"validation · {spec.get('name')} · {data['preset']}", "validation run"),
+              _figure_from_file(folder, "validation.png", "The virtual curve against the recording (validation.png)",
+                                notices)], "figures"),
+        _row([_error_table(data["curve_error"]), _per_seed_table(data["per_seed"])]),
         anchor="fit")
     params = _section("Parameters", _table(["parameter", "value"], _flatten({"params": data.get("params") or {},
                                                                             "specimen": spec})), anchor="parameters")
@@ -645,6 +645,19 @@ def _number(text: str):
         return None
 
 
+SWEEP_LABELS = {"ball_stiffness": "ball stiffness (N/m)", "wall_stiffness": "wall stiffness (N/m)",
+                "speed_mm_s": "speed (mm/s)", "cbr_percent": "CBR (%)", "cbr_2_5_percent": "CBR at 2.5 mm (%)",
+                "cbr_5_0_percent": "CBR at 5 mm (%)", "force_2_5_kN": "force at 2.5 mm (kN)",
+                "force_5_kN": "force at 5 mm (kN)", "force_8_kN": "force at 8 mm (kN)", "n_balls": "balls",
+                "forming_wall_s": "forming wall (s)", "penetration_wall_s": "penetration wall (s)",
+                "max_error_percent": "max error (%)", "mean_error_percent": "mean error (%)", "bias_percent": "bias (%)"}
+
+
+def _sweep_label(column: str) -> str:
+    """A sweep.csv column's heading on the page."""
+    return SWEEP_LABELS.get(column, column.replace("_", " "))
+
+
 def _sweep_page(folder: Path) -> dict:
     from .sweep import SWEEP_AXES, read_task_file
 
@@ -662,8 +675,18 @@ def _sweep_page(folder: Path) -> dict:
         raise ReportError(f"{path}: missing column {missing[0]!r}")
     axes = list(SWEEP_AXES)
     varying = [k for k in axes if len({row[k] for row in rows}) > 1]
-    fixed = [(k, rows[0][k] or "default") for k in axes if k not in varying]
-    result_cols = [k for k in rows[0] if k not in axes]
+    # the failures are listed under the table; a column empty in every row is left out
+    result_cols = [k for k in rows[0] if k not in axes and k != "error" and any(row[k] for row in rows)]
+
+    def cell(k, text):
+        if k in ("status", "error", "specimen", "preset"):
+            return text
+        if text == "" and k in SWEEP_AXES:
+            return "default"
+        v = _number(text)
+        return text if v is None else _fmt(v, ".4g")
+
+    fixed = [(k, cell(k, rows[0][k])) for k in axes if k not in varying]
 
     # the task files of the table's rows (matched on the parameters as the table writes them)
     records = {}
@@ -675,17 +698,12 @@ def _sweep_page(folder: Path) -> dict:
     versions = {rec.get("package_version") for rec in records.values()} - {None}
 
     def label(row):
-        return ", ".join(f"{k} {row[k]}" for k in varying) or "the only task"
+        return ", ".join(f"{k} {cell(k, row[k])}" for k in varying) or "the only task"
 
-    def cell(k, text):
-        if k in ("status", "error"):
-            return text
-        v = _number(text)
-        return text if v is None else _fmt(v, ".4g")
-
-    table = _table(varying + result_cols, [[row[k] or "default" for k in varying]
-                                          + [cell(k, row[k]) for k in result_cols] for row in rows],
-                   f"One row per task, in grid order ({len(rows)} tasks; sweep.csv)")
+    table = _table([_sweep_label(k) for k in varying + result_cols],
+                   [[cell(k, row[k]) for k in varying + result_cols] for row in rows],
+                   f"One row per task, in grid order ({len(rows)} tasks; sweep.csv, where every column is; "
+                   "columns empty in every row are left out)")
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.6, 5.0), dpi=100)
     cmap = plt.get_cmap("viridis")
