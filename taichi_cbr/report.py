@@ -14,8 +14,9 @@
 
 The page is built from the files alone, so ``taichi-cbr report DIR`` rebuilds it for a
 finished or resumed folder. It has no script and loads nothing: stills and matplotlib figures
-are PNG data URIs, a GIF animation is a data URI up to :data:`MAX_EMBED_BYTES` (a larger one
-is linked by its file name, and the page says so). The styles are in the page; it prints.
+are PNG data URIs, a GIF animation is a data URI up to :data:`MAX_EMBED_BYTES`; a larger one
+is embedded as a lighter copy (half size, fewer frames) or, when none fits, not at all, and
+the page says so and links the file beside it. The styles are in the page; it prints.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import datetime as _dt
 import io
 import json
 import math
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -101,7 +103,8 @@ def _text(value) -> str:
 
 
 def _flatten(d: dict, prefix: str = "") -> list[tuple[str, object]]:
-    """``[("protocol.layers", 3), ...]``: every leaf of a nested dict, in order."""
+    """``[("protocol.layers", 3), ...]``: every leaf of a nested dict, in order (a dict keyed by
+    numbers, such as a per-class stiffness, is one value)."""
     out = []
     for k, v in d.items():
         name = f"{prefix}{k}"
@@ -260,15 +263,13 @@ def _seating_text(c: dict) -> str:
                 f"steepest point cuts the depth axis at {c['seating_offset_mm']:.3f} mm, which is taken as the new "
                 "zero of penetration (the standard depths are read from there).")
     return (f"Seating correction ({c['standard']}): not applied; the curve does not start concave upward, so the "
-            "depths are read from the first contact of the indenter.")
+            "standard depths are read on the recorded depths.")
 
 
-def _curve_plot(depth, force, cbr_dict: dict, standard: str, title: str) -> dict:
-    """The force-depth curve with the standard curve, drawn from curve.csv (as curve.png is)."""
+def _curve_plot(depth, force, standard: str, title: str) -> dict:
+    """The force-depth curve with the standard curve, drawn from curve.csv as the run draws curve.png."""
     from .cbr import compute_cbr
     from .virtual_test import plot_curve
-
-    import tempfile
 
     cbr = compute_cbr(depth, force, standard=standard)
     with tempfile.TemporaryDirectory() as tmp:
@@ -316,7 +317,6 @@ def _run_page(folder: Path) -> dict:
         _table(["standard", "CBR", "CBR at 1st depth", "CBR at 2nd depth", "governing depth",
                 "force at 1st / 2nd depth", "seating correction"], rows),
         _para(_seating_text(c)),
-        _notes(c.get("notes") or [], "note"),
         _kv([("force at 2.5 mm", _fmt(f.get("force_at_2.5_mm_kN"), ".3f", "kN")),
              ("force at 5 mm", _fmt(f.get("force_at_5_mm_kN"), ".3f", "kN")),
              ("force at 8 mm", _fmt(f.get("force_at_8_mm_kN"), ".3f", "kN"))]),
@@ -330,7 +330,7 @@ def _run_page(folder: Path) -> dict:
                                       "Force-depth curve with the 2.5 / 5 mm points and the standard (CBR 100 %) curve",
                                       notices)
     elif curve is not None:
-        curve_fig = _curve_plot(*curve, c, standard, f"{spec.get('name')} · preset {r['preset']} · seed {r['seed']}")
+        curve_fig = _curve_plot(*curve, standard, f"{spec.get('name')} · preset {r['preset']} · seed {r['seed']}")
     else:
         curve_fig = _para("Neither curve.png nor curve.csv is in this folder: no curve to show.")
     curve_section = _section("Force-depth curve", curve_fig, anchor="curve")
