@@ -833,6 +833,9 @@ def build_report(out_dir) -> str:
         raise ReportError(f"{folder}: no such folder")
     kind = next((name for name in KINDS if (folder / name).is_file()), None)
     if kind is None:
+        if any((folder / name).exists() for name in ("tasks", "trials", "specimens", "forming_layer1.npz")):
+            raise ReportError(f"{folder}: the command that writes into it has not finished (no {', '.join(KINDS)}): "
+                              "run it again into the same folder to resume; it writes report.html at the end")
         raise ReportError(f"{folder}: no {', '.join(KINDS)} in it: not an output folder of taichi-cbr")
     page = PAGES[kind](folder)
     env = jinja2.Environment(loader=jinja2.PackageLoader("taichi_cbr", "templates"),

@@ -354,6 +354,9 @@ def test_bad_folders_are_one_line_errors_naming_the_file_or_field(tmp_path, caps
     assert capsys.readouterr().err.strip() == f"taichi-cbr: error: {tmp_path / 'nope'}: no such folder"
     assert main(["report", str(tmp_path)]) == 2
     assert "not an output folder of taichi-cbr" in capsys.readouterr().err
+    (tmp_path / "forming_layer1.npz").write_bytes(b"")
+    assert main(["report", str(tmp_path)]) == 2
+    assert "has not finished" in capsys.readouterr().err
     (tmp_path / "result.json").write_text("{not json")
     assert main(["report", str(tmp_path)]) == 2
     assert "result.json: not valid JSON" in capsys.readouterr().err
