@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .files import write_atomically
+from taichi_cbr import __version__
+from taichi_cbr.io.files import write_atomically
 
 __all__ = ["MAX_EMBED_BYTES", "REPORT_NAME", "ReportError", "write_report", "write_diagnosis_report",
            "build_report"]
@@ -225,7 +225,7 @@ def _mtime(path: Path) -> str:
 
 
 def _read_curve(path: Path):
-    from .recording import RecordingError, read_recording
+    from taichi_cbr.lab.recording import RecordingError, read_recording
 
     if not path.is_file():
         return None
@@ -268,8 +268,8 @@ def _seating_text(c: dict) -> str:
 
 def _curve_plot(depth, force, standard: str, title: str) -> dict:
     """The force-depth curve with the standard curve, drawn from curve.csv as the run draws curve.png."""
-    from .cbr import compute_cbr
-    from .virtual_test import plot_curve
+    from taichi_cbr.lab.cbr import compute_cbr
+    from taichi_cbr.lab.virtual_test import plot_curve
 
     cbr = compute_cbr(depth, force, standard=standard)
     with tempfile.TemporaryDirectory() as tmp:
@@ -282,7 +282,7 @@ def _curve_plot(depth, force, standard: str, title: str) -> dict:
 
 
 def _run_page(folder: Path) -> dict:
-    from .cbr import STANDARDS, compute_cbr
+    from taichi_cbr.lab.cbr import STANDARDS, compute_cbr
 
     path = folder / "result.json"
     r = _read_json(path)
@@ -399,13 +399,18 @@ def _run_page(folder: Path) -> dict:
              ("total", _fmt(t.get("total_wall_s"), ".1f", "s")),
              ("rendering per frame", _fmt(t.get("render_s_per_frame"), ".2f", "s"))]),
         anchor="times")
-    groups = {k: v for k, v in params.items() if isinstance(v, dict)}
+    registry = params.get("registry") or {}
+    groups = {k: v for k, v in params.items() if isinstance(v, dict) and k != "registry"}
     groups["run"] = {k: v for k, v in params.items() if not isinstance(v, dict)}
     groups["specimen"] = spec
     parameters_section = _section(
         "Parameters",
         _para("Every parameter of the run, as result.json records it ('parameters', 'specimen'); None is the "
               "default of the field (e.g. ball stiffness None: paper Table 3 per class)."),
+        _table(["parameter", "value", "unit", "stage", "source"],
+               [[name, e.get("value"), e.get("unit"), e.get("stage"), e.get("source")] for name, e in registry.items()],
+               "The parameter registry: every micro-parameter and switch, where it acts and where its value came from")
+        if registry else None,
         _row([_table(["parameter", "value"], _flatten(values), name) for name, values in groups.items()]),
         anchor="parameters")
     sections = [cbr_section, notes_section, curve_section, pictures_section, forming_section, penetration_section,
@@ -422,7 +427,7 @@ def _files_section(folder: Path) -> dict:
 # ----------------------------------------------------------------------------- calibration and validation
 def _lab_rows(paths) -> tuple[list, object]:
     """(rows of a table, LabCurve or None) of the recordings, when they can still be read."""
-    from .calibration import load_lab_curve
+    from taichi_cbr.studies.calibration import load_lab_curve
 
     try:
         lab = load_lab_curve(paths)
@@ -659,7 +664,7 @@ def _sweep_label(column: str) -> str:
 
 
 def _sweep_page(folder: Path) -> dict:
-    from .sweep import SWEEP_AXES, read_task_file
+    from taichi_cbr.studies.sweep import read_task_file
 
     path = folder / "sweep.csv"
     try:
@@ -670,10 +675,11 @@ def _sweep_page(folder: Path) -> dict:
     rows = list(csv.DictReader(ln for ln in lines if not ln.startswith("#")))
     if not rows:
         raise ReportError(f"{path}: no rows")
-    missing = [k for k in list(SWEEP_AXES) + ["status", "cbr_percent"] if k not in rows[0]]
+    missing = [k for k in ("status", "cbr_percent") if k not in rows[0]]
     if missing:
         raise ReportError(f"{path}: missing column {missing[0]!r}")
-    axes = list(SWEEP_AXES)
+    header = list(rows[0])
+    axes = header[:header.index("status")]  # the task's parameters come first, then its results
     varying = [k for k in axes if len({row[k] for row in rows}) > 1]
     # the failures are listed under the table; a column empty in every row is left out
     result_cols = [k for k in rows[0] if k not in axes and k != "error" and any(row[k] for row in rows)]
@@ -681,7 +687,7 @@ def _sweep_page(folder: Path) -> dict:
     def cell(k, text):
         if k in ("status", "error", "specimen", "preset"):
             return text
-        if text == "" and k in SWEEP_AXES:
+        if text == "" and k in axes:
             return "default"
         v = _number(text)
         return text if v is None else _fmt(v, ".4g")
@@ -774,7 +780,7 @@ def write_diagnosis_report(out_dir, data: dict) -> Path:
               "date": _dt.datetime.now().isoformat(timespec="seconds"), **data}
     _check_diagnosis(record, "diagnosis data")
     out.mkdir(parents=True, exist_ok=True)
-    from .files import write_json
+    from taichi_cbr.io.files import write_json
 
     write_json(out / DIAGNOSIS_NAME, record, indent=2)
     return write_report(out)

@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 
 from taichi_cbr import __version__, report
-from taichi_cbr.calibration import calibrate, validate
-from taichi_cbr.cbr import compute_cbr
+from taichi_cbr.studies.calibration import calibrate, validate
+from taichi_cbr.lab.cbr import compute_cbr
 from taichi_cbr.cli import main
-from taichi_cbr.executor import SerialExecutor, TaskFuture, _LazyFuture
-from taichi_cbr.gradation import named_specimen
-from taichi_cbr.params import MicroParameters
-from taichi_cbr.recording import write_curve_csv
-from taichi_cbr.sweep import build_grid, run_sweep
+from taichi_cbr.studies.executor import SerialExecutor, TaskFuture, _LazyFuture
+from taichi_cbr.lab.gradation import named_specimen
+from taichi_cbr.lab.params import MicroParameters
+from taichi_cbr.lab.recording import write_curve_csv
+from taichi_cbr.studies.sweep import build_grid, run_sweep
 
 
 # --------------------------------------------------------------------------- reading a page
