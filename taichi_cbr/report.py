@@ -95,6 +95,8 @@ def _text(value) -> str:
         return str(value)
     if isinstance(value, float):
         return _fmt(value, ".6g")
+    if isinstance(value, (list, tuple, dict)) and not value:
+        return "(none)"
     if isinstance(value, (list, tuple)):
         return ", ".join(_text(v) for v in value)
     if isinstance(value, dict):
