@@ -317,8 +317,9 @@ def _run_page(folder: Path) -> dict:
     cbr_section = _section(
         "CBR result",
         _table(["standard", "CBR", "CBR at 1st depth", "CBR at 2nd depth", "governing depth",
-                "force at 1st / 2nd depth", "seating correction"], rows),
+                "force at 1st / 2nd depth (corrected)", "seating correction"], rows),
         _para(_seating_text(c)),
+        _para("Forces at the recorded depths (no seating correction), mean over 0.1 mm:"),
         _kv([("force at 2.5 mm", _fmt(f.get("force_at_2.5_mm_kN"), ".3f", "kN")),
              ("force at 5 mm", _fmt(f.get("force_at_5_mm_kN"), ".3f", "kN")),
              ("force at 8 mm", _fmt(f.get("force_at_8_mm_kN"), ".3f", "kN"))]),
