@@ -300,6 +300,7 @@ def _run_page(folder: Path) -> dict:
         f"preset {r['preset']} · seed {r['seed']} · CBR {_fmt(c['cbr_percent'], '.1f', '%')} ({c['standard']})",
         [("specimen", spec.get("name")), ("preset", r["preset"]), ("seed", r["seed"]),
          ("package version", f"taichi_cbr {version}"), ("results written", f"{_mtime(path)} (result.json)"),
+         ("run id", f"{r['run'].get('run_id')} (attempt {r['run'].get('attempt')})" if r.get("run") else "n/a"),
          ("folder", str(folder.resolve())), _built_row()])
 
     # the CBR: the run's standard from result.json, the other standard from curve.csv
@@ -401,6 +402,8 @@ def _run_page(folder: Path) -> dict:
              ("penetration", _fmt(t.get("penetration_wall_s"), ".1f", "s")),
              ("total", _fmt(t.get("total_wall_s"), ".1f", "s")),
              ("rendering per frame", _fmt(t.get("render_s_per_frame"), ".2f", "s"))]),
+        _table(["estimate", "value"], _flatten(r["estimate"]), "The cost estimated before the run")
+        if isinstance(r.get("estimate"), dict) else None,
         anchor="times")
     registry = params.get("registry") or {}
     groups = {k: v for k, v in params.items() if isinstance(v, dict) and k != "registry"}
@@ -842,7 +845,8 @@ def build_report(out_dir) -> str:
         raise ReportError(f"{folder}: no such folder")
     kind = next((name for name in KINDS if (folder / name).is_file()), None)
     if kind is None:
-        if any((folder / name).exists() for name in ("tasks", "trials", "specimens", "forming_layer1.npz")):
+        if any((folder / name).exists() for name in ("manifest.json", "tasks", "trials", "specimens",
+                                                      "forming_layer1.npz")):
             raise ReportError(f"{folder}: the command that writes into it has not finished (no {', '.join(KINDS)}): "
                               "run it again into the same folder to resume; it writes report.html at the end")
         raise ReportError(f"{folder}: no {', '.join(KINDS)} in it: not an output folder of taichi-cbr")

@@ -43,7 +43,7 @@ SUPERSEDED = "superseded"
 #: every file and folder a run writes (result.json among them: the last)
 OUTPUT_NAMES = ("result.json", "curve.csv", "curve.png", "specimen.npz", "forming.gif", "penetration.gif",
                 "specimen.png", "section_8mm.png", "steps.csv", "balls_final.csv", "balls_final.npz",
-                "export.json", "vtk", MANIFEST)
+                "export.json", "vtk", "report.html", MANIFEST)
 _LAYER = re.compile(r"^forming_layer\d+\.npz$")
 _TEMP = re.compile(r"^\.?(?P<name>[^/]+?)\.[A-Za-z0-9_]{8}\.[A-Za-z0-9]+$")
 
