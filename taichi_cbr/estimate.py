@@ -34,8 +34,9 @@ SURCHARGE_AND_APPROACH_S = 0.1  # simulated seconds before the indenter's first 
 CONFIRM_WALL_TIME_S = 3600.0
 #: ... or above this fraction of the machine's memory; above all of it, it is refused
 CONFIRM_MEMORY_FRACTION = 0.5
-#: the indenter may move at most this fraction of the smallest ball radius per step
-MAX_INDENTER_STEP_FRACTION = 1e-3
+#: the indenter may move at most this fraction of the smallest ball radius per step (1 %: far
+#: above the quasi-static default speed of every preset, far below a speed that jumps balls)
+MAX_INDENTER_STEP_FRACTION = 1e-2
 MAX_BALLS = 2**31 - 1  # the engine indexes balls with 32-bit integers
 
 

@@ -188,7 +188,7 @@ def test_run_values_out_of_range(tmp_path, capsys, argv, field, allowed):
 def test_a_speed_that_jumps_balls_is_refused_with_the_allowed_range(tmp_path, capsys):
     line = error_line(capsys, ["run", "--specimen", "single-9.5", "--preset", "tiny", "--speed", "1e6",
                                "--out", str(tmp_path / "o")])
-    assert "--speed 1e+06 mm/s" in line and "per time step" in line and "allowed range is (0, 225.1] mm/s" in line
+    assert "--speed 1e+06 mm/s" in line and "per time step" in line and "allowed range is (0, 2251] mm/s" in line
 
 
 def test_a_gradation_of_a_billion_balls_is_refused_with_its_figures(tmp_path, capsys):
