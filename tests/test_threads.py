@@ -22,6 +22,9 @@ def test_the_chooser_falls_back_to_one_thread_and_returns_to_the_team(monkeypatc
     c.record(2, 10, 10 * 4e-3)  # busy: the team takes 4 ms a step
     assert c.choose() == (1, th.PROBE_STEPS)  # the other size is probed at once
     c.record(1, 10, 10 * 1e-3)
+    assert c.current == 2  # one probe that wins is not enough
+    assert c.choose() == (1, th.PROBE_STEPS)  # a second one, at once
+    c.record(1, 10, 10 * 1e-3)
     assert c.current == 1 and c.switches == 1
     lengths = []
     for _ in range(7):  # until the next probe, one thread, in launches growing after the switch
@@ -42,9 +45,13 @@ def test_the_chooser_falls_back_to_one_thread_and_returns_to_the_team(monkeypatc
     assert c.current == 1
     clock[0] += 4 * th.PROBE_INTERVAL_S
     assert c.choose() == (2, th.PROBE_STEPS)
-    c.record(2, 10, 10 * 0.55e-3)  # clearly cheaper: the team again, from a short launch
-    assert c.current == 2 and c.switches == 2 and c.probes == 4
+    c.record(2, 10, 10 * 0.55e-3)  # clearly cheaper, twice: the team again, from a short launch
     assert c.choose() == (2, th.PROBE_STEPS)
+    c.record(2, 10, 10 * 0.55e-3)
+    assert c.current == 2 and c.switches == 2 and c.probes == 6
+    assert c.choose() == (2, th.PROBE_STEPS)
+    c.record(2, 10, 10 * 3e-3)  # it was luck: right after the switch, back at once
+    assert c.current == 1 and c.switches == 3
 
 
 def test_results_do_not_depend_on_the_team_choice(monkeypatch):

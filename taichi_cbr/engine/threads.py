@@ -24,6 +24,7 @@ PROBE_INTERVAL_S = 1.0  # wall time before the first probe of the other size, an
 MAX_PROBE_INTERVAL_S = 60.0  # a probe that loses doubles the wait before the next, up to this [s]
 HISTORY = 3  # launches whose median cost per step is compared
 SWITCH_MARGIN = 0.9  # the other size must cost less than this fraction of the current one
+CONFIRMING_PROBES = 2  # probes in a row the other size must win before a switch
 
 
 def free_cores(usable: int) -> int:
@@ -51,6 +52,7 @@ class TeamChooser:
         self._interval = PROBE_INTERVAL_S
         self._launch = PROBE_STEPS  # launches grow from this after a switch, doubling to LAUNCH_STEPS
         self._probing = False
+        self._wins = 0  # probes in a row that found the other size cheaper
         self.switches = 0
         self.probes = 0
 
@@ -68,8 +70,9 @@ class TeamChooser:
         now = time.perf_counter()
         if not self.costs[self.current]:  # measure the current size first, briefly
             return self.current, PROBE_STEPS
-        if not self.costs[other] or now - self._last_probe >= self._interval:
-            self.costs[other].clear()  # what it cost a while ago says little about now
+        if not self.costs[other] or self._wins or now - self._last_probe >= self._interval:
+            if not self._wins:
+                self.costs[other].clear()  # what it cost a while ago says little about now
             self._probing = True
             self._last_probe = now
             self.probes += 1
@@ -84,16 +87,24 @@ class TeamChooser:
         if not self.automatic or steps <= 0 or team not in self.costs:
             return
         self.costs[team].append(seconds / steps)
-        if self._probing or len(self.costs[self.current]) >= HISTORY:
-            other = 1 if self.current != 1 else self.max_team
-            if self.costs[other] and self.costs[self.current] and \
-                    _median(self.costs[other]) < SWITCH_MARGIN * _median(self.costs[self.current]):
-                self.current = other
-                self.switches += 1
-                self._interval = PROBE_INTERVAL_S
-                self._launch = PROBE_STEPS  # a wrong switch costs little: launches grow again
-            elif self._probing:  # the probe lost: probe less often while the machine stays so
+        other = 1 if self.current != 1 else self.max_team
+        cheaper = bool(self.costs[other]) and bool(self.costs[self.current]) and \
+            _median(self.costs[other]) < SWITCH_MARGIN * _median(self.costs[self.current])
+        if self._probing:
+            self._wins = self._wins + 1 if cheaper else 0
+            if not cheaper:  # the probe lost: probe less often while the machine stays so
                 self._interval = min(2.0 * self._interval, MAX_PROBE_INTERVAL_S)
+        just_switched = self.switches > 0 and self._launch < LAUNCH_STEPS and not self._probing
+        if just_switched and self.costs[other]:  # judged on its latest launch alone
+            cheaper = _median(self.costs[other]) < SWITCH_MARGIN * self.costs[self.current][-1]
+        if cheaper and (self._wins >= CONFIRMING_PROBES or just_switched):
+            # a size that lost its lead right after a switch is left at once; a probe must win
+            # CONFIRMING_PROBES times in a row (one lucky short launch does not switch)
+            self.current = other
+            self.switches += 1
+            self._wins = 0
+            self._interval = PROBE_INTERVAL_S
+            self._launch = PROBE_STEPS  # a wrong switch costs little: launches grow again
         self._probing = False
 
     def summary(self) -> dict:
