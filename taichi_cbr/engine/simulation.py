@@ -139,6 +139,7 @@ class Simulation:
         self._capacity = int(ball_capacity)
         self.n = 0
         self.time_s = 0.0
+        self._time_origin = None  # (time [s], steps since, dt [s], time_s last written) of the step in use
         self.step_count = 0
         self.rebuild_count = 0
         self.buffer_growths = 0
@@ -825,7 +826,13 @@ class Simulation:
             done += k
             self._list_steps += k
             self.step_count += k
-            self.time_s += dt * k
+            # time = the time at the last change of step + dt x the steps since: the same to the
+            # last bit however the steps were split into launches
+            if self._time_origin is None or self._time_origin[2] != dt or self._time_origin[3] != self.time_s:
+                self._time_origin = [self.time_s, 0, dt, self.time_s]
+            self._time_origin[1] += k
+            self.time_s = self._time_origin[0] + dt * self._time_origin[1]
+            self._time_origin[3] = self.time_s
             self._loads_valid = False
             if 2.0 * max_disp >= skin or max_disp + self._body_disp_since_build >= skin:
                 self._needs_rebuild = True
