@@ -158,8 +158,8 @@ def restore_snapshot(sim, snap: dict) -> None:
     hsize = s.history_size
     model_in_snap = str(snap.get("contact_model", "linear"))
     if model_in_snap != sim.contact_model.name:
-        kept = np.asarray(snap.get("contact_history", snap.get("contact_shear_force"))).reshape(
-            len(np.asarray(snap["contact_pairs"]).reshape(-1, 2)), -1).shape[1]
+        names = snap.get("contact_history_names")
+        kept = len(names) if names is not None else 3
         if kept > hsize:
             warnings.warn(f"snapshot of contact model {model_in_snap!r} restored into a {sim.contact_model.name!r} "
                           f"simulation: {kept - hsize} history values per contact are dropped", RuntimeWarning,

@@ -209,7 +209,7 @@ def contact_table(snapshot: Mapping[str, Any]) -> dict:
     wall_history = wall_history[w["ball"], w["body"]] if nw else np.zeros((0, pair_history.shape[1]))
     return {
         "history_names": names,
-        "history": np.concatenate([pair_history, wall_history.reshape(nw, -1)]),
+        "history": np.concatenate([pair_history, wall_history.reshape(nw, pair_history.shape[1])]),
         "kind": np.concatenate([np.zeros(nb, np.int32), np.ones(nw, np.int32)]),
         "ball_i": np.concatenate([pairs[:, 0], w["ball"]]).astype(np.int64),
         "ball_j": np.concatenate([pairs[:, 1], np.full(nw, -1)]).astype(np.int64),
