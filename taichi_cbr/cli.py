@@ -13,10 +13,12 @@ import json
 import math
 import sys
 
+from . import __version__
+
 PROG = "taichi-cbr"
 
 # default target porosity of a user's gradation file: about what the built-in gradations
-# reach with the full-size presets (README, "Default porosities")
+# reach with the full-size presets (docs/porosities.md)
 CUSTOM_GRADATION_POROSITY = 0.50
 
 DESCRIPTION = """\
@@ -26,11 +28,26 @@ is formed in three compacted layers in a virtual mould, loaded with the surcharg
 and penetrated by a 50 mm piston, giving a force-depth curve like a lab test.
 
 'run' runs the virtual test and writes the curve, the CBR value and pictures (and, with
---export vtk, ParaView time series and pandas tables); 'render' draws a saved specimen and
-'export' writes it for ParaView and pandas. The 'cbr' subcommand computes the CBR of a lab or virtual force-depth recording
-(CSV: depth in mm, force in kN) per GB/T 50123-2019 or ASTM D1883, with the
-seating correction of a concave-upward start. Every command that writes results into
---out also writes report.html there, one self-contained page; 'report' rebuilds it."""
+--export vtk, ParaView time series and pandas tables); 'cbr' computes the CBR of a lab or
+virtual force-depth recording (CSV: depth in mm, force in kN) per GB/T 50123-2019 or ASTM
+D1883, with the seating correction of a concave-upward start; 'calibrate' fits a
+micro-parameter (ball stiffness by default) to lab penetration curves and 'validate' checks
+calibrated parameters against a lab curve (the paper's section 4.2); 'sweep' runs a grid of
+virtual tests on a process pool or a Dask cluster; 'render' draws a saved specimen and
+'export' writes it for ParaView and pandas. Every command that writes results into --out also
+writes report.html there, one self-contained page; 'report' rebuilds it. 'taichi-cbr COMMAND
+--help' describes each command; the repository's README and docs/ describe presets, limits and
+validation."""
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends "(default: X)" only where it says something: not for None or False, nor where
+    the help text already states its default."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
 
 
 class _CLIError(Exception):
@@ -222,7 +239,7 @@ def _add_run_parser(subparsers) -> None:
             "ring rests on the specimen as a dead weight; the 50 mm indenter penetrates 8 mm at constant speed. Writes "
             "curve.csv, result.json, curve.png, specimen.npz (and snapshots) into --out."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     src = p.add_mutually_exclusive_group()
     src.add_argument("--specimen", default="gradation-one", choices=NAMED_SPECIMENS,
@@ -233,7 +250,7 @@ def _add_run_parser(subparsers) -> None:
                      help="reuse a formed specimen (specimen.npz of an earlier run): penetration only")
     p.add_argument("--preset", default=None, choices=("paper", "fast", "tiny"),
                    help="forming protocol: paper (as written), fast (fewer vibration cycles, mass scaling), "
-                        "tiny (half-diameter mould, seconds; not a prediction); default fast")
+                        "tiny (half-diameter mould, about a minute; not a prediction); default fast")
     p.add_argument("--seed", type=int, default=None, help="random seed of particle sizes and placement (default 1)")
     p.add_argument("--out", default="runs/cbr", help="output folder")
     # forming options: fields of FormingProtocol (lab/specimen.py), validated there
@@ -248,7 +265,7 @@ def _add_run_parser(subparsers) -> None:
                               "no cap")
     p.add_argument("--porosity", type=float,
                    help="target porosity of the specimen, the input of eq. 17 (default: the specimen's own for the "
-                        "preset, see the README)")
+                        "preset, see docs/porosities.md)")
     p.add_argument("--stiffness", type=float, metavar="N_PER_M",
                    help="ball normal = shear stiffness for every class (default: paper Table 3 per class)")
     # micro-parameters default to None so that a value the user gives is known as given, even when it
@@ -263,7 +280,8 @@ def _add_run_parser(subparsers) -> None:
                    help="particle density (default: 2700; a specimen file keeps its own)")
     p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
                    help="indenter penetration speed in mm/s (default: quasi-static, 20 mm/s x sqrt(2700 / "
-                        "particle density): 20 mm/s with the paper preset, 6.3 mm/s with fast's mass scaling x10; "
+                        "particle density): 20 mm/s with the paper preset, 6.3 mm/s with fast's mass scaling x10, 2 mm/s "
+                        "with tiny's x100; "
                         "the paper's 2 mm/min = 0.033 mm/s is accepted but very slow)")
     p.add_argument("--surcharge-mass", type=float, default=5.0, metavar="KG", help="mass of the surcharge load blocks")
     p.add_argument("--standard", choices=("gbt50123", "astm-d1883"), default="gbt50123",
@@ -588,7 +606,8 @@ def _add_lab_args(p) -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[1],
                    help="replicate seeds of the virtual specimen (several give an error band)")
     p.add_argument("--window", type=float, default=0.5, metavar="MM",
-                   help="the virtual force at a recorded depth is its mean over depth +- window/2")
+                   help="the virtual force at a recorded depth is that of a least-squares line through the simulated "
+                        "force over depth +- window/2")
     p.add_argument("--depth-range", type=float, nargs=2, default=(1.0, 8.0), metavar=("FROM", "TO"),
                    help="recorded depths that count in the error (mm)")
     p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
@@ -622,11 +641,12 @@ def _add_calibrate_parser(subparsers) -> None:
             "coarse sweep (ball stiffness 2e5, 2e6, 2e7, 2e8 N/m), a bracket where the virtual curve crosses the lab "
             "curve, then bisection (steps of 0.05e7 N/m for the 16 and 19 mm classes) until the virtual curve is "
             "within the tolerance. Error: relative force difference at every recorded depth in [1, 8] mm, the "
-            "virtual force averaged over depth +- 0.25 mm; a fit has max error <= 5 %. Writes calibration.json "
+            "virtual force at a depth is that of a least-squares line through the simulated force over depth +- 0.25 mm; "
+            "a fit has max error <= 5 %. Writes calibration.json "
             "and calibration.png into --out; simulations and formed specimens are kept under --out so an "
             "interrupted calibration resumes. Exit status: 0 fit, 1 no fit (the best found is reported), 2 bad input."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     _add_lab_args(p)
     _add_specimen_args(p, "single-9.5")
@@ -714,7 +734,7 @@ def _add_validate_parser(subparsers) -> None:
             "against a tolerance (default: the paper's, gradation one 5 %, two 15 %, three 10 %; else 5 %). "
             "Writes validation.json and validation.png. Exit status: 0 within, 1 outside the tolerance, 2 bad input."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     _add_lab_args(p)
     _add_specimen_args(p, "gradation-one")
@@ -767,17 +787,20 @@ def _add_sweep_parser(subparsers) -> None:
             "run again into the same folder skips the finished ones. Default: the paper's sweep, ball stiffness "
             "2e5, 2e6, 2e7, 2e8 N/m for the five single sizes."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
-    p.add_argument("--specimen", nargs="+", choices=NAMED_SPECIMENS,
-                   default=["single-4.75", "single-9.5", "single-13.2", "single-16", "single-19"])
-    p.add_argument("--stiffness", type=float, nargs="+", default=[2e5, 2e6, 2e7, 2e8], metavar="N_PER_M")
-    p.add_argument("--friction", type=float, nargs="+", default=[0.5])
-    p.add_argument("--wall-stiffness", type=float, nargs="+", default=[1e10], metavar="N_PER_M")
-    p.add_argument("--wall-friction", type=float, nargs="+", default=[0.7])
-    p.add_argument("--seeds", type=int, nargs="+", default=[1])
+    p.add_argument("--specimen", nargs="+", choices=NAMED_SPECIMENS, metavar="SPECIMEN",
+                   default=["single-4.75", "single-9.5", "single-13.2", "single-16", "single-19"],
+                   help="built-in specimens (names as in 'run')")
+    p.add_argument("--stiffness", type=float, nargs="+", default=[2e5, 2e6, 2e7, 2e8], metavar="N_PER_M",
+                   help="ball kn = ks values")
+    p.add_argument("--friction", type=float, nargs="+", default=[0.5], help="ball friction values")
+    p.add_argument("--wall-stiffness", type=float, nargs="+", default=[1e10], metavar="N_PER_M",
+                   help="wall kn = ks values")
+    p.add_argument("--wall-friction", type=float, nargs="+", default=[0.7], help="wall friction values")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1], help="seeds of the virtual specimens")
     p.add_argument("--porosity", type=float, nargs="+", help="target porosities (default: each specimen's own)")
-    p.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"))
+    p.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"), help="forming protocol")
     p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
                    help="indenter penetration speed (default: quasi-static for the preset, see 'run --help')")
     p.add_argument("--recording", action="append", metavar="CSV", help="rank the tests by their error against it")
@@ -872,6 +895,7 @@ def build_parser() -> argparse.ArgumentParser:
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_run_parser(subparsers)
     _add_cbr_parser(subparsers)

@@ -141,3 +141,12 @@ def test_cbr_subcommand_does_not_import_taichi(linear_csv):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["cbr_2_5_percent"] == pytest.approx(90.9457, rel=1e-5)
+
+
+def test_version(capsys):
+    from taichi_cbr import __version__
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out == f"taichi-cbr {__version__}\n"
