@@ -163,11 +163,11 @@ def planted_calibration(planted):
 
 def test_calibration_recovers_a_planted_stiffness(planted_calibration, planted):
     """The recordings are the simulator's own curves at the planted stiffness for the calibration's
-    seeds, so the search must come back to the planted value. Measured while writing the first
-    version of this test: with recordings from other seeds (11, 12) the best of a 1e4..2e6 N/m
-    grid for a planted 1e5 N/m ranged from 1e4 to 2e6 N/m over 12 seed choices (the tiny
-    preset's force level differs by about +-50 % between seeds), which made the outcome a matter
-    of the seeds and broke whenever forming changed; that scatter is what band_percent reports.
+    seeds, so the search must come back to the planted value. With recordings from other seeds
+    (11, 12) the best of a 1e4..2e6 N/m grid for a planted 1e5 N/m ranged from 1e4 to 2e6 N/m
+    over 12 seed choices (the tiny preset's force level differs by about +-50 % between seeds):
+    the outcome would be a matter of the seeds and would change with any change to forming;
+    that scatter is what band_percent reports.
     The coarse grid (1e4 ... 1e7) holds the planted value; bracketing, bisection and steps are
     also tested on a synthetic curve below."""
     result, lines = planted_calibration

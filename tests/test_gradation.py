@@ -53,7 +53,7 @@ SINGLE_COUNTS_040 = {"4.75": 6718, "9.5": 1662, "13.2": 781, "16": 453, "19": 20
 
 # Gradation one (alpha = 0.40, 0.20, 0.10, 0.12, 0.18):
 #   2687.27, 332.39, 78.08, 54.41, 37.15 -> 2687, 332, 78, 54, 37 = 3188
-#   (the unrounded sum is 3189.30, which design.md rounds to 3189)
+#   (the unrounded sum is 3189.30, which rounds to 3189)
 GRADATION_ONE_COUNTS_040 = (2687, 332, 78, 54, 37)
 # Gradation two (0.34, 0.18, 0.11, 0.12, 0.25): 2284.18, 299.15, 85.89, 54.41, 51.59
 GRADATION_TWO_COUNTS_040 = (2284, 299, 86, 54, 52)  # = 2775
@@ -84,7 +84,7 @@ def test_gradation_one_counts_per_class_eq17():
     by_hand = tuple(round(hand_count(s[i], s[i + 1], (p[i + 1] - p[i]) / 100)) for i in range(5))
     assert counts == by_hand
     assert sum(counts) == 3188
-    # design.md's 3189 is the rounded unrounded sum
+    # 3189 is the rounded unrounded sum
     assert round(sum(hand_count(s[i], s[i + 1], (p[i + 1] - p[i]) / 100) for i in range(5))) == 3189
 
 

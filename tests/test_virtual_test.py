@@ -88,12 +88,12 @@ def test_default_speed_keeps_the_inertial_scale_of_every_preset():
 
 
 def test_halving_the_penetration_speed_changes_force_less_than_seed_scatter():
-    """The issue's check on the default speed (2 mm/s on the tiny preset): half the speed changes
-    the force at 5 mm by less than the seed-to-seed scatter. Measured (single-9.5, porosity 0.55,
-    seeds 1-3) before this default: at 50 mm/s half the speed gave 35-65 % less force on every
-    seed; at 2 mm/s the forces at 5 mm were 0.014 / 0.238 / 0.161 kN and 1 mm/s gave 0.069 kN for
-    seed 1. The tiny preset's seed scatter is large (a few balls under the indenter), so this
-    check is weak; the fast-preset figures are in the README."""
+    """The check on the default speed (2 mm/s on the tiny preset): half the speed changes the
+    force at 5 mm by less than the seed-to-seed scatter. Measured (single-9.5, porosity 0.55,
+    seeds 1-3): at 50 mm/s half the speed gives 35-65 % less force on every seed; at 2 mm/s the
+    forces at 5 mm are 0.014 / 0.238 / 0.161 kN and 1 mm/s gives 0.069 kN for seed 1. The tiny
+    preset's seed scatter is large (a few balls under the indenter), so this check is weak; the
+    fast-preset figures are in docs/validation.md."""
     spec = named_specimen("single-9.5", porosity=0.55)
     forces, snaps = [], []
     for seed in (1, 2, 3):

@@ -1,4 +1,4 @@
-"""Stage 2: the CBR penetration test on a formed specimen (paper 3.4, design.md section 1).
+"""Stage 2: the CBR penetration test on a formed specimen (paper 3.4).
 
 An annular surcharge plate (outer D 150 mm, hole D 52 mm, 36 segments) is put on the
 specimen as a dead weight, as the lab's load blocks are: a free body of their mass, loaded with
@@ -33,7 +33,7 @@ G = 9.81
 # that mass-scaled presets run at the same inertial number (speed x sqrt(density) is what the
 # dynamic part of the force depends on). Measured on gradation one (fast preset, particle density
 # 27000 kg/m^3, seed 1): the force at 5 mm was 0.229 / 0.122 / 0.069 / 0.054 kN at 50 / 25 / 12.5 /
-# 6.25 mm/s (it fell by about half per halving at the old 50 mm/s default); on the specimen formed
+# 6.25 mm/s (about half per halving of the speed from 50 mm/s); on the specimen formed
 # at the presets' time step, 6.32 mm/s (this default) and 3.16 mm/s gave 0.039 and 0.041 kN, while
 # seeds 1 and 3 gave 0.039 and 0.102 kN: halving the default changes the force less than the seeds.
 QUASI_STATIC_SPEED_M_S = 0.02

@@ -1,4 +1,4 @@
-"""Stage 1: the virtual specimen (paper 3.1-3.3, design.md section 1).
+"""Stage 1: the virtual specimen (paper 3.1-3.3).
 
 Gradation -> particle counts (eq. 11-17) -> three layers, each generated at random in its
 zone of the mould, settled under gravity, vibrated (5 Hz; 5 cm/s in z with 1 cm/s in x,
