@@ -1,13 +1,17 @@
-"""Common DEM benchmark workload ("settle" / dense "bed"), design.md section 5.
+"""Common DEM benchmark workload ("settle" / dense "bed"), docs/performance.md.
 
-    python benchmarks/settle.py --n 8000 --start random|bed [--positions FILE] --steps 20000 --threads 2
+    python benchmarks/settle.py --n 8000 --start settle|bed [--positions FILE] --steps 20000 --threads 2
 
 N spheres, radii uniform in [3.0, 4.0] mm, density 2700 kg/m^3, in a vertical cylinder of
 diameter 150 mm on a flat floor; linear contacts kn = ks = 1e7 N/m, friction 0.5 ball-ball
-and 0.7 ball-wall, local damping 0.7, dt = 2e-6 s. ``--start random`` places the balls at
-random without overlap (seeded) and lets them fall; ``--start bed`` uses an already settled
-bed (``--positions`` file with lines ``x y z r`` in metres, ``#`` comments; the shared start
-states live in ../shared/bench/). The last line printed is one JSON object.
+and 0.7 ball-wall, local damping 0.7, dt = 2e-6 s. ``--start settle`` (alias ``random``) starts
+from balls placed at random without overlap (seeded) and lets them fall; ``--start bed`` from the
+same balls settled into a bed. Both start states are files with lines ``x y z r`` in metres and
+``#`` comments, benchmarks/data/settle_<n>_cyl.txt and bed_<n>_cyl.txt, made by
+benchmarks/make_start_states.py from the seed on first use; ``--positions FILE`` reads any other.
+``--write-state FILE`` writes the final state in the same format, and ``--dt``, ``--local-damping``,
+``--normal-damping`` change the engine settings (make_start_states.py settles the beds with them).
+The last line printed is one JSON object.
 """
 
 from __future__ import annotations
@@ -24,18 +28,6 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 
-def random_start(n: int, seed: int) -> np.ndarray:
-    from taichi_cbr.lab.placement import place_random_nonoverlapping
-
-    rng = np.random.default_rng(seed)
-    radii = rng.uniform(3.0e-3, 4.0e-3, n)
-    solid = np.sum(4.0 / 3.0 * np.pi * radii**3)
-    height = solid / (0.25 * np.pi * 0.15**2) / 0.25  # generation packing fraction ~0.25
-    pos = place_random_nonoverlapping(radii, cylinder_radius_m=0.075, z_min_m=0.0, z_max_m=height, rng=rng,
-                                      label="settle benchmark")
-    return np.column_stack([pos, radii])
-
-
 def load_positions(path: str) -> np.ndarray:
     data = np.loadtxt(path, comments="#", ndmin=2)
     if data.shape[1] != 4:
@@ -43,10 +35,30 @@ def load_positions(path: str) -> np.ndarray:
     return data
 
 
+def write_state(path: str, sim, header: str) -> None:
+    """Write the balls of ``sim`` as lines ``x y z r`` [m] (%.9e, stable-id order) after ``# header``."""
+    snap = sim.snapshot()
+    data = np.column_stack([snap["ball_position"], snap["ball_radius"]])
+    tmp = f"{path}.tmp{os.getpid()}"
+    np.savetxt(tmp, data, fmt="%.9e", header=header, comments="# ")
+    os.replace(tmp, path)
+
+
+def start_state(args, threads=None) -> str:
+    """The start-state file of ``--positions``, or of ``--start``/``--n``/``--seed`` (made if missing)."""
+    if args.positions:
+        return args.positions
+    from make_start_states import start_state_path  # benchmarks/, beside this file
+
+    kind = "bed" if args.start == "bed" else "settle"
+    return str(start_state_path(kind, args.n, args.seed, threads=threads, arch=args.arch))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=2000, help="number of balls (ignored with --positions)")
-    ap.add_argument("--start", choices=("random", "bed"), default="random")
+    ap.add_argument("--start", choices=("settle", "random", "bed"), default="settle",
+                    help="settle (= random): balls placed at random, falling; bed: the same balls settled")
     ap.add_argument("--positions", help="start state file: lines 'x y z r' [m]")
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--threads", default="auto",
@@ -59,7 +71,12 @@ def main(argv=None) -> int:
     ap.add_argument("--lammps-python", metavar="PYTHON",
                     help="with --compare: also run benchmarks/lammps_settle.py with this interpreter (one that "
                          "has the lammps package) on the same start state, in the same run")
-    ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--seed", type=int, default=12345, help="seed of the start state (make_start_states.py)")
+    ap.add_argument("--write-state", metavar="FILE", help="write the final state to FILE (lines 'x y z r' [m])")
+    # the workload's engine settings; make_start_states.py settles its beds with other ones
+    ap.add_argument("--dt", type=float, default=2e-6, help="time step [s]")
+    ap.add_argument("--local-damping", type=float, default=0.7)
+    ap.add_argument("--normal-damping", type=float, default=0.0, help="viscous normal damping ratio")
     ap.add_argument("--arch", default="cpu", choices=("cpu", "cuda"))
     ap.add_argument("--contact-model", default="linear", choices=("linear", "rolling", "hertz"),
                     help="contact model (rolling and hertz with their default parameters unless --set)")
@@ -107,6 +124,7 @@ def compare(args, argv: list) -> int:
             continue
         if not any(a.startswith(d + "=") for d in drop):
             cleaned.append(a)
+    start_state(args)  # made here if missing, so that the runs below only read it
     rows = []
     for load in (0, args.load):
         for threads in ("auto", "1", "2"):
@@ -116,7 +134,7 @@ def compare(args, argv: list) -> int:
             print(line, flush=True)
             rows.append(json.loads(line))
         if args.lammps_python:
-            positions = args.positions or os.path.join(HERE, "..", "..", "shared", "bench", f"bed_{args.n}_cyl.txt")
+            positions = start_state(args)
             out = subprocess.run([args.lammps_python, os.path.join(HERE, "lammps_settle.py"), "--positions", positions,
                                   "--steps", str(args.steps), "--load", str(load)], capture_output=True, text=True)
             line = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else "{}"
@@ -137,21 +155,14 @@ def measure(args, threads) -> int:
     from taichi_cbr.engine.config import EngineConfig
     from taichi_cbr.engine.simulation import Simulation
 
-    if args.positions:
-        data = load_positions(args.positions)
-    elif args.start == "bed":
-        path = os.path.join(HERE, "..", "..", "shared", "bench", f"bed_{args.n}_cyl.txt")
-        if not os.path.exists(path):
-            raise SystemExit(f"no bed start state for n={args.n}: pass --positions FILE")
-        data = load_positions(path)
-    else:
-        data = random_start(args.n, args.seed)
+    data = load_positions(start_state(args, threads))
     n = len(data)
     top = float(np.max(data[:, 2] + data[:, 3]))
     from taichi_cbr import registry
 
     params = registry.micro_parameters({"contact_model": args.contact_model, **registry.parse_settings(args.settings)})
-    sim = Simulation(EngineConfig(dt_s=2e-6, local_damping=0.7, gravity_m_s2=(0.0, 0.0, -9.81),
+    sim = Simulation(EngineConfig(dt_s=args.dt, local_damping=args.local_damping,
+                                  normal_damping_ratio=args.normal_damping, gravity_m_s2=(0.0, 0.0, -9.81),
                                   contact_model=params.contact_model, contact_parameters=params.contact_parameters()),
                      ball_capacity=n, arch=args.arch, threads=threads)
     sim.add_wall_body("base", walls.disc(0.0751 / np.cos(np.pi / 64), 0.0, 64), kn=1e7, ks=1e7, friction=0.7)
@@ -183,6 +194,10 @@ def measure(args, threads) -> int:
         "skin_m_at_end": sim.skin_m,
         "kinetic_energy_J": sim.kinetic_energy(),
     }
+    if args.write_state:
+        write_state(args.write_state, sim, f"{n} balls after {args.steps} steps of benchmarks/settle.py "
+                    f"(ke={result['kinetic_energy_J']:.6g} J, contacts bb={result['ball_ball_contacts']} "
+                    f"wall={result['ball_wall_contacts']})")
     print(json.dumps(result))
     return 0
 
