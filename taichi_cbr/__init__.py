@@ -6,9 +6,9 @@ first time a :class:`~taichi_cbr.engine.Simulation` is created (see
 
 Layout: ``engine`` (Taichi state, kernels, stepping), ``contact`` (contact models and
 geometry), ``lab`` (the stages of the virtual test), ``studies`` (sweeps, calibration),
-``io`` (checkpoints, exports, rendering), ``cli``. The flat module names of earlier
-releases (``taichi_cbr.gradation``, ``taichi_cbr.state``, ...) still import: they are
-aliases of the modules in the sub-packages (:data:`MOVED_MODULES`).
+``io`` (checkpoints, exports, rendering), ``cli``. The flat module names
+(``taichi_cbr.gradation``, ``taichi_cbr.state``, ...) import as aliases of the modules in
+the sub-packages (:data:`MOVED_MODULES`).
 """
 
 import importlib

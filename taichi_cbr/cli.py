@@ -34,18 +34,21 @@ D1883, with the seating correction of a concave-upward start; 'calibrate' fits a
 micro-parameter (ball stiffness by default) to lab penetration curves and 'validate' checks
 calibrated parameters against a lab curve (the paper's section 4.2); 'sweep' runs a grid of
 virtual tests on a process pool or a Dask cluster; 'render' draws a saved specimen and
-'export' writes it for ParaView and pandas. Every command that writes results into --out also
-writes report.html there, one self-contained page; 'report' rebuilds it. 'taichi-cbr COMMAND
---help' describes each command; the repository's README and docs/ describe presets, limits and
+'export' writes it for ParaView and pandas; 'parameters' lists every parameter that
+--set NAME=VALUE accepts (the contact model is chosen with --contact-model: linear, the
+paper's, rolling or hertz). Every command that writes results into --out also writes
+report.html there, one self-contained page; 'report' rebuilds it. 'taichi-cbr COMMAND --help'
+describes each command; the repository's README and docs/ describe presets, limits and
 validation."""
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Appends "(default: X)" only where it says something: not for None or False, nor where
-    the help text already states its default."""
+    """Appends "(default: X)" only where it says something: not for None, False or an empty
+    list, nor where the help text already states its default."""
 
     def _get_help_string(self, action):
-        if action.default is None or action.default is False or "default" in (action.help or ""):
+        if action.default is None or action.default is False or action.default == [] \
+                or "default" in (action.help or ""):
             return action.help
         return super()._get_help_string(action)
 
