@@ -90,7 +90,7 @@ def validate_snapshot(snap: dict, where: str = "checkpoint") -> None:
         if rule == "body" and flat.size and (flat.min() < 0 or flat.max() >= dims["B"]):
             fail(f"{key} names wall bodies outside 0..{dims['B'] - 1}")
     for key, lead in (("contact_history", (dims["m"],)), ("wall_contact_history", (dims["n"], dims["B"]))):
-        if key not in snap:  # contact models' histories (files of earlier versions have none)
+        if key not in snap:  # contact models' histories (snapshots of format 1 have none)
             continue
         a = np.asarray(snap[key])
         if a.dtype.kind not in "fiu" or a.shape[:len(lead)] != lead or a.ndim != len(lead) + 1:

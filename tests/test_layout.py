@@ -1,4 +1,4 @@
-"""The package's rooms, and the flat module names of earlier releases still importing."""
+"""The package's rooms, and the flat module names importing as aliases of the moved modules."""
 
 import importlib
 
