@@ -109,7 +109,8 @@ class TeamChooser:
 
     def summary(self) -> dict:
         """What was chosen and measured (for benchmark output)."""
-        return {"threads": "auto" if self.fixed is None else self.fixed, "current_team": self.current,
+        return {"threads": "auto" if self.fixed is None else self.fixed,
+                "current_team": self.fixed if self.fixed is not None else self.current,
                 "switches": self.switches, "probes": self.probes,
                 "cost_per_step_s": {t: (_median(c) if c else None) for t, c in self.costs.items()}}
 
