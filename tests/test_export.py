@@ -128,10 +128,8 @@ def test_pvd_time_series_holds_every_frame_and_matches_the_engine_snapshots(dire
 def test_contact_lines_carry_the_indenter_force(direct):
     """The vertical sum of the ball-indenter lines is the recorded indenter force, within 1 %.
 
-    Ball-wall contacts are not in the snapshot: the exporter recomputes them from the frame's
-    ball and wall positions. A snapshot is taken after a step, so these are the forces the
-    engine applies in the *next* step, the next row of the per-step record (the row at the
-    frame's own time is the force of the step before, one step of loading earlier).
+    The lines carry the forces the engine computed in the step that ended at the frame's time
+    (the snapshot's wall contact forces), so they match the per-step record's row of that time.
     """
     exporter, snaps, pen, _ = direct
     times, force_N = pen.table["time_s"], pen.table["force_kN"] * 1e3
@@ -140,7 +138,7 @@ def test_contact_lines_carry_the_indenter_force(direct):
     for k, snap in enumerate(snaps):
         if "indenter" not in snap["body_roles"]:
             continue
-        row = int(np.searchsorted(times, snap["time"], side="right"))  # the next step
+        row = int(np.argmin(np.abs(times - snap["time"])))  # the step that ended at the frame's time
         if row >= len(times) or force_N[row] < 1.0:  # the last frame, or no load on the indenter
             continue
         reader.set_active_time_point(k)
@@ -164,14 +162,14 @@ def test_contact_lines_carry_the_indenter_force(direct):
 def test_step_table_round_trips_through_pandas(direct):
     exporter, _, pen, _ = direct
     df = pd.read_csv(exporter.out_dir / "steps.csv")
-    assert list(df.columns) == list(STEP_COLUMNS)
+    assert list(df.columns) == [c for c in STEP_COLUMNS if c != "crushed_balls"]  # no crushing here
     assert len(pen.depth_mm) == pen.steps  # the curve: one row per penetration step
     hold = df.iloc[pen.steps:]  # then the hold, indenter still at the last depth
     dt = float(np.mean(np.diff(df["time_s"])))
     assert abs(len(hold) - PenetrationConfig().hold_time_s / dt) < 1  # 10 ms of steps
     assert (hold["depth_mm"] == pen.depth_mm[-1]).all() and (np.diff(hold["time_s"]) > 0).all()
     assert pen.held_force_kN == pytest.approx(hold["force_kN"].iloc[-max(len(hold) // 10, 1):].mean(), rel=1e-12)
-    for col in STEP_COLUMNS:
+    for col in df.columns:
         np.testing.assert_allclose(df[col].to_numpy(), pen.table[col], rtol=0, atol=0, equal_nan=True)
     assert df["depth_mm"].iloc[-1] == pytest.approx(8.0, abs=0.01)
     assert set(df["servo_held"].unique()) <= {0, 1}
@@ -204,7 +202,7 @@ def test_cli_run_export_writes_series_tables_and_metadata(cli_run):
     result = json.loads((cli_run / "result.json").read_text())
     assert result["files"]["penetration_pvd"].endswith("vtk/penetration.pvd")
     steps = pd.read_csv(cli_run / "steps.csv")
-    assert list(steps.columns) == list(STEP_COLUMNS)
+    assert list(steps.columns) == [c for c in STEP_COLUMNS if c != "crushed_balls"]  # no crushing here
     pen = pv.get_reader(cli_run / "vtk" / "penetration.pvd")
     frames = [f for f in info["frames"] if f["movie"] == "penetration"]
     # surcharge, start, every 50 ms of the 160 ms penetration, and the end at 8 mm
