@@ -1,7 +1,6 @@
 """report.html: one self-contained page per output folder (run, calibration, validation, sweep, diagnosis)."""
 
 import base64
-import io
 import json
 import shutil
 import subprocess

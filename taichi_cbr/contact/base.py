@@ -21,7 +21,7 @@ host: a simulation with other parameter values of the same model reuses the comp
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
@@ -86,16 +86,6 @@ class ContactModel:
         b = damping_ratio
         return float(min(t_trans.min(), t_rot.min()) * (math.sqrt(1.0 + b * b) - b))
 
-    def describe(self) -> dict:
-        """The model and its parameters, as recorded in result files and cache keys."""
-        return {"contact_model": self.name, **asdict(self.parameters)}
-
     def report_history(self) -> tuple[str, ...]:
         """Names of the history values of a contact (snapshot key ``contact_history``)."""
         return self.history_names
-
-
-def parameters_key(name: str, parameters) -> str:
-    """A stable text naming a model and its parameter values (for cache keys)."""
-    values = asdict(parameters) if parameters is not None else {}
-    return name + "".join(f";{k}={values[k]!r}" for k in sorted(values))

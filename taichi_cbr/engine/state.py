@@ -32,34 +32,12 @@ that meet at spin barriers, :meth:`DemState.step_serial` the same on the calling
 
 import taichi as ti
 
-from taichi_cbr.engine.constants import (  # noqa: F401  (re-exported: Simulation reads them here)
-    HUGE,
+from taichi_cbr.engine.constants import (
     MAX_BODIES,
     PERSISTENT_INT_FIELDS,
     PERSISTENT_SCALAR_FIELDS,
     PERSISTENT_VECTOR_FIELDS,
-    RECORD_SLOTS,
-    SERVO_ALPHA,
-    SERVO_AREA,
-    SERVO_AXIS,
     SERVO_CFG_SIZE,
-    SERVO_CONTACTS,
-    SERVO_HELD,
-    SERVO_INTERVAL,
-    SERVO_MASS,
-    SERVO_MAX_SPEED,
-    SERVO_PEAK,
-    SERVO_SPEED,
-    SERVO_STEPS,
-    SERVO_STRESS,
-    SERVO_TARGET,
-    SERVO_TOLERANCE,
-    SERVO_TRAVEL,
-    SERVO_TRAVEL_LIMIT,
-    TEAM_BLOCK,
-    TEAM_RUN_POLLS,
-    TEAM_START_POLLS,
-    ivec3,
     vec3,
 )
 from taichi_cbr.engine.facets import FacetKernels
