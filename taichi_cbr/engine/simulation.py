@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from taichi_cbr.engine.config import EngineConfig
-from taichi_cbr.engine import constants
 from taichi_cbr.engine.runtime import ensure_taichi
 from taichi_cbr.engine.threads import TeamChooser
 
@@ -126,14 +125,15 @@ class Simulation:
         # threads left automatic (None): the team size of each launch follows measured throughput
         self._teams = TeamChooser(self._team_size, fixed=info.threads)
         self._per_step_kernel = False  # tests: the GPU's one-launch-per-step kernel on the CPU
-        from taichi_cbr.engine import state as _state
+        from taichi_cbr.engine import constants, state as _state  # Taichi only once a simulation is made
 
+        self._constants = constants  # the kernels' constants (servo settings, record slots, bodies)
         self._servo = None  # (body, ServoConfig) while the kernels run a servo (set_servo)
-        self._no_record_bodies = [-1] * constants.RECORD_SLOTS
-        self._no_record = np.zeros((1, constants.RECORD_SLOTS, 5))
+        self._no_record_bodies = [-1] * self._constants.RECORD_SLOTS
+        self._no_record = np.zeros((1, self._constants.RECORD_SLOTS, 5))
 
         self._st = _state
-        self.MAX_BODIES = constants.MAX_BODIES
+        self.MAX_BODIES = self._constants.MAX_BODIES
         self.s = _state.acquire_state(int(ball_capacity), int(facet_capacity), self.config.contact_model,
                                       self.config.contact_parameters)
         self.contact_model = self.s.model  # the contact model every contact of this simulation uses
@@ -565,7 +565,7 @@ class Simulation:
         if not travel_limit_m >= 0:
             raise ValueError(f"travel_limit_m must be >= 0 m, got {travel_limit_m!r}")
         b = self.body_index(role)
-        st = constants
+        st = self._constants
         cfg = np.zeros(st.SERVO_CFG_SIZE)
         cfg[st.SERVO_AXIS: st.SERVO_AXIS + 3] = config.axis
         cfg[st.SERVO_TARGET] = config.target_stress_Pa
@@ -593,7 +593,7 @@ class Simulation:
         if self._servo is None:
             raise RuntimeError("no servo is set (Simulation.set_servo)")
         out = self.s.servo_out.to_numpy()
-        st = constants
+        st = self._constants
         return {"stress_Pa": float(out[st.SERVO_STRESS]), "speed_m_s": float(out[st.SERVO_SPEED]),
                 "contacts": int(out[st.SERVO_CONTACTS]), "held": bool(out[st.SERVO_HELD]),
                 "travel_m": float(out[st.SERVO_TRAVEL]), "steps": int(out[st.SERVO_STEPS]),
@@ -756,10 +756,10 @@ class Simulation:
         Columns: Fx, Fy, Fz [N], contacts, sum of contact kn [N/m] (as :meth:`body_load`).
         Recorded inside the stepping kernel: a per-step record costs no launch per step.
         """
-        if not 1 <= len(roles) <= constants.RECORD_SLOTS:
-            raise ValueError(f"record 1 to {constants.RECORD_SLOTS} wall bodies, got {roles!r}")
-        bodies = [self.body_index(role) for role in roles] + [-1] * (constants.RECORD_SLOTS - len(roles))
-        records = np.zeros((max(int(n_steps), 0), constants.RECORD_SLOTS, 5))
+        if not 1 <= len(roles) <= self._constants.RECORD_SLOTS:
+            raise ValueError(f"record 1 to {self._constants.RECORD_SLOTS} wall bodies, got {roles!r}")
+        bodies = [self.body_index(role) for role in roles] + [-1] * (self._constants.RECORD_SLOTS - len(roles))
+        records = np.zeros((max(int(n_steps), 0), self._constants.RECORD_SLOTS, 5))
         self._advance(int(n_steps), None, 1, (bodies, records))
         return records[:, : len(roles)]
 
