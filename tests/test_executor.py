@@ -173,3 +173,44 @@ def test_cli_sweep_runs_a_real_tiny_task_and_resumes(tmp_path, capsys):
     assert float(values["force_8_kN"]) > 0 and int(values["n_balls"]) > 100
     assert main(argv) == 0
     assert "1 tasks (0 run, 1 from disk, 0 failed)" in capsys.readouterr().out
+
+
+def test_forming_task_keeps_the_specimen_and_forming_values_and_takes_form_with():
+    from taichi_cbr.studies.sweep import SWEEP_AXES, forming_task_of
+
+    task = {**SWEEP_AXES, "specimen": "gradation-one", "seed": 3, "porosity": 0.41, "forming_friction": 0.0,
+            "contact_model": "rolling", "rolling_friction": 0.2, "ball_stiffness": 2e6, "speed_mm_s": 10.0}
+    assert forming_task_of(task) is None
+    forming = forming_task_of({**task, "form_with": {"contact_model": "linear"}})
+    assert forming == {**SWEEP_AXES, "specimen": "gradation-one", "seed": 3, "porosity": 0.41,
+                       "forming_friction": 0.0, "contact_model": "linear"}
+    # tasks that differ only in penetration values share the forming task
+    other = forming_task_of({**task, "rolling_friction": 0.4, "form_with": {"contact_model": "linear"}})
+    assert task_key(other) == task_key(forming)
+
+
+def test_linearity_r2_of_straight_and_bent_curves():
+    from taichi_cbr.studies.sweep import linearity_r2
+
+    d = np.linspace(0, 8, 81)
+    assert linearity_r2(d, 3 * d + 1) == pytest.approx(1.0)
+    assert linearity_r2(d, np.sin(d * np.pi / 9)) < 0.5  # rises, then falls
+    assert linearity_r2(d, np.ones_like(d)) is None
+
+
+def test_sweep_forms_a_shared_specimen_once_and_penetrates_it_with_each_contact_model(tmp_path):
+    base = {"specimen": "single-9.5", "preset": "tiny", "porosity": 0.61, "speed_mm_s": 50.0,
+            "form_with": {"contact_model": "linear"}}
+    tasks = build_grid({"contact_model": ["linear", "rolling"]}, base)
+    lines = []
+    res = run_sweep(tasks, tmp_path, SerialExecutor(), progress=lines.append)
+    assert res.failed == 0 and res.executed == 2
+    assert len(list((tmp_path / "specimens").glob("*.npz"))) == 1
+    assert any("1 shared specimens (0 on disk, 1 to form)" in line for line in lines)
+    linear, rolling = res.rows
+    assert linear["porosity_formed"] == rolling["porosity_formed"] and linear["n_balls"] == rolling["n_balls"]
+    assert linear["form_with"] == "contact_model=linear"
+    assert linear["force_5_kN"] != rolling["force_5_kN"] and rolling["force_5_kN"] > 0
+    assert 0 < rolling["static_fraction"] and rolling["linearity_r2"] is not None
+    again = run_sweep(tasks, tmp_path, SerialExecutor(), progress=False)
+    assert again.executed == 0 and again.from_disk == 2

@@ -140,3 +140,23 @@ def test_cli_forming_options_errors(tmp_path, capsys):
     assert main(["run", "--specimen-file", str(tmp_path / "specimen.npz"), "--forming-friction", "0.05",
                  "--out", str(tmp_path)]) == 2
     assert "--forming-friction: forming options do not apply to a --specimen-file" in capsys.readouterr().err
+
+
+def test_forming_contact_model_forms_with_it_and_hands_over_the_runs_model():
+    """Layers formed with lubricated linear spheres, the rolling model put in at the end: the
+    packing is the one linear forming gives, bit for bit, and the simulation is a rolling one."""
+    from taichi_cbr.lab.params import MicroParameters
+
+    spec = named_specimen(SPECIMEN, porosity=0.61)
+    protocol = get_protocol("tiny", forming_friction=0.0, forming_contact_model="linear")
+    rolling = MicroParameters(contact_model="rolling", contact={"rolling_friction": 0.2})
+    sim_r, res_r = form_specimen(spec, protocol, rolling, seed=SEED, progress=False, threads=1)
+    sim_l, res_l = form_specimen(spec, protocol, MicroParameters(), seed=SEED, progress=False, threads=1)
+    assert sim_r.contact_model.name == "rolling" and sim_l.contact_model.name == "linear"
+    snap_r, snap_l = sim_r.snapshot(), sim_l.snapshot()
+    assert snap_r["contact_model"] == "rolling"
+    np.testing.assert_array_equal(snap_r["ball_position"], snap_l["ball_position"])
+    assert res_r.porosity == res_l.porosity
+    assert sim_r.dt < sim_l.dt  # the rolling spring's stable step
+    with pytest.raises(ValueError, match="forming_contact_model must be one of linear, rolling, hertz or None"):
+        FormingProtocol(forming_contact_model="spheres")

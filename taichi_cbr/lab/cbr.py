@@ -34,6 +34,7 @@ import numpy as np
 __all__ = [
     "CBRStandard",
     "STANDARDS",
+    "STANDARD_CRUSHED_STONE_CURVE_MM_KN",
     "CBRResult",
     "validate_curve",
     "seating_correction",
@@ -94,6 +95,10 @@ class CBRStandard:
 ASTM_PISTON_DIAMETER_MM = math.sqrt(4.0 * 3.0 * 25.4**2 / math.pi)
 #: --piston-diameter is accepted in this range [mm] (the standards' pistons are about 50 mm)
 PISTON_DIAMETER_RANGE_MM = (10.0, 200.0)
+
+#: The CBR 100 % standard curve, a crushed stone's, on the 50 mm piston: depth [mm] -> force [kN]
+#: (GB/T 50123 takes 13.74 / 20.62 kN at 2.5 / 5 mm; docs/validation.md compares curves with it)
+STANDARD_CRUSHED_STONE_CURVE_MM_KN = ((2.5, 13.4), (5.0, 20.2), (7.5, 25.8), (10.0, 31.2), (12.5, 35.3))
 
 STANDARDS: dict[str, CBRStandard] = {
     "gbt50123": CBRStandard(

@@ -20,6 +20,10 @@ denser packing, as the frictionless or low-friction generation of PFC samples, I
 and the radius expansion with friction decrease, REFD, of Yade's triaxial scripts); the
 run's ball friction (``MicroParameters.ball_friction``) is put back on every ball at the
 end of forming, before the specimen is saved and before any surcharge.
+``FormingProtocol.forming_contact_model`` forms the layers with another contact model (e.g.
+lubricated linear spheres, cheaper per step and with a longer stable step than the rolling
+model); at the end of forming the specimen is carried over, positions, velocities and shear
+forces kept, into a simulation of the run's contact model.
 
 ``form_specimen(spec, protocol, params, seed)`` returns the :class:`Simulation` holding the
 formed specimen and a :class:`FormingResult`.
@@ -41,7 +45,7 @@ from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint, save_chec
 from taichi_cbr.engine.config import EngineConfig
 from taichi_cbr.io.files import json_default
 from taichi_cbr.lab.gradation import SpecimenSpec, layer_split, particle_counts, sample_radii
-from taichi_cbr.lab.params import MicroParameters
+from taichi_cbr.lab.params import CONTACT_MODEL_NAMES, MicroParameters
 from taichi_cbr.lab.placement import place_random_nonoverlapping
 from taichi_cbr.io.progress import Progress
 from taichi_cbr.lab.servo import ServoConfig, StressServo
@@ -85,6 +89,9 @@ class FormingProtocol:
     forming_friction: ball friction coefficient [-] (>= 0) while the layers are formed,
         restored to the run's ball friction at the end of forming; None = the run's ball
         friction throughout.
+    forming_contact_model: contact model of the balls while the layers are formed (one of
+        taichi_cbr.contact's models), the run's model put in at the end of forming; None = the
+        run's model throughout.
     density_scaling: multiplies the particle density (mass scaling, larger stable time step,
         quasi-static stages only; 1 = none).
     servo_update_steps: steps between servo velocity updates.
@@ -132,6 +139,10 @@ class FormingProtocol:
         None, unit="-", stage="forming", low=0.0, high=10.0, optional=True,
         doc="ball friction while the layers are formed, the run's ball friction restored at the end of forming; "
             "None: the run's ball friction throughout")
+    forming_contact_model: str | None = declared(
+        None, unit="", stage="forming", choices=CONTACT_MODEL_NAMES, optional=True,
+        doc="contact model while the layers are formed, the run's model put in at the end of forming; "
+            "None: the run's model throughout")
 
     def __post_init__(self):
         check_declared(self)
@@ -295,6 +306,11 @@ class _Former:
         self.spec = scaled_spec(spec, protocol)
         self.protocol = protocol
         self.params = params
+        self.arch, self.threads = arch, threads
+        model = protocol.forming_contact_model
+        # the micro-parameters the layers are formed with (another contact model: its defaults)
+        self.forming_params = params if model in (None, params.contact_model) else \
+            params.with_values({"contact_model": model})
         self.rng = np.random.default_rng(seed)
         self.seed = seed
         self.checkpoint_dir = None
@@ -310,8 +326,8 @@ class _Former:
                                  else min(c.r_min_m for c in self.classes))
         n_total = sum(self.counts)
         res = protocol.mould_resolution
-        self.sim = Simulation(protocol.engine_config(params), ball_capacity=max(n_total, 1), facet_capacity=6 * res + 400, arch=arch,
-                              threads=threads)
+        self.sim = Simulation(protocol.engine_config(self.forming_params), ball_capacity=max(n_total, 1),
+                              facet_capacity=6 * res + 400, arch=arch, threads=threads)
         wall = dict(kn=params.wall_stiffness_N_per_m, ks=params.wall_stiffness_N_per_m, friction=params.wall_friction)
         self.wall = wall
         corner = self.radius / walls.polygon_inradius_factor(res)
@@ -599,6 +615,15 @@ class _Former:
             self.sim.set_ball_parameters(friction=np.asarray([c.friction for c in self.classes])[cls])
         self.result.ball_friction_after_forming = sorted({float(mu) for mu in self.sim.snapshot()["ball_friction"]})
 
+    def _put_in_run_contact_model(self) -> None:
+        """Carry the formed specimen into a simulation of the run's contact model (see
+        ``FormingProtocol.forming_contact_model``); nothing to do when the models are the same."""
+        if self.forming_params is self.params:
+            return
+        snap = self.sim.snapshot()
+        self.sim = Simulation.from_snapshot(snap, self.protocol.engine_config(self.params), arch=self.arch,
+                                            threads=self.threads, facet_capacity=len(snap["facet_body"]) + 600)
+
     def run(self):
         t_start = time.perf_counter()
         per_layer = layer_split(self.counts, 3)
@@ -624,6 +649,7 @@ class _Former:
         self.sim.run(1)
         r.coordination_number = self.sim.coordination_number()
         r.sim_time_s = self.sim.time_s
+        self._put_in_run_contact_model()
         r.wall_time_s = time.perf_counter() - t_start
         r.dt_s = self.sim.dt
         r.resumed_from_layer = self.resumed_from_layer

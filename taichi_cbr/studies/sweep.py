@@ -14,6 +14,12 @@ Outputs in ``out_dir``:
   2.5 / 5 / 8 mm, and the error against a recording when one is given), rewritten from the
   task files at the end.
 
+Shared specimens: a task with a ``form_with`` entry (a dict of task values, e.g.
+``{"contact_model": "linear"}``) forms its specimen with those micro-parameters instead of its
+own and penetrates it with its own (:func:`forming_task_of`). Tasks whose forming parts are the
+same share one formed specimen, ``specimens/<key>.npz``: a sweep over penetration parameters
+(contact model, rolling friction, ball stiffness, speed) forms each specimen once.
+
 Resume: a sweep that is killed (or interrupted) keeps every task file written so far; run
 the same sweep again into the same folder and the finished tasks are read back instead of
 run (tasks that *failed* are run again). :func:`run_sweep` reports how many tasks it ran
@@ -83,8 +89,13 @@ SWEEP_AXES = {
 # besides these, any name of the parameter registry (taichi_cbr.registry) is a sweep parameter
 
 RESULT_COLUMNS = ("status", "cbr_percent", "cbr_2_5_percent", "cbr_5_0_percent", "force_2_5_kN", "force_5_kN",
-                  "force_8_kN", "n_balls", "porosity_formed", "inertial_number", "forming_wall_s",
-                  "penetration_wall_s", "error")
+                  "force_8_kN", "static_fraction", "linearity_r2", "n_balls", "porosity_formed",
+                  "coordination_formed", "inertial_number", "forming_wall_s", "penetration_wall_s", "error")
+
+#: the task entry that names the micro-parameters a task's specimen is formed with (see forming_task_of)
+FORM_WITH = "form_with"
+#: task entries that describe the specimen and its forming (kept in a forming task)
+FORMING_AXES = ("specimen", "preset", "porosity", "seed")
 
 
 def task_inputs(task: dict):
@@ -115,6 +126,51 @@ def sweep_task(task: dict) -> dict:
     return virtual_test_task(*task_inputs(task))
 
 
+def forming_task_of(task: dict) -> dict | None:
+    """The task that forms the specimen of ``task`` when it has a ``form_with`` entry, else None.
+
+    It keeps the specimen, preset, porosity, seed and forming-group values of ``task`` and takes
+    its micro-parameters (ball and wall values, contact model and its parameters) from
+    ``form_with`` alone, the defaults of :data:`SWEEP_AXES` for the others.
+    """
+    from taichi_cbr import registry
+
+    over = task.get(FORM_WITH)
+    if not over:
+        return None
+    if not isinstance(over, dict):
+        raise ValueError(f"{FORM_WITH} must be a dict of task values, got {over!r}")
+    known = registry.entries()
+    kept = {k: v for k, v in task.items()
+            if k in FORMING_AXES or (k in known and known[k].group == "forming")}
+    return {**SWEEP_AXES, **kept, **over}
+
+
+def form_task(task: dict) -> dict:
+    """Form the specimen of a forming task (:func:`forming_task_of`): checkpoint bytes and forming summary."""
+    spec, protocol, params, seed, _pen, _crushing = task_inputs(task)
+    return form_specimen_task(spec, protocol, params, seed)
+
+
+def shared_specimen_task(task: dict, checkpoint: bytes) -> dict:
+    """Penetrate a specimen formed by :func:`form_task` with the task's own micro-parameters."""
+    spec, protocol, params, _seed, pen, crushing = task_inputs({k: v for k, v in task.items() if k != FORM_WITH})
+    return penetrate_task(checkpoint, spec, protocol, params, pen, crushing)
+
+
+def linearity_r2(depth_mm, force_kN, from_mm: float = 1.0, to_mm: float = 8.0) -> float | None:
+    """Coefficient of determination of a straight line fitted to force against depth over
+    [from_mm, to_mm] [-] (1 = linear; the paper calls its curves "basically linear")."""
+    d = np.asarray(depth_mm, dtype=float)
+    f = np.asarray(force_kN, dtype=float)
+    sel = (d >= from_mm) & (d <= to_mm)
+    if sel.sum() < 3 or np.ptp(f[sel]) == 0:
+        return None
+    slope, intercept = np.polyfit(d[sel], f[sel], 1)
+    residual = f[sel] - (slope * d[sel] + intercept)
+    return float(1.0 - np.sum(residual**2) / np.sum((f[sel] - f[sel].mean()) ** 2))
+
+
 # ----------------------------------------------------------------------------- grid and keys
 def build_grid(axes: dict, base: dict | None = None) -> list[dict]:
     """Every combination of ``axes`` (name -> list of values) over ``base``; names from SWEEP_AXES.
@@ -124,7 +180,7 @@ def build_grid(axes: dict, base: dict | None = None) -> list[dict]:
     from taichi_cbr import registry
 
     known = set(registry.entries())
-    unknown = [k for k in list(axes) + list(base or {}) if k not in SWEEP_AXES and k not in known]
+    unknown = [k for k in list(axes) + list(base or {}) if k not in SWEEP_AXES and k not in known and k != FORM_WITH]
     if unknown:
         raise ValueError(f"unknown sweep parameter(s) {', '.join(unknown)}; known: {', '.join(SWEEP_AXES)} "
                          f"and the registry's ('taichi-cbr parameters')")
@@ -185,7 +241,9 @@ class SweepResult:
 
 def _row(task: dict, record: dict | None, lab=None, window_mm: float = 0.5) -> dict:
     row = {k: task.get(k) for k in SWEEP_AXES}
-    row.update({k: v for k, v in task.items() if k not in SWEEP_AXES})  # registry parameters swept
+    row.update({k: v for k, v in task.items() if k not in SWEEP_AXES and k != FORM_WITH})  # registry parameters
+    if task.get(FORM_WITH):
+        row[FORM_WITH] = " ".join(f"{k}={v}" for k, v in sorted(task[FORM_WITH].items()))
     row.update({c: None for c in RESULT_COLUMNS})
     if lab is not None:
         row.update(max_error_percent=None, mean_error_percent=None, bias_percent=None)
@@ -201,7 +259,10 @@ def _row(task: dict, record: dict | None, lab=None, window_mm: float = 0.5) -> d
     row.update(cbr_percent=cbr.get("cbr_percent"), cbr_2_5_percent=cbr.get("cbr_2_5_percent"),
                cbr_5_0_percent=cbr.get("cbr_5_0_percent"), force_2_5_kN=r["forces_kN"]["2.5"],
                force_5_kN=r["forces_kN"]["5"], force_8_kN=r["forces_kN"]["8"], n_balls=r["forming"]["n_balls"],
-               porosity_formed=r["forming"]["porosity"], inertial_number=r["penetration"]["inertial_number"],
+               static_fraction=r["penetration"].get("static_fraction"),
+               linearity_r2=linearity_r2(r["depth_mm"], r["force_kN"]),
+               porosity_formed=r["forming"]["porosity"], coordination_formed=r["forming"].get("coordination_number"),
+               inertial_number=r["penetration"]["inertial_number"],
                forming_wall_s=r["forming"]["wall_time_s"], penetration_wall_s=r["penetration"]["wall_time_s"],
                error=cbr.get("error"))
     if lab is not None:
@@ -287,9 +348,16 @@ def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, wind
         executor = executor or get_executor()
         try:
             say(f"sweep: {len(pending)} of {total} tasks to run on {executor.describe()}")
+            specimens = _form_shared_specimens([t for _k, t in pending], out, executor, say)
             futures = {}
             for key, task in pending:
-                futures[executor.submit(task_fn, task)] = (key, task)
+                forming = forming_task_of(task)
+                if forming is None:
+                    futures[executor.submit(task_fn, task)] = (key, task)
+                elif isinstance(specimens[task_key(forming)], str):  # its forming failed
+                    futures[executor.submit(_failed, specimens[task_key(forming)])] = (key, task)
+                else:
+                    futures[executor.submit(shared_specimen_task, task, specimens[task_key(forming)])] = (key, task)
             report(from_disk)
             done = from_disk
             for fut in executor.as_completed(list(futures)):
@@ -316,6 +384,48 @@ def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, wind
     _write_table(table, rows)
     return SweepResult(out, table, rows, executed, from_disk, failed, time.perf_counter() - t0,
                        [records.get(k) for k in keys])
+
+
+def _failed(message: str):
+    raise RuntimeError(message)
+
+
+def _form_shared_specimens(tasks: list[dict], out: Path, executor, say) -> dict:
+    """Form (or read from ``out/specimens``) every specimen the ``form_with`` tasks share:
+    forming key -> checkpoint bytes, or the error text of a forming that failed."""
+    wanted = {}
+    for task in tasks:
+        forming = forming_task_of(task)
+        if forming is not None:
+            wanted.setdefault(task_key(forming), forming)
+    if not wanted:
+        return {}
+    folder = out / "specimens"
+    folder.mkdir(exist_ok=True)
+    found = {}
+    for key in wanted:
+        path = folder / f"{key}.npz"
+        if path.exists():
+            found[key] = path.read_bytes()
+    todo = {key: t for key, t in wanted.items() if key not in found}
+    say(f"sweep: {len(wanted)} shared specimens ({len(found)} on disk, {len(todo)} to form)")
+    futures = {executor.submit(form_task, t): key for key, t in todo.items()}
+    for fut in executor.as_completed(list(futures)):
+        key = futures[fut]
+        try:
+            formed = fut.result()
+        except Exception as exc:
+            found[key] = f"forming failed: {type(exc).__name__}: {exc}"
+            say(f"sweep: specimen {_describe(todo[key])}: {found[key]}")
+            continue
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{key}.", suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(formed["checkpoint"])
+        publish(tmp, folder / f"{key}.npz")
+        found[key] = formed["checkpoint"]
+        say(f"sweep: formed {_describe(todo[key])} in {formed['wall_s']:.0f} s "
+            f"(porosity {formed['forming']['porosity']:.3f})")
+    return found
 
 
 def _describe(task: dict) -> str:
