@@ -2,21 +2,22 @@
 
     python benchmarks/crushed_stone_study.py --stage a [--out runs/crushed_stone] [--workers 2]
     python benchmarks/crushed_stone_study.py --stage b
-    python benchmarks/crushed_stone_study.py --stage c --finalists linear rolling-0.1
+    python benchmarks/crushed_stone_study.py --stage c --finalists linear rolling-0.15
     python benchmarks/crushed_stone_study.py --table        # every stage found on disk, markdown + figure
 
 Each stage is a sweep (taichi_cbr.studies.sweep) run through the executor (local pool, or a Dask
 cluster with --scheduler), so a stage that is interrupted resumes from its task files:
 
-(a) density (``loose``: the preset's default porosity and ball friction while forming; ``dense``:
-    ball friction 0 while forming, :data:`DENSE_POROSITY`) x contact (linear; rolling with
-    mu_r 0.05, 0.1, 0.2, 0.4; hertz) at Table 3 stiffness on single-9.5 and gradation one, seed 1.
+(a) density (``loose``: the frictional forming of the paper, ball friction 0.5 throughout, at the
+    porosities of :data:`LOOSE_POROSITY`; ``dense``: ball friction 0 while forming, :data:`DENSE_POROSITY`) x contact (linear; rolling with
+    mu_r 0.05, 0.1, 0.15, 0.2, 0.4; hertz) at Table 3 stiffness on single-9.5 and gradation one, seed 1.
     Each specimen is formed once with the linear model and penetrated with each contact model.
-(b) ball stiffness 2e5, 2e6, 2e7, 2e8 N/m for the linear model and the rolling default, dense,
-    each specimen formed at its own stiffness (as the paper did).
+(b) ball stiffness 2e5, 2e6, 2e7, 2e8 N/m (gradation one without 2e8) for the linear model and the
+    rolling default, dense, each specimen formed at its own stiffness (as the paper did).
 (c) seeds 1, 2, 3 for the finalists (dense, Table 3).
 
-Writes ``<out>/<stage>/sweep.csv`` per stage and, with --table, ``<out>/study.md`` (F at 2.5 / 5 /
+Writes ``<out>/<stage>/sweep.csv`` per stage (the stages share the formed specimens of
+``<out>/specimens``) and, with --table, ``<out>/study.md`` (F at 2.5 / 5 /
 8 mm, CBR, linearity R^2 over 1-8 mm, static fraction, seed-to-seed coefficient of variation, wall
 time) and ``<out>/study.png`` (the curves against the CBR 100 % standard curve).
 """
@@ -37,42 +38,51 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SPECIMENS = ("single-9.5", "gradation-one")
 #: target porosity (eq. 17) of the dense specimens, ball friction 0 while forming (preset fast)
 DENSE_POROSITY = {"single-9.5": 0.42, "gradation-one": 0.41}
+#: target porosity of the loose specimens: the lowest the frictional forming reaches (docs/porosities.md)
+LOOSE_POROSITY = {"single-9.5": 0.50, "gradation-one": 0.49}
 #: contact variants of stage (a): label -> task values
 CONTACTS = {
     "linear": {"contact_model": "linear"},
     "rolling-0.05": {"contact_model": "rolling", "rolling_friction": 0.05},
     "rolling-0.1": {"contact_model": "rolling", "rolling_friction": 0.1},
+    "rolling-0.15": {"contact_model": "rolling", "rolling_friction": 0.15},
     "rolling-0.2": {"contact_model": "rolling", "rolling_friction": 0.2},
     "rolling-0.4": {"contact_model": "rolling", "rolling_friction": 0.4},
     "hertz": {"contact_model": "hertz"},
 }
 STIFFNESSES = (2e5, 2e6, 2e7, 2e8)
+#: stage (b) per specimen: gradation one without 2e8 N/m (its time step is 4x shorter than at Table 3:
+#: about an hour of forming and penetration on 2 cores)
+STAGE_B_STIFFNESSES = {"single-9.5": STIFFNESSES, "gradation-one": STIFFNESSES[:3]}
 SEEDS = (1, 2, 3)
 
 
 def density_values(specimen: str, density: str) -> dict:
     if density == "loose":
-        return {"porosity": None}
+        return {"porosity": LOOSE_POROSITY[specimen], "forming_friction": None}
     return {"porosity": DENSE_POROSITY[specimen], "forming_friction": 0.0}
 
 
-def stage_tasks(stage: str, preset: str, finalists=(), rolling_default: str = "rolling-0.1") -> list[dict]:
+def stage_tasks(stage: str, preset: str, finalists=(), rolling_default: str = "rolling-0.15",
+                contacts=tuple(CONTACTS), densities=("loose", "dense")) -> list[dict]:
     from taichi_cbr.studies.sweep import SWEEP_AXES
 
     tasks = []
     if stage == "a":
         for specimen in SPECIMENS:
-            for density in ("loose", "dense"):
-                for label, contact in CONTACTS.items():
+            for density in densities:
+                for label, contact in ((c, CONTACTS[c]) for c in contacts):
                     tasks.append({**SWEEP_AXES, "specimen": specimen, "preset": preset,
                                   **density_values(specimen, density), **contact,
                                   "form_with": {"contact_model": "linear"}})
     elif stage == "b":
         for specimen in SPECIMENS:
             for label in ("linear", rolling_default):
-                for k in STIFFNESSES:
+                for k in STAGE_B_STIFFNESSES[specimen]:
+                    # formed at its own stiffness (lubricated linear spheres, shared by both contact models)
                     tasks.append({**SWEEP_AXES, "specimen": specimen, "preset": preset,
-                                  **density_values(specimen, "dense"), **CONTACTS[label], "ball_stiffness": k})
+                                  **density_values(specimen, "dense"), **CONTACTS[label], "ball_stiffness": k,
+                                  "form_with": {"contact_model": "linear", "ball_stiffness": k}})
     elif stage == "c":
         for specimen in SPECIMENS:
             for label in finalists:
@@ -184,8 +194,12 @@ def main(argv=None) -> int:
     ap.add_argument("--table", action="store_true", help="write study.md and study.png from what is on disk")
     ap.add_argument("--out", default="runs/crushed_stone")
     ap.add_argument("--preset", default="fast")
-    ap.add_argument("--finalists", nargs="+", default=["linear", "rolling-0.1"], choices=tuple(CONTACTS))
-    ap.add_argument("--rolling-default", default="rolling-0.1", choices=tuple(CONTACTS))
+    ap.add_argument("--finalists", nargs="+", default=["linear", "rolling-0.15"], choices=tuple(CONTACTS))
+    ap.add_argument("--rolling-default", default="rolling-0.15", choices=tuple(CONTACTS))
+    ap.add_argument("--contacts", nargs="+", default=list(CONTACTS), choices=tuple(CONTACTS),
+                    help="stage a: the contact variants to run (default all)")
+    ap.add_argument("--densities", nargs="+", default=["loose", "dense"], choices=("loose", "dense"),
+                    help="stage a: the densities to run (default both)")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--scheduler", default=None)
     args = ap.parse_args(argv)
@@ -194,9 +208,10 @@ def main(argv=None) -> int:
         from taichi_cbr.studies.executor import get_executor
         from taichi_cbr.studies.sweep import run_sweep
 
-        tasks = stage_tasks(args.stage, args.preset, args.finalists, args.rolling_default)
+        tasks = stage_tasks(args.stage, args.preset, args.finalists, args.rolling_default, args.contacts,
+                            args.densities)
         with get_executor(args.scheduler, args.workers) as executor:
-            result = run_sweep(tasks, out / args.stage, executor)
+            result = run_sweep(tasks, out / args.stage, executor, specimens_dir=out / "specimens")
         print(json.dumps({"stage": args.stage, "tasks": len(tasks), "run": result.executed,
                           "from_disk": result.from_disk, "failed": result.failed, "wall_s": round(result.wall_s, 1)}))
     if args.table or not args.stage:

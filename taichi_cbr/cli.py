@@ -14,12 +14,13 @@ import math
 import sys
 
 from . import __version__
+from .lab.params import DEFAULT_CONTACT_MODEL
 
 PROG = "taichi-cbr"
 
 # default target porosity of a user's gradation file: about what the built-in gradations
-# reach with the full-size presets (docs/porosities.md)
-CUSTOM_GRADATION_POROSITY = 0.50
+# take with the full-size presets' dense forming (docs/porosities.md)
+CUSTOM_GRADATION_POROSITY = 0.41
 
 DESCRIPTION = """\
 Virtual California Bearing Ratio (CBR) test of graded crushed stone with the
@@ -807,8 +808,8 @@ def _add_sweep_parser(subparsers) -> None:
     p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
                    help="indenter penetration speed (default: quasi-static for the preset, see 'run --help')")
     p.add_argument("--recording", action="append", metavar="CSV", help="rank the tests by their error against it")
-    p.add_argument("--contact-model", nargs="+", choices=("linear", "rolling", "hertz"), default=["linear"],
-                   help="contact models to sweep")
+    p.add_argument("--contact-model", nargs="+", choices=("linear", "rolling", "hertz"), default=None,
+                   help=f"contact models to sweep (default {DEFAULT_CONTACT_MODEL}; the paper's is linear)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=V1[,V2...]", dest="settings",
                    help="sweep any registered parameter over the given values, e.g. --set rolling_friction=0.1,0.2 "
                         "(repeatable; 'taichi-cbr parameters' lists them)")
@@ -826,7 +827,7 @@ def _cmd_sweep(args) -> int:
 
     axes = {"specimen": args.specimen, "porosity": args.porosity or [None], "seed": args.seeds,
             "ball_stiffness": args.stiffness, "ball_friction": args.friction, "wall_stiffness": args.wall_stiffness,
-            "wall_friction": args.wall_friction, "contact_model": args.contact_model}
+            "wall_friction": args.wall_friction, "contact_model": args.contact_model or [DEFAULT_CONTACT_MODEL]}
     try:
         for pair in args.settings:
             name, sep, values = pair.partition("=")

@@ -38,6 +38,9 @@ CONFIRM_MEMORY_FRACTION = 0.5
 #: above the quasi-static default speed of every preset, far below a speed that jumps balls)
 MAX_INDENTER_STEP_FRACTION = 1e-2
 MAX_BALLS = 2**31 - 1  # the engine indexes balls with 32-bit integers
+#: cost of a step of each contact model relative to the linear one (CPU time, docs/performance.md,
+#: "What the physics options cost": rolling 1.28-1.30, hertz 1.07-1.16)
+MODEL_STEP_COST = {"linear": 1.0, "rolling": 1.3, "hertz": 1.1}
 
 
 class RunRefused(ValueError):
@@ -46,6 +49,9 @@ class RunRefused(ValueError):
 
 @dataclass(frozen=True)
 class RunEstimate:
+    """``dt_s``: the time step of the penetration (the run's contact model); ``forming_dt_s``: that
+    of the forming (``FormingProtocol.forming_contact_model``'s, else the same)."""
+
     n_balls: int
     memory_bytes: float
     dt_s: float
@@ -54,6 +60,7 @@ class RunEstimate:
     penetration_steps: int
     wall_time_s: float
     speed_m_s: float
+    forming_dt_s: float | None = None
 
     @property
     def steps(self) -> int:
@@ -111,12 +118,15 @@ def _critical_step(params, mass, inertia, kn, ks, radius, damping_ratio: float) 
     return float(cls.critical_timestep(model, *arrays, damping_ratio))
 
 
-def _cost(n: int, forming_s: float, penetration_s: float, dt: float, speed: float, r_min: float) -> RunEstimate:
-    forming_steps = int(math.ceil(forming_s / dt))
+def _cost(n: int, forming_s: float, penetration_s: float, dt: float, speed: float, r_min: float,
+          forming_dt: float | None = None, forming_cost: float = 1.0, penetration_cost: float = 1.0) -> RunEstimate:
+    forming_dt = dt if forming_dt is None else forming_dt
+    forming_steps = int(math.ceil(forming_s / forming_dt))
     penetration_steps = int(math.ceil(penetration_s / dt))
-    wall = (forming_steps + penetration_steps) * (STEP_OVERHEAD_S + BALL_STEP_S * n)
+    step = STEP_OVERHEAD_S + BALL_STEP_S * n
+    wall = forming_steps * step * forming_cost + penetration_steps * step * penetration_cost
     return RunEstimate(int(n), BASE_MEMORY_BYTES + BYTES_PER_BALL * n, dt, r_min, forming_steps, penetration_steps,
-                       wall, speed)
+                       wall, speed, forming_dt)
 
 
 def _penetration_time_s(penetration, speed: float) -> float:
@@ -137,13 +147,16 @@ def estimate_run(spec, protocol, params, penetration) -> RunEstimate:
     kn = np.array([c.kn_N_per_m for c in classes])
     mass = rho * 4.0 / 3.0 * math.pi * r**3
     cfg = protocol.engine_config()
-    dt = cfg.dt_safety * _critical_step(params, mass, 0.4 * mass * r**2, kn, kn * params.ball_shear_ratio, r,
-                                        cfg.normal_damping_ratio)
+    forming_params = params if protocol.forming_contact_model in (None, params.contact_model) else \
+        params.with_values({"contact_model": protocol.forming_contact_model})
+    dt, forming_dt = (cfg.dt_safety * _critical_step(p, mass, 0.4 * mass * r**2, kn, kn * params.ball_shear_ratio, r,
+                                                     cfg.normal_damping_ratio) for p in (params, forming_params))
     layer = protocol.settle_max_time_s + COMPACTION_TIME_S
     if protocol.vibration_cycles:
         layer += 2.0 * protocol.vibration_cycles / protocol.vibration_frequency_hz + protocol.settle_max_time_s
     speed = penetration.speed_for_density(rho)
-    return _cost(n, 3.0 * layer, _penetration_time_s(penetration, speed), dt, speed, float(r.min()))
+    return _cost(n, 3.0 * layer, _penetration_time_s(penetration, speed), dt, speed, float(r.min()), forming_dt,
+                 MODEL_STEP_COST.get(forming_params.contact_model, 1.0), MODEL_STEP_COST.get(params.contact_model, 1.0))
 
 
 def estimate_penetration(snapshot: dict, protocol, penetration, params, ball_stiffness_N_per_m=None,
@@ -161,7 +174,8 @@ def estimate_penetration(snapshot: dict, protocol, penetration, params, ball_sti
     dt = cfg.dt_safety * _critical_step(params, mass, snapshot["ball_inertia"], kn, ks, radius, cfg.normal_damping_ratio)
     rho = float(np.mean(mass / (4.0 / 3.0 * math.pi * radius**3)))
     speed = penetration.speed_for_density(rho)
-    return _cost(len(radius), 0.0, _penetration_time_s(penetration, speed), dt, speed, float(radius.min()))
+    return _cost(len(radius), 0.0, _penetration_time_s(penetration, speed), dt, speed, float(radius.min()),
+                 penetration_cost=MODEL_STEP_COST.get(params.contact_model, 1.0))
 
 
 def check_run(est: RunEstimate, *, yes: bool = False, memory_bytes: float | None = None) -> None:

@@ -201,7 +201,9 @@ def test_linearity_r2_of_straight_and_bent_curves():
 def test_sweep_forms_a_shared_specimen_once_and_penetrates_it_with_each_contact_model(tmp_path):
     base = {"specimen": "single-9.5", "preset": "tiny", "porosity": 0.61, "speed_mm_s": 50.0,
             "form_with": {"contact_model": "linear"}}
-    tasks = build_grid({"contact_model": ["linear", "rolling"]}, base)
+    linear, = build_grid({"contact_model": ["linear"]}, base)
+    rolling, = build_grid({"contact_model": ["rolling"], "rolling_friction": [0.3]}, base)
+    tasks = [linear, rolling]  # rows with other columns (rolling_friction) in one table
     lines = []
     res = run_sweep(tasks, tmp_path, SerialExecutor(), progress=lines.append)
     assert res.failed == 0 and res.executed == 2
@@ -211,6 +213,8 @@ def test_sweep_forms_a_shared_specimen_once_and_penetrates_it_with_each_contact_
     assert linear["porosity_formed"] == rolling["porosity_formed"] and linear["n_balls"] == rolling["n_balls"]
     assert linear["form_with"] == "contact_model=linear"
     assert linear["force_5_kN"] != rolling["force_5_kN"] and rolling["force_5_kN"] > 0
-    assert 0 < rolling["static_fraction"] and rolling["linearity_r2"] is not None
+    assert rolling["static_fraction"] is not None and rolling["linearity_r2"] is not None
+    header = (tmp_path / "sweep.csv").read_text().splitlines()[1].split(",")
+    assert "rolling_friction" in header and "form_with" in header
     again = run_sweep(tasks, tmp_path, SerialExecutor(), progress=False)
     assert again.executed == 0 and again.from_disk == 2

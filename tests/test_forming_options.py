@@ -151,12 +151,19 @@ def test_forming_contact_model_forms_with_it_and_hands_over_the_runs_model():
     protocol = get_protocol("tiny", forming_friction=0.0, forming_contact_model="linear")
     rolling = MicroParameters(contact_model="rolling", contact={"rolling_friction": 0.2})
     sim_r, res_r = form_specimen(spec, protocol, rolling, seed=SEED, progress=False, threads=1)
-    sim_l, res_l = form_specimen(spec, protocol, MicroParameters(), seed=SEED, progress=False, threads=1)
+    sim_l, res_l = form_specimen(spec, protocol, MicroParameters(contact_model="linear"), seed=SEED, progress=False,
+                                 threads=1)
     assert sim_r.contact_model.name == "rolling" and sim_l.contact_model.name == "linear"
     snap_r, snap_l = sim_r.snapshot(), sim_l.snapshot()
     assert snap_r["contact_model"] == "rolling"
     np.testing.assert_array_equal(snap_r["ball_position"], snap_l["ball_position"])
     assert res_r.porosity == res_l.porosity
     assert sim_r.dt < sim_l.dt  # the rolling spring's stable step
+    packing = res_r.packing
+    assert 0.0 <= packing["rattler_fraction"] < 0.5 and packing["load_bearing_coordination"] > 3.0
+    assert 0.0 < packing["overlap_mean_over_radius"] <= packing["overlap_max_over_radius"] < 0.05
+    # the base carries the part of the weight the mould wall does not; compaction locks in a radial stress
+    assert 0.0 < packing["base_stress_Pa"] < 1.05 * packing["weight_stress_Pa"]
+    assert packing["mould_radial_stress_Pa"] > 0.0
     with pytest.raises(ValueError, match="forming_contact_model must be one of linear, rolling, hertz or None"):
         FormingProtocol(forming_contact_model="spheres")

@@ -188,7 +188,7 @@ def test_run_values_out_of_range(tmp_path, capsys, argv, field, allowed):
 def test_a_speed_that_jumps_balls_is_refused_with_the_allowed_range(tmp_path, capsys):
     line = error_line(capsys, ["run", "--specimen", "single-9.5", "--preset", "tiny", "--speed", "1e6",
                                "--out", str(tmp_path / "o")])
-    assert "--speed 1e+06 mm/s" in line and "per time step" in line and "allowed range is (0, 2251] mm/s" in line
+    assert "--speed 1e+06 mm/s" in line and "per time step" in line and "allowed range is (0, 3183] mm/s" in line
 
 
 def test_a_gradation_of_a_billion_balls_is_refused_with_its_figures(tmp_path, capsys):
@@ -215,10 +215,12 @@ def test_estimate_follows_the_engine_time_step_and_yes_lifts_only_the_confirmati
 
     spec = named_specimen("single-9.5", porosity=default_porosity("single-9.5", "tiny"))
     est = estimate_run(spec, get_protocol("tiny"), MicroParameters(), PenetrationConfig())
-    # a tiny run of single-9.5 (seed 1) had 270 balls and a time step of 2.1148e-05 s (its smallest ball
-    # is a little larger than the class's lower size, which the estimate takes)
+    # a tiny run of single-9.5 (seed 1) had 270 balls and time steps of 2.1148e-05 s while forming
+    # (linear spheres) and 1.4954e-05 s while penetrating (the rolling spring); its smallest ball is a
+    # little larger than the class's lower size, which the estimate takes
     assert est.n_balls == 270
-    assert 0.97 * 2.1148e-05 <= est.dt_s <= 2.1148e-05
+    assert 0.97 * 2.1148e-05 <= est.forming_dt_s <= 2.1148e-05
+    assert 0.97 * 1.4954e-05 <= est.dt_s <= 1.4954e-05
     assert est.penetration_steps == pytest.approx((0.1 + 8e-3 / 2e-3 + 0.01) / est.dt_s, rel=1e-3)
     stiff = estimate_run(spec, get_protocol("tiny"), MicroParameters(ball_stiffness_N_per_m=1e15), PenetrationConfig())
     assert stiff.dt_s == pytest.approx(est.dt_s * (0.98e7 / 1e15) ** 0.5, rel=1e-9)

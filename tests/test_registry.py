@@ -43,7 +43,9 @@ def test_settings_are_parsed_checked_and_routed_to_the_run_parameters():
     (["ball_friction=0.2", "ball_friction=0.3"], "ball_friction is set twice"),
     (["ball_friction"], "--set takes NAME=VALUE"),
     (["poisson_ratio=0.2"], r"poisson_ratio is a parameter of contact model 'hertz', but the run's contact_model is "
-                            r"'linear' \(set contact_model=hertz\)"),
+                            r"'rolling' \(set contact_model=hertz\)"),
+    (["contact_model=linear", "rolling_friction=0.2"], r"rolling_friction is a parameter of contact model 'rolling', "
+                                                       r"but the run's contact_model is 'linear'"),
 ])
 def test_bad_settings_are_refused_with_the_name_and_the_range(pairs, message):
     with pytest.raises(ValueError, match=message):
@@ -51,7 +53,8 @@ def test_bad_settings_are_refused_with_the_name_and_the_range(pairs, message):
 
 
 def test_cli_refuses_bad_settings_before_any_simulation(capsys, tmp_path):
-    assert main(["run", "--preset", "tiny", "--set", "rolling_friction=0.2", "--out", str(tmp_path)]) == 2
+    assert main(["run", "--preset", "tiny", "--contact-model", "linear", "--set", "rolling_friction=0.2",
+                 "--out", str(tmp_path)]) == 2
     assert "rolling_friction is a parameter of contact model 'rolling'" in capsys.readouterr().err
     assert main(["run", "--preset", "tiny", "--contact-model", "rolling", "--set", "rolling_friction=1.5",
                  "--out", str(tmp_path)]) == 2
@@ -59,7 +62,7 @@ def test_cli_refuses_bad_settings_before_any_simulation(capsys, tmp_path):
     assert not any(tmp_path.iterdir())
     assert main(["parameters"]) == 0
     listing = capsys.readouterr().out
-    assert "[contact:rolling]" in listing and "rolling_friction = 0.2 ([0, 1]; both)" in listing
+    assert "[contact:rolling]" in listing and "rolling_friction = 0.15 ([0, 1]; both)" in listing
 
 
 def test_calibration_files_and_sweeps_take_registry_parameters(tmp_path):
@@ -144,3 +147,21 @@ def test_a_formed_specimen_is_penetrated_with_another_contact_model(rolling_run,
     rec = read_recording(tmp_path / "curve.csv")  # refuses non-finite cells
     curve = np.array([rec.depth_mm, rec.force_kN])
     assert np.all(np.isfinite(curve)) and curve[1].max() > 0.0  # the specimen carried the indenter
+
+
+def test_default_physics_is_the_crushed_stone_default_and_old_files_read_as_linear():
+    from taichi_cbr.lab.params import DEFAULT_CONTACT_MODEL, MicroParameters
+    from taichi_cbr.lab.specimen import get_protocol
+
+    params = MicroParameters()
+    assert params.contact_model == DEFAULT_CONTACT_MODEL == "rolling"
+    assert params.contact["rolling_friction"] == registry.entry("rolling_friction").default
+    # parameter files from before the contact model was recorded were made with the linear model
+    old = {k: v for k, v in params.to_dict().items() if k not in ("contact_model", "contact_parameters")}
+    assert MicroParameters.from_dict(old).contact_model == "linear"
+    assert MicroParameters.from_dict(params.to_dict()) == params
+    # the full-size presets form dense (lubricated linear spheres); tiny forms loose
+    for preset in ("paper", "fast"):
+        assert get_protocol(preset).forming_friction == 0.0
+        assert get_protocol(preset).forming_contact_model == "linear"
+    assert get_protocol("tiny").forming_friction is None

@@ -32,7 +32,8 @@ from taichi_cbr.declarations import check_declared, declared
 class RollingParameters:
     """Parameters of the rolling model (each field declared with unit, range and stage)."""
 
-    rolling_friction: float = declared(0.2, unit="-", stage="both", low=0.0, high=1.0,
+    # 0.15: the crushed-stone default, chosen in docs/validation.md ("A virtual crushed stone")
+    rolling_friction: float = declared(0.15, unit="-", stage="both", low=0.0, high=1.0,
                                        doc="rolling friction mu_r: the limiting rolling moment is mu_r R Fn")
     rolling_stiffness_factor: float = declared(1.0, unit="-", stage="both", low=0.0, high=10.0, low_open=True,
                                                doc="f in the rolling stiffness k_r = f ks R^2 (1 as PFC rrlinear)")

@@ -56,3 +56,56 @@ def porosity_in_cylinder(position_m, radius_m, cylinder_radius_m: float, z_min_m
     inside = rxy <= cylinder_radius_m
     solid = float(np.sum(sphere_slab_volume(r[inside], p[inside, 2], z_min_m, z_max_m)))
     return 1.0 - solid / (math.pi * cylinder_radius_m**2 * (z_max_m - z_min_m))
+
+
+def packing_state(snap: dict, mould_radius_m: float, specimen_height_m: float, mould_role_index: int | None = None,
+                  base_role_index: int | None = None) -> dict:
+    """How a formed specimen packs, from a snapshot (numpy only).
+
+    * ``rattler_fraction``: balls with fewer than 2 contacts (ball or wall; they carry no load) [-];
+    * ``load_bearing_coordination``: mean contacts of the other balls [-] (the mechanical
+      coordination number, Thornton 2000, without the correction for one-contact balls);
+    * ``overlap_max_over_radius`` / ``overlap_mean_over_radius``: ball-ball overlap
+      delta = r_i + r_j - |x_i - x_j| over the smaller radius, largest and mean over touching pairs [-];
+    * ``mould_radial_stress_Pa``: the balls' outward normal force on the mould side over the
+      specimen's side area 2 pi R H [Pa] (the stress locked in by compaction once the plate is off);
+    * ``base_stress_Pa`` and ``weight_stress_Pa``: the vertical force on the base and the
+      specimen's weight over the section pi R^2 [Pa] (base < weight: the mould wall carries the rest).
+
+    ``mould_role_index`` / ``base_role_index``: the body slots of the mould side and the base
+    (default: looked up by role in ``snap["body_roles"]``).
+    """
+    pos = np.asarray(snap["ball_position"], dtype=np.float64)
+    rad = np.asarray(snap["ball_radius"], dtype=np.float64)
+    n = len(rad)
+    pairs = np.asarray(snap["contact_pairs"], dtype=np.int64).reshape(-1, 2)
+    if len(pairs):
+        gap = np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1) - rad[pairs[:, 0]] - rad[pairs[:, 1]]
+        touching = gap < 0.0
+        pairs, overlap = pairs[touching], -gap[touching] / np.minimum(rad[pairs[touching, 0]], rad[pairs[touching, 1]])
+    else:
+        overlap = np.zeros(0)
+    contacts = np.bincount(pairs.ravel(), minlength=n).astype(float) if n else np.zeros(0)
+    wall_force = np.asarray(snap["wall_contact_force"], dtype=np.float64).reshape(n, -1, 3)
+    on_wall = np.linalg.norm(wall_force, axis=2) > 0.0
+    contacts += on_wall.sum(axis=1)
+    roles = list(snap.get("body_roles", []))
+    mould = mould_role_index if mould_role_index is not None else (roles.index("mould") if "mould" in roles else None)
+    base = base_role_index if base_role_index is not None else (roles.index("base") if "base" in roles else None)
+    bearing = contacts >= 2
+    out = {
+        "rattler_fraction": float(1.0 - bearing.mean()) if n else 0.0,
+        "load_bearing_coordination": float(contacts[bearing].mean()) if bearing.any() else 0.0,
+        "overlap_max_over_radius": float(overlap.max()) if len(overlap) else 0.0,
+        "overlap_mean_over_radius": float(overlap.mean()) if len(overlap) else 0.0,
+        "mould_radial_stress_Pa": math.nan, "base_stress_Pa": math.nan,
+        "weight_stress_Pa": float(np.sum(np.asarray(snap["ball_mass"])) * np.linalg.norm(snap.get("gravity", (0, 0, -9.8)))
+                                  / (math.pi * mould_radius_m**2)),
+    }
+    if mould is not None:
+        radial = pos[:, :2] / np.maximum(np.linalg.norm(pos[:, :2], axis=1, keepdims=True), 1e-12)
+        outward = -np.sum(wall_force[:, mould, :2] * radial, axis=1)  # the wall pushes the ball inward
+        out["mould_radial_stress_Pa"] = float(outward.sum() / (2 * math.pi * mould_radius_m * specimen_height_m))
+    if base is not None:
+        out["base_stress_Pa"] = float(wall_force[:, base, 2].sum() / (math.pi * mould_radius_m**2))
+    return out

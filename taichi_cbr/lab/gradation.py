@@ -353,19 +353,20 @@ _NAMED_GRADATIONS: dict[str, Gradation] = {
 }
 
 #: Default target porosity (the input of eq. 17) of each named specimen for the full-size
-#: presets (paper, fast), found by trial with benchmarks/find_porosity.py --preset fast, seed 1:
-#: the lowest tried value whose three layers reach 40 / 80 / 120 mm within a ball radius at
-#: the 0.85 MPa cap. Frictional spheres jam loose, and the coarse classes looser (wall effect,
-#: 40 mm layers only ~2 particles thick). docs/porosities.md lists the porosity each one achieves.
+#: presets (paper, fast), whose layers are formed with lubricated spheres (ball friction 0,
+#: taichi_cbr.lab.specimen.DENSE_FORMING): the target that just fills the 120 mm at the densest
+#: packing the 0.85 MPa cap reaches (benchmarks/find_porosity.py --densest, seed 1) plus a margin
+#: for other seeds: 0.015 for the single sizes, 0.02-0.03 for the gradations (their fine classes
+#: pack differently from seed to seed). docs/porosities.md lists the porosities they achieve.
 DEFAULT_POROSITY: dict[str, float] = {
-    "gradation-one": 0.49,
-    "gradation-two": 0.532,
-    "gradation-three": 0.529,
-    "single-4.75": 0.53,
-    "single-9.5": 0.50,
-    "single-13.2": 0.54,
-    "single-16": 0.54,
-    "single-19": 0.60,
+    "gradation-one": 0.41,
+    "gradation-two": 0.40,
+    "gradation-three": 0.40,
+    "single-4.75": 0.42,
+    "single-9.5": 0.42,
+    "single-13.2": 0.43,
+    "single-16": 0.44,
+    "single-19": 0.47,
 }
 
 #: Names accepted by :func:`named_specimen`.

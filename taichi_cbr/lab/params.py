@@ -9,6 +9,11 @@ from dataclasses import asdict, dataclass, field, replace
 from taichi_cbr.declarations import check_declared, declared
 
 CONTACT_MODEL_NAMES = ("linear", "rolling", "hertz")  # taichi_cbr.contact.MODELS
+#: the contact model of a run unless told otherwise: linear spheres with rolling resistance, the
+#: crushed-stone default (docs/validation.md, "A virtual crushed stone"); the paper's model is "linear"
+DEFAULT_CONTACT_MODEL = "rolling"
+#: the contact model of a parameter file that names none (files written before models were pluggable)
+UNNAMED_CONTACT_MODEL = "linear"
 
 
 def _positive(name: str, value) -> float:
@@ -44,8 +49,9 @@ class MicroParameters:
     wall_friction: float = declared(0.7, unit="-", stage="both", low=0.0, high=10.0, doc="wall friction coefficient")
     density_kg_m3: float = declared(2700.0, unit="kg/m^3", stage="both", low=0.0, low_open=True,
                                     doc="particle density")
-    contact_model: str = declared("linear", unit="", stage="both", choices=CONTACT_MODEL_NAMES,
-                                  doc="contact model: linear (the paper's), rolling (+ rolling resistance), hertz")
+    contact_model: str = declared(DEFAULT_CONTACT_MODEL, unit="", stage="both", choices=CONTACT_MODEL_NAMES,
+                                  doc="contact model: rolling (linear + rolling resistance, the default), linear "
+                                      "(the paper's), hertz")
     contact: Mapping = field(default_factory=dict)
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -106,8 +112,10 @@ class MicroParameters:
 
     @classmethod
     def from_dict(cls, data: Mapping) -> "MicroParameters":
-        """Inverse of :meth:`to_dict` (also reads dicts of files without the contact model)."""
+        """Inverse of :meth:`to_dict` (also reads dicts of files without the contact model: those
+        were made with the linear model, :data:`UNNAMED_CONTACT_MODEL`)."""
         d = dict(data)
+        d.setdefault("contact_model", UNNAMED_CONTACT_MODEL)
         contact = d.pop("contact_parameters", None) or {}
         known = {k: v for k, v in d.items() if k in {f for f in cls.__dataclass_fields__} and k not in ("extra",)}
         return cls(**known, contact=contact)

@@ -43,6 +43,7 @@ from taichi_cbr.declarations import check_declared, declared
 from taichi_cbr.lab import walls
 from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from taichi_cbr.engine.config import EngineConfig
+from taichi_cbr.engine.quantities import packing_state
 from taichi_cbr.io.files import json_default
 from taichi_cbr.lab.gradation import SpecimenSpec, layer_split, particle_counts, sample_radii
 from taichi_cbr.lab.params import CONTACT_MODEL_NAMES, MicroParameters
@@ -189,18 +190,26 @@ class FormingProtocol:
 # the engine default 0.3 (its default porosities were found by trial at that step).
 PRESET_DT_SAFETY = 0.5
 
+# Dense forming of the full-size presets: the layers are formed with lubricated linear spheres (ball
+# friction 0, as the frictionless genesis of PFC samples) and the run's friction and contact model put
+# in at the end of forming. Frictional forming leaves spheres at porosity 0.47-0.59, far looser than
+# compacted crushed stone; pressing harder only stores overlap that springs back (docs/porosities.md).
+DENSE_FORMING = dict(forming_friction=0.0, forming_contact_model="linear")
+
 PRESETS = {
     # the protocol as written in the paper (3.2.2): two cycles of vibration per direction
     "paper": FormingProtocol(name="paper", vibration_cycles=2, settle_max_time_s=0.5, compaction_speed_m_s=0.05,
-                             hold_time_s=0.02, lift_speed_m_s=0.01, dt_safety=PRESET_DT_SAFETY),
+                             hold_time_s=0.02, lift_speed_m_s=0.01, dt_safety=PRESET_DT_SAFETY, **DENSE_FORMING),
     # fewer vibration cycles, settled-state criteria, mass scaling x10 for the quasi-static stages
     "fast": FormingProtocol(name="fast", vibration_cycles=1, settle_max_time_s=0.3, settle_speed_m_s=0.05,
                             compaction_speed_m_s=0.1, density_scaling=10.0, hold_time_s=0.01, stall_time_s=0.02,
-                            dt_safety=PRESET_DT_SAFETY),
-    # tests and demos: mould of half the diameter, no vibration, mass scaling x100 (its CBR is not a prediction)
+                            dt_safety=PRESET_DT_SAFETY, **DENSE_FORMING),
+    # tests and demos: mould of half the diameter, no vibration, mass scaling x100, frictional forming
+    # with the linear model (loose; its CBR is not a prediction)
     "tiny": FormingProtocol(name="tiny", diameter_scale=0.5, mould_resolution=24, vibration_cycles=0, settle_max_time_s=0.2,
                             settle_speed_m_s=0.05, compaction_speed_m_s=0.2, density_scaling=100.0,
-                            hold_time_s=0.005, stall_time_s=0.02, lift_speed_m_s=0.05, verlet_skin_fraction=1.0),
+                            hold_time_s=0.005, stall_time_s=0.02, lift_speed_m_s=0.05, verlet_skin_fraction=1.0,
+                            forming_contact_model="linear"),
 }
 
 
@@ -288,6 +297,10 @@ class FormingResult:
     compaction: str = "stress"
     forming_friction: float | None = None
     ball_friction_after_forming: list[float] = field(default_factory=list)  # distinct values on the balls
+    forming_contact_model: str | None = None
+    # rattlers, load-bearing coordination, overlaps and locked-in stresses at the end of forming
+    # (taichi_cbr.engine.quantities.packing_state)
+    packing: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -338,6 +351,7 @@ class _Former:
             mould_height_m=self.mould_height, specimen_height_m=self.spec.height_m, target_porosity=spec.porosity,
             classes=[c.label for c in self.classes], counts_planned=self.counts, counts_placed=[0] * len(self.counts),
             compaction=protocol.compaction, forming_friction=protocol.forming_friction,
+            forming_contact_model=protocol.forming_contact_model,
         )
 
     # -------------------------------------------------------------- helpers
@@ -648,6 +662,7 @@ class _Former:
         r.porosity = self.sim.porosity_in_cylinder(self.radius, 0.0, self.spec.height_m)
         self.sim.run(1)
         r.coordination_number = self.sim.coordination_number()
+        r.packing = packing_state(self.sim.snapshot(), self.radius, self.spec.height_m)
         r.sim_time_s = self.sim.time_s
         self._put_in_run_contact_model()
         r.wall_time_s = time.perf_counter() - t_start

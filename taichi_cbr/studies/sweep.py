@@ -49,6 +49,7 @@ import numpy as np
 
 from taichi_cbr import __version__
 from taichi_cbr.io.files import publish
+from taichi_cbr.lab.params import DEFAULT_CONTACT_MODEL
 from taichi_cbr.io.files import write_json as write_json_atomic
 from taichi_cbr.studies.tasks import (  # noqa: F401  (re-exported)
     checkpoint_from_bytes,
@@ -84,7 +85,7 @@ SWEEP_AXES = {
     "wall_stiffness": 1e10,
     "wall_friction": 0.7,
     "speed_mm_s": None,  # None = the quasi-static default (PenetrationConfig.speed_m_s)
-    "contact_model": "linear",
+    "contact_model": DEFAULT_CONTACT_MODEL,
 }
 # besides these, any name of the parameter registry (taichi_cbr.registry) is a sweep parameter
 
@@ -275,14 +276,17 @@ def _row(task: dict, record: dict | None, lab=None, window_mm: float = 0.5) -> d
 
 
 def _write_table(path: Path, rows: list[dict]) -> None:
-    columns = list(rows[0]) if rows else list(SWEEP_AXES) + list(RESULT_COLUMNS)
+    columns = list(SWEEP_AXES) + list(RESULT_COLUMNS)
+    if rows:  # every row's columns, in first-seen order (rows of other contact models add theirs)
+        columns = list(dict.fromkeys(k for row in rows for k in row))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
     with os.fdopen(fd, "w", newline="") as fh:
         fh.write(f"# taichi_cbr {__version__} sweep: one row per task; task files in tasks/\n")
         w = csv.DictWriter(fh, fieldnames=columns)
         w.writeheader()
         for row in rows:
-            w.writerow({k: ("" if v is None else (repr(v) if isinstance(v, float) else v)) for k, v in row.items()})
+            w.writerow({k: ("" if row.get(k) is None else (repr(row[k]) if isinstance(row[k], float) else row[k]))
+                        for k in columns})
     publish(tmp, path)
 
 
@@ -291,7 +295,8 @@ def _default_progress(message: str) -> None:
 
 
 def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, window_mm: float = 0.5,
-              progress: Callable[[str], None] | bool | None = True, task_fn: Callable = sweep_task) -> SweepResult:
+              progress: Callable[[str], None] | bool | None = True, task_fn: Callable = sweep_task,
+              specimens_dir=None) -> SweepResult:
     """Run every task not already finished in ``out_dir/tasks`` and write ``out_dir/sweep.csv``.
 
     ``executor``: an :class:`~taichi_cbr.studies.executor.Executor` (default: a local process pool,
@@ -299,6 +304,8 @@ def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, wind
     recording path / list of paths) to rank the results by their error against it (columns
     max/mean/bias error; progress shows the best so far). ``progress``: True (lines on stderr),
     False, or a callable taking one line. ``task_fn``: the function run per task (tests).
+    ``specimens_dir``: where the shared specimens of ``form_with`` tasks are kept (default
+    ``out_dir/specimens``; sweeps that share it share their specimens).
     A task that raises is recorded as failed (and rerun next time); an interruption
     (KeyboardInterrupt, a killed process) leaves the finished task files in place.
     """
@@ -348,7 +355,8 @@ def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, wind
         executor = executor or get_executor()
         try:
             say(f"sweep: {len(pending)} of {total} tasks to run on {executor.describe()}")
-            specimens = _form_shared_specimens([t for _k, t in pending], out, executor, say)
+            specimens = _form_shared_specimens([t for _k, t in pending], Path(specimens_dir or out / "specimens"),
+                                               executor, say)
             futures = {}
             for key, task in pending:
                 forming = forming_task_of(task)
@@ -390,8 +398,8 @@ def _failed(message: str):
     raise RuntimeError(message)
 
 
-def _form_shared_specimens(tasks: list[dict], out: Path, executor, say) -> dict:
-    """Form (or read from ``out/specimens``) every specimen the ``form_with`` tasks share:
+def _form_shared_specimens(tasks: list[dict], folder: Path, executor, say) -> dict:
+    """Form (or read from ``folder``) every specimen the ``form_with`` tasks share:
     forming key -> checkpoint bytes, or the error text of a forming that failed."""
     wanted = {}
     for task in tasks:
@@ -400,8 +408,7 @@ def _form_shared_specimens(tasks: list[dict], out: Path, executor, say) -> dict:
             wanted.setdefault(task_key(forming), forming)
     if not wanted:
         return {}
-    folder = out / "specimens"
-    folder.mkdir(exist_ok=True)
+    folder.mkdir(parents=True, exist_ok=True)
     found = {}
     for key in wanted:
         path = folder / f"{key}.npz"
