@@ -211,12 +211,15 @@ class LabCurve:
         return f"the {len(d)} recorded depths from {d[0]:g} to {d[-1]:g} mm"
 
 
-def load_lab_curve(paths, depth_range_mm: tuple = DEPTH_RANGE_MM, min_points: int = 3) -> LabCurve:
+def load_lab_curve(paths, depth_range_mm: tuple = DEPTH_RANGE_MM, min_points: int = 3,
+                   require_positive: bool = True) -> LabCurve:
     """Read one or several replicate recordings (CSV, depth mm / force kN) as a :class:`LabCurve`.
 
     Raises :class:`~taichi_cbr.lab.recording.RecordingError` for an unreadable file and
     :class:`CalibrationError` when the recordings cannot be compared: no common depth range,
-    fewer than ``min_points`` recorded depths in ``depth_range_mm``, a zero force at a counted depth.
+    fewer than ``min_points`` recorded depths in ``depth_range_mm``, a zero force at a counted depth
+    (unless ``require_positive`` is False: measures in force, not relative force, allow zeros; a
+    recording with no positive force at a counted depth is still an error).
     """
     from taichi_cbr.lab.recording import average_recordings, read_recording
 
@@ -244,6 +247,10 @@ def load_lab_curve(paths, depth_range_mm: tuple = DEPTH_RANGE_MM, min_points: in
             f"{depth[0]:g} to {depth[-1]:g} mm); the error is measured at every recorded depth in "
             f"[{lo:g}, {hi:g}] mm and needs at least {min_points}")
     zero = np.nonzero(counted & (force <= 0))[0]
+    if not require_positive and zero.size < counted.sum():
+        zero = zero[:0]
+    if zero.size and not require_positive:
+        raise CalibrationError(f"{name}: the force is <= 0 kN at every counted depth from {lo:g} to {hi:g} mm")
     if zero.size:
         raise CalibrationError(
             f"{name}: the force is {force[zero[0]]:g} kN at {depth[zero[0]]:g} mm, so the relative error is "

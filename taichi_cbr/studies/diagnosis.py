@@ -1,0 +1,756 @@
+"""Diagnosis of a mismatch between a simulation and a recording: locate it, name the physics left out.
+
+Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
+
+1. **Baseline and its scatter.** The given model (``MicroParameters()`` and the preset's
+   ``FormingProtocol`` unless ``--params`` / ``--set`` change them) is run on S seeds; the
+   baseline's formed specimens are the common random numbers of every later run. The seed curves
+   at the counted depths give the envelope and its covariance
+   (:func:`~taichi_cbr.studies.signatures.seed_envelope`); the recording's noise comes from its
+   replicates, else its high-frequency residual, at least 2 %.
+2. **Locate.** z(d) per depth, the depth ranges where |z| > 2, and the signature features of the
+   recording against the seeds' band (:func:`~taichi_cbr.studies.signatures.feature_bands`).
+3. **Candidates** (:mod:`taichi_cbr.studies.candidates`), ordered by how well their declared
+   signature matches the departures. Simulated candidates run a fixed grid of values on every
+   seed (penetration-only ones on the baseline's formed specimens), through the executor; every
+   run is a file keyed by a hash of its inputs, so a rerun (or another recording of the same
+   specimen) reads them back. The fit interpolates the seed curves linearly (in log value for a
+   log range) between grid values and fits a common force factor in closed form where the
+   candidate declares one; post-processing candidates transform the baseline's seed curves.
+4. **Select.** chi^2 under the covariance of the seed scatter plus the recording noise, BIC =
+   chi^2 + k ln n (n counted depths, k fitted parameters; the baseline has k = 0). A candidate
+   *explains* the mismatch when its BIC is lower than the baseline's by at least
+   ``accept_delta_bic`` (6: "strong"), lower than that of a common force factor alone by at least
+   ``nested_delta_bic`` (2) when it fits such a factor too, and its paired per-seed misfit (same
+   seeds, same specimens) is lower than the baseline's on more than half of the seeds. Else: the
+   baseline misfit is consistent with chi^2_n (tail probability >= 0.01): "within the simulation's
+   scatter"; otherwise "none of my candidates explains it" with a description of the residual.
+5. **Report**: ``diagnosis.json`` + ``report.html`` (:func:`taichi_cbr.report.write_diagnosis_report`),
+   ``diagnosis.png``, a summary on the terminal.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from taichi_cbr import __version__
+from taichi_cbr.studies import signatures as sig
+from taichi_cbr.studies.calibration import (CalibrationError, LabCurve, _hash, _params_dict, _spec_dict,
+                                            load_lab_curve, sample_curve)
+from taichi_cbr.studies.candidates import BaseSetup, Candidate, RunSetup, get_candidates
+
+__all__ = ["DiagnosisError", "DiagnosisConfig", "DiagnosisResult", "diagnose", "rmse_percent", "simulated_curves",
+           "summary_lines", "VERDICTS"]
+
+VERDICTS = ("explained", "within_scatter", "unexplained")
+DIAGNOSIS_FORMAT = "taichi_cbr.diagnosis-result/1"
+
+
+class DiagnosisError(CalibrationError):
+    """Bad input to a diagnosis, or a baseline that cannot be run."""
+
+
+@dataclass(frozen=True)
+class DiagnosisConfig:
+    """Settings of a diagnosis.
+
+    seeds: replicate seeds (>= 2, distinct); candidates: names from the candidate table (None:
+    all); depth_range_mm: the counted recorded depths [mm]; window_mm: smoothing window of the
+    simulated force at a recorded depth [mm] (as in calibrate); noise_fraction: the least relative
+    noise of a recording [-]; accept_delta_bic / nested_delta_bic: the criterion (module
+    docstring); max_simulated_candidates: simulate only the best-matching ones (None: all).
+    """
+
+    seeds: tuple = (1, 2, 3)
+    candidates: tuple | None = None
+    depth_range_mm: tuple = (1.0, 8.0)
+    window_mm: float = 0.5
+    noise_fraction: float = sig.DEFAULT_NOISE_FRACTION
+    accept_delta_bic: float = 6.0
+    nested_delta_bic: float = 2.0
+    max_simulated_candidates: int | None = None
+
+    def __post_init__(self):
+        seeds = tuple(int(s) for s in self.seeds)
+        if len(seeds) < 2 or len(set(seeds)) != len(seeds):
+            raise DiagnosisError(f"a diagnosis needs at least 2 distinct seeds (the scatter of the simulation), "
+                                 f"got {list(self.seeds)}")
+        object.__setattr__(self, "seeds", seeds)
+        if self.candidates is not None:
+            try:
+                get_candidates(self.candidates)
+            except ValueError as exc:
+                raise DiagnosisError(str(exc)) from None
+            object.__setattr__(self, "candidates", tuple(self.candidates))
+        lo, hi = (float(x) for x in self.depth_range_mm)
+        if not 0 <= lo < hi:
+            raise DiagnosisError(f"depth range must be 0 <= from < to (mm), got {lo:g}-{hi:g}")
+        object.__setattr__(self, "depth_range_mm", (lo, hi))
+        if not (self.window_mm >= 0 and math.isfinite(self.window_mm)):
+            raise DiagnosisError(f"window must be >= 0 mm, got {self.window_mm!r}")
+        if not 0 <= self.noise_fraction < 1:
+            raise DiagnosisError(f"noise fraction must be in [0, 1), got {self.noise_fraction!r}")
+        for name in ("accept_delta_bic", "nested_delta_bic"):
+            if not getattr(self, name) >= 0:
+                raise DiagnosisError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.max_simulated_candidates is not None and int(self.max_simulated_candidates) < 0:
+            raise DiagnosisError(f"max_simulated_candidates must be >= 0, got {self.max_simulated_candidates!r}")
+
+
+@dataclass
+class DiagnosisResult:
+    verdict: str  # one of VERDICTS
+    message: str
+    best: dict | None
+    candidates: list
+    data: dict
+    files: dict
+
+
+def rmse_percent(lab_kN, model_kN) -> float:
+    """Root-mean-square force difference over the counted depths, in % of the recording's mean force."""
+    lab = np.asarray(lab_kN, dtype=float)
+    return float(np.sqrt(np.mean((lab - np.asarray(model_kN, dtype=float)) ** 2)) / max(np.mean(np.abs(lab)), 1e-12)
+                 * 100.0)
+
+
+def _say_default(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------------------- simulations on disk
+class _Runs:
+    """Runs (setup, seed) pairs through the executor; formed specimens and results are files keyed
+    by a hash of every input (``cache/specimens/*.npz``, ``cache/runs/*.json``)."""
+
+    def __init__(self, base: BaseSetup, executor, cache_dir, say):
+        self.base, self.executor, self.say = base, executor, say
+        self.cache = Path(cache_dir) if cache_dir is not None else None
+        self.counts = {"simulations_run": 0, "simulations_from_disk": 0, "specimens_formed": 0,
+                       "specimens_from_disk": 0, "simulation_wall_s": 0.0}
+        self._specimens: dict[str, bytes] = {}
+
+    @staticmethod
+    def _forming_inputs(spec, protocol, params, seed):
+        return {"spec": _spec_dict(spec), "protocol": asdict(protocol), "params": _params_dict(params), "seed": seed}
+
+    def keys(self, setup: RunSetup, seed: int) -> tuple[str, str]:
+        b = self.base
+        fspec, fprot, fpar = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
+                                                                                 setup.params)
+        fkey = _hash(self._forming_inputs(fspec, fprot, fpar, seed))
+        key = _hash({"forming": fkey, "params": _params_dict(setup.params),
+                     "penetration": asdict(replace(setup.penetration, scale=setup.protocol.diameter_scale)),
+                     "crushing": None if setup.crushing is None else asdict(setup.crushing), "version": 1})
+        return fkey, key
+
+    def _path(self, kind, key, ext):
+        return None if self.cache is None else self.cache / kind / f"{key}.{ext}"
+
+    def _load_run(self, key):
+        import json
+
+        path = self._path("runs", key, "json")
+        if path is None or not path.exists():
+            return None
+        try:
+            return json.loads(path.read_text())["result"]
+        except (OSError, ValueError, KeyError):
+            return None
+
+    def _specimen(self, fkey):
+        if fkey in self._specimens:
+            return self._specimens[fkey]
+        path = self._path("specimens", fkey, "npz")
+        if path is not None and path.exists():
+            self._specimens[fkey] = path.read_bytes()
+            self.counts["specimens_from_disk"] += 1
+            return self._specimens[fkey]
+        return None
+
+    def run(self, jobs: list[tuple[str, RunSetup, int]]) -> dict:
+        """Run ``[(label, setup, seed), ...]``; returns ``{(label, seed): result or Exception}``."""
+        from taichi_cbr.io.files import publish, write_json
+        from taichi_cbr.studies.tasks import form_specimen_task, penetrate_task
+
+        out, todo = {}, []
+        for label, setup, seed in jobs:
+            fkey, key = self.keys(setup, seed)
+            res = self._load_run(key)
+            if res is not None:
+                self.counts["simulations_from_disk"] += 1
+                out[(label, seed)] = res
+            else:
+                todo.append((label, setup, seed, fkey, key))
+        if not todo:
+            return out
+        # forming, once per (forming inputs, seed)
+        need = {}
+        for label, setup, seed, fkey, key in todo:
+            if fkey not in need and self._specimen(fkey) is None:
+                b = self.base
+                spec, prot, par = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
+                                                                                     setup.params)
+                need[fkey] = (spec, prot, par, seed, label)
+        failed_forming = {}
+        if need:
+            futures = {self.executor.submit(form_specimen_task, s, p, q, seed): k for k, (s, p, q, seed, _) in
+                       need.items()}
+            for fut in self.executor.as_completed(list(futures)):
+                k = futures[fut]
+                try:
+                    res = fut.result()
+                except Exception as exc:  # a candidate's specimen that cannot be formed: that candidate fails
+                    failed_forming[k] = exc
+                    self.say(f"diagnose: forming ({need[k][4]}, seed {need[k][3]}) failed: {exc}")
+                    continue
+                self._specimens[k] = res["checkpoint"]
+                self.counts["specimens_formed"] += 1
+                self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
+                self.say(f"diagnose: formed a specimen ({need[k][4]}, seed {need[k][3]}) in {res['wall_s']:.1f} s")
+                path = self._path("specimens", k, "npz")
+                if path is not None:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = path.with_suffix(".tmp")
+                    tmp.write_bytes(res["checkpoint"])
+                    publish(tmp, path)
+        futures = {}
+        for label, setup, seed, fkey, key in todo:
+            if fkey in failed_forming:
+                out[(label, seed)] = failed_forming[fkey]
+                continue
+            fut = self.executor.submit(penetrate_task, self._specimens[fkey], setup.spec, setup.protocol,
+                                       setup.params, setup.penetration, setup.crushing)
+            futures[fut] = (label, setup, seed, key)
+        n_total, done = len(futures), 0
+        for fut in self.executor.as_completed(list(futures)):
+            label, setup, seed, key = futures[fut]
+            done += 1
+            try:
+                res = fut.result()
+            except Exception as exc:
+                out[(label, seed)] = exc
+                self.say(f"diagnose: run {done}/{n_total} {label} seed {seed} failed: {type(exc).__name__}: {exc}")
+                continue
+            self.counts["simulations_run"] += 1
+            self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
+            out[(label, seed)] = res
+            path = self._path("runs", key, "json")
+            if path is not None:
+                write_json(path, {"label": label, "seed": seed, "params": _params_dict(setup.params),
+                                  "package_version": __version__, "result": res})
+            self.say(f"diagnose: run {done}/{n_total} {label} seed {seed}: {res['wall_s']:.1f} s "
+                     f"({self.counts['simulations_run']} run, {self.counts['simulations_from_disk']} from disk)")
+        return out
+
+
+def simulated_curves(spec, setup: RunSetup, seeds, *, preset=None, params=None, penetration=None, executor=None,
+                     cache_dir=None, progress: Callable[[str], None] | bool = False) -> list[tuple]:
+    """The force-depth records ``[(depth_mm, force_kN)]`` of ``setup`` on ``seeds``, run as the diagnosis
+    runs them (``setup.reuse``: penetrating the specimen formed with the baseline ``preset`` /
+    ``params``), sharing the diagnosis's cache. For planting effects in test recordings."""
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.lab.specimen import get_protocol
+    from taichi_cbr.studies.executor import get_executor
+
+    protocol = setup.protocol if preset is None else (get_protocol(preset) if isinstance(preset, str) else preset)
+    base = BaseSetup(spec, protocol, params or MicroParameters(), penetration or PenetrationConfig())
+    say = _say_default if progress is True else (progress or (lambda _m: None))
+    own = executor is None
+    executor = executor or get_executor()
+    try:
+        res = _Runs(base, executor, cache_dir, say).run([("planted", setup, int(s)) for s in seeds])
+    finally:
+        if own:
+            executor.close()
+    out = []
+    for s in seeds:
+        r = res[("planted", int(s))]
+        if isinstance(r, Exception):
+            raise r
+        out.append((np.asarray(r["depth_mm"], float), np.asarray(r["force_kN"], float)))
+    return out
+
+
+# ----------------------------------------------------------------------------- fitting
+@dataclass
+class _Model:
+    """A model's seed curves at the counted depths (S, n) and full records per seed."""
+
+    per_seed: np.ndarray
+    curves: list  # [(depth_mm, force_kN)] per seed
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.per_seed.mean(axis=0)
+
+
+class _Scorer:
+    """chi^2, BIC and paired per-seed misfits of model curves against the recording."""
+
+    def __init__(self, lab_kN, env: sig.SeedEnvelope, noise_kN):
+        self.y, self.env, self.noise = np.asarray(lab_kN, float), env, np.asarray(noise_kN, float)
+        self.n = self.y.size
+
+    def misfit(self, model_kN, free_scale: bool) -> tuple[float, float]:
+        f = np.asarray(model_kN, float)
+        if not free_scale:
+            return sig.chi2(self.y - f, sig.covariance(self.env, self.noise, model_kN=f)), 1.0
+        a = 1.0
+        for _ in range(3):  # the covariance scales with the model: refit the factor twice
+            c, a = sig.chi2_with_scale(self.y, f, sig.covariance(self.env, self.noise, model_kN=a * f))
+        return c, a
+
+    def paired(self, per_seed, scale: float) -> np.ndarray:
+        out = []
+        for f in np.atleast_2d(per_seed):
+            g = scale * f
+            out.append(sig.chi2(self.y - g, sig.covariance(self.env, self.noise, n_mean=1, model_kN=g)))
+        return np.asarray(out)
+
+
+def _u(c: Candidate, v):
+    return np.log(v) if c.log else np.asarray(v, float)
+
+
+def _fit_grid(c: Candidate, nodes: list[tuple[float, _Model]], scorer: _Scorer, n_fine: int = 61) -> dict:
+    """Best value of a simulated candidate: the seed curves interpolated between the grid nodes."""
+    nodes = sorted(nodes, key=lambda t: t[0])
+    us = np.array([_u(c, v) for v, _ in nodes])
+    stacks = np.stack([m.per_seed for _, m in nodes])  # (G, S, n)
+    best = None
+    for u in np.linspace(us[0], us[-1], n_fine):
+        j = int(np.clip(np.searchsorted(us, u) - 1, 0, len(us) - 2))
+        t = 0.0 if us[j + 1] == us[j] else (u - us[j]) / (us[j + 1] - us[j])
+        per_seed = (1 - t) * stacks[j] + t * stacks[j + 1]
+        chi, a = scorer.misfit(per_seed.mean(axis=0), c.free_scale)
+        if best is None or chi < best["chi2"]:
+            best = {"chi2": chi, "scale": a, "value": float(np.exp(u) if c.log else u), "per_seed": per_seed}
+    return best
+
+
+def _grid_profile(c, nodes, scorer):
+    return [{"value": v, "chi2": scorer.misfit(m.mean, c.free_scale)[0]} for v, m in sorted(nodes, key=lambda t: t[0])]
+
+
+def _transform_model(model: _Model, transform, at_mm, window_mm) -> np.ndarray:
+    out = []
+    for d, f in model.curves:
+        x, g = transform.apply(np.maximum(np.asarray(d, float), 0.0), np.asarray(f, float))
+        order = np.argsort(x, kind="stable")
+        x, g = np.concatenate([[0.0], x[order]]), np.concatenate([[0.0], g[order]])
+        out.append(sample_curve(x, g, at_mm, window_mm))
+    return np.asarray(out)
+
+
+def _fit_post(c: Candidate, base_model: _Model, scorer: _Scorer, at_mm, window_mm) -> dict:
+    from taichi_cbr.lab.transforms import FrameCompliance, Seating
+
+    if c.name == "seating":
+        grid = [({"shift_mm": float(s), "toe_mm": float(t)}, Seating(float(s), float(t)))
+                for s in np.round(np.arange(0.0, 2.0001, 0.1), 3) for t in (0.0, 0.5, 1.0, 2.0)]
+    elif c.name == "frame_compliance":
+        fmax = max(float(np.max([np.max(f) for _, f in base_model.curves])), 1e-9)
+        grid = [({"compliance_mm_per_kN": float(v)}, FrameCompliance(float(v)))
+                for v in np.linspace(0.0, 2.0 / fmax, 41)]
+    else:  # pragma: no cover - the table holds only these two
+        raise DiagnosisError(f"no post-processing fit for {c.name}")
+    best = None
+    for values, tr in grid:
+        per_seed = _transform_model(base_model, tr, at_mm, window_mm)
+        chi, a = scorer.misfit(per_seed.mean(axis=0), c.free_scale)
+        if best is None or chi < best["chi2"]:
+            best = {"chi2": chi, "scale": a, "values": values, "per_seed": per_seed, "transform": tr.to_dict()}
+    return best
+
+
+# ----------------------------------------------------------------------------- the diagnosis
+def _model_from_results(results: dict, label: str, seeds, at_mm, window_mm) -> _Model | Exception:
+    per_seed, curves = [], []
+    for s in seeds:
+        r = results.get((label, s))
+        if isinstance(r, Exception):
+            return r
+        d, f = np.asarray(r["depth_mm"], float), np.asarray(r["force_kN"], float)
+        if d.size == 0 or d.max() < at_mm[-1] - 0.05:
+            return DiagnosisError(f"{label} seed {s}: the curve ends at {0 if d.size == 0 else d.max():.2f} mm, "
+                                  f"before {at_mm[-1]:g} mm")
+        per_seed.append(sample_curve(d, f, at_mm, window_mm))
+        curves.append((d, f))
+    return _Model(np.asarray(per_seed), curves)
+
+
+def _seed_features(model: _Model, lab: LabCurve, spacing: float) -> list[dict]:
+    out = []
+    for d, f in model.curves:
+        g = np.zeros(lab.depth_mm.size)
+        pos = lab.depth_mm > 0
+        g[pos] = sample_curve(d, f, lab.depth_mm[pos], spacing)
+        out.append(sig.curve_features(lab.depth_mm, np.maximum(g, 0.0), lab.depth_range_mm))
+    return out
+
+
+def _fmt_value(c: Candidate, fitted: dict) -> str:
+    parts = []
+    for k, v in fitted.items():
+        if k == "force_factor":
+            continue
+        parts.append(f"{k} = {v:.3g}")
+    if "force_factor" in fitted and fitted["force_factor"] != 1.0:
+        parts.append(f"force x {fitted['force_factor']:.2f}")
+    return ", ".join(parts)
+
+
+def _describe_residual(located, bands, lab_mean, base_mean, depths) -> str:
+    parts = []
+    for r in located:
+        parts.append(f"the recording lies {r['side']} the envelope from {r['from_mm']:g} to {r['to_mm']:g} mm "
+                     f"({r['mean_relative_percent']:+.0f} %)")
+    rel = (lab_mean - base_mean) / np.maximum(np.abs(base_mean), 1e-12)
+    if depths.size >= 4:
+        slope = np.polyfit(depths, rel, 1)[0]
+        parts.append(f"the relative residual changes by {slope * 100:+.0f} % per mm")
+    dep = [f"{n} (z = {b['z']:+.1f})" for n, b in bands.items() if b.get("departs")]
+    if dep:
+        parts.append("features outside the seeds' band: " + ", ".join(dep))
+    return "; ".join(parts) or "no depth range or feature leaves the band, but the misfit adds up over depths"
+
+
+def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisConfig | None = None,
+             penetration=None, crushing=None, executor=None, out_dir=None, cache_dir=None,
+             progress: Callable[[str], None] | bool = True, plot: bool = True) -> DiagnosisResult:
+    """Diagnose the mismatch between ``recording`` and the simulation of ``spec`` (module docstring).
+
+    recording: a CSV path, a list of replicate CSV paths or a :class:`LabCurve`; spec: the
+    :class:`~taichi_cbr.lab.gradation.SpecimenSpec`; preset: preset name or FormingProtocol;
+    params: the baseline MicroParameters (default ``MicroParameters()``); penetration: the
+    PenetrationConfig (default quasi-static); crushing: the baseline's CrushingConfig (None: off);
+    executor: default a local process pool (closed at the end); out_dir: diagnosis.json,
+    report.html, diagnosis.png; cache_dir: runs and formed specimens (default ``out_dir/cache``).
+    """
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.lab.specimen import get_protocol
+    from taichi_cbr.studies.executor import get_executor
+
+    t0 = time.perf_counter()
+    cfg = config or DiagnosisConfig()
+    say = _say_default if progress is True else (progress or (lambda _m: None))
+    if isinstance(recording, LabCurve):
+        lab = recording
+    else:
+        lab = load_lab_curve(recording, cfg.depth_range_mm, require_positive=False)
+    protocol = get_protocol(preset) if isinstance(preset, str) else preset
+    base = BaseSetup(spec, protocol, params or MicroParameters(), penetration or PenetrationConfig(), crushing)
+    seeds = list(cfg.seeds)
+    at = lab.counted_depths_mm
+    y = lab.counted_force_kN
+    out = Path(out_dir) if out_dir is not None else None
+    cache = Path(cache_dir) if cache_dir is not None else (out / "cache" if out is not None else None)
+    own = executor is None
+    executor = executor or get_executor()
+    runs = _Runs(base, executor, cache, say)
+    base_setup = RunSetup(spec, protocol, base.params, base.penetration, crushing, True)
+    try:
+        say(f"diagnose: {spec.name} · preset {protocol.name} · contact model {base.params.contact_model} · seeds "
+            f"{', '.join(map(str, seeds))} · {lab.describe_depths()} · on {executor.describe()}")
+        # 1. baseline and its scatter
+        res = runs.run([("baseline", base_setup, s) for s in seeds])
+        base_model = _model_from_results(res, "baseline", seeds, at, cfg.window_mm)
+        if isinstance(base_model, Exception):
+            raise DiagnosisError(f"the baseline cannot be run: {base_model}") from base_model
+        env = sig.seed_envelope(at, base_model.per_seed)
+        noise_all, noise_info = sig.recording_noise(lab.depth_mm, lab.force_kN,
+                                                    lab.std_kN if len(lab.paths) > 1 else None, cfg.noise_fraction)
+        noise = noise_all[lab.counted]
+        scorer = _Scorer(y, env, noise)
+        n = y.size
+        chi_base = sig.chi2(y - env.mean_kN, sig.covariance(env, noise))
+        p_base = sig.chi2_tail(chi_base, n)
+        rmse_base = rmse_percent(y, env.mean_kN)
+        # 2. locate
+        located = sig.locate_ranges(at, y, env, noise)
+        spacing = float(np.median(np.diff(lab.depth_mm))) if lab.depth_mm.size > 1 else cfg.window_mm
+        rec_features = sig.curve_features(lab.depth_mm, lab.force_kN, lab.depth_range_mm)
+        bands = sig.feature_bands(rec_features, _seed_features(base_model, lab, spacing))
+        say(f"diagnose: baseline chi2 {chi_base:.1f} over {n} depths (P = {p_base:.3g}), RMSE {rmse_base:.1f} % of "
+            f"the recording's mean force; seed level scatter {env.level_sd * 100:.0f} %; recording noise "
+            f"{noise_info['fraction'] * 100:.1f} % ({noise_info['method']})")
+        for r in located:
+            say(f"diagnose: {r['side']} the envelope from {r['from_mm']:g} to {r['to_mm']:g} mm "
+                f"(max |z| {r['max_z']:.1f}, {r['mean_relative_percent']:+.0f} %)")
+        for name, b in bands.items():
+            if b["band"] is not None:
+                say(f"diagnose: feature {name}: {b['value']:.3g} (seeds {b['band'][0]:.3g} .. {b['band'][1]:.3g}, "
+                    f"z {b['z']:+.1f}){'  <- leaves the band' if b['departs'] else ''}")
+        # 3. candidates, best-matching signature first
+        cands = list(get_candidates(cfg.candidates))
+        match = {c.name: sig.signature_match(bands, c.signature, c.two_sided) for c in cands}
+        cands.sort(key=lambda c: -match[c.name])
+        simulated = [c for c in cands if c.simulated]
+        if cfg.max_simulated_candidates is not None:
+            skipped = {c.name for c in simulated[int(cfg.max_simulated_candidates):]}
+        else:
+            skipped = set()
+        say("diagnose: candidates by signature match: " + ", ".join(f"{c.name} {match[c.name]:+.2f}" for c in cands))
+        chi_scale, a_scale = scorer.misfit(env.mean_kN, True)
+        bic_base = chi_base
+        bic_scale = chi_scale + math.log(n)
+        rows = []
+        base_paired = scorer.paired(base_model.per_seed, 1.0)
+        for c in cands:
+            row = {"name": c.name, "effect": c.effect, "parameter": c.parameter, "stage": c.stage, "k": c.k,
+                   "signature": c.signature, "signature_match": match[c.name], "free_force_scale": c.free_scale}
+            t_c = time.perf_counter()
+            n_before = dict(runs.counts)
+            if c.name in skipped:
+                rows.append({**row, "status": "skipped", "reason": "signature match below the simulated budget"})
+                continue
+            if c.simulated:
+                vals = list(c.values(base))
+                say(f"diagnose: candidate {c.name} ({c.effect}): {c.parameter} at {', '.join(f'{v:.3g}' for v in vals)}"
+                    f" x {len(seeds)} seeds")
+                jobs = [(f"{c.name}={v:.6g}", c.setup(v, base), s) for v in vals for s in seeds]
+                res = runs.run(jobs)
+                nodes, failure = [], None
+                for v in vals:
+                    m = _model_from_results(res, f"{c.name}={v:.6g}", seeds, at, cfg.window_mm)
+                    if isinstance(m, Exception):
+                        failure = f"{c.parameter} = {v:.3g}: {type(m).__name__}: {m}"
+                        break
+                    nodes.append((v, m))
+                bv = c.baseline_value(base)
+                if bv is not None and c.low <= bv <= c.high and all(abs(bv - v) > 1e-12 * max(1, abs(v)) for v in vals):
+                    nodes.append((bv, base_model))
+                if failure:
+                    rows.append({**row, "status": "failed", "reason": failure})
+                    say(f"diagnose: candidate {c.name} failed: {failure}")
+                    continue
+                fit = _fit_grid(c, nodes, scorer)
+                fitted = {c.parameter.split(" ")[0]: fit["value"]}
+                row["grid"] = _grid_profile(c, nodes, scorer)
+            else:
+                fit = _fit_post(c, base_model, scorer, at, cfg.window_mm)
+                fitted = dict(fit["values"])
+                row["transform"] = fit["transform"]
+            if c.free_scale:
+                fitted["force_factor"] = fit["scale"]
+            chi = fit["chi2"]
+            bic = chi + c.k * math.log(n)
+            model_kN = fit["scale"] * fit["per_seed"].mean(axis=0)
+            paired = scorer.paired(fit["per_seed"], fit["scale"])
+            improved = int(np.count_nonzero(paired < base_paired))
+            d_base = bic_base - bic
+            d_scale = bic_scale - bic if c.free_scale else None
+            accepted = bool(d_base >= cfg.accept_delta_bic and improved * 2 > len(seeds)
+                            and (d_scale is None or d_scale >= cfg.nested_delta_bic))
+            rmse = rmse_percent(y, model_kN)
+            cost = {"simulations_run": runs.counts["simulations_run"] - n_before["simulations_run"],
+                    "simulations_from_disk": runs.counts["simulations_from_disk"] - n_before["simulations_from_disk"],
+                    "specimens_formed": runs.counts["specimens_formed"] - n_before["specimens_formed"],
+                    "simulation_wall_s": runs.counts["simulation_wall_s"] - n_before["simulation_wall_s"],
+                    "wall_s": time.perf_counter() - t_c}
+            rows.append({**row, "status": "fitted", "fitted": fitted, "chi2": chi, "bic": bic,
+                         "delta_bic_vs_baseline": d_base, "delta_bic_vs_force_factor": d_scale,
+                         "paired_chi2": paired.tolist(), "seeds_improved": improved, "accepted": accepted,
+                         "rmse_percent": rmse, "misfit_cut": rmse_base / max(rmse, 1e-12), "model_kN": model_kN.tolist(),
+                         "cost": cost})
+            say(f"diagnose: candidate {c.name}: {_fmt_value(c, fitted)}: chi2 {chi:.1f}, BIC {bic:.1f} (baseline "
+                f"{bic_base:.1f}; dBIC {d_base:+.1f}), {improved}/{len(seeds)} seeds better, RMSE {rmse:.1f} %"
+                f"{' -> explains' if accepted else ''}")
+    finally:
+        if own:
+            executor.close()
+
+    # 4. select
+    fitted_rows = [r for r in rows if r["status"] == "fitted"]
+    ranked = sorted(fitted_rows, key=lambda r: r["bic"])
+    accepted = [r for r in ranked if r["accepted"]]
+    best = accepted[0] if accepted else None
+    scale_row = {"name": "force_factor", "effect": "common force factor alone (no named physics)", "k": 1,
+                 "chi2": chi_scale, "bic": bic_scale, "delta_bic_vs_baseline": bic_base - bic_scale,
+                 "fitted": {"force_factor": a_scale}, "rmse_percent": rmse_percent(y, a_scale * env.mean_kN)}
+    if best is not None:
+        verdict = "explained"
+        runner_up = [r for r in accepted[1:] if r["bic"] - best["bic"] < 2.0]
+        message = (f"{best['effect']} explains the mismatch (misfit cut {best['misfit_cut']:.1f}x, beyond the "
+                   f"scatter): {_fmt_value(None, best['fitted'])}; RMSE {rmse_base:.1f} % -> {best['rmse_percent']:.1f} %, "
+                   f"dBIC {best['delta_bic_vs_baseline']:.1f} against the baseline, better on "
+                   f"{best['seeds_improved']}/{len(seeds)} seeds")
+        if runner_up:
+            message += "; nearly as good: " + ", ".join(r["effect"] for r in runner_up)
+        rmse_after = best["rmse_percent"]
+        model_after = np.asarray(best["model_kN"])
+    elif p_base >= 0.01:
+        verdict = "within_scatter"
+        message = (f"within the simulation's scatter: nothing to add (baseline chi2 {chi_base:.1f} over {n} depths, "
+                   f"P = {p_base:.2g}; no candidate improves the BIC by {cfg.accept_delta_bic:g} on most seeds)")
+        rmse_after, model_after = rmse_base, env.mean_kN
+    else:
+        verdict = "unexplained"
+        looks = _describe_residual(located, bands, y, env.mean_kN, at)
+        if scale_row["delta_bic_vs_baseline"] >= cfg.accept_delta_bic:
+            looks = f"a common force factor x{a_scale:.2f} (a level the stiffness and density in range do not reach); " + looks
+        message = (f"none of my candidates explains it (baseline chi2 {chi_base:.1f} over {n} depths, P = {p_base:.2g}); "
+                   f"the residual looks like: {looks}")
+        rmse_after, model_after = rmse_base, env.mean_kN
+    say(f"diagnose: {verdict}: {message}")
+    wall = time.perf_counter() - t0
+    data = _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base,
+                   located, bands, rows, ranked, scale_row, verdict, message, best, rmse_after, runs.counts, wall,
+                   cache)
+    files = {}
+    if out is not None:
+        from taichi_cbr.report import write_diagnosis_report
+
+        if plot:
+            _plot(out / "diagnosis.png", lab, env, best, model_after, verdict, spec.name)
+            data["figures"] = [{"file": "diagnosis.png", "caption": "recording, baseline envelope (mean and 2 sd over "
+                                                                     "the seeds), best candidate; residuals before and after"}]
+            files["diagnosis_png"] = str(out / "diagnosis.png")
+        files["report_html"] = str(write_diagnosis_report(out, data))
+        files["diagnosis_json"] = str(out / "diagnosis.json")
+    return DiagnosisResult(verdict, message, best, rows, data, files)
+
+
+def _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base, located,
+            bands, rows, ranked, scale_row, verdict, message, best, rmse_after, counts, wall, cache) -> dict:
+    import taichi
+
+    n = int(lab.counted.sum())
+    table_rows = []
+    for r in ranked:
+        table_rows.append([r["name"], r["effect"], _fmt_value(None, r["fitted"]), r["k"], round(r["chi2"], 2),
+                           round(r["bic"], 2), round(r["delta_bic_vs_baseline"], 2),
+                           None if r["delta_bic_vs_force_factor"] is None else round(r["delta_bic_vs_force_factor"], 2),
+                           f"{r['seeds_improved']}/{len(seeds)}", round(r["rmse_percent"], 2), r["accepted"],
+                           r["cost"]["simulations_run"] + r["cost"]["simulations_from_disk"]])
+    for r in rows:
+        if r["status"] != "fitted":
+            table_rows.append([r["name"], r["effect"], r["status"], r["k"], None, None, None, None, None, None, False,
+                               0])
+    return {
+        "title": f"Diagnosis: {spec.name} against {Path(lab.paths[0]).name}",
+        "format_detail": DIAGNOSIS_FORMAT,
+        "subject": {"recordings": list(lab.paths), "specimen": spec.name, "preset": protocol.name},
+        "summary": {"verdict": verdict, "message": message, "rmse_before_percent": rmse_base,
+                    "rmse_after_percent": rmse_after, "baseline_chi2": chi_base, "counted_depths": n,
+                    "baseline_chi2_tail_probability": p_base, "seed_level_scatter_percent": env.level_sd * 100.0,
+                    "recording_noise_percent": noise_info["fraction"] * 100.0,
+                    "simulations_run": counts["simulations_run"], "simulations_from_disk": counts["simulations_from_disk"],
+                    "specimens_formed": counts["specimens_formed"], "wall_s": wall},
+        "findings": [message] + [f"{r['side']} the envelope from {r['from_mm']:g} to {r['to_mm']:g} mm "
+                                 f"({r['mean_relative_percent']:+.0f} %, max |z| {r['max_z']:.1f})" for r in located],
+        "warnings": ([] if len(seeds) >= 3 else [f"{len(seeds)} seeds: the scatter of the simulation is poorly known"]),
+        "tables": [{"caption": "candidates ranked by BIC (lower is better); accepted = explains the mismatch",
+                    "columns": ["name", "effect", "fitted", "k", "chi2", "BIC", "dBIC vs baseline",
+                                "dBIC vs force factor", "seeds better", "RMSE %", "accepted", "simulations"],
+                    "rows": table_rows},
+                   {"caption": "signature features: recording against the seeds' band (2 sd)",
+                    "columns": ["feature", "unit", "recording", "seed mean", "band low", "band high", "z", "leaves"],
+                    "rows": [[k, sig.FEATURES[k][0], b["value"], b["seed_mean"],
+                              None if b["band"] is None else b["band"][0], None if b["band"] is None else b["band"][1],
+                              b["z"], b["departs"]] for k, b in bands.items()]}],
+        "parameters": {"seeds": seeds, "config": {k: (list(v) if isinstance(v, tuple) else v)
+                                                  for k, v in asdict(cfg).items()},
+                       "base_params": _params_dict(base.params), "protocol": asdict(protocol),
+                       "penetration": asdict(base.penetration),
+                       "crushing": None if base.crushing is None else asdict(base.crushing),
+                       "specimen": _spec_dict(spec), "cache_dir": None if cache is None else str(cache)},
+        "verdict": verdict, "message": message, "rmse_before_percent": rmse_base, "rmse_after_percent": rmse_after,
+        "best": None if best is None else {k: v for k, v in best.items() if k != "model_kN"},
+        "seeds": seeds,
+        "versions": {"taichi_cbr": __version__, "taichi": ".".join(map(str, taichi.__version__)),
+                     "numpy": np.__version__, "python": sys.version.split()[0]},
+        "recording": {"paths": list(lab.paths), "depth_mm": lab.depth_mm.tolist(), "force_kN": lab.force_kN.tolist(),
+                      "noise": noise_info, "counted_depths_mm": lab.counted_depths_mm.tolist()},
+        "baseline": {"mean_kN": env.mean_kN.tolist(), "per_seed_kN": env.per_seed_kN.tolist(),
+                     "level_sd": env.level_sd, "jitter_sd_kN": env.jitter_sd_kN.tolist(), "chi2": chi_base,
+                     "chi2_tail_probability": p_base, "noise_kN": np.asarray(noise).tolist()},
+        "located": located, "features": bands,
+        "criterion": {"definition": "chi2 = r^T C^-1 r, C = (1 + 1/S)(tau^2 f f^T + diag(sigma_j^2)) + diag(noise^2); "
+                                    "BIC = chi2 + k ln n; explains: dBIC vs baseline >= accept_delta_bic, vs the force "
+                                    "factor alone >= nested_delta_bic (candidates that fit one), better on more than "
+                                    "half of the seeds (paired)", "n": n,
+                      "accept_delta_bic": cfg.accept_delta_bic, "nested_delta_bic": cfg.nested_delta_bic},
+        "force_factor_reference": scale_row,
+        "candidates": rows, "counts": dict(counts), "wall_s": wall,
+    }
+
+
+def _plot(path: Path, lab: LabCurve, env: sig.SeedEnvelope, best, model_after, verdict, name) -> None:
+    import os
+    import tempfile
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from taichi_cbr.io.files import publish
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7.0, 6.4), dpi=110, sharex=True,
+                                  gridspec_kw={"height_ratios": [2.2, 1]})
+    d = env.depth_mm
+    lo, hi = env.mean_kN - 2 * env.band_kN, env.mean_kN + 2 * env.band_kN
+    ax.fill_between(d, lo, hi, color="#9ecae1", alpha=0.5, lw=0, label=f"baseline, 2 sd over {env.n_seeds} seeds")
+    for f in env.per_seed_kN:
+        ax.plot(d, f, color="#3182bd", lw=0.6, alpha=0.6)
+    ax.plot(d, env.mean_kN, color="#08519c", lw=1.8, label="baseline mean")
+    if best is not None:
+        ax.plot(d, best["model_kN"], color="#c0392b", lw=2.0, label=f"{best['effect']}: {_fmt_value(None, best['fitted'])}")
+    ax.plot(lab.depth_mm, lab.force_kN, "o", ms=3.5, color="black", label="recording", zorder=5)
+    ax.set_ylabel("penetration force (kN)")
+    ax.set_title(f"{name} · {verdict}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    y = lab.counted_force_kN
+    scale = max(float(np.mean(np.abs(y))), 1e-12)
+    ax2.axhline(0, color="gray", lw=0.8)
+    ax2.fill_between(d, -2 * env.band_kN / scale * 100, 2 * env.band_kN / scale * 100, color="#9ecae1", alpha=0.5, lw=0)
+    ax2.plot(d, (y - env.mean_kN) / scale * 100, "o-", color="#08519c", ms=3, lw=1, label="recording - baseline")
+    if best is not None:
+        ax2.plot(d, (y - np.asarray(model_after)) / scale * 100, "s-", color="#c0392b", ms=3, lw=1,
+                 label="recording - best candidate")
+    ax2.set_xlabel("penetration depth (mm)")
+    ax2.set_ylabel("residual (% of mean force)")
+    ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=7)
+    ax2.set_xlim(0, max(8.0, float(d[-1])))
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".png")
+    os.close(fd)
+    fig.savefig(tmp)
+    plt.close(fig)
+    publish(tmp, path)
+
+
+def summary_lines(result: DiagnosisResult) -> list[str]:
+    """The terminal summary of a diagnosis."""
+    d = result.data
+    lines = [f"{result.verdict}: {result.message}",
+             f"  RMSE {d['rmse_before_percent']:.1f} % -> {d['rmse_after_percent']:.1f} % of the recording's mean force"]
+    for r in d["located"]:
+        lines.append(f"  located: {r['side']} the envelope {r['from_mm']:g}-{r['to_mm']:g} mm "
+                     f"({r['mean_relative_percent']:+.0f} %)")
+    lines.append("  candidates (BIC, lower is better; baseline %.1f):" % d["baseline"]["chi2"])
+    for r in sorted([r for r in d["candidates"] if r["status"] == "fitted"], key=lambda r: r["bic"]):
+        lines.append(f"    {r['name']:<17} {r['bic']:8.1f}  dBIC {r['delta_bic_vs_baseline']:+7.1f}  "
+                     f"{r['seeds_improved']}/{len(d['seeds'])} seeds  {_fmt_value(None, r['fitted'])}"
+                     f"{'  <- explains' if r['accepted'] else ''}")
+    for r in d["candidates"]:
+        if r["status"] != "fitted":
+            lines.append(f"    {r['name']:<17} {r['status']}: {r.get('reason', '')}")
+    c = d["counts"]
+    lines.append(f"  {c['simulations_run']} simulations run, {c['simulations_from_disk']} read from disk, "
+                 f"{c['specimens_formed']} specimens formed; {d['wall_s']:.1f} s")
+    return lines

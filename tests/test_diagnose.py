@@ -1,0 +1,222 @@
+"""Diagnosis of a mismatch (taichi_cbr/studies/diagnosis.py): pure features and statistics on synthetic
+curves; then planted effects on tiny specimens (rolling resistance, seating, none)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from taichi_cbr.lab.gradation import named_specimen
+from taichi_cbr.lab.params import MicroParameters
+from taichi_cbr.lab.recording import RecordingError, write_curve_csv
+from taichi_cbr.lab.transforms import Seating
+from taichi_cbr.studies import signatures as sig
+from taichi_cbr.studies.calibration import CalibrationError, lab_like_recording
+from taichi_cbr.studies.candidates import CANDIDATES, BaseSetup, get_candidates
+from taichi_cbr.studies.diagnosis import DiagnosisConfig, DiagnosisError, diagnose, rmse_percent, simulated_curves
+from taichi_cbr.studies.executor import SerialExecutor
+
+DEPTHS = np.arange(0.0, 8.001, 0.5)
+
+
+def write(path, depth, force):
+    write_curve_csv(path, np.asarray(depth, float), np.asarray(force, float))
+    return str(path)
+
+
+# --------------------------------------------------------------------------- pure functions
+def test_seed_envelope_separates_a_common_level_from_per_depth_jitter():
+    rng = np.random.default_rng(0)
+    d = np.arange(1.0, 8.01, 0.5)
+    m = 0.1 * d
+    levels = np.array([-0.3, 0.0, 0.3])
+    seeds = np.array([(1 + o) * m + rng.normal(0, 0.002, d.size) for o in levels])
+    env = sig.seed_envelope(d, seeds)
+    assert env.level_sd == pytest.approx(0.3 * 1.0, rel=0.15)  # sd of -0.3, 0, 0.3 is 0.3
+    assert np.all(env.jitter_sd_kN < 0.01)
+    with pytest.raises(ValueError, match="at least 2 seeds"):
+        sig.seed_envelope(d, seeds[:1])
+
+
+def test_recording_noise_from_the_high_frequency_residual_or_the_default():
+    rng = np.random.default_rng(1)
+    d = np.arange(0.5, 8.01, 0.5)
+    smooth = 2.0 * d ** 0.8
+    noisy = smooth * (1 + rng.normal(0, 0.06, d.size))
+    _, info = sig.recording_noise(d, noisy)
+    assert 0.03 < info["fraction"] < 0.12 and "residual" in info["method"]
+    _, info = sig.recording_noise(d, smooth)
+    assert info["fraction"] == sig.DEFAULT_NOISE_FRACTION and "default" in info["method"]
+    noise, info = sig.recording_noise(d, smooth, replicate_sd_kN=0.1 * smooth)
+    assert info["method"] == "replicate recordings" and noise[-1] == pytest.approx(0.1 * smooth[-1])
+
+
+def test_features_see_a_seating_shift_a_toe_softening_and_drops():
+    d = np.linspace(0, 8, 801)
+    straight = 0.5 * d
+    f0 = sig.curve_features(DEPTHS, np.interp(DEPTHS, d, straight))
+    assert f0["zero_offset_mm"] == pytest.approx(0.0, abs=1e-6) and abs(f0["initial_curvature"]) < 1e-6
+    x, f = Seating(0.6, 0.4).apply(d, straight)
+    seated = np.interp(DEPTHS, x, f, left=0.0)
+    f1 = sig.curve_features(DEPTHS, seated)
+    assert f1["zero_offset_mm"] == pytest.approx(0.6 + 0.2, abs=0.05)  # d0 + L/2
+    assert f1["initial_curvature"] > 0.1
+    soft = sig.curve_features(DEPTHS, 3.0 * (1 - np.exp(-DEPTHS / 2.0)))
+    assert soft["late_curvature"] < -0.1 and soft["ratio_5_2.5"] < 2.0
+    jag = np.interp(DEPTHS, d, straight)
+    jag[[6, 10]] *= 0.7
+    assert sig.curve_features(DEPTHS, jag)["load_drops"] == 2
+
+
+def test_chi2_with_a_free_force_factor_and_the_located_range():
+    d = np.arange(1.0, 8.01, 0.5)
+    m = 0.1 * d
+    env = sig.seed_envelope(d, np.array([0.9 * m, 1.1 * m]) + np.array([[0.001], [-0.001]]))
+    noise = 0.02 * m
+    chi, a = sig.chi2_with_scale(1.7 * m, m, sig.covariance(env, noise, model_kN=1.7 * m))
+    assert a == pytest.approx(1.7, rel=1e-6) and chi == pytest.approx(0.0, abs=1e-9)
+    lab = m.copy()
+    lab[(d >= 4) & (d <= 6)] *= 2.0  # a bump far outside the 10 % level scatter
+    ranges = sig.locate_ranges(d, lab, env, noise)
+    assert len(ranges) == 1 and ranges[0]["from_mm"] == 4.0 and ranges[0]["to_mm"] == 6.0
+    assert ranges[0]["side"] == "above"
+    assert sig.chi2_tail(15.0, 15) == pytest.approx(0.45, abs=0.05) and sig.chi2_tail(60.0, 15) < 1e-5
+    assert rmse_percent([1, 1], [1.1, 0.9]) == pytest.approx(10.0)
+
+
+def test_signature_match_signs_and_two_sided_effects():
+    bands = {"ratio_5_2.5": {"z": 3.0}, "late_curvature": {"z": 1.5}, "log_level": {"z": -3.0}}
+    rolling = get_candidates(["rolling"])[0]
+    crushing = get_candidates(["crushing"])[0]
+    assert sig.signature_match(bands, rolling.signature) > sig.signature_match(bands, crushing.signature)
+    assert sig.signature_match(bands, {"log_level": 1}, two_sided=True) == pytest.approx(1.0)
+
+
+def test_candidate_table_declares_parameter_range_stage_signature_and_fit():
+    from taichi_cbr import registry
+
+    base = BaseSetup(named_specimen("single-9.5", porosity=0.61), None, MicroParameters(), None)
+    names = [c.name for c in CANDIDATES]
+    assert {"ball_stiffness", "rolling", "hertz", "crushing", "wall_friction", "density", "speed", "seating",
+            "frame_compliance"} <= set(names)
+    for c in CANDIDATES:
+        assert c.stage in ("penetration", "forming", "post-processing") and c.signature and c.fitting
+        if c.simulated:
+            vals = c.values(base)
+            assert all(c.low <= v <= c.high for v in vals) and len(vals) >= 2
+    for name in ("rolling_friction", "shear_modulus_Pa", "sigma0_Pa", "wall_friction"):
+        assert name in registry.entries()
+    rolling = get_candidates(["rolling"])[0]
+    if MicroParameters().contact_model == "rolling":  # re-fit around the default's value
+        mu = MicroParameters().contact["rolling_friction"]
+        assert rolling.baseline_value(base) == mu
+    else:
+        setup = rolling.setup(0.1, base)
+        assert setup.params.contact_model == "rolling" and setup.params.contact["rolling_friction"] == 0.1
+        assert setup.reuse and rolling.baseline_value(base) is None
+    rolled = BaseSetup(base.spec, None, MicroParameters(contact_model="rolling", contact={"rolling_friction": 0.1}), None)
+    assert rolling.baseline_value(rolled) == 0.1 and 0.1 not in rolling.values(rolled)
+    assert get_candidates(["density"])[0].setup(0.02, base).reuse is False
+    with pytest.raises(ValueError, match="unknown candidate 'rolls'"):
+        get_candidates(["rolls"])
+
+
+def test_bad_settings_and_recordings_give_clear_errors(tmp_path):
+    spec = named_specimen("single-9.5", porosity=0.61)
+    with pytest.raises(DiagnosisError, match="at least 2 distinct seeds"):
+        DiagnosisConfig(seeds=(1,))
+    with pytest.raises(DiagnosisError, match="unknown candidate"):
+        DiagnosisConfig(candidates=("nothing",))
+    run = dict(preset="tiny", executor=SerialExecutor(), progress=False, config=DiagnosisConfig(seeds=(1, 2)))
+    with pytest.raises(RecordingError, match="missing.csv: file not found"):
+        diagnose(str(tmp_path / "missing.csv"), spec, **run)
+    short = write(tmp_path / "short.csv", [0, 0.25, 0.5, 0.75], [0, 0.1, 0.2, 0.3])
+    with pytest.raises(CalibrationError, match=r"0 recorded depth\(s\) between 1 and 8 mm"):
+        diagnose(short, spec, **run)
+    zero = write(tmp_path / "zero.csv", DEPTHS, np.zeros(DEPTHS.size))
+    with pytest.raises(CalibrationError, match="<= 0 kN at every counted depth"):
+        diagnose(zero, spec, **run)
+
+
+# --------------------------------------------------------------------------- planted effects (tiny preset)
+SPEC = named_specimen("single-9.5", porosity=0.61)
+SEEDS = (1, 2)           # the diagnosis' seeds
+RECORDING_SEED = 3       # the 'lab' specimen: a seed the diagnosis does not use
+PLANTED_MU_R = 0.15
+CANDIDATES_TESTED = ("ball_stiffness", "rolling", "seating", "frame_compliance")
+
+
+def _recording(path, curves, rng, transform=None):
+    d = np.mean([np.interp(np.linspace(0, 8, 401), c[0], c[1]) for c in curves], axis=0)
+    x = np.linspace(0, 8, 401)
+    if transform is not None:
+        x, d = transform.apply(x, d)
+        x, d = np.concatenate([[0.0], x]), np.concatenate([[0.0], d])
+    depth, force = lab_like_recording(x, d)
+    force = np.maximum(force * (1 + rng.normal(0, 0.02, force.size)), 0.0)
+    force[0] = 0.0
+    return write(path, depth, force)
+
+
+@pytest.fixture(scope="module")
+def planted(tmp_path_factory):
+    """Recordings of the recording seed (not a diagnosis seed), sharing one cache of runs."""
+    from taichi_cbr.studies.candidates import RunSetup
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.lab.specimen import get_protocol
+
+    root = tmp_path_factory.mktemp("diagnose")
+    cache = root / "cache"
+    rng = np.random.default_rng(7)
+    ex = SerialExecutor()
+    protocol, params, pen = get_protocol("tiny"), MicroParameters(), PenetrationConfig()
+    base = BaseSetup(SPEC, protocol, params, pen)
+    plain = simulated_curves(SPEC, RunSetup(SPEC, protocol, params, pen, None, True), [RECORDING_SEED],
+                             executor=ex, cache_dir=cache)
+    rolled = simulated_curves(SPEC, get_candidates(["rolling"])[0].setup(PLANTED_MU_R, base), [RECORDING_SEED],
+                              executor=ex, cache_dir=cache)
+    recs = {"none": _recording(root / "none.csv", plain, rng),
+            "rolling": _recording(root / "rolling.csv", rolled, rng),
+            "seating": _recording(root / "seating.csv", plain, rng, Seating(1.0, 0.6))}
+    return root, cache, recs, ex
+
+
+def _diagnose(planted, what):
+    root, cache, recs, ex = planted
+    lines = []
+    res = diagnose(recs[what], SPEC, preset="tiny", config=DiagnosisConfig(seeds=SEEDS, candidates=CANDIDATES_TESTED),
+                   executor=ex, out_dir=root / what, cache_dir=cache, progress=lines.append)
+    return res, lines
+
+
+def test_a_planted_rolling_resistance_is_diagnosed_as_rolling(planted):
+    res, lines = _diagnose(planted, "rolling")
+    assert res.verdict == "explained", res.message
+    assert res.best["name"] == "rolling"
+    mu = res.best["fitted"]["rolling_friction"]
+    assert PLANTED_MU_R / 2 <= mu <= PLANTED_MU_R * 2
+    assert res.data["rmse_after_percent"] < res.data["rmse_before_percent"]
+    data = json.loads((planted[0] / "rolling" / "diagnosis.json").read_text())
+    assert data["verdict"] == "explained" and data["seeds"] == list(SEEDS)
+    assert {c["name"] for c in data["candidates"]} == set(CANDIDATES_TESTED)
+    assert (planted[0] / "rolling" / "diagnosis.png").stat().st_size > 10_000
+    assert any("candidate rolling" in ln for ln in lines)
+
+
+def test_an_effect_free_recording_is_within_the_scatter_and_reruns_from_disk(planted):
+    res, _ = _diagnose(planted, "none")
+    assert res.verdict == "within_scatter", res.message
+    assert res.best is None and "nothing to add" in res.message
+    # every simulation of this diagnosis is on disk from the one before: a rerun runs none
+    again, _ = _diagnose(planted, "none")
+    assert again.data["counts"]["simulations_run"] == 0 and again.data["counts"]["specimens_formed"] == 0
+    assert again.verdict == res.verdict
+
+
+def test_a_seating_offset_is_found_as_seating(planted):
+    res, _ = _diagnose(planted, "seating")
+    assert res.verdict == "explained", res.message
+    assert res.best["name"] == "seating"
+    shift = res.best["fitted"]["shift_mm"] + res.best["fitted"]["toe_mm"] / 2
+    assert shift == pytest.approx(1.0 + 0.3, abs=0.4)  # the tangent offset d0 + L/2
+    assert res.data["counts"]["simulations_run"] == 0  # post-processing: nothing new to simulate
