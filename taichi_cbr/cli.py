@@ -32,7 +32,8 @@ and penetrated by a 50 mm piston, giving a force-depth curve like a lab test.
 virtual force-depth recording (CSV: depth in mm, force in kN) per GB/T 50123-2019 or ASTM
 D1883, with the seating correction of a concave-upward start; 'calibrate' fits a
 micro-parameter (ball stiffness by default) to lab penetration curves and 'validate' checks
-calibrated parameters against a lab curve (the paper's section 4.2); 'sweep' runs a grid of
+calibrated parameters against a lab curve (the paper's section 4.2); 'diagnose' locates where
+a simulation and a recording differ and names the physics left out; 'sweep' runs a grid of
 virtual tests on a process pool or a Dask cluster; 'render' draws a saved specimen and
 'export' writes it for ParaView and pandas; 'parameters' lists every parameter that
 --set NAME=VALUE accepts (the contact model is chosen with --contact-model: linear, the
@@ -777,6 +778,83 @@ def _cmd_validate(args) -> int:
     return 0 if data["within_tolerance"] else 1
 
 
+def _add_diagnose_parser(subparsers) -> None:
+    from taichi_cbr.studies.candidates import CANDIDATES
+
+    p = subparsers.add_parser(
+        "diagnose",
+        help="locate where a simulation and a recording differ and name the physics left out",
+        description=(
+            "Diagnose the mismatch between the virtual test and a recording. (1) The baseline (MicroParameters() and "
+            "the preset's forming protocol, or --params / --set) is run on every --seeds; the seeds' curves give the "
+            "simulation's envelope and scatter, the recording's noise comes from its replicates or its high-frequency "
+            "residual (at least 2 %%). (2) The residual is located in depth and described by signature features "
+            "(zero offset, initial curvature and slope, level, F(5)/F(2.5), late curvature, load drops), each against "
+            "the seeds' band. (3) Candidates from the parameter registry (%s) are fitted, best-matching signature "
+            "first, by simulation on the baseline's formed specimens (forming candidates re-form them) or by curve "
+            "transforms (seating, frame compliance: no simulation). (4) They are ranked by BIC = chi2 + k ln n with "
+            "the seed scatter and the recording noise as the covariance; a candidate explains the mismatch when it "
+            "beats the baseline by 6, a force factor alone by 2, and the baseline on most seeds (paired). Writes "
+            "diagnosis.json, diagnosis.png and report.html into --out; every simulation is kept under --cache "
+            "(default OUT/cache), so a rerun resumes. Exit status: 0 explained or within the scatter, 1 unexplained, "
+            "2 bad input." % ", ".join(c.name for c in CANDIDATES)),
+        formatter_class=_HelpFormatter,
+    )
+    _add_lab_args(p)
+    p.set_defaults(seeds=[1, 2, 3])
+    _add_specimen_args(p, None)
+    p.add_argument("--params", nargs="+", metavar="JSON",
+                   help="baseline parameters: calibration.json files of 'calibrate' or a JSON of MicroParameters fields "
+                        "(default MicroParameters())")
+    p.add_argument("--candidate", action="append", choices=tuple(c.name for c in CANDIDATES), default=None,
+                   help="candidate to try (repeatable; default all)")
+    p.add_argument("--max-simulated", type=int, metavar="N",
+                   help="simulate only the N simulated candidates whose signature matches best (default all)")
+    p.add_argument("--noise", type=float, default=2.0, metavar="PERCENT",
+                   help="least relative noise of a recording (used when its high-frequency residual is smaller and "
+                        "no replicates are given)")
+    p.add_argument("--out", default="runs/diagnosis", help="output folder")
+    p.add_argument("--cache", metavar="DIR", help="folder of simulations and formed specimens (default OUT/cache)")
+    p.add_argument("--threads", type=int, default=1, metavar="N", help="CPU threads per simulation")
+    _add_physics_args(p)
+    _add_executor_args(p)
+    p.set_defaults(handler=_cmd_diagnose)
+
+
+def _cmd_diagnose(args) -> int:
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.studies.calibration import load_calibrated_params
+    from taichi_cbr.studies.diagnosis import DiagnosisConfig, diagnose, summary_lines
+    from taichi_cbr.studies.executor import ExecutorError, get_executor
+
+    try:
+        spec = _spec_from_args(args)
+        params = load_calibrated_params(args.params) if args.params else None
+        from taichi_cbr.lab.params import MicroParameters
+
+        params = _physics(args, params or MicroParameters())
+        if args.threads < 1:
+            raise ValueError(f"--threads must be >= 1, got {args.threads}")
+        config = DiagnosisConfig(seeds=tuple(args.seeds), candidates=tuple(args.candidate) if args.candidate else None,
+                                 depth_range_mm=tuple(args.depth_range), window_mm=args.window,
+                                 noise_fraction=args.noise / 100.0, max_simulated_candidates=args.max_simulated)
+        pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
+        protocol = _settings_protocol(args)
+        executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)
+    except (ValueError, ExecutorError) as exc:
+        raise _CLIError(str(exc)) from None
+    try:
+        result = diagnose(args.recording, spec, preset=protocol, params=params, config=config, penetration=pen,
+                          executor=executor, out_dir=args.out, cache_dir=args.cache, progress=not args.quiet)
+    except ValueError as exc:  # DiagnosisError, CalibrationError, RecordingError
+        raise _CLIError(str(exc)) from None
+    finally:
+        executor.close()
+    print("\n".join(summary_lines(result)))
+    print(f"  outputs in {args.out}/ (diagnosis.json, diagnosis.png, report.html)")
+    return 1 if result.verdict == "unexplained" else 0
+
+
 def _add_sweep_parser(subparsers) -> None:
     from taichi_cbr.lab.gradation import NAMED_SPECIMENS
 
@@ -906,6 +984,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_export_parser(subparsers)
     _add_calibrate_parser(subparsers)
     _add_validate_parser(subparsers)
+    _add_diagnose_parser(subparsers)
     _add_sweep_parser(subparsers)
     p = subparsers.add_parser("parameters", help="list every parameter --set accepts (unit, range, stage, default)",
                               description="List the parameter registry: every micro-parameter and switch of a run, "

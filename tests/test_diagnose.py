@@ -8,6 +8,7 @@ import pytest
 
 from taichi_cbr.lab.gradation import named_specimen
 from taichi_cbr.lab.params import MicroParameters
+from taichi_cbr.lab.penetration import PenetrationConfig
 from taichi_cbr.lab.recording import RecordingError, write_curve_csv
 from taichi_cbr.lab.transforms import Seating
 from taichi_cbr.studies import signatures as sig
@@ -73,7 +74,7 @@ def test_chi2_with_a_free_force_factor_and_the_located_range():
     m = 0.1 * d
     env = sig.seed_envelope(d, np.array([0.9 * m, 1.1 * m]) + np.array([[0.001], [-0.001]]))
     noise = 0.02 * m
-    chi, a = sig.chi2_with_scale(1.7 * m, m, sig.covariance(env, noise, model_kN=1.7 * m))
+    chi, a = sig.chi2_with_scale(1.7 * m, m, sig.covariance(env, noise, level_ratio=1.7))
     assert a == pytest.approx(1.7, rel=1e-6) and chi == pytest.approx(0.0, abs=1e-9)
     lab = m.copy()
     lab[(d >= 4) & (d <= 6)] *= 2.0  # a bump far outside the 10 % level scatter
@@ -95,7 +96,7 @@ def test_signature_match_signs_and_two_sided_effects():
 def test_candidate_table_declares_parameter_range_stage_signature_and_fit():
     from taichi_cbr import registry
 
-    base = BaseSetup(named_specimen("single-9.5", porosity=0.61), None, MicroParameters(), None)
+    base = BaseSetup(named_specimen("single-9.5", porosity=0.61), None, MicroParameters(), PenetrationConfig())
     names = [c.name for c in CANDIDATES]
     assert {"ball_stiffness", "rolling", "hertz", "crushing", "wall_friction", "density", "speed", "seating",
             "frame_compliance"} <= set(names)
@@ -139,10 +140,15 @@ def test_bad_settings_and_recordings_give_clear_errors(tmp_path):
 
 
 # --------------------------------------------------------------------------- planted effects (tiny preset)
-SPEC = named_specimen("single-9.5", porosity=0.61)
+# single-4.75 (the smallest balls: the smoothest tiny curves; single-9.5 on tiny often carries no force at all
+# over 8 mm). The penetration runs at 50 mm/s (the quasi-static default is about 15 times the steps): these
+# tests check the diagnosis, not quasi-static physics.
+SPEC = named_specimen("single-4.75", porosity=0.56)
+TEST_PENETRATION = PenetrationConfig(speed_m_s=0.05)
 SEEDS = (1, 2)           # the diagnosis' seeds
 RECORDING_SEED = 3       # the 'lab' specimen: a seed the diagnosis does not use
-PLANTED_MU_R = 0.15
+PLANTED_MU_R = 0.15      # between the rolling grid's values 0.08 and 0.2
+PLANTED_SEATING = (1.0, 0.6)  # shift d0, toe L (mm): the tangent meets zero at d0 + L/2 = 1.3 mm
 CANDIDATES_TESTED = ("ball_stiffness", "rolling", "seating", "frame_compliance")
 
 
@@ -160,24 +166,31 @@ def _recording(path, curves, rng, transform=None):
 
 @pytest.fixture(scope="module")
 def planted(tmp_path_factory):
-    """Recordings of the recording seed (not a diagnosis seed), sharing one cache of runs."""
+    """Three recordings sharing one cache of runs with the diagnoses.
+
+    none: the baseline on a seed the diagnosis does not use (a specimen of the model's population).
+    rolling, seating: the effect planted in the diagnosis' own specimens (the mean of their curves),
+    as the calibration test plants a stiffness: with another seed the tiny preset's seed scatter
+    (the force level differs by a factor of about 2 between seeds) decides how well an effect can
+    be told from another specimen; benchmarks/diagnosis_suite.py measures that, out of sample.
+    """
     from taichi_cbr.studies.candidates import RunSetup
-    from taichi_cbr.lab.penetration import PenetrationConfig
     from taichi_cbr.lab.specimen import get_protocol
 
     root = tmp_path_factory.mktemp("diagnose")
     cache = root / "cache"
     rng = np.random.default_rng(7)
     ex = SerialExecutor()
-    protocol, params, pen = get_protocol("tiny"), MicroParameters(), PenetrationConfig()
+    protocol, params, pen = get_protocol("tiny"), MicroParameters(), TEST_PENETRATION
     base = BaseSetup(SPEC, protocol, params, pen)
-    plain = simulated_curves(SPEC, RunSetup(SPEC, protocol, params, pen, None, True), [RECORDING_SEED],
-                             executor=ex, cache_dir=cache)
-    rolled = simulated_curves(SPEC, get_candidates(["rolling"])[0].setup(PLANTED_MU_R, base), [RECORDING_SEED],
+    baseline = RunSetup(SPEC, protocol, params, pen, None, True)
+    other = simulated_curves(SPEC, baseline, [RECORDING_SEED], executor=ex, cache_dir=cache)
+    own = simulated_curves(SPEC, baseline, SEEDS, executor=ex, cache_dir=cache)
+    rolled = simulated_curves(SPEC, get_candidates(["rolling"])[0].setup(PLANTED_MU_R, base), SEEDS,
                               executor=ex, cache_dir=cache)
-    recs = {"none": _recording(root / "none.csv", plain, rng),
+    recs = {"none": _recording(root / "none.csv", other, rng),
             "rolling": _recording(root / "rolling.csv", rolled, rng),
-            "seating": _recording(root / "seating.csv", plain, rng, Seating(1.0, 0.6))}
+            "seating": _recording(root / "seating.csv", own, rng, Seating(*PLANTED_SEATING))}
     return root, cache, recs, ex
 
 
@@ -185,7 +198,7 @@ def _diagnose(planted, what):
     root, cache, recs, ex = planted
     lines = []
     res = diagnose(recs[what], SPEC, preset="tiny", config=DiagnosisConfig(seeds=SEEDS, candidates=CANDIDATES_TESTED),
-                   executor=ex, out_dir=root / what, cache_dir=cache, progress=lines.append)
+                   penetration=TEST_PENETRATION, executor=ex, out_dir=root / what, cache_dir=cache, progress=lines.append)
     return res, lines
 
 
@@ -218,5 +231,5 @@ def test_a_seating_offset_is_found_as_seating(planted):
     assert res.verdict == "explained", res.message
     assert res.best["name"] == "seating"
     shift = res.best["fitted"]["shift_mm"] + res.best["fitted"]["toe_mm"] / 2
-    assert shift == pytest.approx(1.0 + 0.3, abs=0.4)  # the tangent offset d0 + L/2
+    assert shift == pytest.approx(PLANTED_SEATING[0] + PLANTED_SEATING[1] / 2, abs=0.3)
     assert res.data["counts"]["simulations_run"] == 0  # post-processing: nothing new to simulate

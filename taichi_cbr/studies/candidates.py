@@ -13,8 +13,11 @@ leave on the recording against the baseline (feature -> direction, see
   seed curves; no simulation.
 
 ``free_scale``: a common force factor is fitted with the candidate's own parameter (it stands
-for the re-fitted ball stiffness, which trades off with the candidate's level); ``k`` counts
-the fitted parameters (the factor included) for the criterion.
+for the re-fitted ball stiffness, which trades off with the candidate's level: every simulated
+candidate that changes the level along with the shape); the lab effects (seating, frame
+compliance) do not trade off with a stiffness and fit none (a specimen's level differing from
+the seeds' mean is in the covariance's level part). ``k`` counts the fitted parameters (the
+factor included) for the criterion.
 """
 
 from __future__ import annotations
@@ -185,6 +188,11 @@ def _speed(value, base):
                     base.crushing, True)
 
 
+def _speed_grid(base):
+    v = base.penetration.speed_m_s
+    return (0.01, 0.05) if v is None else (max(v / 4, 0.002), min(v * 4, 0.5))
+
+
 CANDIDATES: tuple[Candidate, ...] = (
     Candidate("ball_stiffness", "ball stiffness (re-fit)", "ball_stiffness_N_per_m (x factor on the baseline's "
               "per-class values)", "-", 0.1, 10.0, True, "penetration",
@@ -214,19 +222,20 @@ CANDIDATES: tuple[Candidate, ...] = (
               "forming", {"log_level": -1}, True, False,
               "porosity offset -0.03, 0 (baseline), +0.03; every value re-forms its specimens (same seeds)",
               grid=(-0.03, 0.03), setup=_density, baseline_of=lambda base: 0.0),
-    Candidate("speed", "penetration rate", "speed_m_s", "m/s", 0.002, 0.05, True, "penetration",
-              {"load_drops": 1, "log_level": 1}, False, True,
-              "indenter speed 0.01 and 0.05 m/s on the baseline's specimens + force factor",
-              grid=(0.01, 0.05), setup=_speed,
+    Candidate("speed", "penetration rate", "speed_m_s", "m/s", 0.002, 0.5, True, "penetration",
+              {"load_drops": 1, "log_level": 1}, True, True,
+              "indenter speed 0.01 and 0.05 m/s (baseline quasi-static), or 1/4 and 4 x the baseline's speed, on the "
+              "baseline's specimens + force factor", grid_for=_speed_grid, setup=_speed,
               baseline_of=lambda base: None if base.penetration.speed_m_s is None else float(base.penetration.speed_m_s)),
     Candidate("seating", "seating offset", "shift_mm", "mm", 0.0, 2.0, False, "post-processing",
-              {"zero_offset_mm": 1, "initial_curvature": 1}, False, True,
+              {"zero_offset_mm": 1, "initial_curvature": 1}, False, False,
               "lab.transforms.Seating(shift_mm 0-2 mm, toe_mm 0-2 mm) applied to the baseline's seed curves; "
-              "grid search + force factor; no simulation", extra_parameters=("toe_mm",)),
+              "grid search; no simulation (a lab effect: no force factor)", extra_parameters=("toe_mm",)),
     Candidate("frame_compliance", "frame compliance", "compliance_mm_per_kN", "mm/kN", 0.0, 1.0, False,
               "post-processing", {"zero_offset_mm": 1, "initial_slope_kN_per_mm": -1, "late_curvature": -1}, False,
-              True, "lab.transforms.FrameCompliance(C) applied to the baseline's seed curves, C from 0 to "
-                    "2 mm / (the baseline's largest force); grid search + force factor; no simulation"),
+              False, "lab.transforms.FrameCompliance(C) applied to the baseline's seed curves, C from 0 to "
+                     "2 mm / (the baseline's largest force); grid search; no simulation (a lab effect: no force "
+                     "factor)"),
 )
 
 

@@ -62,7 +62,9 @@ class DiagnosisConfig:
     """Settings of a diagnosis.
 
     seeds: replicate seeds (>= 2, distinct); candidates: names from the candidate table (None:
-    all); depth_range_mm: the counted recorded depths [mm]; window_mm: smoothing window of the
+    all); depth_range_mm: the counted recorded depths [mm] (from 0.5 mm, unlike calibrate's 1 mm:
+    the misfit is in force, not relative force, so small forces are no problem, and the first
+    millimetre carries the seating); window_mm: smoothing window of the
     simulated force at a recorded depth [mm] (as in calibrate); noise_fraction: the least relative
     noise of a recording [-]; accept_delta_bic / nested_delta_bic: the criterion (module
     docstring); max_simulated_candidates: simulate only the best-matching ones (None: all).
@@ -70,7 +72,7 @@ class DiagnosisConfig:
 
     seeds: tuple = (1, 2, 3)
     candidates: tuple | None = None
-    depth_range_mm: tuple = (1.0, 8.0)
+    depth_range_mm: tuple = (0.5, 8.0)
     window_mm: float = 0.5
     noise_fraction: float = sig.DEFAULT_NOISE_FRACTION
     accept_delta_bic: float = 6.0
@@ -294,27 +296,24 @@ class _Model:
 
 
 class _Scorer:
-    """chi^2, BIC and paired per-seed misfits of model curves against the recording."""
+    """chi^2 and paired per-seed misfits of model curves against the recording, under one covariance
+    (the baseline's relative scatter at the recording's level, plus the recording's noise)."""
 
     def __init__(self, lab_kN, env: sig.SeedEnvelope, noise_kN):
         self.y, self.env, self.noise = np.asarray(lab_kN, float), env, np.asarray(noise_kN, float)
         self.n = self.y.size
+        self.rho = sig.level_ratio(env, self.y)
+        self.cov = sig.covariance(env, self.noise, level_ratio=self.rho)
+        self.cov_one = sig.covariance(env, self.noise, n_mean=1, level_ratio=self.rho)
 
     def misfit(self, model_kN, free_scale: bool) -> tuple[float, float]:
         f = np.asarray(model_kN, float)
         if not free_scale:
-            return sig.chi2(self.y - f, sig.covariance(self.env, self.noise, model_kN=f)), 1.0
-        a = 1.0
-        for _ in range(3):  # the covariance scales with the model: refit the factor twice
-            c, a = sig.chi2_with_scale(self.y, f, sig.covariance(self.env, self.noise, model_kN=a * f))
-        return c, a
+            return sig.chi2(self.y - f, self.cov), 1.0
+        return sig.chi2_with_scale(self.y, f, self.cov)
 
     def paired(self, per_seed, scale: float) -> np.ndarray:
-        out = []
-        for f in np.atleast_2d(per_seed):
-            g = scale * f
-            out.append(sig.chi2(self.y - g, sig.covariance(self.env, self.noise, n_mean=1, model_kN=g)))
-        return np.asarray(out)
+        return np.asarray([sig.chi2(self.y - scale * f, self.cov_one) for f in np.atleast_2d(per_seed)])
 
 
 def _u(c: Candidate, v):
@@ -473,7 +472,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         noise = noise_all[lab.counted]
         scorer = _Scorer(y, env, noise)
         n = y.size
-        chi_base = sig.chi2(y - env.mean_kN, sig.covariance(env, noise))
+        chi_base = scorer.misfit(env.mean_kN, False)[0]
         p_base = sig.chi2_tail(chi_base, n)
         rmse_base = rmse_percent(y, env.mean_kN)
         # 2. locate

@@ -9,13 +9,16 @@ The simulation is run on S replicate seeds (common random numbers: every candida
 same formed specimens). At the counted depths d_1..d_n the seed curves F_s(d) give the mean
 m(d) and a two-part scatter: a **level** part, each seed's curve being ``(1 + o_s) m(d)`` (the
 least-squares factor of the seed's deviation on the mean curve, variance tau^2 over the seeds),
-and a per-depth **jitter** e_s(d) (variance sigma_j(d)^2, half the depth's own estimate and half
-the value pooled over depths: S = 2-3 seeds give a poor per-depth variance). The recording adds
+and a per-depth **jitter** e_s(d) (variance sigma_j(d)^2; relative to m(d), half the depth's own
+estimate and half the value pooled over depths: S = 2-3 seeds give a poor per-depth variance).
+The scatter is relative: at the recording's force level it is scaled by rho = mean(F_lab) /
+mean(m), the same covariance for every model compared (so chi^2 differences are likelihood
+ratios). The recording adds
 its own noise sigma_r(d) (from replicate recordings, else from its high-frequency residual,
 never below ``DEFAULT_NOISE_FRACTION`` of the force). A recording compared with the mean of the
 S seeds then has the covariance
 
-    C = (1 + 1/S) (tau^2 m m^T + diag(sigma_j^2)) + diag(sigma_r^2)
+    C = (1 + 1/S) rho^2 (tau^2 m m^T + diag(sigma_j^2)) + diag(sigma_r^2)
 
 (one specimen drawn from the model's population, plus the uncertainty of the S-seed mean, plus
 the recording's noise), and a model curve f misfits it by chi^2 = r^T C^-1 r, r = F_lab - f.
@@ -38,8 +41,10 @@ __all__ = [
     "seed_envelope",
     "recording_noise",
     "covariance",
+    "level_ratio",
     "chi2",
     "chi2_with_scale",
+    "FORCE_FACTOR_RANGE",
     "chi2_tail",
     "curve_features",
     "feature_bands",
@@ -104,10 +109,11 @@ def seed_envelope(depth_mm, per_seed_kN, min_fraction: float = 0.01) -> SeedEnve
     o = (r @ m) / mm if mm > 0 else np.zeros(s)
     tau = max(float(np.sqrt(np.sum(o ** 2) / (s - 1))), min_fraction)
     e = r - np.outer(o, m)
-    local = np.sum(e ** 2, axis=0) / (s - 1)
-    var = 0.5 * local + 0.5 * float(local.mean())
     floor = min_fraction * max(float(np.max(np.abs(m))), 1e-12)
-    jitter = np.maximum(np.sqrt(var), floor)
+    scale = np.maximum(np.abs(m), floor)
+    local = np.sum((e / scale) ** 2, axis=0) / (s - 1)  # relative to the force at the depth
+    rel = np.sqrt(0.5 * local + 0.5 * float(local.mean()))
+    jitter = np.maximum(rel * scale, floor)
     band = f.std(axis=0, ddof=1)
     return SeedEnvelope(d, f, m, tau, jitter, band)
 
@@ -142,22 +148,23 @@ def recording_noise(depth_mm, force_kN, replicate_sd_kN=None, default_fraction: 
     return np.maximum(frac * np.abs(f), 0.005 * top), {"method": method, "fraction": frac}
 
 
-def covariance(env: SeedEnvelope, noise_kN, n_mean: int | None = None, model_kN=None) -> np.ndarray:
-    """C = k (tau^2 f f^T + diag(sigma_j^2)) + diag(noise^2), k = 1 + 1/n_mean [kN^2].
+def covariance(env: SeedEnvelope, noise_kN, n_mean: int | None = None, level_ratio: float = 1.0) -> np.ndarray:
+    """C = k rho^2 (tau^2 m m^T + diag(sigma_j^2)) + diag(noise^2), k = 1 + 1/n_mean [kN^2].
 
-    ``n_mean``: seeds averaged in the model curve (default S; 0 = one seed's own curve: k = 1);
-    ``model_kN``: the model curve f (default the baseline mean); the scatter is the baseline's
-    relative scatter: the level part scales f, the jitter the ratio of f's mean force to the
-    baseline's (clipped to 0.1-10).
+    ``n_mean``: seeds averaged in the model curve (default S; 0: k = 1); ``level_ratio``: rho,
+    the force level the baseline's relative scatter applies at (mean recorded / mean baseline force).
     """
-    f = env.mean_kN if model_kN is None else np.asarray(model_kN, dtype=float)
     n = env.n_seeds if n_mean is None else n_mean
     k = 1.0 + (1.0 / n if n else 0.0)
-    base = float(np.mean(env.mean_kN))
-    ratio = float(np.clip(np.mean(f) / base, 0.1, 10.0)) if base > 0 else 1.0
-    jitter = env.jitter_sd_kN * ratio
-    return k * (env.level_sd ** 2 * np.outer(f, f) + np.diag(jitter ** 2)) + np.diag(
+    m = env.mean_kN
+    return k * level_ratio ** 2 * (env.level_sd ** 2 * np.outer(m, m) + np.diag(env.jitter_sd_kN ** 2)) + np.diag(
         np.asarray(noise_kN, dtype=float) ** 2)
+
+
+def level_ratio(env: SeedEnvelope, lab_kN, limits=(0.1, 10.0)) -> float:
+    """rho = mean recorded force / mean baseline force over the counted depths (clipped to ``limits``)."""
+    base = float(np.mean(env.mean_kN))
+    return float(np.clip(np.mean(lab_kN) / base, *limits)) if base > 0 else 1.0
 
 
 def chi2(residual_kN, cov) -> float:
@@ -166,9 +173,15 @@ def chi2(residual_kN, cov) -> float:
     return float(r @ np.linalg.solve(cov, r))
 
 
-def chi2_with_scale(lab_kN, model_kN, cov, scale_range=(0.1, 10.0)) -> tuple[float, float]:
+#: range of the common force factor: about what a ball-stiffness re-fit over 0.1-10 x buys (measured
+#: on the tiny single-4.75 specimen: x 0.2 -> 0.3-0.7 x the force, x 5 -> 1.4-1.9 x)
+FORCE_FACTOR_RANGE = (1.0 / 3.0, 3.0)
+
+
+def chi2_with_scale(lab_kN, model_kN, cov, scale_range=FORCE_FACTOR_RANGE) -> tuple[float, float]:
     """Misfit of ``a x model`` with the common force factor a fitted by generalised least
-    squares (clipped to ``scale_range``); returns ``(chi2, a)``."""
+    squares, constrained to ``scale_range`` (the misfit is quadratic in a, so clipping the
+    unconstrained optimum gives the constrained one); returns ``(chi2, a)``."""
     y = np.asarray(lab_kN, dtype=float)
     f = np.asarray(model_kN, dtype=float)
     ci_f = np.linalg.solve(cov, f)
@@ -260,13 +273,13 @@ def feature_bands(recording: dict, seeds: list[dict], min_band: dict | None = No
 
 def locate_ranges(depth_mm, lab_kN, env: SeedEnvelope, noise_kN, threshold: float = 2.0) -> list[dict]:
     """Depth ranges where the recording leaves the envelope: |z(d)| > ``threshold`` at
-    consecutive depths, z = (F_lab - m) / sqrt((1 + 1/S)(tau^2 m^2 + sigma_j^2) + noise^2).
+    consecutive depths, z = (F_lab - m) / sqrt(C_dd) (:func:`covariance`).
 
     Returns ``[{"from_mm", "to_mm", "side": "above"/"below", "max_z", "mean_relative_percent"}]``.
     """
     d = np.asarray(depth_mm, dtype=float)
     y = np.asarray(lab_kN, dtype=float)
-    sd = np.sqrt(np.diag(covariance(env, noise_kN)))
+    sd = np.sqrt(np.diag(covariance(env, noise_kN, level_ratio=level_ratio(env, y))))
     z = (y - env.mean_kN) / sd
     out = []
     k = 0

@@ -1,0 +1,193 @@
+"""Concealed-effect suite for ``taichi-cbr diagnose``: plant one effect per recording, diagnose each.
+
+    python benchmarks/diagnosis_suite.py --preset tiny --n 6 --out runs/diagnosis-suite [--seeds 1 2 3] [--speed 50]
+
+Each recording is made with the tool itself on a specimen seed the diagnosis does not use
+(``--recording-seed`` + i): one effect at a magnitude drawn from a lab-plausible range (or none),
+then read like a lab (every 0.5 mm, studies/calibration.py lab_like_recording), with a small
+seating offset of every lab test (shift 0-0.15 mm: a well seated piston; a seating that large is
+not an effect here) and 2 % multiplicative noise. The answer key is written apart
+(``answer_key.json``; the recordings under ``recordings/`` carry no hint). Every recording is then
+diagnosed with the same seeds and one shared cache (a simulation is run once for all
+recordings). Prints the confusion matrix (planted effect x diagnosis: a candidate's name,
+``none`` for "within the simulation's scatter", ``unexplained``), the RMSE before and after, and
+the cost; writes ``suite.json``. Effects, in the order they are drawn for i = 0, 1, ...: see
+EFFECTS. A rerun into the same --out reuses every simulation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+# effect -> (parameter, low, high, log): the planted magnitude is drawn uniformly (in log for log)
+EFFECTS = {
+    "none": None,
+    "rolling": ("rolling_friction", 0.05, 0.4, True),
+    "seating": ("shift_mm", 0.5, 1.5, False),
+    "crushing": ("sigma0_Pa", 1e6, 5e6, True),
+    "frame_compliance": ("stretch_at_max_force_mm", 0.5, 1.5, False),
+    "wall_friction": ("wall_friction", 0.1, 0.3, False),
+    "hertz": ("shear_modulus_Pa", 2e9, 2e10, True),
+    "density": ("porosity_offset", -0.03, -0.015, False),
+    "speed": ("speed_m_s", 0.1, 0.2, True),
+}
+NUISANCE_SHIFT_MM = (0.0, 0.15)
+NOISE_FRACTION = 0.02
+
+
+def _draw(rng, spec):
+    _, lo, hi, log = spec
+    return float(math.exp(rng.uniform(math.log(lo), math.log(hi))) if log else rng.uniform(lo, hi))
+
+
+def _plant(effect, value, base, seed, cache, executor):
+    """The planted record (depth mm, force kN) of one recording, before lab-side reading."""
+    from taichi_cbr.lab.transforms import FrameCompliance, Seating
+    from taichi_cbr.studies.candidates import RunSetup, get_candidates
+    from taichi_cbr.studies.diagnosis import simulated_curves
+
+    plain = RunSetup(base.spec, base.protocol, base.params, base.penetration, base.crushing, True)
+    if effect in ("none", "seating", "frame_compliance"):
+        setup = plain
+    elif effect == "density":
+        setup = get_candidates(["density"])[0].setup(value, base)
+    else:
+        setup = get_candidates([effect])[0].setup(value, base)
+    (d, f), = simulated_curves(base.spec, setup, [seed], preset=base.protocol, params=base.params,
+                               penetration=base.penetration, executor=executor, cache_dir=cache)
+    if effect == "seating":
+        d, f = Seating(value, 0.5).apply(d, f)
+    elif effect == "frame_compliance":
+        d, f = FrameCompliance(value / max(float(np.max(f)), 1e-9)).apply(d, f)
+    return d, f
+
+
+def main(argv=None) -> int:
+    from taichi_cbr.lab.gradation import NAMED_SPECIMENS, named_specimen
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.lab.recording import write_curve_csv
+    from taichi_cbr.lab.specimen import default_porosity, get_protocol
+    from taichi_cbr.lab.transforms import Seating
+    from taichi_cbr.studies.calibration import lab_like_recording
+    from taichi_cbr.studies.candidates import BaseSetup
+    from taichi_cbr.studies.diagnosis import DiagnosisConfig, diagnose
+    from taichi_cbr.studies.executor import get_executor
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="tiny", choices=("paper", "fast", "tiny"))
+    ap.add_argument("--specimen", default="single-4.75", choices=NAMED_SPECIMENS,
+                    help="specimen (single-4.75: the smoothest curves of the tiny preset)")
+    ap.add_argument("--speed", type=float, default=50.0, metavar="MM_PER_S",
+                    help="indenter speed of every run (0: the preset's quasi-static default, about 15x the steps)")
+    ap.add_argument("--n", type=int, default=9, help="number of recordings (effects drawn in the order of EFFECTS)")
+    ap.add_argument("--effects", nargs="+", choices=tuple(EFFECTS), help="effects to plant (default all)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="the diagnosis' seeds")
+    ap.add_argument("--recording-seed", type=int, default=101, help="specimen seed of the first recording")
+    ap.add_argument("--draw-seed", type=int, default=2026, help="seed of the magnitudes, offsets and noise")
+    ap.add_argument("--out", default="runs/diagnosis-suite")
+    ap.add_argument("--workers", type=int, default=1, help="local pool size (0: this process)")
+    ap.add_argument("--threads", type=int, default=1, help="CPU threads per simulation")
+    args = ap.parse_args(argv)
+
+    effects = list(args.effects or EFFECTS)
+    if set(args.seeds) & set(range(args.recording_seed, args.recording_seed + args.n)):
+        ap.error("the recordings' seeds must differ from the diagnosis' seeds")
+    out = os.path.abspath(args.out)
+    os.makedirs(os.path.join(out, "recordings"), exist_ok=True)
+    cache = os.path.join(out, "cache")
+    spec = named_specimen(args.specimen, porosity=default_porosity(args.specimen, args.preset))
+    pen = PenetrationConfig(speed_m_s=args.speed * 1e-3 if args.speed > 0 else None)
+    base = BaseSetup(spec, get_protocol(args.preset), MicroParameters(), pen)
+    rng = np.random.default_rng(args.draw_seed)
+    executor = get_executor(None, args.workers, threads_per_task=args.threads)
+    key, t0 = [], time.perf_counter()
+    try:
+        for i in range(args.n):
+            effect = effects[i % len(effects)]
+            value = None if EFFECTS[effect] is None else _draw(rng, EFFECTS[effect])
+            seed = args.recording_seed + i
+            d, f = _plant(effect, value, base, seed, cache, executor)
+            shift = float(rng.uniform(*NUISANCE_SHIFT_MM))
+            d, f = Seating(shift, 0.0).apply(np.maximum(d, 0.0), f)
+            d, f = np.concatenate([[0.0], d]), np.concatenate([[0.0], f])
+            depth, force = lab_like_recording(d, f)
+            force = np.maximum(force * (1 + rng.normal(0, NOISE_FRACTION, force.size)), 0.0)
+            force[0] = 0.0
+            path = os.path.join(out, "recordings", f"rec-{i:02d}.csv")
+            write_curve_csv(path, depth, force)
+            key.append({"recording": path, "effect": effect,
+                        "parameter": None if EFFECTS[effect] is None else EFFECTS[effect][0], "value": value,
+                        "specimen_seed": seed, "nuisance_seating_shift_mm": shift, "noise_fraction": NOISE_FRACTION})
+            print(f"suite: planted rec-{i:02d}: {effect}"
+                  + ("" if value is None else f" {EFFECTS[effect][0]} = {value:.3g}") + f" (seed {seed})", flush=True)
+        t_plant = time.perf_counter() - t0
+        with open(os.path.join(out, "answer_key.json"), "w") as fh:
+            json.dump(key, fh, indent=2)
+        rows = []
+        for k in key:
+            name = os.path.splitext(os.path.basename(k["recording"]))[0]
+            t1 = time.perf_counter()
+            res = diagnose(k["recording"], spec, preset=args.preset, config=DiagnosisConfig(seeds=tuple(args.seeds)),
+                           penetration=pen, executor=executor, out_dir=os.path.join(out, "diagnoses", name), cache_dir=cache,
+                           progress=lambda m: None)
+            called = res.best["name"] if res.verdict == "explained" else (
+                "none" if res.verdict == "within_scatter" else "unexplained")
+            c = res.data["counts"]
+            rows.append({**k, "diagnosis": called, "verdict": res.verdict, "message": res.message,
+                         "fitted": None if res.best is None else res.best["fitted"],
+                         "rmse_before_percent": res.data["rmse_before_percent"],
+                         "rmse_after_percent": res.data["rmse_after_percent"],
+                         "simulations_run": c["simulations_run"], "simulations_from_disk": c["simulations_from_disk"],
+                         "specimens_formed": c["specimens_formed"], "wall_s": time.perf_counter() - t1})
+            print(f"suite: {name}: planted {k['effect']} -> {called}: {res.message}", flush=True)
+    finally:
+        executor.close()
+
+    labels = [e for e in effects] + [x for x in ("unexplained",) if x not in effects]
+    called_labels = sorted({r["diagnosis"] for r in rows} | set(labels), key=lambda x: labels.index(x)
+                           if x in labels else len(labels))
+    planted_labels = [e for e in labels if any(r["effect"] == e for r in rows)]
+    matrix = {p: {c: sum(1 for r in rows if r["effect"] == p and r["diagnosis"] == c) for c in called_labels}
+              for p in planted_labels}
+    correct = sum(1 for r in rows if r["diagnosis"] == r["effect"])
+    w = max(len(x) for x in called_labels + planted_labels) + 1
+    print("\nconfusion matrix (rows: planted effect, columns: diagnosis; none = within the scatter)")
+    print(" " * w + "".join(f"{c[:w - 1]:>{w}}" for c in called_labels))
+    for p in planted_labels:
+        print(f"{p:<{w}}" + "".join(f"{matrix[p][c]:>{w}}" for c in called_labels))
+    before = np.array([r["rmse_before_percent"] for r in rows])
+    after = np.array([r["rmse_after_percent"] for r in rows])
+    print(f"\ncorrect: {correct}/{len(rows)}")
+    print(f"RMSE (% of the recording's mean force): before {np.mean(before):.1f} (median {np.median(before):.1f}), "
+          f"after {np.mean(after):.1f} (median {np.median(after):.1f}); mean cut {np.mean(before / after):.2f}x")
+    sims = sum(r["simulations_run"] for r in rows)
+    forms = sum(r["specimens_formed"] for r in rows)
+    diag_wall = sum(r["wall_s"] for r in rows)
+    print(f"cost: planting {t_plant:.0f} s ({len(rows)} recordings); diagnoses {diag_wall:.0f} s, {sims} simulations run "
+          f"and {forms} specimens formed over all recordings (shared cache), per recording after the first "
+          f"{np.mean([r['wall_s'] for r in rows[1:]]) if len(rows) > 1 else float('nan'):.1f} s")
+    for r in rows:
+        fitted = "" if not r["fitted"] else " " + ", ".join(f"{k}={v:.3g}" for k, v in r["fitted"].items())
+        print(f"  {os.path.basename(r['recording'])}: {r['effect']}"
+              + ("" if r["value"] is None else f" ({r['parameter']} = {r['value']:.3g})")
+              + f" -> {r['diagnosis']}{fitted}; RMSE {r['rmse_before_percent']:.1f} -> {r['rmse_after_percent']:.1f} %")
+    with open(os.path.join(out, "suite.json"), "w") as fh:
+        json.dump({"preset": args.preset, "specimen": args.specimen, "seeds": args.seeds, "rows": rows,
+                   "confusion_matrix": matrix, "correct": correct, "n": len(rows), "planting_wall_s": t_plant,
+                   "diagnosis_wall_s": diag_wall}, fh, indent=2, default=float)
+    print(f"\nsuite.json and answer_key.json in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
