@@ -131,8 +131,8 @@ def test_bad_settings_and_recordings_give_clear_errors(tmp_path):
     run = dict(preset="tiny", executor=SerialExecutor(), progress=False, config=DiagnosisConfig(seeds=(1, 2)))
     with pytest.raises(RecordingError, match="missing.csv: file not found"):
         diagnose(str(tmp_path / "missing.csv"), spec, **run)
-    short = write(tmp_path / "short.csv", [0, 0.25, 0.5, 0.75], [0, 0.1, 0.2, 0.3])
-    with pytest.raises(CalibrationError, match=r"0 recorded depth\(s\) between 1 and 8 mm"):
+    short = write(tmp_path / "short.csv", [0, 0.1, 0.2, 0.3], [0, 0.1, 0.2, 0.3])
+    with pytest.raises(CalibrationError, match=r"0 recorded depth\(s\) between 0.5 and 8 mm"):
         diagnose(short, spec, **run)
     zero = write(tmp_path / "zero.csv", DEPTHS, np.zeros(DEPTHS.size))
     with pytest.raises(CalibrationError, match="<= 0 kN at every counted depth"):

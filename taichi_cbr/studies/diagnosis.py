@@ -22,7 +22,8 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    *explains* the mismatch when its BIC is lower than the baseline's by at least
    ``accept_delta_bic`` (6: "strong"), lower than that of a common force factor alone by at least
    ``nested_delta_bic`` (2) when it fits such a factor too, and its paired per-seed misfit (same
-   seeds, same specimens) is lower than the baseline's on more than half of the seeds. Else: the
+   seeds, same specimens, each seed's curve with its own force factor) is lower than the baseline's
+   on more than half of the seeds. Else: the
    baseline misfit is consistent with chi^2_n (tail probability >= 0.01): "within the simulation's
    scatter"; otherwise "none of my candidates explains it" with a description of the residual.
 5. **Report**: ``diagnosis.json`` + ``report.html`` (:func:`taichi_cbr.report.write_diagnosis_report`),
@@ -312,8 +313,11 @@ class _Scorer:
             return sig.chi2(self.y - f, self.cov), 1.0
         return sig.chi2_with_scale(self.y, f, self.cov)
 
-    def paired(self, per_seed, scale: float) -> np.ndarray:
-        return np.asarray([sig.chi2(self.y - scale * f, self.cov_one) for f in np.atleast_2d(per_seed)])
+    def paired(self, per_seed) -> np.ndarray:
+        """chi^2 of the recording against each seed's own curve, each with its own force factor: the
+        seeds' levels differ (a factor of ~2 on tiny), and a comparison on the same seed asks whether
+        the candidate improves the shape on that specimen."""
+        return np.asarray([sig.chi2_with_scale(self.y, f, self.cov_one)[0] for f in np.atleast_2d(per_seed)])
 
 
 def _u(c: Candidate, v):
@@ -504,7 +508,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         bic_base = chi_base
         bic_scale = chi_scale + math.log(n)
         rows = []
-        base_paired = scorer.paired(base_model.per_seed, 1.0)
+        base_paired = scorer.paired(base_model.per_seed)
         for c in cands:
             row = {"name": c.name, "effect": c.effect, "parameter": c.parameter, "stage": c.stage, "k": c.k,
                    "signature": c.signature, "signature_match": match[c.name], "free_force_scale": c.free_scale}
@@ -545,7 +549,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
             chi = fit["chi2"]
             bic = chi + c.k * math.log(n)
             model_kN = fit["scale"] * fit["per_seed"].mean(axis=0)
-            paired = scorer.paired(fit["per_seed"], fit["scale"])
+            paired = scorer.paired(fit["per_seed"])
             improved = int(np.count_nonzero(paired < base_paired))
             d_base = bic_base - bic
             d_scale = bic_scale - bic if c.free_scale else None
