@@ -801,7 +801,7 @@ def _add_diagnose_parser(subparsers) -> None:
         formatter_class=_HelpFormatter,
     )
     _add_lab_args(p)
-    p.set_defaults(seeds=[1, 2, 3])
+    p.set_defaults(seeds=[1, 2, 3], depth_range=(0.5, 8.0))  # the misfit is in force: 0.5 mm counts
     _add_specimen_args(p, None)
     p.add_argument("--params", nargs="+", metavar="JSON",
                    help="baseline parameters: calibration.json files of 'calibrate' or a JSON of MicroParameters fields "

@@ -233,3 +233,33 @@ def test_a_seating_offset_is_found_as_seating(planted):
     shift = res.best["fitted"]["shift_mm"] + res.best["fitted"]["toe_mm"] / 2
     assert shift == pytest.approx(PLANTED_SEATING[0] + PLANTED_SEATING[1] / 2, abs=0.3)
     assert res.data["counts"]["simulations_run"] == 0  # post-processing: nothing new to simulate
+
+
+def test_cli_diagnose_reads_the_cache_and_prints_the_verdict(planted, tmp_path, capsys):
+    from taichi_cbr.cli import main
+
+    root, cache, recs, _ = planted
+    args = ["diagnose", "--recording", recs["seating"], "--specimen", "single-4.75", "--porosity", "0.56", "--preset",
+            "tiny", "--seeds", *map(str, SEEDS), "--speed", "50", "--workers", "0", "--cache", str(cache), "--out",
+            str(tmp_path / "cli"), "--quiet"]
+    for name in CANDIDATES_TESTED:
+        args += ["--candidate", name]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("explained: seating offset explains the mismatch") and "0 simulations run" in out
+    data = json.loads((tmp_path / "cli" / "diagnosis.json").read_text())
+    assert data["best"]["name"] == "seating" and (tmp_path / "cli" / "report.html").exists()
+
+
+def test_cli_diagnose_bad_input_exits_2(tmp_path, capsys):
+    from taichi_cbr.cli import main
+
+    short = write(tmp_path / "short.csv", [0, 0.1, 0.2], [0, 0.1, 0.2])
+    assert main(["diagnose", "--recording", short, "--specimen", "single-4.75", "--preset", "tiny", "--workers", "0",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "between 0.5 and 8 mm" in capsys.readouterr().err
+    assert main(["diagnose", "--recording", short, "--preset", "tiny", "--out", str(tmp_path / "o")]) == 2
+    assert "give --specimen or --gradation-file" in capsys.readouterr().err
+    assert main(["diagnose", "--recording", short, "--specimen", "single-4.75", "--seeds", "1", "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "at least 2 distinct seeds" in capsys.readouterr().err

@@ -81,6 +81,11 @@ class Candidate:
     setup: Callable | None = field(default=None, repr=False, compare=False)
     grid_for: Callable | None = field(default=None, repr=False, compare=False)
     extra_parameters: tuple = ()
+    fitted_as: str | None = None  # the key of the fitted value in the results (default: parameter)
+
+    @property
+    def fitted_name(self) -> str:
+        return self.fitted_as or self.parameter
 
     def __post_init__(self):
         if self.stage not in ("penetration", "forming", "post-processing"):
@@ -120,7 +125,7 @@ class Candidate:
         return {"name": self.name, "effect": self.effect, "parameter": self.parameter, "unit": self.unit,
                 "range": [self.low, self.high], "scale": "log" if self.log else "linear", "stage": self.stage,
                 "signature": dict(self.signature), "two_sided": self.two_sided, "free_force_scale": self.free_scale,
-                "k": self.k, "fitting": self.fitting,
+                "k": self.k, "fitting": self.fitting, "fitted_as": self.fitted_name,
                 "grid": list(self.values(base)) if base is not None and self.simulated else None}
 
 
@@ -198,7 +203,7 @@ CANDIDATES: tuple[Candidate, ...] = (
               "per-class values)", "-", 0.1, 10.0, True, "penetration",
               {"log_level": 1, "initial_slope_kN_per_mm": 1}, True, False,
               "factor on every class's kn = ks; grid 0.2, 1 (baseline), 5 on the baseline's specimens",
-              grid=(0.2, 5.0), setup=_stiffness, baseline_of=lambda base: 1.0),
+              grid=(0.2, 5.0), setup=_stiffness, baseline_of=lambda base: 1.0, fitted_as="ball_stiffness_factor"),
     Candidate("rolling", "rolling resistance", "rolling_friction", "-", 0.02, 0.5, True, "penetration",
               {"ratio_5_2.5": 1, "late_curvature": 1, "log_level": 1}, False, True,
               "contact model rolling, rolling_friction on a log grid over 0.02-0.5 on the baseline's specimens "
@@ -221,7 +226,7 @@ CANDIDATES: tuple[Candidate, ...] = (
     Candidate("density", "specimen density", "porosity (offset from the specimen's)", "-", -0.03, 0.03, False,
               "forming", {"log_level": -1}, True, False,
               "porosity offset -0.03, 0 (baseline), +0.03; every value re-forms its specimens (same seeds)",
-              grid=(-0.03, 0.03), setup=_density, baseline_of=lambda base: 0.0),
+              grid=(-0.03, 0.03), setup=_density, baseline_of=lambda base: 0.0, fitted_as="porosity_offset"),
     Candidate("speed", "penetration rate", "speed_m_s", "m/s", 0.002, 0.5, True, "penetration",
               {"load_drops": 1, "log_level": 1}, True, True,
               "indenter speed 0.01 and 0.05 m/s (baseline quasi-static), or 1/4 and 4 x the baseline's speed, on the "

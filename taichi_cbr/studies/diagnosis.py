@@ -538,7 +538,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                     say(f"diagnose: candidate {c.name} failed: {failure}")
                     continue
                 fit = _fit_grid(c, nodes, scorer)
-                fitted = {c.parameter.split(" ")[0]: fit["value"]}
+                fitted = {c.fitted_name: fit["value"]}
                 row["grid"] = _grid_profile(c, nodes, scorer)
             else:
                 fit = _fit_post(c, base_model, scorer, at, cfg.window_mm)
