@@ -168,8 +168,11 @@ def main(argv=None) -> int:
     before = np.array([r["rmse_before_percent"] for r in rows])
     after = np.array([r["rmse_after_percent"] for r in rows])
     print(f"\ncorrect: {correct}/{len(rows)}")
+    named = [r for r in rows if r["verdict"] == "explained"]
     print(f"RMSE (% of the recording's mean force): before {np.mean(before):.1f} (median {np.median(before):.1f}), "
-          f"after {np.mean(after):.1f} (median {np.median(after):.1f}); mean cut {np.mean(before / after):.2f}x")
+          f"after {np.mean(after):.1f} (median {np.median(after):.1f}); "
+          + (f"cut {', '.join('%.1fx' % (r['rmse_before_percent'] / r['rmse_after_percent']) for r in named)} where an "
+             f"effect was named ({len(named)} of {len(rows)}), 1x elsewhere" if named else "no effect named: no cut"))
     sims = sum(r["simulations_run"] for r in rows)
     forms = sum(r["specimens_formed"] for r in rows)
     diag_wall = sum(r["wall_s"] for r in rows)

@@ -354,7 +354,9 @@ def _transform_model(model: _Model, transform, at_mm, window_mm) -> np.ndarray:
     return np.asarray(out)
 
 
-def _fit_post(c: Candidate, base_model: _Model, scorer: _Scorer, at_mm, window_mm) -> dict:
+def _post_grid(c: Candidate, base_model: _Model, at_mm, window_mm) -> list:
+    """The transformed seed curves of a post-processing candidate at every grid point:
+    ``[(values, per_seed (S, n), transform dict)]``."""
     from taichi_cbr.lab.transforms import FrameCompliance, Seating
 
     if c.name == "seating":
@@ -366,13 +368,47 @@ def _fit_post(c: Candidate, base_model: _Model, scorer: _Scorer, at_mm, window_m
                 for v in np.linspace(0.0, 2.0 / fmax, 41)]
     else:  # pragma: no cover - the table holds only these two
         raise DiagnosisError(f"no post-processing fit for {c.name}")
+    return [(values, _transform_model(base_model, tr, at_mm, window_mm), tr.to_dict()) for values, tr in grid]
+
+
+def _fit_post(c: Candidate, grid: list, scorer: _Scorer, keep=None) -> dict:
+    """Best grid point of a post-processing candidate (on the seeds ``keep``, default all)."""
     best = None
-    for values, tr in grid:
-        per_seed = _transform_model(base_model, tr, at_mm, window_mm)
-        chi, a = scorer.misfit(per_seed.mean(axis=0), c.free_scale)
+    for values, per_seed, tr in grid:
+        ps = per_seed if keep is None else per_seed[keep]
+        chi, a = scorer.misfit(ps.mean(axis=0), c.free_scale)
         if best is None or chi < best["chi2"]:
-            best = {"chi2": chi, "scale": a, "values": values, "per_seed": per_seed, "transform": tr.to_dict()}
+            best = {"chi2": chi, "scale": a, "values": values, "per_seed": ps, "transform": tr}
     return best
+
+
+def _subset(model: _Model, keep) -> _Model:
+    return _Model(model.per_seed[keep], [model.curves[i] for i in keep])
+
+
+def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction: float) -> dict:
+    """Leave-one-seed-out: each seed's baseline curve as an effect-free 'recording' against the
+    other seeds, every candidate fitted to it as to the recording. Returns the baseline chi^2 of
+    each held-out seed and, per candidate, the dBIC it reaches on each: what fitting that
+    candidate buys on a specimen with no effect at all (needs S >= 3)."""
+    n_seeds = base_model.per_seed.shape[0]
+    n = base_model.per_seed.shape[1]
+    out = {"baseline_chi2": [], "delta_bic": {name: [] for name in cands_fits}}
+    for h in range(n_seeds):
+        keep = [i for i in range(n_seeds) if i != h]
+        y = base_model.per_seed[h]
+        env = sig.seed_envelope(at_mm, base_model.per_seed[keep])
+        noise, _ = sig.recording_noise(at_mm, y, None, noise_fraction)
+        scorer = _Scorer(y, env, noise)
+        chi_base = scorer.misfit(env.mean_kN, False)[0]
+        out["baseline_chi2"].append(chi_base)
+        for name, (c, kind, data) in cands_fits.items():
+            if kind == "simulated":
+                fit = _fit_grid(c, [(v, _subset(m, keep)) for v, m in data], scorer)
+            else:
+                fit = _fit_post(c, data, scorer, keep)
+            out["delta_bic"][name].append(chi_base - (fit["chi2"] + c.k * math.log(n)))
+    return out
 
 
 # ----------------------------------------------------------------------------- the diagnosis
@@ -509,6 +545,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         bic_scale = chi_scale + math.log(n)
         rows = []
         base_paired = scorer.paired(base_model.per_seed)
+        fits = {}
         for c in cands:
             row = {"name": c.name, "effect": c.effect, "parameter": c.parameter, "stage": c.stage, "k": c.k,
                    "signature": c.signature, "signature_match": match[c.name], "free_force_scale": c.free_scale}
@@ -538,10 +575,13 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                     say(f"diagnose: candidate {c.name} failed: {failure}")
                     continue
                 fit = _fit_grid(c, nodes, scorer)
+                fits[c.name] = (c, "simulated", nodes)
                 fitted = {c.fitted_name: fit["value"]}
                 row["grid"] = _grid_profile(c, nodes, scorer)
             else:
-                fit = _fit_post(c, base_model, scorer, at, cfg.window_mm)
+                grid = _post_grid(c, base_model, at, cfg.window_mm)
+                fit = _fit_post(c, grid, scorer)
+                fits[c.name] = (c, "post-processing", grid)
                 fitted = dict(fit["values"])
                 row["transform"] = fit["transform"]
             if c.free_scale:
@@ -553,8 +593,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
             improved = int(np.count_nonzero(paired < base_paired))
             d_base = bic_base - bic
             d_scale = bic_scale - bic if c.free_scale else None
-            accepted = bool(d_base >= cfg.accept_delta_bic and improved * 2 > len(seeds)
-                            and (d_scale is None or d_scale >= cfg.nested_delta_bic))
+            accepted = bool(improved * 2 > len(seeds) and (d_scale is None or d_scale >= cfg.nested_delta_bic))
             rmse = rmse_percent(y, model_kN)
             cost = {"simulations_run": runs.counts["simulations_run"] - n_before["simulations_run"],
                     "simulations_from_disk": runs.counts["simulations_from_disk"] - n_before["simulations_from_disk"],
@@ -567,13 +606,28 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                          "rmse_percent": rmse, "misfit_cut": rmse_base / max(rmse, 1e-12), "model_kN": model_kN.tolist(),
                          "cost": cost})
             say(f"diagnose: candidate {c.name}: {_fmt_value(c, fitted)}: chi2 {chi:.1f}, BIC {bic:.1f} (baseline "
-                f"{bic_base:.1f}; dBIC {d_base:+.1f}), {improved}/{len(seeds)} seeds better, RMSE {rmse:.1f} %"
-                f"{' -> explains' if accepted else ''}")
+                f"{bic_base:.1f}; dBIC {d_base:+.1f}), {improved}/{len(seeds)} seeds better, RMSE {rmse:.1f} %")
     finally:
         if own:
             executor.close()
 
-    # 4. select
+    # 4. select: the threshold each candidate must pass is at least accept_delta_bic and at least what
+    # it reaches on an effect-free held-out seed (leave-one-seed-out, S >= 3)
+    held_out = _held_out_seeds(fits, base_model, at, cfg.noise_fraction) if len(seeds) >= 3 else None
+    inflation = 1.0
+    if held_out is not None:
+        inflation = max(1.0, float(np.mean(held_out["baseline_chi2"])) / n)
+        p_base = sig.chi2_tail(chi_base / inflation, n)
+    for r in rows:
+        if r["status"] != "fitted":
+            continue
+        null = held_out["delta_bic"][r["name"]] if held_out is not None else []
+        r["held_out_delta_bic"] = null
+        r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + list(null))
+        r["accepted"] = bool(r["accepted"] and r["delta_bic_vs_baseline"] >= r["threshold_delta_bic"])
+        say(f"diagnose: candidate {r['name']}: dBIC {r['delta_bic_vs_baseline']:+.1f} against a threshold of "
+            f"{r['threshold_delta_bic']:.1f}" + (f" (held-out seeds {', '.join(f'{x:+.1f}' for x in null)})" if null else "")
+            + f", {r['seeds_improved']}/{len(seeds)} seeds better{' -> explains' if r['accepted'] else ''}")
     fitted_rows = [r for r in rows if r["status"] == "fitted"]
     ranked = sorted(fitted_rows, key=lambda r: r["bic"])
     accepted = [r for r in ranked if r["accepted"]]
@@ -595,14 +649,16 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     elif p_base >= 0.01:
         verdict = "within_scatter"
         message = (f"within the simulation's scatter: nothing to add (baseline chi2 {chi_base:.1f} over {n} depths, "
-                   f"P = {p_base:.2g}; no candidate improves the BIC by {cfg.accept_delta_bic:g} on most seeds)")
+                   f"P = {p_base:.2g}{'' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the held-out seeds'}; "
+                   f"no candidate improves the BIC beyond its threshold on most seeds)")
         rmse_after, model_after = rmse_base, env.mean_kN
     else:
         verdict = "unexplained"
         looks = _describe_residual(located, bands, y, env.mean_kN, at)
         if scale_row["delta_bic_vs_baseline"] >= cfg.accept_delta_bic:
             looks = f"a common force factor x{a_scale:.2f} (a level the stiffness and density in range do not reach); " + looks
-        message = (f"none of my candidates explains it (baseline chi2 {chi_base:.1f} over {n} depths, P = {p_base:.2g}); "
+        message = (f"none of my candidates explains it (baseline chi2 {chi_base:.1f} over {n} depths, P = {p_base:.2g}"
+                   f"{'' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the held-out seeds'}); "
                    f"the residual looks like: {looks}")
         rmse_after, model_after = rmse_base, env.mean_kN
     say(f"diagnose: {verdict}: {message}")
@@ -610,6 +666,11 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     data = _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base,
                    located, bands, rows, ranked, scale_row, verdict, message, best, rmse_after, runs.counts, wall,
                    cache)
+    data["held_out_seeds"] = None if held_out is None else {
+        **held_out, "scatter_inflation": inflation,
+        "meaning": "each seed's baseline curve as an effect-free recording against the other seeds: its baseline "
+                   "chi2 (mean / n = the factor the scatter is scaled by, at least 1) and the dBIC each candidate "
+                   "reaches on it (a candidate must beat the largest, and accept_delta_bic, to be accepted)"}
     files = {}
     if out is not None:
         from taichi_cbr.report import write_diagnosis_report
@@ -704,7 +765,7 @@ def _plot(path: Path, lab: LabCurve, env: sig.SeedEnvelope, best, model_after, v
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7.0, 6.4), dpi=110, sharex=True,
                                   gridspec_kw={"height_ratios": [2.2, 1]})
     d = env.depth_mm
-    lo, hi = env.mean_kN - 2 * env.band_kN, env.mean_kN + 2 * env.band_kN
+    lo, hi = np.maximum(env.mean_kN - 2 * env.band_kN, 0.0), env.mean_kN + 2 * env.band_kN  # forces >= 0
     ax.fill_between(d, lo, hi, color="#9ecae1", alpha=0.5, lw=0, label=f"baseline, 2 sd over {env.n_seeds} seeds")
     for f in env.per_seed_kN:
         ax.plot(d, f, color="#3182bd", lw=0.6, alpha=0.6)
