@@ -794,7 +794,9 @@ def _add_diagnose_parser(subparsers) -> None:
             "first, by simulation on the baseline's formed specimens (forming candidates re-form them) or by curve "
             "transforms (seating, frame compliance: no simulation). (4) They are ranked by BIC = chi2 + k ln n with "
             "the seed scatter and the recording noise as the covariance; a candidate explains the mismatch when it "
-            "beats the baseline by 6, a force factor alone by 2, and the baseline on most seeds (paired). Writes "
+            "beats the baseline by 6 and by more than it does on any held-out seed (each seed as an effect-free "
+            "recording against the others, with 3 or more seeds), a force factor alone by 2, and the baseline on "
+            "most seeds (paired). Writes "
             "diagnosis.json, diagnosis.png and report.html into --out; every simulation is kept under --cache "
             "(default OUT/cache), so a rerun resumes. Exit status: 0 explained or within the scatter, 1 unexplained, "
             "2 bad input." % ", ".join(c.name for c in CANDIDATES)),

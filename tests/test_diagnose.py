@@ -93,6 +93,32 @@ def test_signature_match_signs_and_two_sided_effects():
     assert sig.signature_match(bands, {"log_level": 1}, two_sided=True) == pytest.approx(1.0)
 
 
+def test_held_out_seeds_measure_what_a_candidate_buys_without_an_effect():
+    """Each seed in turn as an effect-free recording: a candidate whose curves only change the shape
+    gains little there; the same candidate fitted to a recording with that shape gains a lot."""
+    from taichi_cbr.studies.diagnosis import _fit_grid, _held_out_seeds, _Model, _Scorer
+
+    rng = np.random.default_rng(3)
+    d = np.arange(0.5, 8.01, 0.5)
+    m = 0.2 * d
+    base = np.array([(1 + o) * m * (1 + rng.normal(0, 0.03, d.size)) for o in (-0.2, 0.0, 0.25)])
+    rolling = get_candidates(["rolling"])[0]
+
+    def model(per_seed):
+        return _Model(per_seed, [(d, f) for f in per_seed])
+
+    nodes = [(v, model(base * (1 + 4 * v * d / 8))) for v in (0.03, 0.2, 0.5)]  # stiffening with depth
+    held = _held_out_seeds({"rolling": (rolling, "simulated", nodes)}, model(base), d, 0.02)
+    assert len(held["baseline_chi2"]) == 3 and len(held["delta_bic"]["rolling"]) == 3
+    assert max(held["delta_bic"]["rolling"]) < 6.0
+    lab = m * (1 + 4 * 0.2 * d / 8)
+    env = sig.seed_envelope(d, base)
+    scorer = _Scorer(lab, env, 0.02 * lab + 1e-3)
+    fit = _fit_grid(rolling, nodes, scorer)
+    gain = scorer.misfit(env.mean_kN, False)[0] - fit["chi2"] - rolling.k * np.log(d.size)
+    assert gain > max(6.0, max(held["delta_bic"]["rolling"])) and 0.1 < fit["value"] < 0.4
+
+
 def test_candidate_table_declares_parameter_range_stage_signature_and_fit():
     from taichi_cbr import registry
 

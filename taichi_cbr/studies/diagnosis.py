@@ -20,10 +20,12 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
 4. **Select.** chi^2 under the covariance of the seed scatter plus the recording noise, BIC =
    chi^2 + k ln n (n counted depths, k fitted parameters; the baseline has k = 0). A candidate
    *explains* the mismatch when its BIC is lower than the baseline's by at least
-   ``accept_delta_bic`` (6: "strong"), lower than that of a common force factor alone by at least
+   ``accept_delta_bic`` (6: "strong") and by more than it reaches on any held-out seed (S >= 3:
+   each seed's baseline curve as an effect-free recording against the other seeds), lower than that of a common force factor alone by at least
    ``nested_delta_bic`` (2) when it fits such a factor too, and its paired per-seed misfit (same
    seeds, same specimens, each seed's curve with its own force factor) is lower than the baseline's
-   on more than half of the seeds. Else: the
+   on more than half of the seeds. The held-out seeds' mean baseline chi^2 / n (at least 1) scales
+   the scatter for the next test. Else: the
    baseline misfit is consistent with chi^2_n (tail probability >= 0.01): "within the simulation's
    scatter"; otherwise "none of my candidates explains it" with a description of the residual.
 5. **Report**: ``diagnosis.json`` + ``report.html`` (:func:`taichi_cbr.report.write_diagnosis_report`),
@@ -740,10 +742,11 @@ def _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_b
                      "level_sd": env.level_sd, "jitter_sd_kN": env.jitter_sd_kN.tolist(), "chi2": chi_base,
                      "chi2_tail_probability": p_base, "noise_kN": np.asarray(noise).tolist()},
         "located": located, "features": bands,
-        "criterion": {"definition": "chi2 = r^T C^-1 r, C = (1 + 1/S)(tau^2 f f^T + diag(sigma_j^2)) + diag(noise^2); "
-                                    "BIC = chi2 + k ln n; explains: dBIC vs baseline >= accept_delta_bic, vs the force "
-                                    "factor alone >= nested_delta_bic (candidates that fit one), better on more than "
-                                    "half of the seeds (paired)", "n": n,
+        "criterion": {"definition": "chi2 = r^T C^-1 r, C = (1 + 1/S) rho^2 (tau^2 m m^T + diag(sigma_j^2)) + "
+                                    "diag(noise^2); BIC = chi2 + k ln n; explains: dBIC vs baseline >= accept_delta_bic "
+                                    "and >= the dBIC the candidate reaches on every held-out seed (S >= 3), vs the "
+                                    "force factor alone >= nested_delta_bic (candidates that fit one), better on more "
+                                    "than half of the seeds (paired, each seed with its own force factor)", "n": n,
                       "accept_delta_bic": cfg.accept_delta_bic, "nested_delta_bic": cfg.nested_delta_bic},
         "force_factor_reference": scale_row,
         "candidates": rows, "counts": dict(counts), "wall_s": wall,
