@@ -152,7 +152,7 @@ def _rolling_grid(base):
     if base.params.contact_model == "rolling":  # re-fit around the baseline's value
         mu = float(base.params.contact["rolling_friction"])
         return tuple(sorted({min(max(mu * f, 0.02), 0.5) for f in (1 / 3, 3)} - {mu}))
-    return (0.03, 0.08, 0.2, 0.5)
+    return (0.02, 0.08, 0.2, 0.5)
 
 
 def _rolling_base(base):

@@ -21,10 +21,11 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    chi^2 + k ln n (n counted depths, k fitted parameters; the baseline has k = 0). A candidate
    *explains* the mismatch when its BIC is lower than the baseline's by at least
    ``accept_delta_bic`` (6: "strong") and by more than it reaches on any held-out seed (S >= 3:
-   each seed's baseline curve as an effect-free recording against the other seeds), lower than that of a common force factor alone by at least
+   each seed's baseline curve as an effect-free recording against the other seeds; its RMSE cut
+   must also exceed the cut it reaches there), lower than that of a common force factor alone by at least
    ``nested_delta_bic`` (2) when it fits such a factor too, and its paired per-seed misfit (same
-   seeds, same specimens, each seed's curve with its own force factor) is lower than the baseline's
-   on more than half of the seeds. The held-out seeds' mean baseline chi^2 / n (at least 1) scales
+   seeds, same specimens, each seed's curve with its own force factor) is lower than the baseline's,
+   in chi^2 and in RMSE, on more than half of the seeds, and its RMSE is lower than the baseline's. The held-out seeds' mean baseline chi^2 / n (at least 1) scales
    the scatter for the next test. Else: the
    baseline misfit is consistent with chi^2_n (tail probability >= 0.01): "within the simulation's
    scatter"; otherwise "none of my candidates explains it" with a description of the residual.
@@ -315,11 +316,17 @@ class _Scorer:
             return sig.chi2(self.y - f, self.cov), 1.0
         return sig.chi2_with_scale(self.y, f, self.cov)
 
-    def paired(self, per_seed) -> np.ndarray:
-        """chi^2 of the recording against each seed's own curve, each with its own force factor: the
-        seeds' levels differ (a factor of ~2 on tiny), and a comparison on the same seed asks whether
-        the candidate improves the shape on that specimen."""
-        return np.asarray([sig.chi2_with_scale(self.y, f, self.cov_one)[0] for f in np.atleast_2d(per_seed)])
+    def paired(self, per_seed) -> tuple[np.ndarray, np.ndarray]:
+        """chi^2 and RMSE [%] of the recording against each seed's own curve, each with its own force
+        factor: the seeds' levels differ (a factor of ~2 on tiny), and a comparison on the same seed
+        asks whether the candidate improves the shape on that specimen. The RMSE weighs every depth
+        alike, where chi^2 weighs the small forces of the first millimetres most."""
+        chis, rmses = [], []
+        for f in np.atleast_2d(per_seed):
+            c, a = sig.chi2_with_scale(self.y, f, self.cov_one)
+            chis.append(c)
+            rmses.append(rmse_percent(self.y, a * f))
+        return np.asarray(chis), np.asarray(rmses)
 
 
 def _u(c: Candidate, v):
@@ -395,7 +402,8 @@ def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction:
     candidate buys on a specimen with no effect at all (needs S >= 3)."""
     n_seeds = base_model.per_seed.shape[0]
     n = base_model.per_seed.shape[1]
-    out = {"baseline_chi2": [], "delta_bic": {name: [] for name in cands_fits}}
+    out = {"baseline_chi2": [], "delta_bic": {name: [] for name in cands_fits},
+           "misfit_cut": {name: [] for name in cands_fits}}
     for h in range(n_seeds):
         keep = [i for i in range(n_seeds) if i != h]
         y = base_model.per_seed[h]
@@ -410,6 +418,8 @@ def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction:
             else:
                 fit = _fit_post(c, data, scorer, keep)
             out["delta_bic"][name].append(chi_base - (fit["chi2"] + c.k * math.log(n)))
+            rmse_fit = rmse_percent(y, fit["scale"] * fit["per_seed"].mean(axis=0))
+            out["misfit_cut"][name].append(rmse_percent(y, env.mean_kN) / max(rmse_fit, 1e-12))
     return out
 
 
@@ -546,7 +556,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         bic_base = chi_base
         bic_scale = chi_scale + math.log(n)
         rows = []
-        base_paired = scorer.paired(base_model.per_seed)
+        base_paired, base_paired_rmse = scorer.paired(base_model.per_seed)
         fits = {}
         for c in cands:
             row = {"name": c.name, "effect": c.effect, "parameter": c.parameter, "stage": c.stage, "k": c.k,
@@ -591,12 +601,13 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
             chi = fit["chi2"]
             bic = chi + c.k * math.log(n)
             model_kN = fit["scale"] * fit["per_seed"].mean(axis=0)
-            paired = scorer.paired(fit["per_seed"])
-            improved = int(np.count_nonzero(paired < base_paired))
+            paired, paired_rmse = scorer.paired(fit["per_seed"])
+            improved = int(np.count_nonzero((paired < base_paired) & (paired_rmse < base_paired_rmse)))
             d_base = bic_base - bic
             d_scale = bic_scale - bic if c.free_scale else None
-            accepted = bool(improved * 2 > len(seeds) and (d_scale is None or d_scale >= cfg.nested_delta_bic))
             rmse = rmse_percent(y, model_kN)
+            accepted = bool(improved * 2 > len(seeds) and (d_scale is None or d_scale >= cfg.nested_delta_bic)
+                            and rmse < rmse_base)
             cost = {"simulations_run": runs.counts["simulations_run"] - n_before["simulations_run"],
                     "simulations_from_disk": runs.counts["simulations_from_disk"] - n_before["simulations_from_disk"],
                     "specimens_formed": runs.counts["specimens_formed"] - n_before["specimens_formed"],
@@ -604,7 +615,8 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                     "wall_s": time.perf_counter() - t_c}
             rows.append({**row, "status": "fitted", "fitted": fitted, "chi2": chi, "bic": bic,
                          "delta_bic_vs_baseline": d_base, "delta_bic_vs_force_factor": d_scale,
-                         "paired_chi2": paired.tolist(), "seeds_improved": improved, "accepted": accepted,
+                         "paired_chi2": paired.tolist(), "paired_rmse_percent": paired_rmse.tolist(),
+                         "seeds_improved": improved, "accepted": accepted,
                          "rmse_percent": rmse, "misfit_cut": rmse_base / max(rmse, 1e-12), "model_kN": model_kN.tolist(),
                          "cost": cost})
             say(f"diagnose: candidate {c.name}: {_fmt_value(c, fitted)}: chi2 {chi:.1f}, BIC {bic:.1f} (baseline "
@@ -626,9 +638,14 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         null = held_out["delta_bic"][r["name"]] if held_out is not None else []
         r["held_out_delta_bic"] = null
         r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + list(null))
-        r["accepted"] = bool(r["accepted"] and r["delta_bic_vs_baseline"] >= r["threshold_delta_bic"])
+        cuts = held_out["misfit_cut"][r["name"]] if held_out is not None else []
+        r["held_out_misfit_cut"] = cuts
+        r["threshold_misfit_cut"] = max([1.0] + list(cuts))
+        r["accepted"] = bool(r["accepted"] and r["delta_bic_vs_baseline"] >= r["threshold_delta_bic"]
+                             and r["misfit_cut"] > r["threshold_misfit_cut"])
         say(f"diagnose: candidate {r['name']}: dBIC {r['delta_bic_vs_baseline']:+.1f} against a threshold of "
             f"{r['threshold_delta_bic']:.1f}" + (f" (held-out seeds {', '.join(f'{x:+.1f}' for x in null)})" if null else "")
+            + f", RMSE cut {r['misfit_cut']:.2f}x against {r['threshold_misfit_cut']:.2f}x"
             + f", {r['seeds_improved']}/{len(seeds)} seeds better{' -> explains' if r['accepted'] else ''}")
     fitted_rows = [r for r in rows if r["status"] == "fitted"]
     ranked = sorted(fitted_rows, key=lambda r: r["bic"])
@@ -657,6 +674,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     else:
         verdict = "unexplained"
         looks = _describe_residual(located, bands, y, env.mean_kN, at)
+        top = max(cands, key=lambda c: match[c.name]) if cands else None
+        if top is not None and match[top.name] > 0.2:
+            looks += f"; the features match the signature of {top.effect} best ({match[top.name]:+.2f})"
         if scale_row["delta_bic_vs_baseline"] >= cfg.accept_delta_bic:
             looks = f"a common force factor x{a_scale:.2f} (a level the stiffness and density in range do not reach); " + looks
         message = (f"none of my candidates explains it (baseline chi2 {chi_base:.1f} over {n} depths, P = {p_base:.2g}"
@@ -744,9 +764,11 @@ def _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_b
         "located": located, "features": bands,
         "criterion": {"definition": "chi2 = r^T C^-1 r, C = (1 + 1/S) rho^2 (tau^2 m m^T + diag(sigma_j^2)) + "
                                     "diag(noise^2); BIC = chi2 + k ln n; explains: dBIC vs baseline >= accept_delta_bic "
-                                    "and >= the dBIC the candidate reaches on every held-out seed (S >= 3), vs the "
+                                    "and >= the dBIC the candidate reaches on every held-out seed (S >= 3), RMSE cut above the "
+                                    "cut it reaches there, vs the "
                                     "force factor alone >= nested_delta_bic (candidates that fit one), better on more "
-                                    "than half of the seeds (paired, each seed with its own force factor)", "n": n,
+                                    "than half of the seeds in chi2 and RMSE (paired, each seed with its own force factor), RMSE below "
+                                    "the baseline's", "n": n,
                       "accept_delta_bic": cfg.accept_delta_bic, "nested_delta_bic": cfg.nested_delta_bic},
         "force_factor_reference": scale_row,
         "candidates": rows, "counts": dict(counts), "wall_s": wall,
