@@ -14,7 +14,13 @@ from taichi_cbr.lab.transforms import Seating
 from taichi_cbr.studies import signatures as sig
 from taichi_cbr.studies.calibration import CalibrationError, lab_like_recording
 from taichi_cbr.studies.candidates import CANDIDATES, BaseSetup, get_candidates
-from taichi_cbr.studies.diagnosis import DiagnosisConfig, DiagnosisError, diagnose, rmse_percent, simulated_curves
+from taichi_cbr.studies.diagnosis import (
+    DiagnosisConfig,
+    DiagnosisError,
+    diagnose,
+    rmse_percent,
+    simulated_curves,
+)
 from taichi_cbr.studies.executor import SerialExecutor
 
 DEPTHS = np.arange(0.0, 8.001, 0.5)
@@ -200,8 +206,8 @@ def planted(tmp_path_factory):
     (the force level differs by a factor of about 2 between seeds) decides how well an effect can
     be told from another specimen; benchmarks/diagnosis_suite.py measures that, out of sample.
     """
-    from taichi_cbr.studies.candidates import RunSetup
     from taichi_cbr.lab.specimen import get_protocol
+    from taichi_cbr.studies.candidates import RunSetup
 
     root = tmp_path_factory.mktemp("diagnose")
     cache = root / "cache"
@@ -264,7 +270,7 @@ def test_a_seating_offset_is_found_as_seating(planted):
 def test_cli_diagnose_reads_the_cache_and_prints_the_verdict(planted, tmp_path, capsys):
     from taichi_cbr.cli import main
 
-    root, cache, recs, _ = planted
+    _, cache, recs, _ = planted
     args = ["diagnose", "--recording", recs["seating"], "--specimen", "single-4.75", "--porosity", "0.56", "--preset",
             "tiny", "--seeds", *map(str, SEEDS), "--speed", "50", "--workers", "0", "--cache", str(cache), "--out",
             str(tmp_path / "cli"), "--quiet"]

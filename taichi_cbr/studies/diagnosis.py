@@ -38,23 +38,31 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from taichi_cbr import __version__
 from taichi_cbr.studies import signatures as sig
-from taichi_cbr.studies.calibration import (CalibrationError, LabCurve, _hash, _params_dict, _spec_dict,
-                                            load_lab_curve, sample_curve)
+from taichi_cbr.studies.calibration import (
+    CalibrationError,
+    LabCurve,
+    load_lab_curve,
+    sample_curve,
+)
 from taichi_cbr.studies.candidates import BaseSetup, Candidate, RunSetup, get_candidates
+from taichi_cbr.studies.diagnosis_report import diagnosis_record as _record
+from taichi_cbr.studies.diagnosis_report import fmt_fitted as _fmt_value
+from taichi_cbr.studies.diagnosis_report import plot_diagnosis as _plot
+from taichi_cbr.studies.diagnosis_report import summary_lines
+from taichi_cbr.studies.diagnosis_runs import Runs as _Runs
+from taichi_cbr.studies.diagnosis_runs import simulated_curves
 
 __all__ = ["DiagnosisError", "DiagnosisConfig", "DiagnosisResult", "diagnose", "rmse_percent", "simulated_curves",
            "summary_lines", "VERDICTS"]
 
 VERDICTS = ("explained", "within_scatter", "unexplained")
-DIAGNOSIS_FORMAT = "taichi_cbr.diagnosis-result/1"
 
 
 class DiagnosisError(CalibrationError):
@@ -129,161 +137,6 @@ def rmse_percent(lab_kN, model_kN) -> float:
 
 def _say_default(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
-
-
-# ----------------------------------------------------------------------------- simulations on disk
-class _Runs:
-    """Runs (setup, seed) pairs through the executor; formed specimens and results are files keyed
-    by a hash of every input (``cache/specimens/*.npz``, ``cache/runs/*.json``)."""
-
-    def __init__(self, base: BaseSetup, executor, cache_dir, say):
-        self.base, self.executor, self.say = base, executor, say
-        self.cache = Path(cache_dir) if cache_dir is not None else None
-        self.counts = {"simulations_run": 0, "simulations_from_disk": 0, "specimens_formed": 0,
-                       "specimens_from_disk": 0, "simulation_wall_s": 0.0}
-        self._specimens: dict[str, bytes] = {}
-
-    @staticmethod
-    def _forming_inputs(spec, protocol, params, seed):
-        return {"spec": _spec_dict(spec), "protocol": asdict(protocol), "params": _params_dict(params), "seed": seed}
-
-    def keys(self, setup: RunSetup, seed: int) -> tuple[str, str]:
-        b = self.base
-        fspec, fprot, fpar = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
-                                                                                 setup.params)
-        fkey = _hash(self._forming_inputs(fspec, fprot, fpar, seed))
-        key = _hash({"forming": fkey, "params": _params_dict(setup.params),
-                     "penetration": asdict(replace(setup.penetration, scale=setup.protocol.diameter_scale)),
-                     "crushing": None if setup.crushing is None else asdict(setup.crushing), "version": 1})
-        return fkey, key
-
-    def _path(self, kind, key, ext):
-        return None if self.cache is None else self.cache / kind / f"{key}.{ext}"
-
-    def _load_run(self, key):
-        import json
-
-        path = self._path("runs", key, "json")
-        if path is None or not path.exists():
-            return None
-        try:
-            return json.loads(path.read_text())["result"]
-        except (OSError, ValueError, KeyError):
-            return None
-
-    def _specimen(self, fkey):
-        if fkey in self._specimens:
-            return self._specimens[fkey]
-        path = self._path("specimens", fkey, "npz")
-        if path is not None and path.exists():
-            self._specimens[fkey] = path.read_bytes()
-            self.counts["specimens_from_disk"] += 1
-            return self._specimens[fkey]
-        return None
-
-    def run(self, jobs: list[tuple[str, RunSetup, int]]) -> dict:
-        """Run ``[(label, setup, seed), ...]``; returns ``{(label, seed): result or Exception}``."""
-        from taichi_cbr.io.files import publish, write_json
-        from taichi_cbr.studies.tasks import form_specimen_task, penetrate_task
-
-        out, todo = {}, []
-        for label, setup, seed in jobs:
-            fkey, key = self.keys(setup, seed)
-            res = self._load_run(key)
-            if res is not None:
-                self.counts["simulations_from_disk"] += 1
-                out[(label, seed)] = res
-            else:
-                todo.append((label, setup, seed, fkey, key))
-        if not todo:
-            return out
-        # forming, once per (forming inputs, seed)
-        need = {}
-        for label, setup, seed, fkey, key in todo:
-            if fkey not in need and self._specimen(fkey) is None:
-                b = self.base
-                spec, prot, par = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
-                                                                                     setup.params)
-                need[fkey] = (spec, prot, par, seed, label)
-        failed_forming = {}
-        if need:
-            futures = {self.executor.submit(form_specimen_task, s, p, q, seed): k for k, (s, p, q, seed, _) in
-                       need.items()}
-            for fut in self.executor.as_completed(list(futures)):
-                k = futures[fut]
-                try:
-                    res = fut.result()
-                except Exception as exc:  # a candidate's specimen that cannot be formed: that candidate fails
-                    failed_forming[k] = exc
-                    self.say(f"diagnose: forming ({need[k][4]}, seed {need[k][3]}) failed: {exc}")
-                    continue
-                self._specimens[k] = res["checkpoint"]
-                self.counts["specimens_formed"] += 1
-                self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
-                self.say(f"diagnose: formed a specimen ({need[k][4]}, seed {need[k][3]}) in {res['wall_s']:.1f} s")
-                path = self._path("specimens", k, "npz")
-                if path is not None:
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = path.with_suffix(".tmp")
-                    tmp.write_bytes(res["checkpoint"])
-                    publish(tmp, path)
-        futures = {}
-        for label, setup, seed, fkey, key in todo:
-            if fkey in failed_forming:
-                out[(label, seed)] = failed_forming[fkey]
-                continue
-            fut = self.executor.submit(penetrate_task, self._specimens[fkey], setup.spec, setup.protocol,
-                                       setup.params, setup.penetration, setup.crushing)
-            futures[fut] = (label, setup, seed, key)
-        n_total, done = len(futures), 0
-        for fut in self.executor.as_completed(list(futures)):
-            label, setup, seed, key = futures[fut]
-            done += 1
-            try:
-                res = fut.result()
-            except Exception as exc:
-                out[(label, seed)] = exc
-                self.say(f"diagnose: run {done}/{n_total} {label} seed {seed} failed: {type(exc).__name__}: {exc}")
-                continue
-            self.counts["simulations_run"] += 1
-            self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
-            out[(label, seed)] = res
-            path = self._path("runs", key, "json")
-            if path is not None:
-                write_json(path, {"label": label, "seed": seed, "params": _params_dict(setup.params),
-                                  "package_version": __version__, "result": res})
-            self.say(f"diagnose: run {done}/{n_total} {label} seed {seed}: {res['wall_s']:.1f} s "
-                     f"({self.counts['simulations_run']} run, {self.counts['simulations_from_disk']} from disk)")
-        return out
-
-
-def simulated_curves(spec, setup: RunSetup, seeds, *, preset=None, params=None, penetration=None, executor=None,
-                     cache_dir=None, progress: Callable[[str], None] | bool = False) -> list[tuple]:
-    """The force-depth records ``[(depth_mm, force_kN)]`` of ``setup`` on ``seeds``, run as the diagnosis
-    runs them (``setup.reuse``: penetrating the specimen formed with the baseline ``preset`` /
-    ``params``), sharing the diagnosis's cache. For planting effects in test recordings."""
-    from taichi_cbr.lab.params import MicroParameters
-    from taichi_cbr.lab.penetration import PenetrationConfig
-    from taichi_cbr.lab.specimen import get_protocol
-    from taichi_cbr.studies.executor import get_executor
-
-    protocol = setup.protocol if preset is None else (get_protocol(preset) if isinstance(preset, str) else preset)
-    base = BaseSetup(spec, protocol, params or MicroParameters(), penetration or PenetrationConfig())
-    say = _say_default if progress is True else (progress or (lambda _m: None))
-    own = executor is None
-    executor = executor or get_executor()
-    try:
-        res = _Runs(base, executor, cache_dir, say).run([("planted", setup, int(s)) for s in seeds])
-    finally:
-        if own:
-            executor.close()
-    out = []
-    for s in seeds:
-        r = res[("planted", int(s))]
-        if isinstance(r, Exception):
-            raise r
-        out.append((np.asarray(r["depth_mm"], float), np.asarray(r["force_kN"], float)))
-    return out
 
 
 # ----------------------------------------------------------------------------- fitting
@@ -447,17 +300,6 @@ def _seed_features(model: _Model, lab: LabCurve, spacing: float) -> list[dict]:
         g[pos] = sample_curve(d, f, lab.depth_mm[pos], spacing)
         out.append(sig.curve_features(lab.depth_mm, np.maximum(g, 0.0), lab.depth_range_mm))
     return out
-
-
-def _fmt_value(c: Candidate, fitted: dict) -> str:
-    parts = []
-    for k, v in fitted.items():
-        if k == "force_factor":
-            continue
-        parts.append(f"{k} = {v:.3g}")
-    if "force_factor" in fitted and fitted["force_factor"] != 1.0:
-        parts.append(f"force x {fitted['force_factor']:.2f}")
-    return ", ".join(parts)
 
 
 def _describe_residual(located, bands, lab_mean, base_mean, depths) -> str:
@@ -705,141 +547,3 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         files["report_html"] = str(write_diagnosis_report(out, data))
         files["diagnosis_json"] = str(out / "diagnosis.json")
     return DiagnosisResult(verdict, message, best, rows, data, files)
-
-
-def _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base, located,
-            bands, rows, ranked, scale_row, verdict, message, best, rmse_after, counts, wall, cache) -> dict:
-    import taichi
-
-    n = int(lab.counted.sum())
-    table_rows = []
-    for r in ranked:
-        table_rows.append([r["name"], r["effect"], _fmt_value(None, r["fitted"]), r["k"], round(r["chi2"], 2),
-                           round(r["bic"], 2), round(r["delta_bic_vs_baseline"], 2),
-                           None if r["delta_bic_vs_force_factor"] is None else round(r["delta_bic_vs_force_factor"], 2),
-                           f"{r['seeds_improved']}/{len(seeds)}", round(r["rmse_percent"], 2), r["accepted"],
-                           r["cost"]["simulations_run"] + r["cost"]["simulations_from_disk"]])
-    for r in rows:
-        if r["status"] != "fitted":
-            table_rows.append([r["name"], r["effect"], r["status"], r["k"], None, None, None, None, None, None, False,
-                               0])
-    return {
-        "title": f"Diagnosis: {spec.name} against {Path(lab.paths[0]).name}",
-        "format_detail": DIAGNOSIS_FORMAT,
-        "subject": {"recordings": list(lab.paths), "specimen": spec.name, "preset": protocol.name},
-        "summary": {"verdict": verdict, "message": message, "rmse_before_percent": rmse_base,
-                    "rmse_after_percent": rmse_after, "baseline_chi2": chi_base, "counted_depths": n,
-                    "baseline_chi2_tail_probability": p_base, "seed_level_scatter_percent": env.level_sd * 100.0,
-                    "recording_noise_percent": noise_info["fraction"] * 100.0,
-                    "simulations_run": counts["simulations_run"], "simulations_from_disk": counts["simulations_from_disk"],
-                    "specimens_formed": counts["specimens_formed"], "wall_s": wall},
-        "findings": [message] + [f"{r['side']} the envelope from {r['from_mm']:g} to {r['to_mm']:g} mm "
-                                 f"({r['mean_relative_percent']:+.0f} %, max |z| {r['max_z']:.1f})" for r in located],
-        "warnings": ([] if len(seeds) >= 3 else [f"{len(seeds)} seeds: the scatter of the simulation is poorly known"]),
-        "tables": [{"caption": "candidates ranked by BIC (lower is better); accepted = explains the mismatch",
-                    "columns": ["name", "effect", "fitted", "k", "chi2", "BIC", "dBIC vs baseline",
-                                "dBIC vs force factor", "seeds better", "RMSE %", "accepted", "simulations"],
-                    "rows": table_rows},
-                   {"caption": "signature features: recording against the seeds' band (2 sd)",
-                    "columns": ["feature", "unit", "recording", "seed mean", "band low", "band high", "z", "leaves"],
-                    "rows": [[k, sig.FEATURES[k][0], b["value"], b["seed_mean"],
-                              None if b["band"] is None else b["band"][0], None if b["band"] is None else b["band"][1],
-                              b["z"], b["departs"]] for k, b in bands.items()]}],
-        "parameters": {"seeds": seeds, "config": {k: (list(v) if isinstance(v, tuple) else v)
-                                                  for k, v in asdict(cfg).items()},
-                       "base_params": _params_dict(base.params), "protocol": asdict(protocol),
-                       "penetration": asdict(base.penetration),
-                       "crushing": None if base.crushing is None else asdict(base.crushing),
-                       "specimen": _spec_dict(spec), "cache_dir": None if cache is None else str(cache)},
-        "verdict": verdict, "message": message, "rmse_before_percent": rmse_base, "rmse_after_percent": rmse_after,
-        "best": None if best is None else {k: v for k, v in best.items() if k != "model_kN"},
-        "seeds": seeds,
-        "versions": {"taichi_cbr": __version__, "taichi": ".".join(map(str, taichi.__version__)),
-                     "numpy": np.__version__, "python": sys.version.split()[0]},
-        "recording": {"paths": list(lab.paths), "depth_mm": lab.depth_mm.tolist(), "force_kN": lab.force_kN.tolist(),
-                      "noise": noise_info, "counted_depths_mm": lab.counted_depths_mm.tolist()},
-        "baseline": {"mean_kN": env.mean_kN.tolist(), "per_seed_kN": env.per_seed_kN.tolist(),
-                     "level_sd": env.level_sd, "jitter_sd_kN": env.jitter_sd_kN.tolist(), "chi2": chi_base,
-                     "chi2_tail_probability": p_base, "noise_kN": np.asarray(noise).tolist()},
-        "located": located, "features": bands,
-        "criterion": {"definition": "chi2 = r^T C^-1 r, C = (1 + 1/S) rho^2 (tau^2 m m^T + diag(sigma_j^2)) + "
-                                    "diag(noise^2); BIC = chi2 + k ln n; explains: dBIC vs baseline >= accept_delta_bic "
-                                    "and >= the dBIC the candidate reaches on every held-out seed (S >= 3), RMSE cut above the "
-                                    "cut it reaches there, vs the "
-                                    "force factor alone >= nested_delta_bic (candidates that fit one), better on more "
-                                    "than half of the seeds in chi2 and RMSE (paired, each seed with its own force factor), RMSE below "
-                                    "the baseline's", "n": n,
-                      "accept_delta_bic": cfg.accept_delta_bic, "nested_delta_bic": cfg.nested_delta_bic},
-        "force_factor_reference": scale_row,
-        "candidates": rows, "counts": dict(counts), "wall_s": wall,
-    }
-
-
-def _plot(path: Path, lab: LabCurve, env: sig.SeedEnvelope, best, model_after, verdict, name) -> None:
-    import os
-    import tempfile
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from taichi_cbr.io.files import publish
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7.0, 6.4), dpi=110, sharex=True,
-                                  gridspec_kw={"height_ratios": [2.2, 1]})
-    d = env.depth_mm
-    lo, hi = np.maximum(env.mean_kN - 2 * env.band_kN, 0.0), env.mean_kN + 2 * env.band_kN  # forces >= 0
-    ax.fill_between(d, lo, hi, color="#9ecae1", alpha=0.5, lw=0, label=f"baseline, 2 sd over {env.n_seeds} seeds")
-    for f in env.per_seed_kN:
-        ax.plot(d, f, color="#3182bd", lw=0.6, alpha=0.6)
-    ax.plot(d, env.mean_kN, color="#08519c", lw=1.8, label="baseline mean")
-    if best is not None:
-        ax.plot(d, best["model_kN"], color="#c0392b", lw=2.0, label=f"{best['effect']}: {_fmt_value(None, best['fitted'])}")
-    ax.plot(lab.depth_mm, lab.force_kN, "o", ms=3.5, color="black", label="recording", zorder=5)
-    ax.set_ylabel("penetration force (kN)")
-    ax.set_title(f"{name} · {verdict}", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
-    y = lab.counted_force_kN
-    scale = max(float(np.mean(np.abs(y))), 1e-12)
-    ax2.axhline(0, color="gray", lw=0.8)
-    ax2.fill_between(d, -2 * env.band_kN / scale * 100, 2 * env.band_kN / scale * 100, color="#9ecae1", alpha=0.5, lw=0)
-    ax2.plot(d, (y - env.mean_kN) / scale * 100, "o-", color="#08519c", ms=3, lw=1, label="recording - baseline")
-    if best is not None:
-        ax2.plot(d, (y - np.asarray(model_after)) / scale * 100, "s-", color="#c0392b", ms=3, lw=1,
-                 label="recording - best candidate")
-    ax2.set_xlabel("penetration depth (mm)")
-    ax2.set_ylabel("residual (% of mean force)")
-    ax2.grid(alpha=0.3)
-    ax2.legend(fontsize=7)
-    ax2.set_xlim(0, max(8.0, float(d[-1])))
-    fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp)
-    plt.close(fig)
-    publish(tmp, path)
-
-
-def summary_lines(result: DiagnosisResult) -> list[str]:
-    """The terminal summary of a diagnosis."""
-    d = result.data
-    lines = [f"{result.verdict}: {result.message}",
-             f"  RMSE {d['rmse_before_percent']:.1f} % -> {d['rmse_after_percent']:.1f} % of the recording's mean force"]
-    for r in d["located"]:
-        lines.append(f"  located: {r['side']} the envelope {r['from_mm']:g}-{r['to_mm']:g} mm "
-                     f"({r['mean_relative_percent']:+.0f} %)")
-    lines.append("  candidates (BIC, lower is better; baseline %.1f):" % d["baseline"]["chi2"])
-    for r in sorted([r for r in d["candidates"] if r["status"] == "fitted"], key=lambda r: r["bic"]):
-        lines.append(f"    {r['name']:<17} {r['bic']:8.1f}  dBIC {r['delta_bic_vs_baseline']:+7.1f}  "
-                     f"{r['seeds_improved']}/{len(d['seeds'])} seeds  {_fmt_value(None, r['fitted'])}"
-                     f"{'  <- explains' if r['accepted'] else ''}")
-    for r in d["candidates"]:
-        if r["status"] != "fitted":
-            lines.append(f"    {r['name']:<17} {r['status']}: {r.get('reason', '')}")
-    c = d["counts"]
-    lines.append(f"  {c['simulations_run']} simulations run, {c['simulations_from_disk']} read from disk, "
-                 f"{c['specimens_formed']} specimens formed; {d['wall_s']:.1f} s")
-    return lines

@@ -126,10 +126,14 @@ def recording_noise(depth_mm, force_kN, replicate_sd_kN=None, default_fraction: 
     readings / (0.6745 sqrt 6) relative to the force (white noise of relative size e gives
     second differences of sd e F sqrt 6), at least ``default_fraction``. Returns
     ``(noise_kN, {"method", "fraction"})``; a floor of 0.5 % of the largest force keeps zero
-    readings finite.
+    readings finite. The second differences take the readings as evenly spaced in depth
+    (``depth_mm`` is checked for that: steps within 10 % of their median), as lab readings are;
+    unevenly spaced readings fall back to the default.
     """
     d = np.asarray(depth_mm, dtype=float)
     f = np.asarray(force_kN, dtype=float)
+    steps = np.diff(d)
+    even = steps.size > 0 and np.all(np.abs(steps - np.median(steps)) <= 0.1 * abs(np.median(steps)))
     top = max(float(np.max(np.abs(f))), 1e-12)
     if replicate_sd_kN is not None and np.any(np.asarray(replicate_sd_kN) > 0):
         sd = np.maximum(np.asarray(replicate_sd_kN, dtype=float), default_fraction * np.abs(f))
@@ -138,7 +142,7 @@ def recording_noise(depth_mm, force_kN, replicate_sd_kN=None, default_fraction: 
     frac = default_fraction
     method = f"default {default_fraction * 100:g} % (the high-frequency residual is smaller)"
     pos = f > 0.05 * top
-    if f.size >= 5 and np.count_nonzero(pos) >= 5:
+    if even and f.size >= 5 and np.count_nonzero(pos) >= 5:
         d2 = f[2:] - 2 * f[1:-1] + f[:-2]
         scale = np.abs(f[1:-1])
         ok = pos[1:-1]

@@ -1,0 +1,176 @@
+"""Simulations of a diagnosis on disk: (setup, seed) pairs run through the executor, formed
+specimens and results kept as files keyed by a hash of every input (:mod:`taichi_cbr.studies.diagnosis`)."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from taichi_cbr import __version__
+from taichi_cbr.studies.calibration import _hash, _params_dict, _spec_dict
+from taichi_cbr.studies.candidates import BaseSetup, RunSetup
+
+__all__ = ["Runs", "simulated_curves"]
+
+
+def _say_default(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------------------- simulations on disk
+class Runs:
+    """Runs (setup, seed) pairs through the executor; formed specimens and results are files keyed
+    by a hash of every input (``cache/specimens/*.npz``, ``cache/runs/*.json``)."""
+
+    def __init__(self, base: BaseSetup, executor, cache_dir, say):
+        self.base, self.executor, self.say = base, executor, say
+        self.cache = Path(cache_dir) if cache_dir is not None else None
+        self.counts = {"simulations_run": 0, "simulations_from_disk": 0, "specimens_formed": 0,
+                       "specimens_from_disk": 0, "simulation_wall_s": 0.0}
+        self._specimens: dict[str, bytes] = {}
+
+    @staticmethod
+    def _forming_inputs(spec, protocol, params, seed):
+        return {"spec": _spec_dict(spec), "protocol": asdict(protocol), "params": _params_dict(params), "seed": seed}
+
+    def keys(self, setup: RunSetup, seed: int) -> tuple[str, str]:
+        b = self.base
+        fspec, fprot, fpar = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
+                                                                                 setup.params)
+        fkey = _hash(self._forming_inputs(fspec, fprot, fpar, seed))
+        key = _hash({"forming": fkey, "params": _params_dict(setup.params),
+                     "penetration": asdict(replace(setup.penetration, scale=setup.protocol.diameter_scale)),
+                     "crushing": None if setup.crushing is None else asdict(setup.crushing), "version": 1})
+        return fkey, key
+
+    def _path(self, kind, key, ext):
+        return None if self.cache is None else self.cache / kind / f"{key}.{ext}"
+
+    def _load_run(self, key):
+        import json
+
+        path = self._path("runs", key, "json")
+        if path is None or not path.exists():
+            return None
+        try:
+            return json.loads(path.read_text())["result"]
+        except (OSError, ValueError, KeyError):
+            return None
+
+    def _specimen(self, fkey):
+        if fkey in self._specimens:
+            return self._specimens[fkey]
+        path = self._path("specimens", fkey, "npz")
+        if path is not None and path.exists():
+            self._specimens[fkey] = path.read_bytes()
+            self.counts["specimens_from_disk"] += 1
+            return self._specimens[fkey]
+        return None
+
+    def run(self, jobs: list[tuple[str, RunSetup, int]]) -> dict:
+        """Run ``[(label, setup, seed), ...]``; returns ``{(label, seed): result or Exception}``."""
+        from taichi_cbr.io.files import publish, write_json
+        from taichi_cbr.studies.tasks import form_specimen_task, penetrate_task
+
+        out, todo = {}, []
+        for label, setup, seed in jobs:
+            fkey, key = self.keys(setup, seed)
+            res = self._load_run(key)
+            if res is not None:
+                self.counts["simulations_from_disk"] += 1
+                out[(label, seed)] = res
+            else:
+                todo.append((label, setup, seed, fkey, key))
+        if not todo:
+            return out
+        # forming, once per (forming inputs, seed)
+        need = {}
+        for label, setup, seed, fkey, key in todo:
+            if fkey not in need and self._specimen(fkey) is None:
+                b = self.base
+                spec, prot, par = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
+                                                                                     setup.params)
+                need[fkey] = (spec, prot, par, seed, label)
+        failed_forming = {}
+        if need:
+            futures = {self.executor.submit(form_specimen_task, s, p, q, seed): k for k, (s, p, q, seed, _) in
+                       need.items()}
+            for fut in self.executor.as_completed(list(futures)):
+                k = futures[fut]
+                try:
+                    res = fut.result()
+                except Exception as exc:  # a candidate's specimen that cannot be formed: that candidate fails
+                    failed_forming[k] = exc
+                    self.say(f"diagnose: forming ({need[k][4]}, seed {need[k][3]}) failed: {exc}")
+                    continue
+                self._specimens[k] = res["checkpoint"]
+                self.counts["specimens_formed"] += 1
+                self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
+                self.say(f"diagnose: formed a specimen ({need[k][4]}, seed {need[k][3]}) in {res['wall_s']:.1f} s")
+                path = self._path("specimens", k, "npz")
+                if path is not None:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = path.with_suffix(".tmp")
+                    tmp.write_bytes(res["checkpoint"])
+                    publish(tmp, path)
+        futures = {}
+        for label, setup, seed, fkey, key in todo:
+            if fkey in failed_forming:
+                out[(label, seed)] = failed_forming[fkey]
+                continue
+            fut = self.executor.submit(penetrate_task, self._specimens[fkey], setup.spec, setup.protocol,
+                                       setup.params, setup.penetration, setup.crushing)
+            futures[fut] = (label, setup, seed, key)
+        n_total, done = len(futures), 0
+        for fut in self.executor.as_completed(list(futures)):
+            label, setup, seed, key = futures[fut]
+            done += 1
+            try:
+                res = fut.result()
+            except Exception as exc:
+                out[(label, seed)] = exc
+                self.say(f"diagnose: run {done}/{n_total} {label} seed {seed} failed: {type(exc).__name__}: {exc}")
+                continue
+            self.counts["simulations_run"] += 1
+            self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
+            out[(label, seed)] = res
+            path = self._path("runs", key, "json")
+            if path is not None:
+                write_json(path, {"label": label, "seed": seed, "params": _params_dict(setup.params),
+                                  "package_version": __version__, "result": res})
+            self.say(f"diagnose: run {done}/{n_total} {label} seed {seed}: {res['wall_s']:.1f} s "
+                     f"({self.counts['simulations_run']} run, {self.counts['simulations_from_disk']} from disk)")
+        return out
+
+
+def simulated_curves(spec, setup: RunSetup, seeds, *, preset=None, params=None, penetration=None, executor=None,
+                     cache_dir=None, progress: Callable[[str], None] | bool = False) -> list[tuple]:
+    """The force-depth records ``[(depth_mm, force_kN)]`` of ``setup`` on ``seeds``, run as the diagnosis
+    runs them (``setup.reuse``: penetrating the specimen formed with the baseline ``preset`` /
+    ``params``), sharing the diagnosis's cache. For planting effects in test recordings."""
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.lab.specimen import get_protocol
+    from taichi_cbr.studies.executor import get_executor
+
+    protocol = setup.protocol if preset is None else (get_protocol(preset) if isinstance(preset, str) else preset)
+    base = BaseSetup(spec, protocol, params or MicroParameters(), penetration or PenetrationConfig())
+    say = _say_default if progress is True else (progress or (lambda _m: None))
+    own = executor is None
+    executor = executor or get_executor()
+    try:
+        res = Runs(base, executor, cache_dir, say).run([("planted", setup, int(s)) for s in seeds])
+    finally:
+        if own:
+            executor.close()
+    out = []
+    for s in seeds:
+        r = res[("planted", int(s))]
+        if isinstance(r, Exception):
+            raise r
+        out.append((np.asarray(r["depth_mm"], float), np.asarray(r["force_kN"], float)))
+    return out
