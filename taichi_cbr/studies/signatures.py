@@ -11,17 +11,19 @@ m(d) and a two-part scatter: a **level** part, each seed's curve being ``(1 + o_
 least-squares factor of the seed's deviation on the mean curve, variance tau^2 over the seeds),
 and a per-depth **jitter** e_s(d) (variance sigma_j(d)^2; relative to m(d), half the depth's own
 estimate and half the value pooled over depths: S = 2-3 seeds give a poor per-depth variance).
-The scatter is relative: at the recording's force level it is scaled by rho = mean(F_lab) /
-mean(m), the same covariance for every model compared (so chi^2 differences are likelihood
-ratios). The recording adds
+The jitter is relative: at the recording's force level it is scaled by rho = mean(F_lab) /
+mean(m); the level part is not (a recording at another level than m deviates along m, which is
+what tau measures). The same covariance serves every model compared (so chi^2 differences are
+likelihood ratios). The recording adds
 its own noise sigma_r(d) (from replicate recordings, else from its high-frequency residual,
 never below ``DEFAULT_NOISE_FRACTION`` of the force). A recording compared with the mean of the
 S seeds then has the covariance
 
-    C = (1 + 1/S) rho^2 (tau^2 m m^T + diag(sigma_j^2)) + diag(sigma_r^2)
+    C = (1 + 1/S) ((1 - w) (tau^2 m m^T + rho^2 diag(sigma_j^2)) + w S_seeds) + diag(sigma_r^2)
 
 (one specimen drawn from the model's population, plus the uncertainty of the S-seed mean, plus
-the recording's noise), and a model curve f misfits it by chi^2 = r^T C^-1 r, r = F_lab - f.
+the recording's noise), S_seeds the seeds' sample covariance (their shape modes: curves that fan
+out with depth, which level and jitter alone miss), w = 0.5, and a model curve f misfits it by chi^2 = r^T C^-1 r, r = F_lab - f.
 A common force factor a (the re-fitted stiffness) is fitted in closed form (generalised least
 squares). Forces that are zero (the piston not yet bearing) need no special case: the
 residuals are in force, not log force.
@@ -84,6 +86,7 @@ class SeedEnvelope:
     level_sd: float
     jitter_sd_kN: np.ndarray
     band_kN: np.ndarray
+    sample_cov_kN2: np.ndarray | None = None
 
     @property
     def n_seeds(self) -> int:
@@ -115,7 +118,7 @@ def seed_envelope(depth_mm, per_seed_kN, min_fraction: float = 0.01) -> SeedEnve
     rel = np.sqrt(0.5 * local + 0.5 * float(local.mean()))
     jitter = np.maximum(rel * scale, floor)
     band = f.std(axis=0, ddof=1)
-    return SeedEnvelope(d, f, m, tau, jitter, band)
+    return SeedEnvelope(d, f, m, tau, jitter, band, (r.T @ r) / (s - 1))
 
 
 def recording_noise(depth_mm, force_kN, replicate_sd_kN=None, default_fraction: float = DEFAULT_NOISE_FRACTION):
@@ -152,17 +155,26 @@ def recording_noise(depth_mm, force_kN, replicate_sd_kN=None, default_fraction: 
     return np.maximum(frac * np.abs(f), 0.005 * top), {"method": method, "fraction": frac}
 
 
+#: weight of the seeds' sample covariance in the seed part of :func:`covariance` (the rest is the
+#: structured level + jitter model): the sample covariance carries the seeds' shape modes (curves
+#: that fan out with depth), the structured part keeps the covariance full-rank with 2-3 seeds
+SAMPLE_WEIGHT = 0.5
+
+
 def covariance(env: SeedEnvelope, noise_kN, n_mean: int | None = None, level_ratio: float = 1.0) -> np.ndarray:
-    """C = k rho^2 (tau^2 m m^T + diag(sigma_j^2)) + diag(noise^2), k = 1 + 1/n_mean [kN^2].
+    """C = k ((1 - w) (tau^2 m m^T + rho^2 diag(sigma_j^2)) + w S_seeds) + diag(noise^2) [kN^2],
+    k = 1 + 1/n_mean, S_seeds the seeds' sample covariance, w = :data:`SAMPLE_WEIGHT`.
 
     ``n_mean``: seeds averaged in the model curve (default S; 0: k = 1); ``level_ratio``: rho,
-    the force level the baseline's relative scatter applies at (mean recorded / mean baseline force).
+    the force level the baseline's relative jitter applies at (mean recorded / mean baseline force).
     """
     n = env.n_seeds if n_mean is None else n_mean
     k = 1.0 + (1.0 / n if n else 0.0)
     m = env.mean_kN
-    return k * level_ratio ** 2 * (env.level_sd ** 2 * np.outer(m, m) + np.diag(env.jitter_sd_kN ** 2)) + np.diag(
-        np.asarray(noise_kN, dtype=float) ** 2)
+    structured = env.level_sd ** 2 * np.outer(m, m) + level_ratio ** 2 * np.diag(env.jitter_sd_kN ** 2)
+    seeds = structured if env.sample_cov_kN2 is None else (
+        (1 - SAMPLE_WEIGHT) * structured + SAMPLE_WEIGHT * env.sample_cov_kN2)
+    return k * seeds + np.diag(np.asarray(noise_kN, dtype=float) ** 2)
 
 
 def level_ratio(env: SeedEnvelope, lab_kN, limits=(0.1, 10.0)) -> float:
