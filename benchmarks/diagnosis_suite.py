@@ -110,13 +110,20 @@ def main(argv=None) -> int:
     base = BaseSetup(spec, get_protocol(args.preset), MicroParameters(), pen)
     rng = np.random.default_rng(args.draw_seed)
     executor = get_executor(None, args.workers, threads_per_task=args.threads)
-    key, t0 = [], time.perf_counter()
+    key, skipped, t0 = [], [], time.perf_counter()
     try:
         for i in range(args.n):
             effect = effects[i % len(effects)]
             value = None if EFFECTS[effect] is None else _draw(rng, EFFECTS[effect])
             seed = args.recording_seed + i
-            d, f = _plant(effect, value, base, seed, cache, executor)
+            try:
+                d, f = _plant(effect, value, base, seed, cache, executor)
+            except Exception as exc:  # e.g. a denser specimen that cannot be formed: no recording, said so
+                skipped.append({"effect": effect, "value": value, "specimen_seed": seed,
+                                "error": f"{type(exc).__name__}: {exc}"})
+                print(f"suite: rec-{i:02d}: planting {effect} failed ({type(exc).__name__}: {exc}); left out",
+                      flush=True)
+                continue
             shift = float(rng.uniform(*NUISANCE_SHIFT_MM))
             d, f = Seating(shift, 0.0).apply(np.maximum(d, 0.0), f)
             d, f = np.concatenate([[0.0], d]), np.concatenate([[0.0], f])
@@ -167,7 +174,8 @@ def main(argv=None) -> int:
         print(f"{p:<{w}}" + "".join(f"{matrix[p][c]:>{w}}" for c in called_labels))
     before = np.array([r["rmse_before_percent"] for r in rows])
     after = np.array([r["rmse_after_percent"] for r in rows])
-    print(f"\ncorrect: {correct}/{len(rows)}")
+    print(f"\ncorrect: {correct}/{len(rows)}" + (f" ({len(skipped)} recording(s) left out: planting failed)"
+                                                 if skipped else ""))
     named = [r for r in rows if r["verdict"] == "explained"]
     print(f"RMSE (% of the recording's mean force): before {np.mean(before):.1f} (median {np.median(before):.1f}), "
           f"after {np.mean(after):.1f} (median {np.median(after):.1f}); "
@@ -186,7 +194,8 @@ def main(argv=None) -> int:
               + f" -> {r['diagnosis']}{fitted}; RMSE {r['rmse_before_percent']:.1f} -> {r['rmse_after_percent']:.1f} %")
     with open(os.path.join(out, "suite.json"), "w") as fh:
         json.dump({"preset": args.preset, "specimen": args.specimen, "seeds": args.seeds, "rows": rows,
-                   "confusion_matrix": matrix, "correct": correct, "n": len(rows), "planting_wall_s": t_plant,
+                   "confusion_matrix": matrix, "correct": correct, "n": len(rows), "planting_failed": skipped,
+                   "planting_wall_s": t_plant,
                    "diagnosis_wall_s": diag_wall}, fh, indent=2, default=float)
     print(f"\nsuite.json and answer_key.json in {out}")
     return 0
