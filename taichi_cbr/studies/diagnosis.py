@@ -1,0 +1,549 @@
+"""Diagnosis of a mismatch between a simulation and a recording: locate it, name the physics left out.
+
+Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
+
+1. **Baseline and its scatter.** The given model (``MicroParameters()`` and the preset's
+   ``FormingProtocol`` unless ``--params`` / ``--set`` change them) is run on S seeds; the
+   baseline's formed specimens are the common random numbers of every later run. The seed curves
+   at the counted depths give the envelope and its covariance
+   (:func:`~taichi_cbr.studies.signatures.seed_envelope`); the recording's noise comes from its
+   replicates, else its high-frequency residual, at least 2 %.
+2. **Locate.** z(d) per depth, the depth ranges where |z| > 2, and the signature features of the
+   recording against the seeds' band (:func:`~taichi_cbr.studies.signatures.feature_bands`).
+3. **Candidates** (:mod:`taichi_cbr.studies.candidates`), ordered by how well their declared
+   signature matches the departures. Simulated candidates run a fixed grid of values on every
+   seed (penetration-only ones on the baseline's formed specimens), through the executor; every
+   run is a file keyed by a hash of its inputs, so a rerun (or another recording of the same
+   specimen) reads them back. The fit interpolates the seed curves linearly (in log value for a
+   log range) between grid values and fits a common force factor in closed form where the
+   candidate declares one; post-processing candidates transform the baseline's seed curves.
+4. **Select.** chi^2 under the covariance of the seed scatter plus the recording noise, BIC =
+   chi^2 + k ln n (n counted depths, k fitted parameters; the baseline has k = 0). A candidate
+   *explains* the mismatch when its BIC is lower than the baseline's by at least
+   ``accept_delta_bic`` (6: "strong") and by more than it reaches on any held-out seed (S >= 3:
+   each seed's baseline curve as an effect-free recording against the other seeds; its RMSE cut
+   must also exceed the cut it reaches there), lower than that of a common force factor alone by at least
+   ``nested_delta_bic`` (2) when it fits such a factor too, and its paired per-seed misfit (same
+   seeds, same specimens, each seed's curve with its own force factor) is lower than the baseline's,
+   in chi^2 and in RMSE, on more than half of the seeds, and its RMSE is lower than the baseline's. The held-out seeds' mean baseline chi^2 / n (at least 1) scales
+   the scatter for the next test. Else: the
+   baseline misfit is consistent with chi^2_n (tail probability >= 0.01): "within the simulation's
+   scatter"; otherwise "none of my candidates explains it" with a description of the residual.
+5. **Report**: ``diagnosis.json`` + ``report.html`` (:func:`taichi_cbr.report.write_diagnosis_report`),
+   ``diagnosis.png``, a summary on the terminal.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from taichi_cbr.studies import signatures as sig
+from taichi_cbr.studies.calibration import (
+    CalibrationError,
+    LabCurve,
+    load_lab_curve,
+    sample_curve,
+)
+from taichi_cbr.studies.candidates import BaseSetup, Candidate, RunSetup, get_candidates
+from taichi_cbr.studies.diagnosis_report import diagnosis_record as _record
+from taichi_cbr.studies.diagnosis_report import fmt_fitted as _fmt_value
+from taichi_cbr.studies.diagnosis_report import plot_diagnosis as _plot
+from taichi_cbr.studies.diagnosis_report import summary_lines
+from taichi_cbr.studies.diagnosis_runs import Runs as _Runs
+from taichi_cbr.studies.diagnosis_runs import simulated_curves
+
+__all__ = ["DiagnosisError", "DiagnosisConfig", "DiagnosisResult", "diagnose", "rmse_percent", "simulated_curves",
+           "summary_lines", "VERDICTS"]
+
+VERDICTS = ("explained", "within_scatter", "unexplained")
+
+
+class DiagnosisError(CalibrationError):
+    """Bad input to a diagnosis, or a baseline that cannot be run."""
+
+
+@dataclass(frozen=True)
+class DiagnosisConfig:
+    """Settings of a diagnosis.
+
+    seeds: replicate seeds (>= 2, distinct); candidates: names from the candidate table (None:
+    all); depth_range_mm: the counted recorded depths [mm] (from 0.5 mm, unlike calibrate's 1 mm:
+    the misfit is in force, not relative force, so small forces are no problem, and the first
+    millimetre carries the seating); window_mm: smoothing window of the
+    simulated force at a recorded depth [mm] (as in calibrate); noise_fraction: the least relative
+    noise of a recording [-]; accept_delta_bic / nested_delta_bic: the criterion (module
+    docstring); max_simulated_candidates: simulate only the best-matching ones (None: all).
+    """
+
+    seeds: tuple = (1, 2, 3)
+    candidates: tuple | None = None
+    depth_range_mm: tuple = (0.5, 8.0)
+    window_mm: float = 0.5
+    noise_fraction: float = sig.DEFAULT_NOISE_FRACTION
+    accept_delta_bic: float = 6.0
+    nested_delta_bic: float = 2.0
+    max_simulated_candidates: int | None = None
+
+    def __post_init__(self):
+        seeds = tuple(int(s) for s in self.seeds)
+        if len(seeds) < 2 or len(set(seeds)) != len(seeds):
+            raise DiagnosisError(f"a diagnosis needs at least 2 distinct seeds (the scatter of the simulation), "
+                                 f"got {list(self.seeds)}")
+        object.__setattr__(self, "seeds", seeds)
+        if self.candidates is not None:
+            try:
+                get_candidates(self.candidates)
+            except ValueError as exc:
+                raise DiagnosisError(str(exc)) from None
+            object.__setattr__(self, "candidates", tuple(self.candidates))
+        lo, hi = (float(x) for x in self.depth_range_mm)
+        if not 0 <= lo < hi:
+            raise DiagnosisError(f"depth range must be 0 <= from < to (mm), got {lo:g}-{hi:g}")
+        object.__setattr__(self, "depth_range_mm", (lo, hi))
+        if not (self.window_mm >= 0 and math.isfinite(self.window_mm)):
+            raise DiagnosisError(f"window must be >= 0 mm, got {self.window_mm!r}")
+        if not 0 <= self.noise_fraction < 1:
+            raise DiagnosisError(f"noise fraction must be in [0, 1), got {self.noise_fraction!r}")
+        for name in ("accept_delta_bic", "nested_delta_bic"):
+            if not getattr(self, name) >= 0:
+                raise DiagnosisError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.max_simulated_candidates is not None and int(self.max_simulated_candidates) < 0:
+            raise DiagnosisError(f"max_simulated_candidates must be >= 0, got {self.max_simulated_candidates!r}")
+
+
+@dataclass
+class DiagnosisResult:
+    verdict: str  # one of VERDICTS
+    message: str
+    best: dict | None
+    candidates: list
+    data: dict
+    files: dict
+
+
+def rmse_percent(lab_kN, model_kN) -> float:
+    """Root-mean-square force difference over the counted depths, in % of the recording's mean force."""
+    lab = np.asarray(lab_kN, dtype=float)
+    return float(np.sqrt(np.mean((lab - np.asarray(model_kN, dtype=float)) ** 2)) / max(np.mean(np.abs(lab)), 1e-12)
+                 * 100.0)
+
+
+def _say_default(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------------------- fitting
+@dataclass
+class _Model:
+    """A model's seed curves at the counted depths (S, n) and full records per seed."""
+
+    per_seed: np.ndarray
+    curves: list  # [(depth_mm, force_kN)] per seed
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.per_seed.mean(axis=0)
+
+
+class _Scorer:
+    """chi^2 and paired per-seed misfits of model curves against the recording, under one covariance
+    (the baseline's relative scatter at the recording's level, plus the recording's noise)."""
+
+    def __init__(self, lab_kN, env: sig.SeedEnvelope, noise_kN):
+        self.y, self.env, self.noise = np.asarray(lab_kN, float), env, np.asarray(noise_kN, float)
+        self.n = self.y.size
+        self.rho = sig.level_ratio(env, self.y)
+        self.cov = sig.covariance(env, self.noise, level_ratio=self.rho)
+        self.cov_one = sig.covariance(env, self.noise, n_mean=1, level_ratio=self.rho)
+
+    def misfit(self, model_kN, free_scale: bool) -> tuple[float, float]:
+        f = np.asarray(model_kN, float)
+        if not free_scale:
+            return sig.chi2(self.y - f, self.cov), 1.0
+        return sig.chi2_with_scale(self.y, f, self.cov)
+
+    def paired(self, per_seed) -> tuple[np.ndarray, np.ndarray]:
+        """chi^2 and RMSE [%] of the recording against each seed's own curve, each with its own force
+        factor: the seeds' levels differ (a factor of ~2 on tiny), and a comparison on the same seed
+        asks whether the candidate improves the shape on that specimen. The RMSE weighs every depth
+        alike, where chi^2 weighs the small forces of the first millimetres most."""
+        chis, rmses = [], []
+        for f in np.atleast_2d(per_seed):
+            c, a = sig.chi2_with_scale(self.y, f, self.cov_one)
+            chis.append(c)
+            rmses.append(rmse_percent(self.y, a * f))
+        return np.asarray(chis), np.asarray(rmses)
+
+
+def _u(c: Candidate, v):
+    return np.log(v) if c.log else np.asarray(v, float)
+
+
+def _fit_grid(c: Candidate, nodes: list[tuple[float, _Model]], scorer: _Scorer, n_fine: int = 61) -> dict:
+    """Best value of a simulated candidate: the seed curves interpolated between the grid nodes."""
+    nodes = sorted(nodes, key=lambda t: t[0])
+    us = np.array([_u(c, v) for v, _ in nodes])
+    stacks = np.stack([m.per_seed for _, m in nodes])  # (G, S, n)
+    best = None
+    for u in np.linspace(us[0], us[-1], n_fine):
+        j = int(np.clip(np.searchsorted(us, u) - 1, 0, len(us) - 2))
+        t = 0.0 if us[j + 1] == us[j] else (u - us[j]) / (us[j + 1] - us[j])
+        per_seed = (1 - t) * stacks[j] + t * stacks[j + 1]
+        chi, a = scorer.misfit(per_seed.mean(axis=0), c.free_scale)
+        if best is None or chi < best["chi2"]:
+            best = {"chi2": chi, "scale": a, "value": float(np.exp(u) if c.log else u), "per_seed": per_seed}
+    return best
+
+
+def _grid_profile(c, nodes, scorer):
+    return [{"value": v, "chi2": scorer.misfit(m.mean, c.free_scale)[0]} for v, m in sorted(nodes, key=lambda t: t[0])]
+
+
+def _transform_model(model: _Model, transform, at_mm, window_mm) -> np.ndarray:
+    out = []
+    for d, f in model.curves:
+        x, g = transform.apply(np.maximum(np.asarray(d, float), 0.0), np.asarray(f, float))
+        order = np.argsort(x, kind="stable")
+        x, g = np.concatenate([[0.0], x[order]]), np.concatenate([[0.0], g[order]])
+        out.append(sample_curve(x, g, at_mm, window_mm))
+    return np.asarray(out)
+
+
+def _post_grid(c: Candidate, base_model: _Model, at_mm, window_mm) -> list:
+    """The transformed seed curves of a post-processing candidate at every grid point:
+    ``[(values, per_seed (S, n), transform dict)]``."""
+    from taichi_cbr.lab.transforms import FrameCompliance, Seating
+
+    if c.name == "seating":
+        grid = [({"shift_mm": float(s), "toe_mm": float(t)}, Seating(float(s), float(t)))
+                for s in np.round(np.arange(0.0, 2.0001, 0.1), 3) for t in (0.0, 0.5, 1.0, 2.0)]
+    elif c.name == "frame_compliance":
+        fmax = max(float(np.max([np.max(f) for _, f in base_model.curves])), 1e-9)
+        grid = [({"compliance_mm_per_kN": float(v)}, FrameCompliance(float(v)))
+                for v in np.linspace(0.0, 2.0 / fmax, 41)]
+    else:  # pragma: no cover - the table holds only these two
+        raise DiagnosisError(f"no post-processing fit for {c.name}")
+    return [(values, _transform_model(base_model, tr, at_mm, window_mm), tr.to_dict()) for values, tr in grid]
+
+
+def _fit_post(c: Candidate, grid: list, scorer: _Scorer, keep=None) -> dict:
+    """Best grid point of a post-processing candidate (on the seeds ``keep``, default all)."""
+    best = None
+    for values, per_seed, tr in grid:
+        ps = per_seed if keep is None else per_seed[keep]
+        chi, a = scorer.misfit(ps.mean(axis=0), c.free_scale)
+        if best is None or chi < best["chi2"]:
+            best = {"chi2": chi, "scale": a, "values": values, "per_seed": ps, "transform": tr}
+    return best
+
+
+def _subset(model: _Model, keep) -> _Model:
+    return _Model(model.per_seed[keep], [model.curves[i] for i in keep])
+
+
+def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction: float) -> dict:
+    """Leave-one-seed-out: each seed's baseline curve as an effect-free 'recording' against the
+    other seeds, every candidate fitted to it as to the recording. Returns the baseline chi^2 of
+    each held-out seed and, per candidate, the dBIC it reaches on each: what fitting that
+    candidate buys on a specimen with no effect at all (needs S >= 3)."""
+    n_seeds = base_model.per_seed.shape[0]
+    n = base_model.per_seed.shape[1]
+    out = {"baseline_chi2": [], "delta_bic": {name: [] for name in cands_fits},
+           "misfit_cut": {name: [] for name in cands_fits}}
+    for h in range(n_seeds):
+        keep = [i for i in range(n_seeds) if i != h]
+        y = base_model.per_seed[h]
+        env = sig.seed_envelope(at_mm, base_model.per_seed[keep])
+        noise, _ = sig.recording_noise(at_mm, y, None, noise_fraction)
+        scorer = _Scorer(y, env, noise)
+        chi_base = scorer.misfit(env.mean_kN, False)[0]
+        out["baseline_chi2"].append(chi_base)
+        for name, (c, kind, data) in cands_fits.items():
+            if kind == "simulated":
+                fit = _fit_grid(c, [(v, _subset(m, keep)) for v, m in data], scorer)
+            else:
+                fit = _fit_post(c, data, scorer, keep)
+            out["delta_bic"][name].append(chi_base - (fit["chi2"] + c.k * math.log(n)))
+            rmse_fit = rmse_percent(y, fit["scale"] * fit["per_seed"].mean(axis=0))
+            out["misfit_cut"][name].append(rmse_percent(y, env.mean_kN) / max(rmse_fit, 1e-12))
+    return out
+
+
+# ----------------------------------------------------------------------------- the diagnosis
+def _model_from_results(results: dict, label: str, seeds, at_mm, window_mm) -> _Model | Exception:
+    per_seed, curves = [], []
+    for s in seeds:
+        r = results.get((label, s))
+        if isinstance(r, Exception):
+            return r
+        d, f = np.asarray(r["depth_mm"], float), np.asarray(r["force_kN"], float)
+        if d.size == 0 or d.max() < at_mm[-1] - 0.05:
+            return DiagnosisError(f"{label} seed {s}: the curve ends at {0 if d.size == 0 else d.max():.2f} mm, "
+                                  f"before {at_mm[-1]:g} mm")
+        per_seed.append(sample_curve(d, f, at_mm, window_mm))
+        curves.append((d, f))
+    return _Model(np.asarray(per_seed), curves)
+
+
+def _seed_features(model: _Model, lab: LabCurve, spacing: float) -> list[dict]:
+    out = []
+    for d, f in model.curves:
+        g = np.zeros(lab.depth_mm.size)
+        pos = lab.depth_mm > 0
+        g[pos] = sample_curve(d, f, lab.depth_mm[pos], spacing)
+        out.append(sig.curve_features(lab.depth_mm, np.maximum(g, 0.0), lab.depth_range_mm))
+    return out
+
+
+def _describe_residual(located, bands, lab_mean, base_mean, depths) -> str:
+    parts = []
+    for r in located:
+        parts.append(f"the recording lies {r['side']} the envelope from {r['from_mm']:g} to {r['to_mm']:g} mm "
+                     f"({r['mean_relative_percent']:+.0f} %)")
+    rel = (lab_mean - base_mean) / np.maximum(np.abs(base_mean), 1e-12)
+    if depths.size >= 4:
+        slope = np.polyfit(depths, rel, 1)[0]
+        parts.append(f"the relative residual changes by {slope * 100:+.0f} % per mm")
+    dep = [f"{n} (z = {b['z']:+.1f})" for n, b in bands.items() if b.get("departs")]
+    if dep:
+        parts.append("features outside the seeds' band: " + ", ".join(dep))
+    return "; ".join(parts) or "no depth range or feature leaves the band, but the misfit adds up over depths"
+
+
+def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisConfig | None = None,
+             penetration=None, crushing=None, executor=None, out_dir=None, cache_dir=None,
+             progress: Callable[[str], None] | bool = True, plot: bool = True) -> DiagnosisResult:
+    """Diagnose the mismatch between ``recording`` and the simulation of ``spec`` (module docstring).
+
+    recording: a CSV path, a list of replicate CSV paths or a :class:`LabCurve`; spec: the
+    :class:`~taichi_cbr.lab.gradation.SpecimenSpec`; preset: preset name or FormingProtocol;
+    params: the baseline MicroParameters (default ``MicroParameters()``); penetration: the
+    PenetrationConfig (default quasi-static); crushing: the baseline's CrushingConfig (None: off);
+    executor: default a local process pool (closed at the end); out_dir: diagnosis.json,
+    report.html, diagnosis.png; cache_dir: runs and formed specimens (default ``out_dir/cache``).
+    """
+    from taichi_cbr.lab.params import MicroParameters
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.lab.specimen import get_protocol
+    from taichi_cbr.studies.executor import get_executor
+
+    t0 = time.perf_counter()
+    cfg = config or DiagnosisConfig()
+    say = _say_default if progress is True else (progress or (lambda _m: None))
+    if isinstance(recording, LabCurve):
+        lab = recording
+    else:
+        lab = load_lab_curve(recording, cfg.depth_range_mm, require_positive=False)
+    protocol = get_protocol(preset) if isinstance(preset, str) else preset
+    base = BaseSetup(spec, protocol, params or MicroParameters(), penetration or PenetrationConfig(), crushing)
+    seeds = list(cfg.seeds)
+    at = lab.counted_depths_mm
+    y = lab.counted_force_kN
+    out = Path(out_dir) if out_dir is not None else None
+    cache = Path(cache_dir) if cache_dir is not None else (out / "cache" if out is not None else None)
+    own = executor is None
+    executor = executor or get_executor()
+    runs = _Runs(base, executor, cache, say)
+    base_setup = RunSetup(spec, protocol, base.params, base.penetration, crushing, True)
+    try:
+        say(f"diagnose: {spec.name} · preset {protocol.name} · contact model {base.params.contact_model} · seeds "
+            f"{', '.join(map(str, seeds))} · {lab.describe_depths()} · on {executor.describe()}")
+        # 1. baseline and its scatter
+        res = runs.run([("baseline", base_setup, s) for s in seeds])
+        base_model = _model_from_results(res, "baseline", seeds, at, cfg.window_mm)
+        if isinstance(base_model, Exception):
+            raise DiagnosisError(f"the baseline cannot be run: {base_model}") from base_model
+        env = sig.seed_envelope(at, base_model.per_seed)
+        noise_all, noise_info = sig.recording_noise(lab.depth_mm, lab.force_kN,
+                                                    lab.std_kN if len(lab.paths) > 1 else None, cfg.noise_fraction)
+        noise = noise_all[lab.counted]
+        scorer = _Scorer(y, env, noise)
+        n = y.size
+        chi_base = scorer.misfit(env.mean_kN, False)[0]
+        p_base = sig.chi2_tail(chi_base, n)
+        rmse_base = rmse_percent(y, env.mean_kN)
+        # 2. locate
+        located = sig.locate_ranges(at, y, env, noise)
+        spacing = float(np.median(np.diff(lab.depth_mm))) if lab.depth_mm.size > 1 else cfg.window_mm
+        rec_features = sig.curve_features(lab.depth_mm, lab.force_kN, lab.depth_range_mm)
+        bands = sig.feature_bands(rec_features, _seed_features(base_model, lab, spacing))
+        say(f"diagnose: baseline chi2 {chi_base:.1f} over {n} depths (P = {p_base:.3g}), RMSE {rmse_base:.1f} % of "
+            f"the recording's mean force; seed level scatter {env.level_sd * 100:.0f} %; recording noise "
+            f"{noise_info['fraction'] * 100:.1f} % ({noise_info['method']})")
+        for r in located:
+            say(f"diagnose: {r['side']} the envelope from {r['from_mm']:g} to {r['to_mm']:g} mm "
+                f"(max |z| {r['max_z']:.1f}, {r['mean_relative_percent']:+.0f} %)")
+        for name, b in bands.items():
+            if b["band"] is not None:
+                say(f"diagnose: feature {name}: {b['value']:.3g} (seeds {b['band'][0]:.3g} .. {b['band'][1]:.3g}, "
+                    f"z {b['z']:+.1f}){'  <- leaves the band' if b['departs'] else ''}")
+        # 3. candidates, best-matching signature first
+        cands = list(get_candidates(cfg.candidates))
+        match = {c.name: sig.signature_match(bands, c.signature, c.two_sided) for c in cands}
+        cands.sort(key=lambda c: -match[c.name])
+        simulated = [c for c in cands if c.simulated]
+        if cfg.max_simulated_candidates is not None:
+            skipped = {c.name for c in simulated[int(cfg.max_simulated_candidates):]}
+        else:
+            skipped = set()
+        say("diagnose: candidates by signature match: " + ", ".join(f"{c.name} {match[c.name]:+.2f}" for c in cands))
+        chi_scale, a_scale = scorer.misfit(env.mean_kN, True)
+        bic_base = chi_base
+        bic_scale = chi_scale + math.log(n)
+        rows = []
+        base_paired, base_paired_rmse = scorer.paired(base_model.per_seed)
+        fits = {}
+        for c in cands:
+            row = {"name": c.name, "effect": c.effect, "parameter": c.parameter, "stage": c.stage, "k": c.k,
+                   "signature": c.signature, "signature_match": match[c.name], "free_force_scale": c.free_scale}
+            t_c = time.perf_counter()
+            n_before = dict(runs.counts)
+            if c.name in skipped:
+                rows.append({**row, "status": "skipped", "reason": "signature match below the simulated budget"})
+                continue
+            if c.simulated:
+                vals = list(c.values(base))
+                say(f"diagnose: candidate {c.name} ({c.effect}): {c.parameter} at {', '.join(f'{v:.3g}' for v in vals)}"
+                    f" x {len(seeds)} seeds")
+                jobs = [(f"{c.name}={v:.6g}", c.setup(v, base), s) for v in vals for s in seeds]
+                res = runs.run(jobs)
+                nodes, failure = [], None
+                for v in vals:
+                    m = _model_from_results(res, f"{c.name}={v:.6g}", seeds, at, cfg.window_mm)
+                    if isinstance(m, Exception):
+                        failure = f"{c.parameter} = {v:.3g}: {type(m).__name__}: {m}"
+                        break
+                    nodes.append((v, m))
+                bv = c.baseline_value(base)
+                if bv is not None and c.low <= bv <= c.high and all(abs(bv - v) > 1e-12 * max(1, abs(v)) for v in vals):
+                    nodes.append((bv, base_model))
+                if failure:
+                    rows.append({**row, "status": "failed", "reason": failure})
+                    say(f"diagnose: candidate {c.name} failed: {failure}")
+                    continue
+                fit = _fit_grid(c, nodes, scorer)
+                fits[c.name] = (c, "simulated", nodes)
+                fitted = {c.fitted_name: fit["value"]}
+                row["grid"] = _grid_profile(c, nodes, scorer)
+            else:
+                grid = _post_grid(c, base_model, at, cfg.window_mm)
+                fit = _fit_post(c, grid, scorer)
+                fits[c.name] = (c, "post-processing", grid)
+                fitted = dict(fit["values"])
+                row["transform"] = fit["transform"]
+            if c.free_scale:
+                fitted["force_factor"] = fit["scale"]
+            chi = fit["chi2"]
+            bic = chi + c.k * math.log(n)
+            model_kN = fit["scale"] * fit["per_seed"].mean(axis=0)
+            paired, paired_rmse = scorer.paired(fit["per_seed"])
+            improved = int(np.count_nonzero((paired < base_paired) & (paired_rmse < base_paired_rmse)))
+            d_base = bic_base - bic
+            d_scale = bic_scale - bic if c.free_scale else None
+            rmse = rmse_percent(y, model_kN)
+            accepted = bool(improved * 2 > len(seeds) and (d_scale is None or d_scale >= cfg.nested_delta_bic)
+                            and rmse < rmse_base)
+            cost = {"simulations_run": runs.counts["simulations_run"] - n_before["simulations_run"],
+                    "simulations_from_disk": runs.counts["simulations_from_disk"] - n_before["simulations_from_disk"],
+                    "specimens_formed": runs.counts["specimens_formed"] - n_before["specimens_formed"],
+                    "simulation_wall_s": runs.counts["simulation_wall_s"] - n_before["simulation_wall_s"],
+                    "wall_s": time.perf_counter() - t_c}
+            rows.append({**row, "status": "fitted", "fitted": fitted, "chi2": chi, "bic": bic,
+                         "delta_bic_vs_baseline": d_base, "delta_bic_vs_force_factor": d_scale,
+                         "paired_chi2": paired.tolist(), "paired_rmse_percent": paired_rmse.tolist(),
+                         "seeds_improved": improved, "accepted": accepted,
+                         "rmse_percent": rmse, "misfit_cut": rmse_base / max(rmse, 1e-12), "model_kN": model_kN.tolist(),
+                         "cost": cost})
+            say(f"diagnose: candidate {c.name}: {_fmt_value(c, fitted)}: chi2 {chi:.1f}, BIC {bic:.1f} (baseline "
+                f"{bic_base:.1f}; dBIC {d_base:+.1f}), {improved}/{len(seeds)} seeds better, RMSE {rmse:.1f} %")
+    finally:
+        if own:
+            executor.close()
+
+    # 4. select: the threshold each candidate must pass is at least accept_delta_bic and at least what
+    # it reaches on an effect-free held-out seed (leave-one-seed-out, S >= 3)
+    held_out = _held_out_seeds(fits, base_model, at, cfg.noise_fraction) if len(seeds) >= 3 else None
+    inflation = 1.0
+    if held_out is not None:
+        inflation = max(1.0, float(np.mean(held_out["baseline_chi2"])) / n)
+        p_base = sig.chi2_tail(chi_base / inflation, n)
+    for r in rows:
+        if r["status"] != "fitted":
+            continue
+        null = held_out["delta_bic"][r["name"]] if held_out is not None else []
+        r["held_out_delta_bic"] = null
+        r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + list(null))
+        cuts = held_out["misfit_cut"][r["name"]] if held_out is not None else []
+        r["held_out_misfit_cut"] = cuts
+        r["threshold_misfit_cut"] = max([1.0] + list(cuts))
+        r["accepted"] = bool(r["accepted"] and r["delta_bic_vs_baseline"] >= r["threshold_delta_bic"]
+                             and r["misfit_cut"] > r["threshold_misfit_cut"])
+        say(f"diagnose: candidate {r['name']}: dBIC {r['delta_bic_vs_baseline']:+.1f} against a threshold of "
+            f"{r['threshold_delta_bic']:.1f}" + (f" (held-out seeds {', '.join(f'{x:+.1f}' for x in null)})" if null else "")
+            + f", RMSE cut {r['misfit_cut']:.2f}x against {r['threshold_misfit_cut']:.2f}x"
+            + f", {r['seeds_improved']}/{len(seeds)} seeds better{' -> explains' if r['accepted'] else ''}")
+    fitted_rows = [r for r in rows if r["status"] == "fitted"]
+    ranked = sorted(fitted_rows, key=lambda r: r["bic"])
+    accepted = [r for r in ranked if r["accepted"]]
+    best = accepted[0] if accepted else None
+    scale_row = {"name": "force_factor", "effect": "common force factor alone (no named physics)", "k": 1,
+                 "chi2": chi_scale, "bic": bic_scale, "delta_bic_vs_baseline": bic_base - bic_scale,
+                 "fitted": {"force_factor": a_scale}, "rmse_percent": rmse_percent(y, a_scale * env.mean_kN)}
+    if best is not None:
+        verdict = "explained"
+        runner_up = [r for r in accepted[1:] if r["bic"] - best["bic"] < 2.0]
+        message = (f"{best['effect']} explains the mismatch (misfit cut {best['misfit_cut']:.1f}x, beyond the "
+                   f"scatter): {_fmt_value(None, best['fitted'])}; RMSE {rmse_base:.1f} % -> {best['rmse_percent']:.1f} %, "
+                   f"dBIC {best['delta_bic_vs_baseline']:.1f} against the baseline, better on "
+                   f"{best['seeds_improved']}/{len(seeds)} seeds")
+        if runner_up:
+            message += "; nearly as good: " + ", ".join(r["effect"] for r in runner_up)
+        rmse_after = best["rmse_percent"]
+        model_after = np.asarray(best["model_kN"])
+    elif p_base >= 0.01:
+        verdict = "within_scatter"
+        message = (f"within the simulation's scatter: nothing to add (baseline chi2 {chi_base:.1f} over {n} depths, "
+                   f"P = {p_base:.2g}{'' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the held-out seeds'}; "
+                   f"no candidate improves the BIC beyond its threshold on most seeds)")
+        rmse_after, model_after = rmse_base, env.mean_kN
+    else:
+        verdict = "unexplained"
+        looks = _describe_residual(located, bands, y, env.mean_kN, at)
+        top = max(cands, key=lambda c: match[c.name]) if cands else None
+        if top is not None and match[top.name] > 0.2:
+            looks += f"; the features match the signature of {top.effect} best ({match[top.name]:+.2f})"
+        if scale_row["delta_bic_vs_baseline"] >= cfg.accept_delta_bic:
+            looks = f"a common force factor x{a_scale:.2f} (a level the stiffness and density in range do not reach); " + looks
+        message = (f"none of my candidates explains it (baseline chi2 {chi_base:.1f} over {n} depths, P = {p_base:.2g}"
+                   f"{'' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the held-out seeds'}); "
+                   f"the residual looks like: {looks}")
+        rmse_after, model_after = rmse_base, env.mean_kN
+    say(f"diagnose: {verdict}: {message}")
+    wall = time.perf_counter() - t0
+    data = _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base,
+                   located, bands, rows, ranked, scale_row, verdict, message, best, rmse_after, runs.counts, wall,
+                   cache)
+    data["held_out_seeds"] = None if held_out is None else {
+        **held_out, "scatter_inflation": inflation,
+        "meaning": "each seed's baseline curve as an effect-free recording against the other seeds: its baseline "
+                   "chi2 (mean / n = the factor the scatter is scaled by, at least 1) and the dBIC each candidate "
+                   "reaches on it (a candidate must beat the largest, and accept_delta_bic, to be accepted)"}
+    files = {}
+    if out is not None:
+        from taichi_cbr.report import write_diagnosis_report
+
+        if plot:
+            _plot(out / "diagnosis.png", lab, env, best, model_after, verdict, spec.name)
+            data["figures"] = [{"file": "diagnosis.png", "caption": "recording, baseline envelope (mean and 2 sd over "
+                                                                     "the seeds), best candidate; residuals before and after"}]
+            files["diagnosis_png"] = str(out / "diagnosis.png")
+        files["report_html"] = str(write_diagnosis_report(out, data))
+        files["diagnosis_json"] = str(out / "diagnosis.json")
+    return DiagnosisResult(verdict, message, best, rows, data, files)
