@@ -179,6 +179,10 @@ SPEC = named_specimen("single-4.75", porosity=0.56)
 TEST_PENETRATION = PenetrationConfig(speed_m_s=0.05)
 SEEDS = (1, 2)           # the diagnosis' seeds
 RECORDING_SEED = 3       # the 'lab' specimen: a seed the diagnosis does not use
+# the baseline is the paper's linear model (the loose tiny specimens barely tell mu_r 0.15 from 0.45, so a
+# rolling baseline would leave a planted change of mu_r within the scatter); the planted effect is the
+# rolling resistance it leaves out
+BASELINE = MicroParameters(contact_model="linear")
 PLANTED_MU_R = 0.15      # between the rolling grid's values 0.08 and 0.2
 PLANTED_SEATING = (1.0, 0.6)  # shift d0, toe L (mm): the tangent meets zero at d0 + L/2 = 1.3 mm
 CANDIDATES_TESTED = ("ball_stiffness", "rolling", "seating", "frame_compliance")
@@ -213,7 +217,7 @@ def planted(tmp_path_factory):
     cache = root / "cache"
     rng = np.random.default_rng(7)
     ex = SerialExecutor()
-    protocol, params, pen = get_protocol("tiny"), MicroParameters(), TEST_PENETRATION
+    protocol, params, pen = get_protocol("tiny"), BASELINE, TEST_PENETRATION
     base = BaseSetup(SPEC, protocol, params, pen)
     baseline = RunSetup(SPEC, protocol, params, pen, None, True)
     other = simulated_curves(SPEC, baseline, [RECORDING_SEED], executor=ex, cache_dir=cache)
@@ -229,7 +233,8 @@ def planted(tmp_path_factory):
 def _diagnose(planted, what):
     root, cache, recs, ex = planted
     lines = []
-    res = diagnose(recs[what], SPEC, preset="tiny", config=DiagnosisConfig(seeds=SEEDS, candidates=CANDIDATES_TESTED),
+    res = diagnose(recs[what], SPEC, preset="tiny", params=BASELINE,
+                   config=DiagnosisConfig(seeds=SEEDS, candidates=CANDIDATES_TESTED),
                    penetration=TEST_PENETRATION, executor=ex, out_dir=root / what, cache_dir=cache, progress=lines.append)
     return res, lines
 
@@ -272,7 +277,8 @@ def test_cli_diagnose_reads_the_cache_and_prints_the_verdict(planted, tmp_path, 
 
     _, cache, recs, _ = planted
     args = ["diagnose", "--recording", recs["seating"], "--specimen", "single-4.75", "--porosity", "0.56", "--preset",
-            "tiny", "--seeds", *map(str, SEEDS), "--speed", "50", "--workers", "0", "--cache", str(cache), "--out",
+            "tiny", "--contact-model", "linear", "--seeds", *map(str, SEEDS), "--speed", "50", "--workers", "0",
+            "--cache", str(cache), "--out",
             str(tmp_path / "cli"), "--quiet"]
     for name in CANDIDATES_TESTED:
         args += ["--candidate", name]
