@@ -169,12 +169,17 @@ def _plot(path: Path, rows) -> None:
 
     fig, axes = plt.subplots(1, len(SPECIMENS), figsize=(6 * len(SPECIMENS), 4.5), squeeze=False)
     std = np.array(STANDARD_CRUSHED_STONE_CURVE_MM_KN)
+    colours = dict(zip(CONTACTS, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
     for ax, specimen in zip(axes[0], SPECIMENS):
-        for r in rows:
-            if r["specimen"] != specimen or r["stage"] not in ("a", "c") or r["seed"] != 1:
+        drawn = set()
+        for r in sorted(rows, key=lambda r: (r["density"], list(CONTACTS).index(r["contact"])
+                                             if r["contact"] in CONTACTS else 99)):
+            key = (r["density"], r["contact"])
+            if r["specimen"] != specimen or r["stage"] not in ("a", "c") or r["seed"] != 1 or key in drawn:
                 continue
+            drawn.add(key)
             d, f = r["curve"]
-            ax.plot(d, f, lw=1.2 if r["density"] == "dense" else 0.8,
+            ax.plot(d, f, lw=1.4 if r["density"] == "dense" else 0.8, color=colours.get(r["contact"]),
                     ls="-" if r["density"] == "dense" else ":", label=f"{r['density']} {r['contact']}")
         ax.plot(std[:, 0], std[:, 1], "ko--", label="CBR 100 % standard curve")
         ax.set_yscale("log")

@@ -5,7 +5,7 @@
 
 Forms each specimen at its default porosity (taichi_cbr.lab.specimen.default_porosity) and the
 preset's default forming, once per seed, through the executor (a local pool; --scheduler for a
-Dask cluster); each finished forming is a file in ``<out>/tasks`` (a rerun skips it). Prints one
+Dask cluster); each finished forming is a file in ``<out>/tasks`` (a rerun with the same defaults skips it). Prints one
 line per forming (formed or the reason it failed, porosity, packing state, wall time) and a table
 of success counts per specimen and preset.
 """
@@ -41,6 +41,9 @@ def form_one(specimen: str, preset: str, seed: int) -> dict:
 def main(argv=None) -> int:
     from taichi_cbr.lab.gradation import NAMED_SPECIMENS
     from taichi_cbr.studies.executor import get_executor
+    from dataclasses import asdict
+
+    from taichi_cbr.lab.specimen import default_porosity, get_protocol
     from taichi_cbr.studies.sweep import task_key
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -60,7 +63,9 @@ def main(argv=None) -> int:
     with get_executor(args.scheduler, args.workers) as executor:
         futures = {}
         for job in jobs:
-            path = folder / f"{task_key(dict(zip(('specimen', 'preset', 'seed'), job)))}.json"
+            key = {**dict(zip(("specimen", "preset", "seed"), job)), "porosity": default_porosity(job[0], job[1]),
+                   "protocol": asdict(get_protocol(job[1]))}
+            path = folder / f"{task_key(key)}.json"
             if path.exists():
                 results[job] = json.loads(path.read_text())["result"]
                 continue

@@ -219,7 +219,7 @@ PRESETS = {
 # (75 mm) packs much looser than the paper's. Presets not listed use gradation.DEFAULT_POROSITY.
 PRESET_DEFAULT_POROSITY = {
     "tiny": {"gradation-one": 0.59, "gradation-two": 0.62, "gradation-three": 0.62, "single-4.75": 0.56,
-             "single-9.5": 0.61, "single-13.2": 0.60, "single-16": 0.69, "single-19": 0.76},
+             "single-9.5": 0.61, "single-13.2": 0.60, "single-16": 0.66, "single-19": 0.70},
 }
 
 
