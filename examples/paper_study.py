@@ -1,6 +1,6 @@
 """The paper's virtual study (section 4.2): five single sizes, three gradations, stiffness sweep.
 
-    python examples/paper_study.py --preset fast --out runs/paper_study [--only singles|gradations|sweep]
+    python examples/paper_study.py --preset fast --out runs/paper_study [--only singles|gradations|sweep] [--contact-model linear]
 
 Runs the virtual CBR test of every named specimen with the Table 3 stiffnesses, and the
 coarse stiffness sweep 2e5 / 2e6 / 2e7 / 2e8 N/m on one single size (``--sweep-specimen``,
@@ -73,7 +73,10 @@ def main(argv=None) -> int:
     ap.add_argument("--sweep-specimen", default="single-9.5")
     ap.add_argument("--specimens", nargs="*", default=None, help="only these specimens (default: all eight)")
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--contact-model", choices=("linear", "rolling", "hertz"), default=None,
+                    help="contact model of every test (default: the package default, rolling; the paper's: linear)")
     args = ap.parse_args(argv)
+    params = MicroParameters() if args.contact_model is None else MicroParameters(contact_model=args.contact_model)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows, curves = [], {}
@@ -88,8 +91,8 @@ def main(argv=None) -> int:
             wall = json.loads(done.read_text())["times"]["total_wall_s"]
         else:
             spec = named_specimen(name, porosity=default_porosity(name, args.preset))
-            o = run_virtual_cbr(spec, preset=args.preset, seed=args.seed, out_dir=out / name, snapshots=False,
-                                progress=False, threads=args.threads)
+            o = run_virtual_cbr(spec, preset=args.preset, params=params, seed=args.seed, out_dir=out / name,
+                                snapshots=False, progress=False, threads=args.threads)
             wall = time.perf_counter() - t
         rows.append(row_of(name, o, wall))
         curves[name] = (o.curve_depth_mm, o.curve_force_kN)
@@ -98,8 +101,8 @@ def main(argv=None) -> int:
         base = out / args.sweep_specimen
         if not (base / "specimen.npz").exists():
             spec = named_specimen(args.sweep_specimen, porosity=default_porosity(args.sweep_specimen, args.preset))
-            run_virtual_cbr(spec, preset=args.preset, seed=args.seed, out_dir=base, snapshots=False, progress=False,
-                            threads=args.threads)
+            run_virtual_cbr(spec, preset=args.preset, params=params, seed=args.seed, out_dir=base, snapshots=False,
+                            progress=False, threads=args.threads)
         for k in SWEEP:
             t = time.perf_counter()
             folder = out / f"sweep_{k:.0e}"
@@ -107,7 +110,7 @@ def main(argv=None) -> int:
                 o = _load_outcome(folder)
             else:
                 o = run_virtual_cbr(None, specimen_file=base / "specimen.npz", out_dir=folder,
-                                    params=MicroParameters(ball_stiffness_N_per_m=k), snapshots=False,
+                                    params=params.with_values({"ball_stiffness_N_per_m": k}), snapshots=False,
                                     progress=False, threads=args.threads)
             label = f"{args.sweep_specimen} k={k:.0e}"
             rows.append(row_of(label, o, time.perf_counter() - t, k))
