@@ -205,6 +205,10 @@ def main(argv=None) -> int:
                     help="stage a: the contact variants to run (default all)")
     ap.add_argument("--densities", nargs="+", default=["loose", "dense"], choices=("loose", "dense"),
                     help="stage a: the densities to run (default both)")
+    ap.add_argument("--specimens", nargs="+", default=list(SPECIMENS), choices=SPECIMENS,
+                    help="only these specimens (default both)")
+    ap.add_argument("--stiffnesses", type=float, nargs="+", default=None,
+                    help="stage b: only these ball stiffnesses [N/m] (default all)")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--scheduler", default=None)
     args = ap.parse_args(argv)
@@ -215,6 +219,8 @@ def main(argv=None) -> int:
 
         tasks = stage_tasks(args.stage, args.preset, args.finalists, args.rolling_default, args.contacts,
                             args.densities)
+        tasks = [t for t in tasks if t["specimen"] in args.specimens
+                 and (args.stiffnesses is None or t["ball_stiffness"] in args.stiffnesses)]
         with get_executor(args.scheduler, args.workers) as executor:
             result = run_sweep(tasks, out / args.stage, executor, specimens_dir=out / "specimens")
         print(json.dumps({"stage": args.stage, "tasks": len(tasks), "run": result.executed,
