@@ -197,8 +197,8 @@ def _threads(text: str):
 def _add_physics_args(p) -> None:
     """--contact-model and --set NAME=VALUE (the parameter registry, ``taichi-cbr parameters``)."""
     p.add_argument("--contact-model", choices=("linear", "rolling", "hertz"), default=None,
-                   help="contact model: linear (the paper's), rolling (linear + rolling resistance), hertz "
-                        "(Hertz-Mindlin); default linear")
+                   help="contact model: rolling (linear + rolling resistance, mu_r 0.15: the crushed-stone "
+                        "default), linear (the paper's), hertz (Hertz-Mindlin); default rolling")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="settings",
                    help="set any registered parameter, e.g. --set rolling_friction=0.2 (repeatable; "
                         "'taichi-cbr parameters' lists names, units and ranges)")
@@ -262,8 +262,9 @@ def _add_run_parser(subparsers) -> None:
     forming = p.add_argument_group("forming options (override the preset's FormingProtocol)")
     forming.add_argument("--forming-friction", type=float, default=None, metavar="MU",
                          help="ball friction while the layers are generated, settled, vibrated and compacted "
-                              "(e.g. 0 or 0.05: lubricated, denser forming); the run's --friction is restored "
-                              "before the surcharge (default: --friction throughout)")
+                              "(0: lubricated, dense forming); the run's --friction is restored before the "
+                              "surcharge (default: the preset's: 0 for paper and fast, with linear spheres while "
+                              "forming; --friction throughout for tiny)")
     forming.add_argument("--compaction", default=None, metavar="stress|height",
                          help="stress: servo plate to each layer's height with the stress capped at 0.85 MPa (the "
                               "preset's default); height: plate driven to each layer's height, the stress recorded, "
