@@ -98,15 +98,12 @@ def diagnosis_record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_in
 
 
 def plot_diagnosis(path: Path, lab: LabCurve, env: sig.SeedEnvelope, best, model_after, verdict, name) -> None:
-    import os
-    import tempfile
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from taichi_cbr.io.files import publish
+    from taichi_cbr.io.files import write_atomically
 
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7.0, 6.4), dpi=110, sharex=True,
@@ -138,11 +135,8 @@ def plot_diagnosis(path: Path, lab: LabCurve, env: sig.SeedEnvelope, best, model
     ax2.legend(fontsize=7)
     ax2.set_xlim(0, max(8.0, float(d[-1])))
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp)
+    write_atomically(path, fig.savefig)
     plt.close(fig)
-    publish(tmp, path)
 
 
 def summary_lines(result) -> list[str]:

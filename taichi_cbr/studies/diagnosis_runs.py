@@ -73,7 +73,7 @@ class Runs:
 
     def run(self, jobs: list[tuple[str, RunSetup, int]]) -> dict:
         """Run ``[(label, setup, seed), ...]``; returns ``{(label, seed): result or Exception}``."""
-        from taichi_cbr.io.files import publish, write_json
+        from taichi_cbr.io.files import write_atomically, write_json
         from taichi_cbr.studies.tasks import form_specimen_task, penetrate_task
 
         out, todo = {}, []
@@ -113,10 +113,7 @@ class Runs:
                 self.say(f"diagnose: formed a specimen ({need[k][4]}, seed {need[k][3]}) in {res['wall_s']:.1f} s")
                 path = self._path("specimens", k, "npz")
                 if path is not None:
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = path.with_suffix(".tmp")
-                    tmp.write_bytes(res["checkpoint"])
-                    publish(tmp, path)
+                    write_atomically(path, lambda tmp, data=res["checkpoint"]: Path(tmp).write_bytes(data))
         futures = {}
         for label, setup, seed, fkey, key in todo:
             if fkey in failed_forming:

@@ -48,7 +48,7 @@ from typing import Callable
 import numpy as np
 
 from taichi_cbr import __version__
-from taichi_cbr.io.files import publish
+from taichi_cbr.io.files import publish, write_atomically
 from taichi_cbr.lab.params import DEFAULT_CONTACT_MODEL
 from taichi_cbr.io.files import write_json as write_json_atomic
 from taichi_cbr.studies.tasks import (  # noqa: F401  (re-exported)
@@ -425,10 +425,7 @@ def _form_shared_specimens(tasks: list[dict], folder: Path, executor, say) -> di
             found[key] = f"forming failed: {type(exc).__name__}: {exc}"
             say(f"sweep: specimen {_describe(todo[key])}: {found[key]}")
             continue
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{key}.", suffix=".tmp")
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(formed["checkpoint"])
-        publish(tmp, folder / f"{key}.npz")
+        write_atomically(folder / f"{key}.npz", lambda tmp: Path(tmp).write_bytes(formed["checkpoint"]))
         found[key] = formed["checkpoint"]
         say(f"sweep: formed {_describe(todo[key])} in {formed['wall_s']:.0f} s "
             f"(porosity {formed['forming']['porosity']:.3f})")
