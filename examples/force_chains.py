@@ -1,6 +1,6 @@
 """Force chains under the CBR piston at 2.5 and 5 mm, from a run's exports (pandas + PyVista).
 
-    taichi-cbr run --specimen single-9.5 --preset tiny --export vtk --snapshot-interval 0.1 --out runs/chains
+    taichi-cbr run --specimen single-9.5 --preset tiny --export vtk --snapshot-interval 0.05 --out runs/chains
     python examples/force_chains.py runs/chains [--depths 2.5 5] [--out force_chains.png]
 
 Notebook-style: each ``# %%`` cell can be run on its own in an editor that knows cells. Reads
@@ -18,7 +18,7 @@ chains that carry the piston load, not the specimen's own weight (large with the
 scaling of the tiny and fast presets); ``--absolute`` draws the full normal force. Writes
 ``force_chains.png`` into RUN_DIR (off-screen, through OSMesa like ``taichi_cbr.io.render``)
 and prints a small table of the chains under the piston. The snapshot interval sets how
-close a frame comes to each depth: at the tiny preset's default 2 mm/s, 0.1 s is 0.2 mm.
+close a frame comes to each depth: at the tiny preset's default 6 mm/s, 0.05 s is 0.3 mm.
 """
 
 from __future__ import annotations

@@ -254,7 +254,7 @@ def _add_run_parser(subparsers) -> None:
     src.add_argument("--specimen-file", metavar="CHECKPOINT",
                      help="reuse a formed specimen (specimen.npz of an earlier run): penetration only")
     p.add_argument("--preset", default=None, choices=("paper", "fast", "tiny"),
-                   help="forming protocol: paper (as written), fast (fewer vibration cycles, mass scaling), "
+                   help="forming protocol: paper (as written), fast (no vibration, mass scaling), "
                         "tiny (half-diameter mould, about a minute; not a prediction); default fast")
     p.add_argument("--seed", type=int, default=None, help="random seed of particle sizes and placement (default 1)")
     p.add_argument("--out", default="runs/cbr", help="output folder")
@@ -285,8 +285,8 @@ def _add_run_parser(subparsers) -> None:
     p.add_argument("--density", type=float, default=None, metavar="KG_PER_M3",
                    help="particle density (default: 2700; a specimen file keeps its own)")
     p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
-                   help="indenter penetration speed in mm/s (default: quasi-static, 20 mm/s x sqrt(2700 / "
-                        "particle density): 20 mm/s with the paper preset, 6.3 mm/s with fast's mass scaling x10, 2 mm/s "
+                   help="indenter penetration speed in mm/s (default: quasi-static, 60 mm/s x sqrt(2700 / "
+                        "particle density): 60 mm/s with the paper preset, 19 mm/s with fast's mass scaling x10, 6 mm/s "
                         "with tiny's x100; "
                         "the paper's 2 mm/min = 0.033 mm/s is accepted but very slow)")
     p.add_argument("--surcharge-mass", type=float, default=5.0, metavar="KG", help="mass of the surcharge load blocks")

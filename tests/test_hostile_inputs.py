@@ -221,7 +221,7 @@ def test_estimate_follows_the_engine_time_step_and_yes_lifts_only_the_confirmati
     assert est.n_balls == 270
     assert 0.97 * 2.1148e-05 <= est.forming_dt_s <= 2.1148e-05
     assert 0.97 * 1.4954e-05 <= est.dt_s <= 1.4954e-05
-    assert est.penetration_steps == pytest.approx((0.1 + 8e-3 / 2e-3 + 0.01) / est.dt_s, rel=1e-3)
+    assert est.penetration_steps == pytest.approx((0.1 + 8e-3 / 6e-3 + 0.01) / est.dt_s, rel=1e-3)  # 6 mm/s on tiny
     stiff = estimate_run(spec, get_protocol("tiny"), MicroParameters(ball_stiffness_N_per_m=1e15), PenetrationConfig())
     assert stiff.dt_s == pytest.approx(est.dt_s * (0.98e7 / 1e15) ** 0.5, rel=1e-9)
     with pytest.raises(RunRefused, match="give --yes"):

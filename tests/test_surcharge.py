@@ -19,7 +19,7 @@ def test_surcharge_held_on_tiny_at_the_default_speed():
     cfg = PenetrationConfig(scale=0.5)
     pen = run_penetration(sim, cfg, mould_radius_m=res.mould_radius_m,
                           wall_params=dict(kn=1e10, ks=1e10, friction=0.7), progress=False)
-    assert pen.speed_m_s == pytest.approx(0.002)  # the quasi-static default of tiny
+    assert pen.speed_m_s == pytest.approx(0.006)  # the quasi-static default of tiny
     surcharge = pen.stages[0]
     assert surcharge["stage"] == "surcharge" and surcharge["held"] is True
     check = pen.surcharge_check

@@ -79,28 +79,30 @@ def test_default_speed_keeps_the_inertial_scale_of_every_preset():
     """speed x sqrt(particle density) is what the dynamic part of the force depends on."""
     default = PenetrationConfig()
     assert default.speed_m_s is None
-    assert default.speed_for_density(2700.0) == pytest.approx(0.02)  # paper preset: unscaled masses
-    assert default.speed_for_density(27000.0) == pytest.approx(0.02 / 10**0.5)  # fast: masses x10
-    assert default.speed_for_density(270000.0) == pytest.approx(0.002)  # tiny: masses x100
+    assert default.speed_for_density(2700.0) == pytest.approx(0.06)  # paper preset: unscaled masses
+    assert default.speed_for_density(27000.0) == pytest.approx(0.06 / 10**0.5)  # fast: masses x10
+    assert default.speed_for_density(270000.0) == pytest.approx(0.006)  # tiny: masses x100
     assert PenetrationConfig(speed_m_s=0.05).speed_for_density(27000.0) == 0.05
     with pytest.raises(ValueError, match="hold_time_s must be >= 0 s"):
         PenetrationConfig(hold_time_s=-1.0)
 
 
 def test_halving_the_penetration_speed_changes_force_less_than_seed_scatter():
-    """The check on the default speed (2 mm/s on the tiny preset): half the speed changes the
+    """The check on the default speed (6 mm/s on the tiny preset): half the speed changes the
     force at 5 mm by less than the seed-to-seed scatter. Measured (single-9.5, porosity 0.55,
-    seeds 1-3): at 50 mm/s half the speed gives 35-65 % less force on every seed; at 2 mm/s the
-    forces at 5 mm are 0.014 / 0.238 / 0.161 kN and 1 mm/s gives 0.069 kN for seed 1. The tiny
-    preset's seed scatter is large (a few balls under the indenter), so this check is weak; the
-    fast-preset figures are in docs/validation.md."""
+    seeds 1-3, penetrated with the engine's default linear model): at 50 mm/s half the speed gives
+    35-65 % less force on every seed; at 6 mm/s the forces at 5 mm are 0.107 / 0.757 / 0.925 kN
+    (inertial number 9.5e-3 / 2.1e-3 / 2.0e-3: loose tiny specimens are above the quasi-static
+    bound) and 3 mm/s gives 0.013 kN for seed 1. The tiny preset's seed scatter is large (a few
+    balls under the indenter), so this check is weak; the fast-preset figures are in
+    docs/validation.md."""
     spec = named_specimen("single-9.5", porosity=0.55)
     forces, snaps = [], []
     for seed in (1, 2, 3):
         sim, res = form_specimen(spec, "tiny", seed=seed, progress=False)
         snaps.append(sim.snapshot())
         pen, done = penetrate(snaps[-1], None, res.mould_radius_m, with_sim=True)
-        assert pen.speed_m_s == pytest.approx(0.002)  # the quasi-static default for x100 masses
+        assert pen.speed_m_s == pytest.approx(0.006)  # the quasi-static default for x100 masses
         # the inertial number is defined by the pressure at 5 mm, undefined (NaN) without one (seed 1)
         if force_at_depth(pen.depth_mm, pen.force_kN, 5.0) > 0:
             assert pen.inertial_number > 0
@@ -111,7 +113,7 @@ def test_halving_the_penetration_speed_changes_force_less_than_seed_scatter():
         assert pen.contact_height_m - bottom_m == pytest.approx(pen.depth_mm[-1] * 1e-3, abs=1e-9)
         assert pen.table["depth_mm"][-1] == pen.depth_mm[-1] and pen.stages[-1]["stage"] == "hold"
         forces.append(force_at_5_mm(pen))
-    half = force_at_5_mm(penetrate(snaps[0], 0.001, res.mould_radius_m))
+    half = force_at_5_mm(penetrate(snaps[0], 0.003, res.mould_radius_m))
     scatter = max(forces) - min(forces)
     assert min(forces) > 0
     assert abs(half - forces[0]) < scatter

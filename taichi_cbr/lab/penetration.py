@@ -31,12 +31,16 @@ from taichi_cbr.lab.servo import ServoConfig, StressServo
 G = 9.81
 # Default penetration speed at the reference particle density, scaled by sqrt(2700 / density) so
 # that mass-scaled presets run at the same inertial number (speed x sqrt(density) is what the
-# dynamic part of the force depends on). Measured on gradation one (fast preset, particle density
-# 27000 kg/m^3, seed 1): the force at 5 mm was 0.229 / 0.122 / 0.069 / 0.054 kN at 50 / 25 / 12.5 /
-# 6.25 mm/s (about half per halving of the speed from 50 mm/s); on the specimen formed
-# at the presets' time step, 6.32 mm/s (this default) and 3.16 mm/s gave 0.039 and 0.041 kN, while
-# seeds 1 and 3 gave 0.039 and 0.102 kN: halving the default changes the force less than the seeds.
-QUASI_STATIC_SPEED_M_S = 0.02
+# dynamic part of the force depends on). Measured on the crushed-stone default (rolling, dense
+# forming), fast preset, gradation one seed 1, one formed specimen penetrated at 6.32 / 12.64 /
+# 18.96 mm/s (the base speeds 0.02 / 0.04 / 0.06 m/s): force at 5 mm 48.5 / 48.3 / 50.6 kN, CBR
+# 248.6 / 240.4 / 259.6 %, static fraction 0.98 / 0.95 / 0.94, inertial number 6.8e-5 at the
+# slowest; a second specimen (formed without vibration) gave CBR 186.5 and 190.3 % at 6.32 and
+# 18.96 mm/s. Tripling the speed moves the CBR by 2-4 %, a tenth of the seed scatter (CV 0.3), and
+# cuts the penetration's steps by 3. Loose specimens (the paper's frictional linear spheres, the
+# tiny preset) carry 100-1000 x less, their inertial number is ~30 x higher at the same speed and
+# above the quasi-static bound of 1e-3: the run says so in a note (docs/validation.md, "Speed").
+QUASI_STATIC_SPEED_M_S = 0.06
 REFERENCE_DENSITY_KG_M3 = 2700.0
 SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the settling surcharge ring
 APPROACH_CHUNK_STEPS = 100  # steps per launch while the indenter approaches (its load recorded at every step)
@@ -59,14 +63,15 @@ class PenetrationConfig:
     """Settings of the penetration stage (lengths in m, speeds in m/s, mass in kg).
 
     speed_m_s: constant indenter speed once it touches the specimen [m/s]. None (default) =
-        QUASI_STATIC_SPEED_M_S x sqrt(2700 kg/m^3 / particle density): 20 mm/s for unscaled
-        particles (paper preset), 6.3 mm/s with the fast preset's mass scaling x10, 2 mm/s with
-        tiny's x100, so every preset runs at the same inertial number. Faster tests add a
-        dynamic force: on gradation one (fast preset, seed 1) the force at 5 mm was 0.229, 0.122,
-        0.069 and 0.054 kN at 50, 25, 12.5 and 6.25 mm/s. The inertial number is reported with a
-        warning above 1e-3, and the hold after the test (hold_time_s) reports how much of the
-        force is static. The paper's 2 mm/min (3.3e-5 m/s) is accepted but costs ~600 times the
-        steps of the default.
+        QUASI_STATIC_SPEED_M_S x sqrt(2700 kg/m^3 / particle density): 60 mm/s for unscaled
+        particles (paper preset), 19 mm/s with the fast preset's mass scaling x10, 6 mm/s with
+        tiny's x100, so every preset runs at the same inertial number (about 2e-4 for the
+        crushed-stone default, where a third of this speed changes the CBR by 2-4 %). Loose
+        specimens add a dynamic force: on the paper's loose linear gradation one (fast preset,
+        seed 1) the force at 5 mm was 0.229, 0.122, 0.069 and 0.054 kN at 50, 25, 12.5 and 6.25
+        mm/s. The inertial number is reported with a note above 1e-3, and the hold after the test
+        (hold_time_s) reports how much of the force is static. The paper's 2 mm/min (3.3e-5 m/s)
+        is accepted but costs ~600 times the steps of the default.
     approach_speed_m_s: speed while the indenter approaches the surface.
     scale: diameter scale of the mould (the forming preset's diameter_scale); the surcharge ring's
         outer diameter follows it, the hole and the 50 mm indenter keep their size.
