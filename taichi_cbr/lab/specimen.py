@@ -200,8 +200,10 @@ PRESETS = {
     # the protocol as written in the paper (3.2.2): two cycles of vibration per direction
     "paper": FormingProtocol(name="paper", vibration_cycles=2, settle_max_time_s=0.5, compaction_speed_m_s=0.05,
                              hold_time_s=0.02, lift_speed_m_s=0.01, dt_safety=PRESET_DT_SAFETY, **DENSE_FORMING),
-    # fewer vibration cycles, settled-state criteria, mass scaling x10 for the quasi-static stages
-    "fast": FormingProtocol(name="fast", vibration_cycles=1, settle_max_time_s=0.3, settle_speed_m_s=0.05,
+    # no vibration (lubricated spheres reach the same porosity without it: gradation one seed 1 0.368
+    # with one cycle per direction and without, in 200 and 87 s), settled-state criteria, mass scaling
+    # x10 for the quasi-static stages
+    "fast": FormingProtocol(name="fast", vibration_cycles=0, settle_max_time_s=0.3, settle_speed_m_s=0.05,
                             compaction_speed_m_s=0.1, density_scaling=10.0, hold_time_s=0.01, stall_time_s=0.02,
                             dt_safety=PRESET_DT_SAFETY, **DENSE_FORMING),
     # tests and demos: mould of half the diameter, no vibration, mass scaling x100, frictional forming
