@@ -55,9 +55,13 @@ def test_formed_specimen_checkpoint_round_trip(tiny_specimen, tmp_path):
         load_checkpoint(tmp_path / "missing.npz")
 
 
-def test_porosity_the_packing_cannot_reach_stops_with_height_and_porosity():
+def test_porosity_the_packing_cannot_reach_stops_with_a_clear_error():
+    """Far too many balls: layer 1 jams high at the stress cap (accepted: a lower layer may, while
+    it leaves room for the next), then layer 2's balls do not fit their generation zone, or a
+    layer's compaction stalls; either error names the layer and asks for a higher porosity."""
     spec = named_specimen("single-13.2", porosity=0.30)
-    with pytest.raises(FormingError, match=r"layer 1: compaction stalled at [0-9.]+ mm \(target 40.0 mm\).*porosity reached"):
+    with pytest.raises(FormingError, match=r"layer [23]: (compaction stalled at [0-9.]+ mm \(target [0-9.]+ mm\)"
+                                           r".*porosity reached|could not place ball .*higher porosity)"):
         form_specimen(spec, "tiny", seed=1, progress=False)
 
 

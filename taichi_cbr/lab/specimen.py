@@ -60,6 +60,13 @@ COMPACTION_CHECK_UPDATES = 50
 LIFT_CHUNK_STEPS = 100  # steps per launch while the plate is lifted off (loads recorded at every step)
 # FormingProtocol.compaction: "stress" (servo, stress capped) or "height" (plate driven to the height)
 COMPACTION_MODES = ("stress", "height")
+# Lower-layer jams: a lower layer (1 or 2) whose plate jams at the stress cap above its target height is accepted as
+# long as it stays below the next layer's target (minus the height tolerance): the next layer is
+# compacted onto it and presses it further, and only the last layer must reach the specimen height.
+# Measured (fast, lubricated forming without vibration, 2026-12-20): layer 1 jams 2.0-2.9 mm above
+# its 40 mm on every specimen (gradation one seeds 1-3 at 41.9-42.2 mm, within a ball radius;
+# single-4.75 seeds 1-3 and gradation two seed 2 at 42.5-42.9 mm, just beyond it), while layers 2
+# and 3 reach 80 and 120 mm; gradation one formed to porosity 0.368 with and without vibration.
 
 
 class FormingError(RuntimeError):
@@ -97,9 +104,11 @@ class FormingProtocol:
         quasi-static stages only; 1 = none).
     servo_update_steps: steps between servo velocity updates.
     dt_safety: time step as a fraction of the critical estimate, (0, 1] (see PRESET_DT_SAFETY).
-    height_tolerance_m: a layer counts as formed when the plate jams at most this far above
-        its target height, or the layer's surface lies at most this far below it [m];
-        None = the smallest ball radius of the specimen ("within a ball radius").
+    height_tolerance_m: the last layer counts as formed when the plate jams at most this far
+        above the specimen height, or the surface lies at most this far below it [m]; None =
+        the smallest ball radius of the specimen ("within a ball radius"). A lower layer that
+        jams higher at the stress cap is accepted where it leaves room for the next layer's
+        target (see "Lower-layer jams" above): the next layer is compacted onto it and presses it further.
     verlet_skin_fraction: the neighbour list's skin in smallest radii (cost only: results do
         not depend on it). Measured: 1.0 forms a tiny specimen 1.3-1.4x faster than 0.3 (a third of
         the rebuilds), while with fast the larger lists cost more than the rebuilds they save.
@@ -473,8 +482,11 @@ class _Former:
         self.progress.stage(f"layer {layer} · compaction to {target * 1000:.0f} mm", None)
         press = self._press_to_height if p.compaction == "height" else self._press_by_servo
         plate_z, peak, end_stress = press(layer, target, plate_z, area)
+        jam = plate_z - target
         self.record(layer, "compaction", t0s, t0w, f"{p.compaction}: peak stress {peak / 1e6:.3f} MPa, "
-                                                   f"{end_stress / 1e6:.3f} MPa before the lift")
+                                                   f"{end_stress / 1e6:.3f} MPa before the lift"
+                    + (f"; jammed {jam * 1000:.2f} mm above the target at the stress cap, the next layer "
+                       "presses it further" if jam > self.height_tolerance else ""))
         compacted = plate_z
         top = self.top_of_balls()
         if sim.body_load("plate").contacts == 0 and target - top > self.height_tolerance:
@@ -535,6 +547,8 @@ class _Former:
             elif state.held and sim.time_s - stall_since > p.stall_time_s:
                 if plate_z - target <= self.height_tolerance:
                     break  # jammed within the tolerance: the layer is formed at plate_z
+                if layer < 3 and plate_z < self.spec.height_m * (layer + 1) / 3.0 - self.height_tolerance:
+                    break  # a lower layer jammed above its target ("Lower-layer jams"): the next presses it
                 servo.release()
                 porosity = sim.porosity_in_cylinder(self.radius, 0.0, plate_z)
                 raise FormingError(
