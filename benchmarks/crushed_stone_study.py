@@ -12,7 +12,7 @@ cluster with --scheduler), so a stage that is interrupted resumes from its task 
     porosities of :data:`LOOSE_POROSITY`; ``dense``: ball friction 0 while forming, :data:`DENSE_POROSITY`) x contact (linear; rolling with
     mu_r 0.05, 0.1, 0.15, 0.2, 0.4; hertz) at Table 3 stiffness on single-9.5 and gradation one, seed 1.
     Each specimen is formed once with the linear model and penetrated with each contact model.
-(b) ball stiffness 2e5, 2e6, 2e7, 2e8 N/m (gradation one without 2e8) for the linear model and the
+(b) ball stiffness 2e5, 2e6, 2e7, 2e8 N/m for the linear model and the
     rolling default, dense, each specimen formed at its own stiffness (as the paper did).
 (c) seeds 1, 2, 3 for the finalists (dense, Table 3).
 
@@ -51,9 +51,9 @@ CONTACTS = {
     "hertz": {"contact_model": "hertz"},
 }
 STIFFNESSES = (2e5, 2e6, 2e7, 2e8)
-#: stage (b) per specimen: gradation one without 2e8 N/m (its time step is 4x shorter than at Table 3:
-#: about an hour of forming and penetration on 2 cores)
-STAGE_B_STIFFNESSES = {"single-9.5": STIFFNESSES, "gradation-one": STIFFNESSES[:3]}
+#: stage (b) per specimen (gradation one at 2e8 N/m takes a 4.5x shorter time step than at Table 3:
+#: about 15 minutes of forming and penetration on 2 cores with fast)
+STAGE_B_STIFFNESSES = {"single-9.5": STIFFNESSES, "gradation-one": STIFFNESSES}
 SEEDS = (1, 2, 3)
 
 
