@@ -45,7 +45,7 @@ from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint, save_chec
 from taichi_cbr.engine.config import EngineConfig
 from taichi_cbr.engine.quantities import packing_state
 from taichi_cbr.io.files import json_default
-from taichi_cbr.lab.gradation import SpecimenSpec, layer_split, particle_counts, sample_radii
+from taichi_cbr.lab.gradation import DEFAULT_POROSITY, SpecimenSpec, layer_split, particle_counts, sample_radii
 from taichi_cbr.lab.params import CONTACT_MODEL_NAMES, MicroParameters
 from taichi_cbr.lab.placement import place_random_nonoverlapping
 from taichi_cbr.io.progress import Progress
@@ -231,18 +231,16 @@ PRESETS = {
 PRESET_DEFAULT_POROSITY = {
     "tiny": {"gradation-one": 0.59, "gradation-two": 0.62, "gradation-three": 0.62, "single-4.75": 0.56,
              "single-9.5": 0.61, "single-13.2": 0.60, "single-16": 0.66, "single-19": 0.70},
+    # fast forms without vibration: its single-4.75 at 0.42 jammed 3.3 mm above the specimen height in
+    # layer 3 at the stress cap (seed 1, 2026-12-20; 1 - 0.58 x 120 / 123.3 = 0.436 would just fill
+    # 120 mm), 0.45 formed seeds 1-3; the other specimens keep gradation.DEFAULT_POROSITY
+    "fast": {**DEFAULT_POROSITY, "single-4.75": 0.45},
 }
-# Exceptions to gradation.DEFAULT_POROSITY for a preset. fast forms without vibration, and its
-# single-4.75 at 0.42 jammed 3.3 mm above the specimen height in layer 3 at the stress cap (seed 1,
-# 2026-12-20; 1 - 0.58 x 120 / 123.3 = 0.436 would just fill 120 mm): 0.45 leaves a margin for other seeds.
-PRESET_POROSITY_EXCEPTIONS = {"fast": {"single-4.75": 0.45}}
 
 
 def default_porosity(specimen: str, preset: str) -> float:
     """Default target porosity of a named specimen under a preset [-]."""
-    from taichi_cbr.lab.gradation import DEFAULT_POROSITY
-
-    table = PRESET_DEFAULT_POROSITY.get(preset) or {**DEFAULT_POROSITY, **PRESET_POROSITY_EXCEPTIONS.get(preset, {})}
+    table = PRESET_DEFAULT_POROSITY.get(preset, DEFAULT_POROSITY)
     if specimen not in table:
         raise ValueError(f"no default porosity for {specimen!r}; give one (--porosity)")
     return table[specimen]
