@@ -65,6 +65,21 @@ def test_porosity_the_packing_cannot_reach_stops_with_a_clear_error():
         form_specimen(spec, "tiny", seed=1, progress=False)
 
 
+def test_a_lower_layer_jammed_above_its_target_is_accepted_and_the_next_layers_reach_theirs():
+    """A weak stress cap (10 kPa) and a 1 mm tolerance: layer 1 of tiny single-9.5 (seed 1) jams
+    4.2 mm above its 40 mm; it is accepted (the note says so), and layers 2 and 3, compacted onto
+    it, still reach 80 and 120 mm within the tolerance. Measured: 44.17 / 79.97 / 119.71 mm."""
+    protocol = get_protocol("tiny", compaction_stress_cap_Pa=1e4, height_tolerance_m=1e-3)
+    _, res = form_specimen(named_specimen("single-9.5", porosity=0.61), protocol, seed=1, progress=False)
+    first, second, third = res.layers
+    assert first.compacted_height_m > first.target_height_m + 2e-3
+    notes = [st.note for st in res.stages if st.stage == "compaction"]
+    assert "jammed" in notes[0] and "next layer presses it further" in notes[0]
+    assert "jammed" not in notes[1] + notes[2]
+    for layer in (second, third):
+        assert abs(layer.compacted_height_m - layer.target_height_m) <= 1e-3
+
+
 def test_balls_that_do_not_fit_their_zone_name_the_layer():
     spec = named_specimen("single-4.75", porosity=0.05)
     with pytest.raises(FormingError, match="layer 1"):
