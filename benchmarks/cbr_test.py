@@ -43,14 +43,16 @@ def main(argv=None) -> int:
     porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
     spec = None if args.specimen_file else named_specimen(args.specimen, porosity=porosity)
     overrides = {} if args.vibration_cycles is None else {"vibration_cycles": args.vibration_cycles}
+    protocol = get_protocol(args.preset, **overrides)
     penetration = PenetrationConfig(speed_m_s=None if args.speed is None else args.speed / 1000.0)
     out = args.out or tempfile.mkdtemp(prefix="cbr_bench_")
-    outcome = run_virtual_cbr(spec, preset=get_protocol(args.preset, **overrides), seed=args.seed, out_dir=out,
+    outcome = run_virtual_cbr(spec, preset=protocol, seed=args.seed, out_dir=out,
                               penetration=penetration, specimen_file=args.specimen_file, snapshots=False,
                               progress=True, threads=args.threads)
     r = outcome.result
     print(json.dumps({
-        "specimen": args.specimen_file or args.specimen, "preset": args.preset, "seed": args.seed, "porosity_target": porosity,
+        "specimen": args.specimen_file or args.specimen, "preset": args.preset, "seed": args.seed,
+        "porosity_target": None if args.specimen_file else porosity,
         "n_balls": r["forming"]["n_balls"], "porosity_achieved": round(r["forming"]["porosity"], 4),
         "forming_wall_s": round(r["times"]["forming_wall_s"], 1),
         "penetration_wall_s": round(r["times"]["penetration_wall_s"], 1),
@@ -62,7 +64,7 @@ def main(argv=None) -> int:
         "force_8_kN": round(r["forces"]["force_at_8_mm_kN"], 3),
         "speed_mm_s": round(r["penetration"]["speed_m_s"] * 1000, 3),
         "static_fraction": r["penetration"].get("static_fraction"),
-        "vibration_cycles": None if args.specimen_file else get_protocol(args.preset, **overrides).vibration_cycles,
+        "vibration_cycles": None if args.specimen_file else protocol.vibration_cycles,
         "threads": args.threads, "out": out,
     }))
     return 0
