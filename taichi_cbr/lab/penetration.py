@@ -36,7 +36,7 @@ G = 9.81
 # 18.96 mm/s (the base speeds 0.02 / 0.04 / 0.06 m/s): force at 5 mm 48.5 / 48.3 / 50.6 kN, CBR
 # 248.6 / 240.4 / 259.6 %, static fraction 0.98 / 0.95 / 0.94, inertial number 6.8e-5 at the
 # slowest; a second specimen (formed without vibration) gave CBR 186.5 and 190.3 % at 6.32 and
-# 18.96 mm/s. Tripling the speed moves the CBR by 2-4 %, a tenth of the seed scatter (CV 0.3), and
+# 18.96 mm/s. Tripling the speed moves the CBR by 2-4 %, a tenth of the seed scatter (CV of the force at 5 mm 0.2-0.3), and
 # cuts the penetration's steps by 3. Loose specimens (the paper's frictional linear spheres, the
 # tiny preset) carry 100-1000 x less, their inertial number is ~30 x higher at the same speed and
 # above the quasi-static bound of 1e-3: the run says so in a note (docs/validation.md, "Speed").
