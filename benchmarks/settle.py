@@ -65,9 +65,14 @@ def main(argv=None) -> int:
                     help="'auto' (the engine picks the team size from measured throughput) or a number")
     ap.add_argument("--load", type=int, default=0, metavar="N",
                     help="run N CPU-bound background processes (this machine only) while measuring")
+    ap.add_argument("--load-period", type=float, default=0.0, metavar="S",
+                    help="with --load: the background processes run S seconds, pause S seconds, and so on "
+                         "(a load that comes and goes); 0 (default): they run throughout")
     ap.add_argument("--compare", action="store_true",
                     help="run threads auto, 1 and 2, each without and with --load, in separate processes, "
                          "and print the table")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="with --compare: repeat the whole comparison this many times (the spread of a shared machine)")
     ap.add_argument("--lammps-python", metavar="PYTHON",
                     help="with --compare: also run benchmarks/lammps_settle.py with this interpreter (one that "
                          "has the lammps package) on the same start state, in the same run")
@@ -86,25 +91,43 @@ def main(argv=None) -> int:
     if args.compare:
         return compare(args, argv if argv is not None else sys.argv[1:])
     threads = None if args.threads == "auto" else int(args.threads)
-    busy = start_load(args.load)
-    try:
+    with BackgroundLoad(args.load, args.load_period):
         return measure(args, threads)
-    finally:
-        stop_load(busy)
 
 
-def start_load(n: int) -> list:
-    """N busy-looping Python processes (stopped by :func:`stop_load`)."""
-    import subprocess
+class BackgroundLoad:
+    """N busy-looping Python processes while the ``with`` block runs; with ``period_s`` > 0 a
+    thread pauses and resumes them (SIGSTOP / SIGCONT) every ``period_s`` seconds."""
 
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(max(0, n))]
+    def __init__(self, n: int, period_s: float = 0.0):
+        self.n, self.period_s = max(0, int(n)), float(period_s)
 
+    def __enter__(self):
+        import subprocess
+        import threading
 
-def stop_load(procs: list) -> None:
-    for p in procs:
-        p.kill()
-    for p in procs:
-        p.wait()
+        self.procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(self.n)]
+        self.stop = threading.Event()
+        if self.procs and self.period_s > 0:
+            threading.Thread(target=self._toggle, daemon=True).start()
+        return self
+
+    def _toggle(self):
+        import signal
+
+        running = True
+        while not self.stop.wait(self.period_s):
+            running = not running
+            for p in self.procs:
+                p.send_signal(signal.SIGCONT if running else signal.SIGSTOP)
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        for p in self.procs:
+            p.kill()  # SIGKILL ends a stopped process too
+        for p in self.procs:
+            p.wait()
+        return False
 
 
 def compare(args, argv: list) -> int:
@@ -113,7 +136,7 @@ def compare(args, argv: list) -> int:
     import subprocess
 
     base = [a for a in argv if a != "--compare"]
-    drop = {"--threads", "--load", "--lammps-python"}
+    drop = {"--threads", "--load", "--lammps-python", "--rounds"}  # --load-period is passed on
     cleaned, skip = [], False
     for a in base:
         if skip:
@@ -126,26 +149,37 @@ def compare(args, argv: list) -> int:
             cleaned.append(a)
     start_state(args)  # made here if missing, so that the runs below only read it
     rows = []
-    for load in (0, args.load):
-        for threads in ("auto", "1", "2"):
-            out = subprocess.run([sys.executable, os.path.abspath(__file__), *cleaned, "--threads", threads,
-                                  "--load", str(load)], capture_output=True, text=True)
-            line = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else "{}"
-            print(line, flush=True)
-            rows.append(json.loads(line))
-        if args.lammps_python:
-            positions = start_state(args)
-            out = subprocess.run([args.lammps_python, os.path.join(HERE, "lammps_settle.py"), "--positions", positions,
-                                  "--steps", str(args.steps), "--load", str(load)], capture_output=True, text=True)
-            line = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else "{}"
-            print(line, flush=True)
-            rows.append({**json.loads(line), "threads": "lammps"})
-        if args.load == 0:
-            break
-    print(f"{'load':>4} {'threads':>7} {'particle-steps/s':>17} {'cpu_s':>7} {'team at end':>11}")
+    for round_ in range(1, max(1, args.rounds) + 1):
+        for load in (0, args.load) if args.load else (0,):
+            for threads in ("auto", "1", "2"):
+                out = subprocess.run([sys.executable, os.path.abspath(__file__), *cleaned, "--threads", threads,
+                                      "--load", str(load)], capture_output=True, text=True)
+                line = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else "{}"
+                print(line, flush=True)
+                rows.append({**json.loads(line), "round": round_})
+            if args.lammps_python:
+                positions = start_state(args)
+                out = subprocess.run([args.lammps_python, os.path.join(HERE, "lammps_settle.py"), "--positions",
+                                      positions, "--steps", str(args.steps), "--load", str(load)],
+                                     capture_output=True, text=True)
+                line = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else "{}"
+                print(line, flush=True)
+                rows.append({**json.loads(line), "threads": "lammps", "round": round_})
+    print(f"{'round':>5} {'load':>4} {'threads':>7} {'particle-steps/s':>17} {'cpu_s':>7} {'team at end':>11}")
     for r in rows:
-        print(f"{r.get('load', '?'):>4} {str(r.get('threads')):>7} {r.get('particle_steps_per_s', 0):>17.4g} "
-              f"{r.get('cpu_s', 0):>7.2f} {str(r.get('thread_choice', {}).get('current_team')):>11}")
+        print(f"{r['round']:>5} {r.get('load', '?'):>4} {str(r.get('threads')):>7} "
+              f"{r.get('particle_steps_per_s', 0):>17.4g} {r.get('cpu_s', 0):>7.2f} "
+              f"{str(r.get('thread_choice', {}).get('current_team')):>11}")
+    print("auto against the fixed thread counts of the same round and load (the issue's targets: "
+          ">= 0.9 x the best fixed with one core busy, >= 0.8 x one thread when oversubscribed):")
+    for (round_, load) in sorted({(r["round"], r.get("load")) for r in rows}):
+        speed = {str(r.get("threads")): r.get("particle_steps_per_s", 0) for r in rows
+                 if r["round"] == round_ and r.get("load") == load}
+        best = max(speed.get("1", 0), speed.get("2", 0))
+        if best and speed.get("1"):
+            lammps = f", LAMMPS / auto {speed['lammps'] / speed['auto']:.2f}" if speed.get("lammps") else ""
+            print(f"  round {round_} load {load}: auto / best fixed {speed.get('auto', 0) / best:.2f}, "
+                  f"auto / 1 thread {speed.get('auto', 0) / speed['1']:.2f}{lammps}")
     return 0
 
 
@@ -184,7 +218,7 @@ def measure(args, threads) -> int:
     steps = args.steps - 1
     result = {
         "n": n, "start": "file" if args.positions else args.start, "steps": steps, "threads": args.threads,
-        "load": args.load, "thread_choice": sim.thread_choice(),
+        "load": args.load, "load_period_s": args.load_period, "thread_choice": sim.thread_choice(),
         "contact_model": params.contact_model, "contact_parameters": params.to_dict()["contact_parameters"],
         "wall_s": round(wall_s, 3), "steps_per_s": round(steps / wall_s, 1),
         "particle_steps_per_s": float(f"{n * steps / wall_s:.4g}"), "compile_s": round(compile_s, 2),

@@ -13,45 +13,69 @@ def test_a_fixed_team_is_never_changed():
     assert c.choose() == (1, None)
 
 
-def test_the_chooser_falls_back_to_one_thread_and_returns_to_the_team(monkeypatch):
-    clock = [0.0]
-    monkeypatch.setattr(th.time, "perf_counter", lambda: clock[0])
-    monkeypatch.setattr(th, "free_cores", lambda usable: usable)
+class _Machine:
+    """A clock and the cores other processes use, for a TeamChooser under test."""
+
+    def __init__(self, monkeypatch):
+        self.t, self.others = 0.0, 0.0
+        monkeypatch.setattr(th.time, "perf_counter", lambda: self.t)
+        monkeypatch.setattr(th.time, "sleep", lambda s: setattr(self, "t", self.t + s))
+        machine = self
+
+        class Load:
+            def cores(self):
+                return machine.others
+
+        monkeypatch.setattr(th, "OtherLoad", Load)
+
+    def run(self, chooser, cost_of, seconds):
+        """Launches as the chooser asks for ``seconds`` of wall time; ``cost_of(team)`` per step."""
+        sizes = []
+        end = self.t + seconds
+        while self.t < end:
+            team, steps = chooser.choose()
+            self.t += steps * cost_of(team)
+            chooser.record(team, steps, steps * cost_of(team))
+            sizes.append((team, steps))
+        return sizes
+
+
+def test_the_chooser_follows_the_cores_other_processes_use(monkeypatch):
+    m = _Machine(monkeypatch)
     c = TeamChooser(2)
-    assert c.choose() == (2, th.PROBE_STEPS)  # a quiet machine: start with the team, briefly
-    c.record(2, 10, 10 * 4e-3)  # busy: the team takes 4 ms a step
-    assert c.choose() == (1, th.PROBE_STEPS)  # the other size is probed at once
+    m.others = 1.0  # a core busy at the start: one thread
+    assert c.choose() == (1, th.FIRST_LAUNCH_STEPS) and c.current == 1
     c.record(1, 10, 10 * 1e-3)
-    assert c.current == 2  # one probe that wins is not enough
-    assert c.choose() == (1, th.PROBE_STEPS)  # a second one, at once
-    c.record(1, 10, 10 * 1e-3)
-    assert c.current == 1 and c.switches == 1
-    lengths = []
-    for _ in range(7):  # until the next probe, one thread, in launches growing after the switch
-        team, steps = c.choose()
-        assert team == 1
-        lengths.append(steps)
-        c.record(1, steps, steps * 1e-3)
-    assert lengths == [10, 20, 40, 80, 160, 320, th.LAUNCH_STEPS]
-    clock[0] += th.PROBE_INTERVAL_S
-    assert c.choose() == (2, th.PROBE_STEPS)  # still busy: the probe loses
-    c.record(2, 10, 10 * 4e-3)
-    assert c.current == 1
-    clock[0] += th.PROBE_INTERVAL_S
-    assert c.choose() == (1, th.LAUNCH_STEPS)  # the next probe waits twice as long
-    clock[0] += th.PROBE_INTERVAL_S
-    assert c.choose() == (2, th.PROBE_STEPS)  # quieter
-    c.record(2, 10, 10 * 0.95e-3)  # 5 % cheaper is within the margin: no switch
-    assert c.current == 1
-    clock[0] += 4 * th.PROBE_INTERVAL_S
-    assert c.choose() == (2, th.PROBE_STEPS)
-    c.record(2, 10, 10 * 0.55e-3)  # clearly cheaper, twice: the team again, from a short launch
-    assert c.choose() == (2, th.PROBE_STEPS)
-    c.record(2, 10, 10 * 0.55e-3)
-    assert c.current == 2 and c.switches == 2 and c.probes == 6
-    assert c.choose() == (2, th.PROBE_STEPS)
-    c.record(2, 10, 10 * 3e-3)  # it was luck: right after the switch, back at once
-    assert c.current == 1 and c.switches == 3
+    sizes = m.run(c, lambda t: 1e-3, 2.0)
+    assert {t for t, _ in sizes} == {1}
+    assert [n for _, n in sizes[:4]] == [20, 40, 80, 160]  # launches double, up to a window
+    assert max(n for _, n in sizes) <= th.WINDOW_S / 1e-3
+    m.others = 0.3  # between quiet and busy: no change
+    assert {t for t, _ in m.run(c, lambda t: 1e-3, 2.0)} == {1}
+    m.others = 0.05  # quiet: the team within a window
+    sizes = m.run(c, lambda t: 1e-3 if t == 1 else 0.55e-3, 2.0)
+    assert sizes[-1][0] == 2 and c.switches == 1
+    assert sum(n for t, n in sizes if t == 1) * 1e-3 <= th.WINDOW_S + 0.2
+    m.others = 0.7  # busy again (a team shares the cores, so the other process gets less than one)
+    sizes = m.run(c, lambda t: 1e-3 if t == 1 else 3e-3, 5.0)
+    assert sizes[-1][0] == 1 and c.switches == 2
+    assert sum(t == 2 for t, _ in sizes) <= 2  # the launch under way, then one thread
+
+
+def test_a_team_slower_than_one_thread_is_left_although_the_cores_look_free(monkeypatch):
+    m = _Machine(monkeypatch)
+    c = TeamChooser(2)
+    m.others = 1.0
+    m.run(c, lambda t: 1e-3, 1.0)  # one thread measured while busy
+    m.others = 0.0  # the cores look free, but the team is slower (a CPU quota, say)
+    sizes = m.run(c, lambda t: 1e-3 if t == 1 else 2e-3, 3.0)
+    assert c.cost_fallbacks == 1 and sizes[-1][0] == 1
+    retry = th.RETRY_S
+    sizes = m.run(c, lambda t: 1e-3 if t == 1 else 2e-3, 20.0)  # tried again, less and less often
+    assert c.cost_fallbacks >= 2
+    team_time = sum(n * 2e-3 for t, n in sizes if t == 2)
+    assert team_time < 0.35 * 20.0, "the slow team ran most of the time"
+    assert c._retry > retry
 
 
 def test_results_do_not_depend_on_the_team_choice(monkeypatch):
@@ -70,10 +94,38 @@ def test_results_do_not_depend_on_the_team_choice(monkeypatch):
         sim.run(3000)
         return sim.snapshot()
 
-    monkeypatch.setattr(th, "PROBE_INTERVAL_S", 0.0)
+    monkeypatch.setattr(th, "WINDOW_S", 0.0)  # a decision after every launch
+    flips = iter([0.0, 1.0] * 10000)  # the other processes' use of the cores flips every launch
+
+    class Flipping:
+        def cores(self):
+            return next(flips)
+
+    monkeypatch.setattr(th, "OtherLoad", Flipping)
     auto = TeamChooser(2)
     a = settle(auto)
     b = settle(TeamChooser(2, fixed=1))
-    assert auto.probes > 3  # both sizes ran
+    assert auto.switches > 3  # both sizes ran
     for key in ("ball_position", "ball_velocity", "ball_angular_velocity", "body_force"):
         np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_other_load_is_the_busy_time_of_the_cores_less_this_process(monkeypatch):
+    reads = iter([(0.0, 10.0, 1.0), (1.0, 11.5, 1.5)])  # wall s, busy core-s, own CPU s
+    monkeypatch.setattr(th.OtherLoad, "_read", lambda self: next(reads))
+    assert th.OtherLoad().cores() == 1.0  # 1.5 core-s busy in 1 s, 0.5 of them this process's
+
+
+def test_other_load_reads_this_machine():
+    load = th.OtherLoad()
+    others = load.cores()
+    assert others is None or others >= 0.0
+
+
+def test_free_cores_falls_back_to_the_load_average(monkeypatch):
+    monkeypatch.setattr(th.OtherLoad, "_read", lambda self: None)
+    monkeypatch.setattr(th.time, "sleep", lambda s: None)
+    monkeypatch.setattr(th.os, "getloadavg", lambda: (1.2, 1.0, 1.0))
+    assert th.free_cores(2) == 1
+    monkeypatch.setattr(th.os, "getloadavg", lambda: (0.1, 1.0, 1.0))
+    assert th.free_cores(2) == 2

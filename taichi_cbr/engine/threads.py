@@ -1,60 +1,128 @@
-"""How many CPU threads step a model: fixed, or chosen launch by launch from measured throughput.
+"""How many CPU threads step a model: fixed, or chosen launch by launch from the free cores and the measured cost.
 
 The team stepping kernel (:meth:`~taichi_cbr.engine.state.DemState.step_team`) meets at spin
 barriers twice a step. On a quiet machine a team of two is about 1.9x faster than one thread;
 on a busy one a member whose partner has been descheduled spins until the partner runs again,
 and the team can be several times slower than one thread. Taichi kernels cannot yield the CPU,
-so the remedy is on the host: with ``threads`` left automatic, :class:`TeamChooser` times every
-launch, keeps the recent cost per step of each team size, runs the cheaper one (switching when
-the other costs less than 90 % of it, with launches that grow again from 10 steps after a
-switch, so that a wrong switch costs little), and probes the other with a short launch now and then (after 1 s, the wait doubling after every probe that
-loses, up to a minute), so that it goes back to the team when the machine is quiet again. Results do not depend on the team size (bit for bit), so neither the choice nor
-the probes change a trajectory.
+so the remedy is on the host, between launches. With ``threads`` left automatic,
+:class:`TeamChooser` runs either one thread or the whole team (``max_team`` threads) and decides
+from two measurements:
+
+* **the cores other processes use** (:class:`OtherLoad`): every :data:`WINDOW_S` it reads the busy
+  time of this process's cores from ``/proc/stat`` and subtracts this process's own CPU time.
+  Other processes using more than :data:`BUSY_CORES` of them: one thread; less than
+  :data:`QUIET_CORES`: the team (in between: no change). This follows a load that comes and goes
+  within seconds, and it is the same whichever size runs (a short timed probe of the team, which
+  must wake a sleeping thread, is not).
+* **the cost per step of each size** (the median of the last :data:`HISTORY` launches of that
+  size; the first launch after a change of size, which also wakes the threads or loads the
+  kernel, is not counted): if the team costs more than one thread did, it is left for one thread
+  although the cores look free (another cause, e.g. a CPU quota), and tried again after
+  :data:`RETRY_S`, the wait doubling each time it loses, up to :data:`MAX_RETRY_S`.
+
+Where ``/proc/stat`` cannot be read the cost alone decides (one thread is timed for a window
+after the team's first window). Launches grow from
+:data:`FIRST_LAUNCH_STEPS` after a change to at most :data:`WINDOW_S` of stepping. Results do not
+depend on the team size (bit for bit), so the choice never changes a trajectory.
 """
 
 from __future__ import annotations
 
 import collections
 import os
+import statistics
 import time
 
-PROBE_STEPS = 10  # length of a probe launch, and of the first launch of each size [steps]
-LAUNCH_STEPS = 500  # longest launch while choosing [steps]: a wrong choice costs at most this
-PROBE_INTERVAL_S = 1.0  # wall time before the first probe of the other size, and after a switch [s]
-MAX_PROBE_INTERVAL_S = 60.0  # a probe that loses doubles the wait before the next, up to this [s]
+WINDOW_S = 0.5  # how often the other processes' use of the cores is read; longest launch [s]
+BUSY_CORES = 0.5  # other processes using more of this process's cores than this: one thread [cores]
+QUIET_CORES = 0.25  # ... less than this: the team [cores]
+FIRST_LAUNCH_STEPS = 10  # the first launch after a change of size [steps]; launches then double
+MAX_LAUNCH_STEPS = 5000  # longest launch while choosing [steps]
 HISTORY = 3  # launches whose median cost per step is compared
-SWITCH_MARGIN = 0.9  # the other size must cost less than this fraction of the current one
-CONFIRMING_PROBES = 2  # probes in a row the other size must win before a switch
+SLOWER_MARGIN = 1.0  # the team is left when it costs more than this times one thread's cost
+RETRY_S = 2.0  # wait before the team is tried again after it lost on cost [s]
+MAX_RETRY_S = 60.0  # the wait doubles after every loss, up to this [s]
+FIRST_SAMPLE_S = 0.1  # how long the cores are watched before the first launch [s]
 
 
-def free_cores(usable: int) -> int:
-    """Cores not busy with other work now: usable cores minus the 1-minute load average (at least 1)."""
-    try:
-        load = os.getloadavg()[0]
-    except OSError:
-        return usable
-    return max(1, min(usable, int(round(usable - load))))
+class OtherLoad:
+    """Cores of this process's CPU set used by other processes, over the time since the last read.
+
+    ``/proc/stat`` gives the busy jiffies of each CPU (user, nice, system, irq, softirq, steal);
+    this process's own CPU time (all its threads, ``time.process_time``) is subtracted. ``None``
+    where ``/proc/stat`` cannot be read.
+    """
+
+    def __init__(self):
+        cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+        self._cpus = {f"cpu{c}" for c in cpus} if cpus else None
+        self._hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        self._last = self._read()
+
+    def _read(self):
+        try:
+            busy = 0
+            with open("/proc/stat") as fh:
+                for line in fh:
+                    name, *fields = line.split()
+                    if not name.startswith("cpu") or name == "cpu":
+                        continue
+                    if self._cpus is not None and name not in self._cpus:
+                        continue
+                    v = [int(x) for x in fields[:8]]
+                    busy += v[0] + v[1] + v[2] + v[5] + v[6] + v[7]  # not idle (3) nor iowait (4)
+            return time.perf_counter(), busy / self._hz, time.process_time()
+        except (OSError, ValueError, IndexError):
+            return None
+
+    def cores(self) -> float | None:
+        """Other processes' use [cores] since the last call (or since this object was made)."""
+        now = self._read()
+        if now is None or self._last is None:
+            self._last = now
+            return None
+        (t0, busy0, own0), (t1, busy1, own1) = self._last, now
+        self._last = now
+        if t1 - t0 <= 0:
+            return None
+        return max(0.0, (busy1 - busy0) - (own1 - own0)) / (t1 - t0)
+
+
+def free_cores(usable: int, sample_s: float = FIRST_SAMPLE_S) -> int:
+    """Cores of ``usable`` that other processes leave free, watched for ``sample_s`` (at least 1);
+    the 1-minute load average where ``/proc/stat`` cannot be read."""
+    load = OtherLoad()
+    time.sleep(sample_s)
+    others = load.cores()
+    if others is None:
+        try:
+            others = os.getloadavg()[0]
+        except OSError:
+            return usable
+    return max(1, min(usable, int(round(usable - others))))
 
 
 class TeamChooser:
     """Team size of each stepping launch (see the module docstring).
 
     ``max_team``: the most threads a team may have; ``fixed``: a team size given by the user
-    (no measuring); otherwise sizes 1 and ``max_team`` compete on their measured cost per step.
+    (no measuring); otherwise one thread and ``max_team`` threads are chosen between.
     """
 
     def __init__(self, max_team: int, fixed: int | None = None):
         self.max_team = max(1, int(max_team))
         self.fixed = None if fixed is None else max(1, min(int(fixed), self.max_team))
         self.costs = {t: collections.deque(maxlen=HISTORY) for t in {1, self.max_team}}
-        self.current = self.max_team if free_cores(self.max_team) >= self.max_team else 1
-        self._last_probe = time.perf_counter()
-        self._interval = PROBE_INTERVAL_S
-        self._launch = PROBE_STEPS  # launches grow from this after a switch, doubling to LAUNCH_STEPS
-        self._probing = False
-        self._wins = 0  # probes in a row that found the other size cheaper
+        self.current: int | None = None  # chosen at the first launch (the cores are watched then)
+        self._load: OtherLoad | None = None
+        self._window_start = 0.0
+        self._warm = False  # the current size has had its first launch since the last change
+        self._launch = FIRST_LAUNCH_STEPS
+        self._team_barred_until = 0.0  # the team lost on cost: not before this time [perf_counter]
+        self._retry = RETRY_S
+        self.other_cores: float | None = None  # the latest reading
         self.switches = 0
-        self.probes = 0
+        self.cost_fallbacks = 0
 
     @property
     def automatic(self) -> bool:
@@ -66,55 +134,67 @@ class TeamChooser:
             return self.fixed, None
         if self.max_team == 1:
             return 1, None
-        other = 1 if self.current != 1 else self.max_team
-        now = time.perf_counter()
-        if not self.costs[self.current]:  # measure the current size first, briefly
-            return self.current, PROBE_STEPS
-        if not self.costs[other] or self._wins or now - self._last_probe >= self._interval:
-            if not self._wins:
-                self.costs[other].clear()  # what it cost a while ago says little about now
-            self._probing = True
-            self._last_probe = now
-            self.probes += 1
-            return other, PROBE_STEPS
-        self._probing = False
+        if self.current is None:
+            self._load = OtherLoad()
+            time.sleep(FIRST_SAMPLE_S)
+            self.other_cores = self._load.cores()
+            self.current = 1 if self._busy(self.other_cores) else self.max_team
+            self._window_start = time.perf_counter()
         steps = self._launch
-        self._launch = min(2 * self._launch, LAUNCH_STEPS)
+        cost = self.costs[self.current]
+        if cost:  # launches of about a window at most, so that a change of load is seen in time
+            steps = min(steps, max(FIRST_LAUNCH_STEPS, int(WINDOW_S / max(_median(cost), 1e-9))))
+        self._launch = min(2 * self._launch, MAX_LAUNCH_STEPS)
         return self.current, steps
+
+    def _busy(self, others: float | None) -> bool:
+        return others is not None and others > BUSY_CORES
 
     def record(self, team: int, steps: int, seconds: float) -> None:
         """A launch of ``team`` threads ran ``steps`` steps in ``seconds`` of wall time."""
-        if not self.automatic or steps <= 0 or team not in self.costs:
+        if not self.automatic or steps <= 0 or team not in self.costs or team != self.current:
             return
-        self.costs[team].append(seconds / steps)
-        other = 1 if self.current != 1 else self.max_team
-        cheaper = bool(self.costs[other]) and bool(self.costs[self.current]) and \
-            _median(self.costs[other]) < SWITCH_MARGIN * _median(self.costs[self.current])
-        if self._probing:
-            self._wins = self._wins + 1 if cheaper else 0
-            if not cheaper:  # the probe lost: probe less often while the machine stays so
-                self._interval = min(2.0 * self._interval, MAX_PROBE_INTERVAL_S)
-        just_switched = self.switches > 0 and self._launch < LAUNCH_STEPS and not self._probing
-        if just_switched and self.costs[other]:  # judged on its latest launch alone
-            cheaper = _median(self.costs[other]) < SWITCH_MARGIN * self.costs[self.current][-1]
-        if cheaper and (self._wins >= CONFIRMING_PROBES or just_switched):
-            # a size that lost its lead right after a switch is left at once; a probe must win
-            # CONFIRMING_PROBES times in a row (one lucky short launch does not switch)
-            self.current = other
-            self.switches += 1
-            self._wins = 0
-            self._interval = PROBE_INTERVAL_S
-            self._launch = PROBE_STEPS  # a wrong switch costs little: launches grow again
-        self._probing = False
+        if self._warm:
+            self.costs[team].append(seconds / steps)
+        self._warm = True
+        now = time.perf_counter()
+        if now - self._window_start < WINDOW_S:
+            return
+        self._window_start = now
+        self.other_cores = self._load.cores() if self._load is not None else None
+        others = self.other_cores
+        one, team_cost = self.costs[1], self.costs[self.max_team]
+        if self.current == self.max_team:
+            if self._busy(others):
+                self._switch(1)
+            elif others is None and not one:  # no reading of the cores: measure one thread once
+                self._team_barred_until = now + WINDOW_S
+                self._switch(1)
+            elif len(team_cost) >= HISTORY and one and _median(team_cost) > SLOWER_MARGIN * _median(one):
+                self.cost_fallbacks += 1  # the cores look free but the team is slower: not for a while
+                self._team_barred_until = now + self._retry
+                self._retry = min(2.0 * self._retry, MAX_RETRY_S)
+                self._switch(1)
+        elif now >= self._team_barred_until and (others is None or others < QUIET_CORES):
+            if others is None and not self._team_barred_until:
+                return  # no reading of the cores and no reason to try the team again
+            self._switch(self.max_team)
+
+    def _switch(self, team: int) -> None:
+        self.current = team
+        self.switches += 1
+        self.costs[team].clear()  # what it cost a while ago says little about now
+        self._warm = False
+        self._launch = FIRST_LAUNCH_STEPS
 
     def summary(self) -> dict:
         """What was chosen and measured (for benchmark output)."""
         return {"threads": "auto" if self.fixed is None else self.fixed,
                 "current_team": self.fixed if self.fixed is not None else self.current,
-                "switches": self.switches, "probes": self.probes,
+                "switches": self.switches, "cost_fallbacks": self.cost_fallbacks,
+                "other_cores": None if self.other_cores is None else round(self.other_cores, 2),
                 "cost_per_step_s": {t: (_median(c) if c else None) for t, c in self.costs.items()}}
 
 
 def _median(values) -> float:
-    s = sorted(values)
-    return s[len(s) // 2]
+    return statistics.median(values)
