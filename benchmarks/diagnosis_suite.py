@@ -11,7 +11,11 @@ not an effect here) and 2 % multiplicative noise. The answer key is written apar
 diagnosed with the same seeds and one shared cache (a simulation is run once for all
 recordings). Prints the confusion matrix (planted effect x diagnosis: a candidate's name,
 ``none`` for "within the simulation's scatter", ``unexplained``), the RMSE before and after, and
-the cost; writes ``suite.json``. Effects, in the order they are drawn for i = 0, 1, ...: see
+the cost; writes ``suite.json``. Each planted curve has a twin, the same specimen seed without the
+effect: the chi^2 of their difference under the diagnosis' covariance says whether the planted
+change lies beyond the simulation's scatter (P < 0.01), and the targets (right effect named, RMSE
+cut, effect-free recordings within the scatter, no effect named that is not there) are counted
+on those, as the issue states them. Effects, in the order they are drawn for i = 0, 1, ...: see
 EFFECTS. A rerun into the same --out reuses every simulation.
 """
 
@@ -49,26 +53,59 @@ def _draw(rng, spec):
     return float(math.exp(rng.uniform(math.log(lo), math.log(hi))) if log else rng.uniform(lo, hi))
 
 
-def _plant(effect, value, base, seed, cache, executor):
-    """The planted record (depth mm, force kN) of one recording, before lab-side reading."""
+def _plant_all(planned, base, cache, executor, progress):
+    """The planted records (depth mm, force kN) of all recordings, before lab-side reading, each
+    with its twin (the same specimen seed without the effect), run as one batch through the
+    executor (specimens formed once, in parallel, then the penetrations). ``planned``: [(effect,
+    value, seed)]. Returns per recording ``((d, f), twin)`` or the Exception that stopped it."""
     from taichi_cbr.lab.transforms import FrameCompliance, Seating
     from taichi_cbr.studies.candidates import RunSetup, get_candidates
-    from taichi_cbr.studies.diagnosis import simulated_curves
+    from taichi_cbr.studies.diagnosis_runs import Runs
 
     plain = RunSetup(base.spec, base.protocol, base.params, base.penetration, base.crushing, True)
-    if effect in ("none", "seating", "frame_compliance"):
-        setup = plain
-    elif effect == "density":
-        setup = get_candidates(["density"])[0].setup(value, base)
-    else:
-        setup = get_candidates([effect])[0].setup(value, base)
-    (d, f), = simulated_curves(base.spec, setup, [seed], preset=base.protocol, params=base.params,
-                               penetration=base.penetration, executor=executor, cache_dir=cache)
-    if effect == "seating":
-        d, f = Seating(value, 0.5).apply(d, f)
-    elif effect == "frame_compliance":
-        d, f = FrameCompliance(value / max(float(np.max(f)), 1e-9)).apply(d, f)
-    return d, f
+    jobs = []
+    for i, (effect, value, seed) in enumerate(planned):
+        jobs.append((f"twin-{i}", plain, seed))
+        if effect not in ("none", "seating", "frame_compliance"):
+            jobs.append((f"planted-{i}", get_candidates([effect])[0].setup(value, base), seed))
+    res = Runs(base, executor, cache, progress).run(jobs)
+    out = []
+    for i, (effect, value, seed) in enumerate(planned):
+        twin = res[(f"twin-{i}", seed)]
+        planted = res.get((f"planted-{i}", seed), twin)
+        bad = next((r for r in (twin, planted) if isinstance(r, Exception)), None)
+        if bad is not None:
+            out.append(bad)
+            continue
+        twin = (np.asarray(twin["depth_mm"], float), np.asarray(twin["force_kN"], float))
+        d, f = np.asarray(planted["depth_mm"], float), np.asarray(planted["force_kN"], float)
+        if effect == "seating":
+            d, f = Seating(value, 0.5).apply(d, f)
+        elif effect == "frame_compliance":
+            d, f = FrameCompliance(value / max(float(np.max(f)), 1e-9)).apply(d, f)
+        out.append(((d, f), twin))
+    return out
+
+
+def planted_change(result, planted, twin, window_mm: float) -> dict:
+    """How far the planted effect moves the curve, in the diagnosis' own units: chi^2 of the change
+    (planted curve minus its twin, at the diagnosis' counted depths) under the diagnosis' covariance
+    of the seed scatter and the recording noise, and its tail probability with n degrees of freedom.
+    ``beyond_scatter``: P < 0.01, the level at which the diagnosis itself calls a misfit more than
+    the scatter. The issue's targets count the recordings beyond the scatter."""
+    from taichi_cbr.studies import signatures as sig
+    from taichi_cbr.studies.calibration import sample_curve
+
+    at = np.asarray(result.data["recording"]["counted_depths_mm"], float)
+    env = sig.seed_envelope(at, np.asarray(result.data["baseline"]["per_seed_kN"], float))
+    noise = np.asarray(result.data["baseline"]["noise_kN"], float)
+    f_twin = sample_curve(np.asarray(twin[0]), np.asarray(twin[1]), at, window_mm)
+    f_planted = sample_curve(np.asarray(planted[0]), np.asarray(planted[1]), at, window_mm)
+    cov = sig.covariance(env, noise, level_ratio=sig.level_ratio(env, f_twin))
+    chi2 = sig.chi2(f_planted - f_twin, cov)
+    p = sig.chi2_tail(chi2, at.size)
+    return {"chi2": chi2, "n": int(at.size), "tail_probability": p, "beyond_scatter": bool(p < 0.01),
+            "rms_change_percent": float(100 * np.sqrt(np.mean((f_planted - f_twin) ** 2)) / max(np.mean(f_twin), 1e-12))}
 
 
 def main(argv=None) -> int:
@@ -97,6 +134,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/diagnosis-suite")
     ap.add_argument("--workers", type=int, default=1, help="local pool size (0: this process)")
     ap.add_argument("--threads", type=int, default=1, help="CPU threads per simulation")
+    ap.add_argument("--held-out-rule", default="max", choices=("max", "scaled"),
+                    help="how the held-out seeds set the threshold (DiagnosisConfig.held_out_rule)")
     args = ap.parse_args(argv)
 
     effects = list(args.effects or EFFECTS)
@@ -111,19 +150,26 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(args.draw_seed)
     executor = get_executor(None, args.workers, threads_per_task=args.threads)
     key, skipped, t0 = [], [], time.perf_counter()
+    planted = {}  # recording -> (planted curve, twin curve), for the size of each planted change
     try:
-        for i in range(args.n):
+        planned = []
+        for i in range(args.n):  # every magnitude first, then every recording's offset and noise
             effect = effects[i % len(effects)]
-            value = None if EFFECTS[effect] is None else _draw(rng, EFFECTS[effect])
-            seed = args.recording_seed + i
-            try:
-                d, f = _plant(effect, value, base, seed, cache, executor)
-            except Exception as exc:  # e.g. a denser specimen that cannot be formed: no recording, said so
+            planned.append((effect, None if EFFECTS[effect] is None else _draw(rng, EFFECTS[effect]),
+                            args.recording_seed + i))
+        print(f"suite: planting {len(planned)} recordings (each with its effect-free twin)", flush=True)
+        curves = _plant_all(planned, base, cache, executor,
+                            lambda m: print(m.replace("diagnose:", "suite: planting:"), flush=True))
+        for i, ((effect, value, seed), planted_curves) in enumerate(zip(planned, curves)):
+            if isinstance(planted_curves, Exception):  # e.g. a denser specimen that cannot be formed: said so
+                exc = planted_curves
                 skipped.append({"effect": effect, "value": value, "specimen_seed": seed,
                                 "error": f"{type(exc).__name__}: {exc}"})
                 print(f"suite: rec-{i:02d}: planting {effect} failed ({type(exc).__name__}: {exc}); left out",
                       flush=True)
                 continue
+            (d, f), twin = planted_curves
+            d_planted, f_planted = d, f
             shift = float(rng.uniform(*NUISANCE_SHIFT_MM))
             d, f = Seating(shift, 0.0).apply(np.maximum(d, 0.0), f)
             d, f = np.concatenate([[0.0], d]), np.concatenate([[0.0], f])
@@ -132,6 +178,7 @@ def main(argv=None) -> int:
             force[0] = 0.0
             path = os.path.join(out, "recordings", f"rec-{i:02d}.csv")
             write_curve_csv(path, depth, force)
+            planted[path] = ((d_planted, f_planted), twin)
             key.append({"recording": path, "effect": effect,
                         "parameter": None if EFFECTS[effect] is None else EFFECTS[effect][0], "value": value,
                         "specimen_seed": seed, "nuisance_seating_shift_mm": shift, "noise_fraction": NOISE_FRACTION})
@@ -144,13 +191,14 @@ def main(argv=None) -> int:
         for k in key:
             name = os.path.splitext(os.path.basename(k["recording"]))[0]
             t1 = time.perf_counter()
-            res = diagnose(k["recording"], spec, preset=args.preset, config=DiagnosisConfig(seeds=tuple(args.seeds)),
-                           penetration=pen, executor=executor, out_dir=os.path.join(out, "diagnoses", name), cache_dir=cache,
+            res = diagnose(k["recording"], spec, preset=args.preset, config=DiagnosisConfig(seeds=tuple(args.seeds), held_out_rule=args.held_out_rule),
+                           penetration=pen, executor=executor, out_dir=os.path.join(out, "diagnoses" if args.held_out_rule == "max" else f"diagnoses-{args.held_out_rule}", name), cache_dir=cache,
                            progress=lambda m: None)
             called = res.best["name"] if res.verdict == "explained" else (
                 "none" if res.verdict == "within_scatter" else "unexplained")
             c = res.data["counts"]
-            rows.append({**k, "diagnosis": called, "verdict": res.verdict, "message": res.message,
+            change = planted_change(res, *planted[k["recording"]], DiagnosisConfig().window_mm)
+            rows.append({**k, "diagnosis": called, "planted_change": change, "verdict": res.verdict, "message": res.message,
                          "fitted": None if res.best is None else res.best["fitted"],
                          "rmse_before_percent": res.data["rmse_before_percent"],
                          "rmse_after_percent": res.data["rmse_after_percent"],
@@ -172,6 +220,32 @@ def main(argv=None) -> int:
     print(" " * w + "".join(f"{c[:w - 1]:>{w}}" for c in called_labels))
     for p in planted_labels:
         print(f"{p:<{w}}" + "".join(f"{matrix[p][c]:>{w}}" for c in called_labels))
+    # the issue's targets: on the recordings whose planted change lies beyond the scatter
+    beyond = [r for r in rows if r["effect"] != "none" and r["planted_change"]["beyond_scatter"]]
+    free = [r for r in rows if r["effect"] == "none"]
+    wrong = [r for r in rows if r["verdict"] == "explained" and r["diagnosis"] != r["effect"]]
+    right = [r for r in beyond if r["diagnosis"] == r["effect"]]
+    cuts = [r["rmse_before_percent"] / max(r["rmse_after_percent"], 1e-12) for r in beyond]
+    targets = {
+        "beyond_scatter": len(beyond), "named_right": len(right),
+        "named_right_fraction": len(right) / len(beyond) if beyond else None,
+        "rmse_cut_on_beyond": cuts,
+        "rmse_cut_at_least_3x": sum(c >= 3.0 for c in cuts),
+        "effect_free": len(free), "effect_free_within_scatter": sum(r["verdict"] == "within_scatter" for r in free),
+        "named_wrongly": len(wrong),
+    }
+    print(f"\nplanted change beyond the scatter (chi2 of planted minus twin under the diagnosis' covariance, "
+          f"P < 0.01): {len(beyond)} of {sum(r['effect'] != 'none' for r in rows)} recordings with an effect")
+    for r in rows:
+        ch = r["planted_change"]
+        print(f"  {os.path.basename(r['recording'])}: {r['effect']}: change {ch['rms_change_percent']:.1f} % rms, "
+              f"chi2 {ch['chi2']:.1f} over {ch['n']} depths (P = {ch['tail_probability']:.2g})"
+              f"{' beyond' if ch['beyond_scatter'] else ' within'} -> {r['diagnosis']}")
+    print(f"targets: right effect named {len(right)}/{len(beyond)} of those beyond the scatter (target 80 %); "
+          f"RMSE cut >= 3x on {targets['rmse_cut_at_least_3x']}/{len(beyond)} of them "
+          f"({', '.join(f'{c:.1f}x' for c in cuts) or '-'}); effect-free within the scatter "
+          f"{targets['effect_free_within_scatter']}/{len(free)} (target 90 %); effects named that are not there: "
+          f"{len(wrong)} (target 0)")
     before = np.array([r["rmse_before_percent"] for r in rows])
     after = np.array([r["rmse_after_percent"] for r in rows])
     print(f"\ncorrect: {correct}/{len(rows)}" + (f" ({len(skipped)} recording(s) left out: planting failed)"
@@ -192,12 +266,13 @@ def main(argv=None) -> int:
         print(f"  {os.path.basename(r['recording'])}: {r['effect']}"
               + ("" if r["value"] is None else f" ({r['parameter']} = {r['value']:.3g})")
               + f" -> {r['diagnosis']}{fitted}; RMSE {r['rmse_before_percent']:.1f} -> {r['rmse_after_percent']:.1f} %")
-    with open(os.path.join(out, "suite.json"), "w") as fh:
+    suite_name = "suite.json" if args.held_out_rule == "max" else f"suite-{args.held_out_rule}.json"
+    with open(os.path.join(out, suite_name), "w") as fh:
         json.dump({"preset": args.preset, "specimen": args.specimen, "seeds": args.seeds, "rows": rows,
-                   "confusion_matrix": matrix, "correct": correct, "n": len(rows), "planting_failed": skipped,
+                   "confusion_matrix": matrix, "correct": correct, "targets": targets, "n": len(rows), "planting_failed": skipped,
                    "planting_wall_s": t_plant,
                    "diagnosis_wall_s": diag_wall}, fh, indent=2, default=float)
-    print(f"\nsuite.json and answer_key.json in {out}")
+    print(f"\n{suite_name} and answer_key.json in {out}")
     return 0
 
 

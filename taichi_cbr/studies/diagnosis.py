@@ -63,6 +63,7 @@ __all__ = ["DiagnosisError", "DiagnosisConfig", "DiagnosisResult", "diagnose", "
            "summary_lines", "VERDICTS"]
 
 VERDICTS = ("explained", "within_scatter", "unexplained")
+HELD_OUT_RULES = ("max", "scaled")
 
 
 class DiagnosisError(CalibrationError):
@@ -79,7 +80,11 @@ class DiagnosisConfig:
     millimetre carries the seating); window_mm: smoothing window of the
     simulated force at a recorded depth [mm] (as in calibrate); noise_fraction: the least relative
     noise of a recording [-]; accept_delta_bic / nested_delta_bic: the criterion (module
-    docstring); max_simulated_candidates: simulate only the best-matching ones (None: all).
+    docstring); max_simulated_candidates: simulate only the best-matching ones (None: all);
+    held_out_rule: how the held-out seeds set a candidate's threshold: ``"max"``, the largest dBIC
+    it reaches on a held-out seed, or ``"scaled"``, each held-out seed's dBIC divided by that seed's
+    baseline chi^2 / n (at least 1): a seed far from the other S - 1 (their band is narrow) is
+    first scaled to an effect-free misfit, so that it alone cannot set the threshold.
     """
 
     seeds: tuple = (1, 2, 3)
@@ -90,6 +95,7 @@ class DiagnosisConfig:
     accept_delta_bic: float = 6.0
     nested_delta_bic: float = 2.0
     max_simulated_candidates: int | None = None
+    held_out_rule: str = "max"
 
     def __post_init__(self):
         seeds = tuple(int(s) for s in self.seeds)
@@ -114,6 +120,8 @@ class DiagnosisConfig:
         for name in ("accept_delta_bic", "nested_delta_bic"):
             if not getattr(self, name) >= 0:
                 raise DiagnosisError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.held_out_rule not in HELD_OUT_RULES:
+            raise DiagnosisError(f"held_out_rule must be one of {', '.join(HELD_OUT_RULES)}, got {self.held_out_rule!r}")
         if self.max_simulated_candidates is not None and int(self.max_simulated_candidates) < 0:
             raise DiagnosisError(f"max_simulated_candidates must be >= 0, got {self.max_simulated_candidates!r}")
 
@@ -478,6 +486,8 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         if r["status"] != "fitted":
             continue
         null = held_out["delta_bic"][r["name"]] if held_out is not None else []
+        if held_out is not None and cfg.held_out_rule == "scaled":
+            null = [x / max(1.0, c / n) for x, c in zip(null, held_out["baseline_chi2"])]
         r["held_out_delta_bic"] = null
         r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + list(null))
         cuts = held_out["misfit_cut"][r["name"]] if held_out is not None else []
