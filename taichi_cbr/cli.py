@@ -297,8 +297,8 @@ def _add_run_parser(subparsers) -> None:
                    help="simulated seconds between animation frames")
     p.add_argument("--frame-size", default="800x600", metavar="WxH", help="size of stills and animation frames, pixels")
     p.add_argument("--threads", type=_threads, default="auto", metavar="auto|N",
-                   help="CPU threads: auto (default) steps on a team of all cores while that is faster and on one "
-                        "thread while the machine is busy, measured as it runs; N fixes the team size")
+                   help="CPU threads: auto (default) steps on a team of all cores while other processes leave them "
+                        "free and on one thread while they use a core (read every 0.5 s as it runs); N fixes the team size")
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu", help="Taichi backend")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--yes", action="store_true",

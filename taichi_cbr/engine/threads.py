@@ -70,7 +70,9 @@ class OtherLoad:
                     if self._cpus is not None and name not in self._cpus:
                         continue
                     v = [int(x) for x in fields[:8]]
-                    busy += v[0] + v[1] + v[2] + v[5] + v[6] + v[7]  # not idle (3) nor iowait (4)
+                    # not idle (3) nor iowait (4); steal (7), a virtual machine's host running
+                    # something else, deschedules a team member just as another process does
+                    busy += v[0] + v[1] + v[2] + v[5] + v[6] + v[7]
             return time.perf_counter(), busy / self._hz, time.process_time()
         except (OSError, ValueError, IndexError):
             return None
