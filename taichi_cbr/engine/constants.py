@@ -11,6 +11,10 @@ HUGE = 1.0e300
 TEAM_BLOCK = 512
 TEAM_START_POLLS = 200_000_000  # about a second: a member that has not started by then never will
 TEAM_RUN_POLLS = 1 << 62  # no limit once all members run
+# a member that polled this long at a barrier (a few ms: its partner was descheduled) has the
+# launch end after the next step, so that the host sees the busy machine (engine/threads.py)
+TEAM_SLOW_POLLS = 500_000
+TEAM_NOT_SLOW = 2**31 - 1  # team_sync[3] when no member has waited that long
 RECORD_SLOTS = 2  # wall bodies whose load a stepping kernel can record after every step
 # stress servo run by the stepping kernels (DemState.servo_cfg / servo_out entries)
 SERVO_AXIS, SERVO_TARGET, SERVO_AREA, SERVO_ALPHA, SERVO_MAX_SPEED, SERVO_TOLERANCE, SERVO_INTERVAL, \

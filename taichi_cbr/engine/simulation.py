@@ -821,8 +821,9 @@ class Simulation:
                     continue
                 self._body_disp_since_build += body_speed * dt * k
                 max_disp = math.sqrt(s.max_disp2[None])
-                if most is not None:
-                    self._teams.record(team, k, time.perf_counter() - launched)
+                if most is not None:  # a team launch that ended after a long wait says the machine is busy
+                    waited = team > 1 and int(s.team_sync[3]) != self._constants.TEAM_NOT_SLOW
+                    self._teams.record(team, k, time.perf_counter() - launched, waited=waited)
             self._list_stepping_s += time.perf_counter() - launched
             done += k
             self._list_steps += k

@@ -140,8 +140,9 @@ class DemState(SteppingKernels, NeighbourKernels, FacetKernels):
         self.touch_count = ti.field(ti.i32, nb)
         self.n_half = ti.field(ti.i32, shape=())  # number of pairs in the neighbour list
         self.n_touch = ti.field(ti.i32, shape=())  # of which touching at the last rebuild (listed first)
-        # team stepping (step_team): arrival counter, failure flag, steps done; per-member maxima
-        self.team_sync = ti.field(ti.i32, 3)
+        # team stepping (step_team): arrival counter, failure flag, steps done, first barrier a member
+        # waited long at (TEAM_NOT_SLOW: none); per-member maxima
+        self.team_sync = ti.field(ti.i32, 4)
         self.team_disp2 = ti.field(ti.f64, 64)
         self.team_speed2 = ti.field(ti.f64, 64)
         self.old_start = ti.field(ti.i32, nb + 1)

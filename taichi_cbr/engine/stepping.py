@@ -24,7 +24,9 @@ from taichi_cbr.engine.constants import (
     SERVO_TRAVEL,
     SERVO_TRAVEL_LIMIT,
     TEAM_BLOCK,
+    TEAM_NOT_SLOW,
     TEAM_RUN_POLLS,
+    TEAM_SLOW_POLLS,
     TEAM_START_POLLS,
     vec3,
 )
@@ -307,6 +309,23 @@ class SteppingKernels:
             polls += 1
         return arrived >= target
 
+    @ti.func
+    def _team_step_barrier(self, target):
+        """:meth:`_team_barrier` between the phases of a step (no poll limit). A member that waited
+        :data:`TEAM_SLOW_POLLS` polls or more (its partner was descheduled: a busy machine) records
+        the barrier in ``team_sync[3]`` (the earliest such ``target``, by atomic min). A member
+        reads it after a later barrier only, so every member sees the same record and they end
+        the launch after the same step (:meth:`_team_member`)."""
+        arrived = ti.atomic_add(self.team_sync[0], 1) + 1
+        polls = ti.i64(0)
+        while arrived < target:
+            arrived = ti.atomic_add(self.team_sync[0], 0)
+            polls += 1
+        if polls >= TEAM_SLOW_POLLS:
+            earliest = ti.atomic_min(self.team_sync[3], target)
+            if earliest < 0:  # never (targets are positive); uses the result, so it stays atomic
+                self.team_sync[1] = 1
+
     @ti.kernel
     def step_team(self, lb: ti.template(), n: ti.i32, nf: ti.i32, move_walls: ti.i32, team: ti.i32,
                   max_steps: ti.i32, disp_limit: ti.f64, body_disp0: ti.f64, body_disp_per_step: ti.f64,
@@ -321,7 +340,9 @@ class SteppingKernels:
         plain serial loop. Results do not depend on ``team``.
 
         Stops early after the step that made the neighbour list stale (2 d_ball >= skin or
-        d_ball + d_wall >= skin, with ``disp_limit`` = skin [m]); returns the steps done, or -1
+        d_ball + d_wall >= skin, with ``disp_limit`` = skin [m]), and at the end of a step after a
+        member waited long at a barrier (:meth:`_team_step_barrier`; ``team_sync[3]`` then holds
+        a barrier's target, which the host reads to see the busy machine at once); returns the steps done, or -1
         if the members did not all start together (nothing has been changed then: step with
         ``team`` = 1). The load on wall body ``record_bodies[s]`` (if >= 0) after step k of the
         launch goes to ``record[record_offset + k, s]``: Fx, Fy, Fz [N], contacts, sum kn [N/m].
@@ -329,6 +350,7 @@ class SteppingKernels:
         self.team_sync[0] = 0
         self.team_sync[1] = 0
         self.team_sync[2] = 0
+        self.team_sync[3] = TEAM_NOT_SLOW
         # Taichi's CPU backend hands a parallel loop to its threads in blocks of at least
         # TEAM_BLOCK items: item m * TEAM_BLOCK starts member m, the other items are empty
         for item in range(team * TEAM_BLOCK):
@@ -351,6 +373,7 @@ class SteppingKernels:
         self.team_sync[0] = 0
         self.team_sync[1] = 0
         self.team_sync[2] = 0
+        self.team_sync[3] = TEAM_NOT_SLOW
         ti.loop_config(serialize=True)
         for member in range(1):
             self._team_member(lb, n, nf, move_walls, 1, member, max_steps, disp_limit, body_disp0,
@@ -387,13 +410,14 @@ class SteppingKernels:
             target = 2 * team
             done = 0
             stale = False
-            while done < max_steps and not stale:
+            slow = False
+            while done < max_steps and not stale and not slow:
                 for h in range(t0, t1):
                     self._pair(lb, h, dt, damping_ratio)
                 for h in range(u0, u1):
                     self._pair(lb, h, dt, damping_ratio)
                 target += team
-                self._team_barrier(target, ti.i64(TEAM_RUN_POLLS))
+                self._team_step_barrier(target)
                 disp2 = 0.0
                 speed2 = 0.0
                 for i in range(b0, b1):
@@ -403,7 +427,7 @@ class SteppingKernels:
                 self.team_disp2[member] = disp2
                 self.team_speed2[member] = speed2
                 target += team
-                self._team_barrier(target, ti.i64(TEAM_RUN_POLLS))
+                self._team_step_barrier(target)
                 # own maxima from the locals: Taichi may order a serial kernel's read of the slot
                 # just written after a later write (the slots are only for the other members)
                 disp2_max = ti.max(disp2_max, disp2)
@@ -426,6 +450,9 @@ class SteppingKernels:
                 d = ti.sqrt(disp2_max)
                 if 2.0 * d >= disp_limit or d + body_disp0 + body_disp_per_step * done >= disp_limit:
                     stale = True
+                # a member waited long at an earlier barrier: end the launch after this step
+                if ti.atomic_add(self.team_sync[3], 0) < target:
+                    slow = True
             if member == 0:
                 self.max_disp2[None] = disp2_max
                 self.max_speed2[None] = speed2_max

@@ -20,6 +20,11 @@ from two measurements:
   although the cores look free (another cause, e.g. a CPU quota), and tried again after
   :data:`RETRY_S`, the wait doubling each time it loses, up to :data:`MAX_RETRY_S`.
 
+Inside a launch the barriers still spin (a Taichi kernel cannot yield the CPU), but a member
+that waits more than a few milliseconds at one (``TEAM_SLOW_POLLS``) has the launch end after
+the step under way; the host then reads the cores at once instead of at the end of the window,
+so a load that arrives mid-launch costs a step or two, not a window.
+
 Where ``/proc/stat`` cannot be read the cost alone decides (one thread is timed for a window
 after the team's first window). Launches grow from
 :data:`FIRST_LAUNCH_STEPS` after a change to at most :data:`WINDOW_S` of stepping. Results do not
@@ -43,6 +48,7 @@ SLOWER_MARGIN = 1.0  # the team is left when it costs more than this times one t
 RETRY_S = 2.0  # wait before the team is tried again after it lost on cost [s]
 MAX_RETRY_S = 60.0  # the wait doubles after every loss, up to this [s]
 FIRST_SAMPLE_S = 0.1  # how long the cores are watched before the first launch [s]
+MIN_READ_S = 0.05  # after a launch ended by a long wait, the cores are read once this much has passed [s]
 
 
 class OtherLoad:
@@ -125,6 +131,7 @@ class TeamChooser:
         self.other_cores: float | None = None  # the latest reading
         self.switches = 0
         self.cost_fallbacks = 0
+        self.long_waits = 0  # team launches ended early by a long wait at a barrier
 
     @property
     def automatic(self) -> bool:
@@ -152,15 +159,19 @@ class TeamChooser:
     def _busy(self, others: float | None) -> bool:
         return others is not None and others > BUSY_CORES
 
-    def record(self, team: int, steps: int, seconds: float) -> None:
-        """A launch of ``team`` threads ran ``steps`` steps in ``seconds`` of wall time."""
+    def record(self, team: int, steps: int, seconds: float, waited: bool = False) -> None:
+        """A launch of ``team`` threads ran ``steps`` steps in ``seconds`` of wall time;
+        ``waited``: it ended early because a member waited long at a barrier (the cores are read
+        at once instead of at the end of the window)."""
         if not self.automatic or steps <= 0 or team not in self.costs or team != self.current:
             return
         if self._warm:
             self.costs[team].append(seconds / steps)
         self._warm = True
         now = time.perf_counter()
-        if now - self._window_start < WINDOW_S:
+        if waited:
+            self.long_waits += 1
+        if now - self._window_start < WINDOW_S and not (waited and now - self._window_start >= MIN_READ_S):
             return
         self._window_start = now
         self.other_cores = self._load.cores() if self._load is not None else None
@@ -193,7 +204,7 @@ class TeamChooser:
         """What was chosen and measured (for benchmark output)."""
         return {"threads": "auto" if self.fixed is None else self.fixed,
                 "current_team": self.fixed if self.fixed is not None else self.current,
-                "switches": self.switches, "cost_fallbacks": self.cost_fallbacks,
+                "switches": self.switches, "cost_fallbacks": self.cost_fallbacks, "long_waits": self.long_waits,
                 "other_cores": None if self.other_cores is None else round(self.other_cores, 2),
                 "cost_per_step_s": {t: (_median(c) if c else None) for t, c in self.costs.items()}}
 
