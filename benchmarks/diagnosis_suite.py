@@ -134,7 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/diagnosis-suite")
     ap.add_argument("--workers", type=int, default=1, help="local pool size (0: this process)")
     ap.add_argument("--threads", type=int, default=1, help="CPU threads per simulation")
-    ap.add_argument("--held-out-rule", default="max", choices=("max", "scaled"),
+    ap.add_argument("--held-out-rule", default="max", choices=("max", "scaled", "median"),
                     help="how the held-out seeds set the threshold (DiagnosisConfig.held_out_rule)")
     args = ap.parse_args(argv)
 

@@ -15,9 +15,10 @@ leave on the recording against the baseline (feature -> direction, see
 ``free_scale``: a common force factor is fitted with the candidate's own parameter (it stands
 for the re-fitted ball stiffness, which trades off with the candidate's level: every simulated
 candidate that changes the level along with the shape); the lab effects (seating, frame
-compliance) do not trade off with a stiffness and fit none (a specimen's level differing from
-the seeds' mean is in the covariance's level part). ``k`` counts the fitted parameters (the
-factor included) for the criterion.
+compliance) fit one too: they do not trade off with a stiffness, but the recorded specimen's own
+level differs from the seeds' mean by the seed scatter, and without a factor that difference
+stays in their RMSE cut (docs/diagnosis.md, the `fast` suite). ``k`` counts the fitted
+parameters (the factor included) for the criterion.
 """
 
 from __future__ import annotations
@@ -232,15 +233,17 @@ CANDIDATES: tuple[Candidate, ...] = (
               "indenter speed 0.01 and 0.05 m/s (baseline quasi-static), or 1/4 and 4 x the baseline's speed, on the "
               "baseline's specimens + force factor", grid_for=_speed_grid, setup=_speed,
               baseline_of=lambda base: None if base.penetration.speed_m_s is None else float(base.penetration.speed_m_s)),
+    # the lab effects fit a force factor too: the recorded specimen's own level differs from the
+    # seeds' mean by the seed scatter (CV about 0.2 with `fast`), and a shift of the depth alone
+    # cannot follow it (the nested test against the force factor alone keeps the factor honest)
     Candidate("seating", "seating offset", "shift_mm", "mm", 0.0, 2.0, False, "post-processing",
-              {"zero_offset_mm": 1, "initial_curvature": 1}, False, False,
-              "lab.transforms.Seating(shift_mm 0-2 mm, toe_mm 0-2 mm) applied to the baseline's seed curves; "
-              "grid search; no simulation (a lab effect: no force factor)", extra_parameters=("toe_mm",)),
+              {"zero_offset_mm": 1, "initial_curvature": 1}, False, True,
+              "lab.transforms.Seating(shift_mm 0-2 mm, toe_mm 0-2 mm) applied to the baseline's seed curves "
+              "+ force factor; grid search; no simulation", extra_parameters=("toe_mm",)),
     Candidate("frame_compliance", "frame compliance", "compliance_mm_per_kN", "mm/kN", 0.0, 1.0, False,
               "post-processing", {"zero_offset_mm": 1, "initial_slope_kN_per_mm": -1, "late_curvature": -1}, False,
-              False, "lab.transforms.FrameCompliance(C) applied to the baseline's seed curves, C from 0 to "
-                     "2 mm / (the baseline's largest force); grid search; no simulation (a lab effect: no force "
-                     "factor)"),
+              True, "lab.transforms.FrameCompliance(C) applied to the baseline's seed curves, C from 0 to "
+                    "2 mm / (the baseline's largest force), + force factor; grid search; no simulation"),
 )
 
 

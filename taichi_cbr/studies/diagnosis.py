@@ -63,7 +63,7 @@ __all__ = ["DiagnosisError", "DiagnosisConfig", "DiagnosisResult", "diagnose", "
            "summary_lines", "VERDICTS"]
 
 VERDICTS = ("explained", "within_scatter", "unexplained")
-HELD_OUT_RULES = ("max", "scaled")
+HELD_OUT_RULES = ("max", "scaled", "median")
 
 
 class DiagnosisError(CalibrationError):
@@ -489,10 +489,11 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         if held_out is not None and cfg.held_out_rule == "scaled":
             null = [x / max(1.0, c / n) for x, c in zip(null, held_out["baseline_chi2"])]
         r["held_out_delta_bic"] = null
-        r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + list(null))
         cuts = held_out["misfit_cut"][r["name"]] if held_out is not None else []
         r["held_out_misfit_cut"] = cuts
-        r["threshold_misfit_cut"] = max([1.0] + list(cuts))
+        pick = (lambda v: [float(np.median(v))] if v else []) if cfg.held_out_rule == "median" else list
+        r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + pick(null))
+        r["threshold_misfit_cut"] = max([1.0] + pick(cuts))
         r["accepted"] = bool(r["accepted"] and r["delta_bic_vs_baseline"] >= r["threshold_delta_bic"]
                              and r["misfit_cut"] > r["threshold_misfit_cut"])
         say(f"diagnose: candidate {r['name']}: dBIC {r['delta_bic_vs_baseline']:+.1f} against a threshold of "
