@@ -78,22 +78,45 @@ def test_a_team_slower_than_one_thread_is_left_although_the_cores_look_free(monk
     assert c._retry > retry
 
 
-def test_results_do_not_depend_on_the_team_choice(monkeypatch):
-    """Launches that alternate team sizes (a probe every launch) give the trajectory of one thread."""
+def _settled(chooser, steps=3000, slow_polls=None):
     from taichi_cbr.engine import EngineConfig, Simulation
+    from taichi_cbr.engine.constants import TEAM_SLOW_POLLS
     from taichi_cbr.lab import walls
 
-    def settle(chooser):
-        rng = np.random.default_rng(2)
-        sim = Simulation(EngineConfig(parallel_threshold=100), ball_capacity=400)
-        sim.add_wall_body("floor", walls.flat_base(0.2, 0.0))
-        grid = np.stack(np.meshgrid(np.arange(8), np.arange(8), np.arange(6), indexing="ij"), -1).reshape(-1, 3)
-        sim.add_balls(grid * 0.0102 + [0, 0, 0.0052] + rng.uniform(-1e-4, 1e-4, grid.shape), 5e-3, kn=1e6, ks=1e6)
-        sim.set_timestep(2e-6)
-        sim._teams = chooser
-        sim.run(3000)
-        return sim.snapshot()
+    rng = np.random.default_rng(2)
+    sim = Simulation(EngineConfig(parallel_threshold=100), ball_capacity=400)
+    sim.add_wall_body("floor", walls.flat_base(0.2, 0.0))
+    grid = np.stack(np.meshgrid(np.arange(8), np.arange(8), np.arange(6), indexing="ij"), -1).reshape(-1, 3)
+    sim.add_balls(grid * 0.0102 + [0, 0, 0.0052] + rng.uniform(-1e-4, 1e-4, grid.shape), 5e-3, kn=1e6, ks=1e6)
+    sim.set_timestep(2e-6)
+    sim._teams = chooser
+    if slow_polls is not None:
+        sim.s.team_slow_polls[None] = slow_polls
+    try:
+        sim.run(steps)
+    finally:
+        sim.s.team_slow_polls[None] = TEAM_SLOW_POLLS  # states are pooled
+    return sim.snapshot()
 
+
+def test_a_long_wait_at_a_barrier_ends_the_launch_and_changes_nothing(monkeypatch):
+    """Every wait counted as long (threshold 0): each team launch ends after its first step, the
+    host is told, and the trajectory is that of one thread."""
+    class Quiet:
+        def cores(self):
+            return 0.0
+
+    monkeypatch.setattr(th, "OtherLoad", Quiet)
+    auto = TeamChooser(2)
+    a = _settled(auto, 300, slow_polls=0)
+    b = _settled(TeamChooser(2, fixed=1), 300)
+    assert auto.current == 2 and auto.long_waits >= 250  # launches of one step, nearly all on the team
+    for key in ("ball_position", "ball_velocity", "ball_angular_velocity", "body_force"):
+        np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_results_do_not_depend_on_the_team_choice(monkeypatch):
+    """Launches that alternate team sizes (a probe every launch) give the trajectory of one thread."""
     monkeypatch.setattr(th, "WINDOW_S", 0.0)  # a decision after every launch
     flips = iter([0.0, 1.0] * 10000)  # the other processes' use of the cores flips every launch
 
@@ -103,8 +126,8 @@ def test_results_do_not_depend_on_the_team_choice(monkeypatch):
 
     monkeypatch.setattr(th, "OtherLoad", Flipping)
     auto = TeamChooser(2)
-    a = settle(auto)
-    b = settle(TeamChooser(2, fixed=1))
+    a = _settled(auto)
+    b = _settled(TeamChooser(2, fixed=1))
     assert auto.switches > 3  # both sizes ran
     for key in ("ball_position", "ball_velocity", "ball_angular_velocity", "body_force"):
         np.testing.assert_array_equal(a[key], b[key])
@@ -120,12 +143,3 @@ def test_other_load_reads_this_machine():
     load = th.OtherLoad()
     others = load.cores()
     assert others is None or others >= 0.0
-
-
-def test_free_cores_falls_back_to_the_load_average(monkeypatch):
-    monkeypatch.setattr(th.OtherLoad, "_read", lambda self: None)
-    monkeypatch.setattr(th.time, "sleep", lambda s: None)
-    monkeypatch.setattr(th.os, "getloadavg", lambda: (1.2, 1.0, 1.0))
-    assert th.free_cores(2) == 1
-    monkeypatch.setattr(th.os, "getloadavg", lambda: (0.1, 1.0, 1.0))
-    assert th.free_cores(2) == 2

@@ -36,6 +36,7 @@ from taichi_cbr.engine.constants import (
     MAX_BODIES,
     PERSISTENT_INT_FIELDS,
     PERSISTENT_SCALAR_FIELDS,
+    TEAM_SLOW_POLLS,
     PERSISTENT_VECTOR_FIELDS,
     SERVO_CFG_SIZE,
     vec3,
@@ -143,6 +144,7 @@ class DemState(SteppingKernels, NeighbourKernels, FacetKernels):
         # team stepping (step_team): arrival counter, failure flag, steps done, first barrier a member
         # waited long at (TEAM_NOT_SLOW: none); per-member maxima
         self.team_sync = ti.field(ti.i32, 4)
+        self.team_slow_polls = ti.field(ti.i64, shape=())  # a wait this long at a step barrier ends the launch
         self.team_disp2 = ti.field(ti.f64, 64)
         self.team_speed2 = ti.field(ti.f64, 64)
         self.old_start = ti.field(ti.i32, nb + 1)
@@ -209,7 +211,9 @@ def acquire_state(ball_capacity: int, facet_capacity: int, contact_model: str = 
         state.model.set_parameters(contact_parameters if contact_parameters is not None
                                    else state.model.Parameters())
         return state
-    return DemState(key[0], key[1], make_model(contact_model, contact_parameters))
+    state = DemState(key[0], key[1], make_model(contact_model, contact_parameters))
+    state.team_slow_polls[None] = TEAM_SLOW_POLLS
+    return state
 
 
 def release_state(state: DemState) -> None:

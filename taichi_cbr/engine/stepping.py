@@ -26,7 +26,6 @@ from taichi_cbr.engine.constants import (
     TEAM_BLOCK,
     TEAM_NOT_SLOW,
     TEAM_RUN_POLLS,
-    TEAM_SLOW_POLLS,
     TEAM_START_POLLS,
     vec3,
 )
@@ -312,7 +311,7 @@ class SteppingKernels:
     @ti.func
     def _team_step_barrier(self, target):
         """:meth:`_team_barrier` between the phases of a step (no poll limit). A member that waited
-        :data:`TEAM_SLOW_POLLS` polls or more (its partner was descheduled: a busy machine) records
+        ``team_slow_polls`` polls or more (:data:`TEAM_SLOW_POLLS`) (its partner was descheduled: a busy machine) records
         the barrier in ``team_sync[3]`` (the earliest such ``target``, by atomic min). A member
         reads it after a later barrier only, so every member sees the same record and they end
         the launch after the same step (:meth:`_team_member`)."""
@@ -321,7 +320,7 @@ class SteppingKernels:
         while arrived < target:
             arrived = ti.atomic_add(self.team_sync[0], 0)
             polls += 1
-        if polls >= TEAM_SLOW_POLLS:
+        if polls >= self.team_slow_polls[None]:
             earliest = ti.atomic_min(self.team_sync[3], target)
             if earliest < 0:  # never (targets are positive); uses the result, so it stays atomic
                 self.team_sync[1] = 1

@@ -96,20 +96,6 @@ class OtherLoad:
         return max(0.0, (busy1 - busy0) - (own1 - own0)) / (t1 - t0)
 
 
-def free_cores(usable: int, sample_s: float = FIRST_SAMPLE_S) -> int:
-    """Cores of ``usable`` that other processes leave free, watched for ``sample_s`` (at least 1);
-    the 1-minute load average where ``/proc/stat`` cannot be read."""
-    load = OtherLoad()
-    time.sleep(sample_s)
-    others = load.cores()
-    if others is None:
-        try:
-            others = os.getloadavg()[0]
-        except OSError:
-            return usable
-    return max(1, min(usable, int(round(usable - others))))
-
-
 class TeamChooser:
     """Team size of each stepping launch (see the module docstring).
 
