@@ -10,7 +10,9 @@ target porosity that would just fill the 120 mm, 1 - (1 - start) x 120 mm / reac
 and the state of the packing (rattlers, coordination, overlaps, locked-in stresses).
 
 Starts from a guess; when a layer's compaction stalls at the stress cap the forming stage
-reports the porosity it reached, and the next trial asks for that plus a margin. Prints one
+reports the porosity it reached, and the next trial asks for that plus a margin. Layers that end
+short are not topped up here (``top_up_rounds=0``): a target with too few balls fails, as it must
+for the search. Prints one
 JSON line per specimen (target asked, porosity achieved, trials, time) and a final summary.
 """
 
@@ -49,8 +51,8 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         for trial in range(1, args.max_trials + 1):
             try:
-                _, res = form_specimen(named_specimen(name, porosity=guess), get_protocol(args.preset), seed=args.seed,
-                                       progress=False, threads=args.threads)
+                _, res = form_specimen(named_specimen(name, porosity=guess), get_protocol(args.preset, top_up_rounds=0),
+                                       seed=args.seed, progress=False, threads=args.threads)
             except FormingError as exc:
                 stall = re.search(r"stalled at ([0-9.]+) mm \(target ([0-9.]+) mm\)", str(exc))
                 short = "too few balls" in str(exc)

@@ -6,8 +6,8 @@
 Forms each specimen at its default porosity (taichi_cbr.lab.specimen.default_porosity) and the
 preset's default forming, once per seed, through the executor (a local pool; --scheduler for a
 Dask cluster); each finished forming is a file in ``<out>/tasks`` (a rerun with the same defaults skips it). Prints one
-line per forming (formed or the reason it failed, porosity, packing state, wall time) and a table
-of success counts per specimen and preset.
+line per forming (formed or the reason it failed, porosity, packing state, balls topped up, wall
+time) and a table of success counts per specimen and preset.
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ def form_one(specimen: str, preset: str, seed: int) -> dict:
     except FormingError as exc:
         return {"formed": False, "target": porosity, "message": str(exc), "wall_s": time.perf_counter() - t0}
     return {"formed": True, "target": porosity, "porosity": res.porosity, "n_balls": res.n_balls,
-            "coordination": res.coordination_number, "packing": res.packing, "wall_s": time.perf_counter() - t0}
+            "coordination": res.coordination_number, "packing": res.packing, "wall_s": time.perf_counter() - t0,
+            "top_up_balls": sum(layer.top_up_balls for layer in res.layers), "n_planned": sum(res.counts_planned)}
 
 
 def main(argv=None) -> int:
@@ -75,12 +76,13 @@ def main(argv=None) -> int:
             results[job] = fut.result()
             path.write_text(json.dumps({"job": job, "result": results[job], "package_version": __version__}))
             r = results[job]
-            text = (f"porosity {r['porosity']:.3f}, coordination {r['coordination']:.2f}" if r["formed"]
+            text = (f"porosity {r['porosity']:.3f}, coordination {r['coordination']:.2f}"
+                    + (f", {r['top_up_balls']} balls topped up" if r.get("top_up_balls") else "") if r["formed"]
                     else r["message"][:160])
             print(f"{job[1]:>5} {job[0]:<16} seed {job[2]:>2}: {'formed' if r['formed'] else 'FAILED'} ({text}) "
                   f"in {r['wall_s']:.0f} s", flush=True)
-    print(f"\n| preset | specimen | target | formed / seeds | porosity (min-max) | rattlers | max overlap/r |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print(f"\n| preset | specimen | target | formed / seeds | topped up | porosity (min-max) | rattlers | max overlap/r |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for preset in args.presets:
         for specimen in args.specimens:
             rs = [results[(specimen, preset, seed)] for seed in args.seeds if (specimen, preset, seed) in results]
@@ -88,7 +90,12 @@ def main(argv=None) -> int:
             por = f"{min(r['porosity'] for r in ok):.3f}-{max(r['porosity'] for r in ok):.3f}" if ok else ""
             rat = f"{max(r['packing']['rattler_fraction'] for r in ok):.2f}" if ok else ""
             ovl = f"{max(r['packing']['overlap_max_over_radius'] for r in ok):.4f}" if ok else ""
-            print(f"| {preset} | {specimen} | {rs[0]['target'] if rs else ''} | {len(ok)} / {len(rs)} | {por} | "
+            # seeds whose forming added balls to a short layer (taichi_cbr.lab.specimen, "Top-up"), and
+            # the most it added relative to the planned count
+            topped = [r for r in ok if r.get("top_up_balls")]
+            top = (f"{len(topped)} (at most +{max(r['top_up_balls'] / r['n_planned'] for r in topped):.1%})"
+                   if topped else "0")
+            print(f"| {preset} | {specimen} | {rs[0]['target'] if rs else ''} | {len(ok)} / {len(rs)} | {top} | {por} | "
                   f"{rat} | {ovl} |")
     return 0
 

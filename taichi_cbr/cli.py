@@ -240,7 +240,7 @@ def _add_run_parser(subparsers) -> None:
         description=(
             "Run the virtual CBR test of the paper: the gradation gives the number of balls per "
             "size class (eq. 11-17); the specimen is formed in three layers (gravity, vibration at "
-            "5 Hz, plate compaction by servo to 40/80/120 mm at most 0.85 MPa); the 5 kg surcharge "
+            "5 Hz if asked, plate compaction by servo to 40/80/120 mm at most 0.85 MPa); the 5 kg surcharge "
             "ring rests on the specimen as a dead weight; the 50 mm indenter penetrates 8 mm at constant speed. Writes "
             "curve.csv, result.json, curve.png, specimen.npz (and snapshots) into --out."
         ),
@@ -254,7 +254,7 @@ def _add_run_parser(subparsers) -> None:
     src.add_argument("--specimen-file", metavar="CHECKPOINT",
                      help="reuse a formed specimen (specimen.npz of an earlier run): penetration only")
     p.add_argument("--preset", default=None, choices=("paper", "fast", "tiny"),
-                   help="forming protocol: paper (as written), fast (no vibration, mass scaling), "
+                   help="forming protocol: paper (unscaled masses), fast (mass scaling x10), "
                         "tiny (half-diameter mould, about a minute; not a prediction); default fast")
     p.add_argument("--seed", type=int, default=None, help="random seed of particle sizes and placement (default 1)")
     p.add_argument("--out", default="runs/cbr", help="output folder")
@@ -269,6 +269,9 @@ def _add_run_parser(subparsers) -> None:
                          help="stress: servo plate to each layer's height with the stress capped at 0.85 MPa (the "
                               "preset's default); height: plate driven to each layer's height, the stress recorded, "
                               "no cap")
+    forming.add_argument("--vibration-cycles", type=int, default=None, metavar="N",
+                         help="vibration cycles per direction at 5 Hz before each layer's compaction (default: the "
+                              "preset's, 0; the paper's protocol as written has 2)")
     p.add_argument("--porosity", type=float,
                    help="target porosity of the specimen, the input of eq. 17 (default: the specimen's own for the "
                         "preset, see docs/porosities.md)")
@@ -361,7 +364,8 @@ def _forming_protocol(args):
     from taichi_cbr import registry
 
     overrides = {name: value for name, value in (("forming_friction", args.forming_friction),
-                                                 ("compaction", args.compaction)) if value is not None}
+                                                 ("compaction", args.compaction),
+                                                 ("vibration_cycles", args.vibration_cycles)) if value is not None}
     settings = registry.split_by_group(registry.parse_settings(args.settings)).get("forming", {})
     twice = sorted(set(overrides) & set(settings))
     if twice:

@@ -320,6 +320,26 @@ def test_overflow_guard_raises_or_grows_without_losing_contacts():
         roomy.add_balls([[1, 1, 1]], 1e-3)
 
 
+def test_reserve_balls_makes_room_and_keeps_the_run():
+    """reserve_balls grows a full simulation into a larger state; the balls and their contacts
+    go on as in a simulation created with the room (same trajectory to the last bit)."""
+    pos, r = random_cloud(40, seed=3, box=0.01)
+    full = Simulation(EngineConfig(gravity_m_s2=NO_GRAVITY), ball_capacity=40)
+    roomy = Simulation(EngineConfig(gravity_m_s2=NO_GRAVITY), ball_capacity=200)
+    for sim in (full, roomy):
+        sim.add_balls(pos, r, kn=1e5, ks=1e5)
+        sim.run(20)
+    full.reserve_balls(150)
+    assert full.s.ball_capacity >= 150 and full.buffer_growths == 1
+    full.reserve_balls(100)  # room already: nothing changes
+    assert full.buffer_growths == 1
+    more = pos[:5] + np.array([0.0, 0.0, 0.05])
+    for sim in (full, roomy):
+        sim.add_balls(more, r[:5], kn=1e5, ks=1e5)
+        sim.run(20)
+    assert full.n == 45 and np.array_equal(full.positions(), roomy.positions())
+
+
 def test_wall_lists_grow_during_a_rebuild_without_changing_the_run():
     """A mould of many facets in a model with small buffers: the facet-by-cell and candidate
     lists outgrow them at the first rebuild, after the neighbour list is made; the run must be

@@ -140,6 +140,21 @@ def test_cli_forming_options_errors(tmp_path, capsys):
     assert main(["run", "--specimen-file", str(tmp_path / "specimen.npz"), "--forming-friction", "0.05",
                  "--out", str(tmp_path)]) == 2
     assert "--forming-friction: forming options do not apply to a --specimen-file" in capsys.readouterr().err
+    assert main(RUN + ["--vibration-cycles", "-1", "--out", str(tmp_path)]) == 2
+    assert "vibration_cycles must be an integer >= 0, got -1" in capsys.readouterr().err
+
+
+def test_cli_vibration_cycles_reach_the_protocol():
+    """The full-size presets form without vibration; --vibration-cycles 2 gives the paper's protocol as written."""
+    import argparse
+
+    from taichi_cbr.cli import _forming_protocol
+
+    assert get_protocol("paper").vibration_cycles == 0 and get_protocol("fast").vibration_cycles == 0
+    args = argparse.Namespace(preset="paper", forming_friction=None, compaction=None, vibration_cycles=2,
+                              settings=[], specimen_file=None)
+    protocol = _forming_protocol(args)
+    assert protocol.vibration_cycles == 2 and protocol.forming_friction == 0.0
 
 
 def test_forming_contact_model_forms_with_it_and_hands_over_the_runs_model():

@@ -80,6 +80,21 @@ def test_a_lower_layer_jammed_above_its_target_is_accepted_and_the_next_layers_r
         assert abs(layer.compacted_height_m - layer.target_height_m) <= 1e-3
 
 
+def test_a_layer_ending_short_is_topped_up_and_without_top_ups_names_the_porosity():
+    """tiny single-19 at its default 0.70, seed 3: layer 3's surface ends 11.1 mm below 120 mm
+    (measured). Without top-ups that is the "too few balls" error; with them, balls of the class
+    are added above the surface until the plate reaches the target, and the result says how many."""
+    spec = named_specimen("single-19", porosity=0.70)
+    with pytest.raises(FormingError, match=r"layer 3: too few balls to reach the target height 120.0 mm"):
+        form_specimen(spec, get_protocol("tiny", top_up_rounds=0), seed=3, progress=False)
+    _, res = form_specimen(spec, "tiny", seed=3, progress=False)
+    third = res.layers[2]
+    assert third.top_up_balls > 0 and [layer.top_up_balls for layer in res.layers[:2]] == [0, 0]
+    assert res.n_balls == sum(res.counts_planned) + third.top_up_balls == sum(res.counts_placed)
+    assert abs(third.compacted_height_m - third.target_height_m) <= 9.5e-3  # the tolerance: the smallest radius
+    assert any(st.stage == "top-up" and "below the target" in st.note for st in res.stages)
+
+
 def test_balls_that_do_not_fit_their_zone_name_the_layer():
     spec = named_specimen("single-4.75", porosity=0.05)
     with pytest.raises(FormingError, match="layer 1"):
@@ -87,7 +102,8 @@ def test_balls_that_do_not_fit_their_zone_name_the_layer():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(vibration_cycles=-1), "vibration_cycles"), (dict(compaction_stress_cap_Pa=0.0), "compaction_stress_cap_Pa"),
+    (dict(vibration_cycles=-1), "vibration_cycles"), (dict(top_up_rounds=1.5), "top_up_rounds"),
+    (dict(compaction_stress_cap_Pa=0.0), "compaction_stress_cap_Pa"),
     (dict(generation_tops=(0.5, 0.4, 1.0)), "generation_tops"), (dict(servo_alpha=1.5), "servo_alpha"),
     (dict(mould_height_factor=0.9), "mould_height_factor"),
 ])

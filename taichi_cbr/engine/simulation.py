@@ -433,6 +433,15 @@ class Simulation:
         self.restore(edited)
         return renumbering
 
+    def reserve_balls(self, needed: int) -> None:
+        """Room for ``needed`` balls in all (see :meth:`_grow_ball_capacity`); the state is carried
+        over through a snapshot. Nothing changes when there is room already."""
+        if needed <= self._capacity:
+            return
+        snap = self.snapshot()
+        self._grow_ball_capacity(int(needed))
+        self.restore(snap)
+
     def _grow_ball_capacity(self, needed: int) -> None:
         """Room for ``needed`` balls: the whole of the present Taichi state (its capacity is a
         power of two), else a new state of twice that capacity or more (servo settings carried

@@ -67,10 +67,25 @@ COMPACTION_MODES = ("stress", "height")
 # its 40 mm on every specimen (gradation one seeds 1-3 at 41.9-42.2 mm, within a ball radius;
 # single-4.75 seeds 1-3 and gradation two seed 2 at 42.5-42.9 mm, just beyond it), while layers 2
 # and 3 reach 80 and 120 mm; gradation one formed to porosity 0.368 with and without vibration.
+# Top-up: the number of balls of a layer follows from the target porosity (eq. 17), but how
+# densely a seed's balls pack varies; a layer whose surface ends short of its target with the
+# plate touching nothing gets more balls of the same classes, in the layer's proportions, for the
+# missing height at the porosity the layer reached (as a lab adds material to a short layer), is
+# settled and compacted again. Measured (tiny, frictional, 2026-12-20, benchmarks/forming_seeds.py,
+# seeds 1-10): 74 of 80 formings succeeded without it; all six failures were layer 3 ending
+# 2.5-11 mm short ("too few balls"). The balls added are recorded (LayerResult.top_up_balls).
 
 
 class FormingError(RuntimeError):
     """The specimen cannot be formed as asked (placement, or the compaction stalls)."""
+
+
+class ShortLayerError(FormingError):
+    """A layer's surface ended below its target height with the plate touching nothing: too few balls."""
+
+    def __init__(self, message: str, surface_m: float, target_m: float):
+        super().__init__(message)
+        self.surface_m, self.target_m = surface_m, target_m
 
 
 @dataclass(frozen=True)
@@ -109,6 +124,9 @@ class FormingProtocol:
         the smallest ball radius of the specimen ("within a ball radius"). A lower layer that
         jams higher at the stress cap is accepted where it leaves room for the next layer's
         target (see "Lower-layer jams" above): the next layer is compacted onto it and presses it further.
+    top_up_rounds: a layer whose surface ends more than the height tolerance below its target
+        (too few balls for this seed's packing) is topped up this many times at most (see "Top-up"
+        above); 0: such a layer fails with FormingError, as asking for too few balls did.
     verlet_skin_fraction: the neighbour list's skin in smallest radii (cost only: results do
         not depend on it). Measured: 1.0 forms a tiny specimen 1.3-1.4x faster than 0.3 (a third of
         the rebuilds), while with fast the larger lists cost more than the rebuilds they save.
@@ -140,6 +158,7 @@ class FormingProtocol:
     servo_update_steps: int = 10
     height_tolerance_m: float | None = None
     verlet_skin_fraction: float = 0.3
+    top_up_rounds: int = 8
     # declared (taichi_cbr.declarations) but not registered in taichi_cbr.registry: --set, sweeps
     # and calibration route only the micro and contact groups so far
     compaction: str = declared("stress", unit="", stage="forming", choices=COMPACTION_MODES,
@@ -172,8 +191,10 @@ class FormingProtocol:
         tops = self.generation_tops
         if len(tops) != 3 or not (0 < tops[0] < tops[1] < tops[2] <= 1):
             raise ValueError(f"generation_tops must be 3 increasing fractions of the mould height in (0, 1], got {tops}")
-        if int(self.vibration_cycles) != self.vibration_cycles or self.vibration_cycles < 0:
-            raise ValueError(f"vibration_cycles must be an integer >= 0, got {self.vibration_cycles!r}")
+        for name in ("vibration_cycles", "top_up_rounds"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v or v < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
         if not 0 < self.servo_alpha < 1:
             raise ValueError(f"servo_alpha must be in (0, 1), got {self.servo_alpha}")
         if not 0 <= self.local_damping < 1:
@@ -206,8 +227,11 @@ PRESET_DT_SAFETY = 0.5
 DENSE_FORMING = dict(forming_friction=0.0, forming_contact_model="linear")
 
 PRESETS = {
-    # the protocol as written in the paper (3.2.2): two cycles of vibration per direction
-    "paper": FormingProtocol(name="paper", vibration_cycles=2, settle_max_time_s=0.5, compaction_speed_m_s=0.05,
+    # the paper's protocol (3.2.2) at unscaled masses, without its two cycles of vibration per
+    # direction (lubricated spheres do not need them: fast formed gradation one to 0.368 with and
+    # without; paper without them formed gradation one seed 1 to 0.368 in 296 s, 2026-12-20).
+    # --vibration-cycles 2 gives the protocol as written.
+    "paper": FormingProtocol(name="paper", vibration_cycles=0, settle_max_time_s=0.5, compaction_speed_m_s=0.05,
                              hold_time_s=0.02, lift_speed_m_s=0.01, dt_safety=PRESET_DT_SAFETY, **DENSE_FORMING),
     # no vibration (lubricated spheres reach the same porosity without it: gradation one seed 1 0.368
     # with one cycle per direction and without, in 200 and 87 s), settled-state criteria, mass scaling
@@ -236,6 +260,8 @@ PRESET_DEFAULT_POROSITY = {
     # 120 mm), 0.45 formed seeds 1-3; the other specimens keep gradation.DEFAULT_POROSITY
     "fast": {**DEFAULT_POROSITY, "single-4.75": 0.45},
 }
+# paper forms without vibration as fast does (the same dense random packing, unscaled masses)
+PRESET_DEFAULT_POROSITY["paper"] = PRESET_DEFAULT_POROSITY["fast"]
 
 
 def default_porosity(specimen: str, preset: str) -> float:
@@ -284,6 +310,7 @@ class LayerResult:
     porosity: float
     end_plate_stress_Pa: float
     spring_back_m: float
+    top_up_balls: int = 0  # balls added because the layer ended short of its target ("Top-up")
 
 
 @dataclass
@@ -387,11 +414,14 @@ class _Former:
         return max(1, int(math.ceil(seconds / self.sim.dt)))
 
     # -------------------------------------------------------------- stages
-    def generate(self, layer: int, per_layer: tuple[int, ...]):
+    def generate(self, layer: int, per_layer: tuple[int, ...], bottom: float | None = None, top: float | None = None,
+                 stage: str = "generation"):
         t0s, t0w = self.sim.time_s, time.perf_counter()
         p = self.protocol
-        bottom = 0.0 if layer == 1 else self.top_of_balls()
-        top = p.generation_tops[layer - 1] * self.mould_height
+        if bottom is None:
+            bottom = 0.0 if layer == 1 else self.top_of_balls()
+        if top is None:
+            top = p.generation_tops[layer - 1] * self.mould_height
         radii, cls, kn, ks, mu = [], [], [], [], []
         for c, (sc, n) in enumerate(zip(self.classes, per_layer)):
             radii.append(sample_radii(sc, n, self.rng))
@@ -412,9 +442,41 @@ class _Former:
                            kn=np.concatenate(kn), ks=np.concatenate(ks), friction=np.concatenate(mu), size_class=cls)
         for c, n in enumerate(per_layer):
             self.result.counts_placed[c] += int(n)
-        self.record(layer, "generation", t0s, t0w, f"{len(radii)} balls in z {bottom:.4f}-{top:.4f} m")
-        self.observe("generation", layer)
+        self.record(layer, stage, t0s, t0w, f"{len(radii)} balls in z {bottom:.4f}-{top:.4f} m")
+        self.observe(stage, layer)
         return bottom, top
+
+    def top_up(self, layer: int, short: ShortLayerError, per_layer: tuple[int, ...]) -> int:
+        """Add balls to a layer that ended short of its target ("Top-up" above): as many as the
+        layer's balls so far, N, in proportion to the missing height plus the height tolerance t,
+        N (z_target + t - z_surface) / (z_surface - z_bottom) (z_bottom the layer's lower target
+        height), in the proportions of the layer's classes, placed just above the surface. The
+        layer is compacted once the plate reaches it, so a round may leave it short again; each
+        round measures afresh. Returns the number of balls added (at least one)."""
+        t0s, t0w = self.sim.time_s, time.perf_counter()
+        bottom = self.spec.height_m * (layer - 1) / 3.0
+        in_layer = int(np.count_nonzero(self.sim.positions()[:, 2] > bottom))
+        missing = short.target_m - short.surface_m
+        # aimed at the height tolerance above the target, where the plate presses the excess in: the
+        # plate's first touch compacts the layer, and aiming at the target alone fell short again and
+        # again (tiny gradation three, seed 5: 51 balls in 8 rounds, still 3.1 mm short)
+        aim = missing + self.height_tolerance
+        n_total = max(1, int(round(in_layer * aim / max(short.surface_m - bottom, 1e-9))))
+        share = np.asarray(per_layer, dtype=float) / max(1, sum(per_layer))
+        exact = share * n_total
+        counts = np.floor(exact).astype(int)
+        for c in np.argsort(-(exact - counts))[: n_total - int(counts.sum())]:  # largest remainders
+            counts[c] += 1
+        self.sim.reserve_balls(self.sim.n + n_total)
+        r_max = max(c.r_max_m for c in self.classes)
+        # just above the surface (three times the missing height and two ball diameters high), so that
+        # the balls land within a settling stage
+        zone_top = min(self.protocol.generation_tops[layer - 1] * self.mould_height,
+                       short.surface_m + 3.0 * missing + 4.0 * r_max)
+        self.generate(layer, tuple(int(n) for n in counts), bottom=short.surface_m, top=zone_top, stage="top-up")
+        self.record(layer, "top-up", t0s, t0w, f"{n_total} balls for the {missing * 1000:.1f} mm below the target "
+                                               f"({in_layer} balls in the layer)")
+        return n_total
 
     def settle(self, layer: int, label: str = "gravity"):
         t0s, t0w = self.sim.time_s, time.perf_counter()
@@ -492,11 +554,13 @@ class _Former:
         compacted = plate_z
         top = self.top_of_balls()
         if sim.body_load("plate").contacts == 0 and target - top > self.height_tolerance:
-            raise FormingError(
+            short = ShortLayerError(
                 f"{self.spec.name}, layer {layer}: too few balls to reach the target height {target * 1000:.1f} mm "
                 f"(the layer's surface is at {top * 1000:.1f} mm and the plate touches nothing there); the target "
-                f"porosity {self.spec.porosity:.3f} is too high for this packing: choose a lower --porosity"
-            )
+                f"porosity {self.spec.porosity:.3f} is too high for this packing: choose a lower --porosity",
+                top, target)
+            sim.remove_wall_body("plate")
+            raise short
         touching = sim.body_load("plate").contacts > 0
         if not touching:  # the surface lies within the tolerance below the target
             compacted = top
@@ -667,8 +731,21 @@ class _Former:
                 if self.protocol.vibration_cycles:
                     self.vibrate(layer)
                     self.settle(layer, "settling after vibration")
-                res = self.compact(layer)
-                res.balls_placed = int(sum(per_layer[layer - 1]))
+                added = 0
+                for round_ in range(self.protocol.top_up_rounds + 1):
+                    try:
+                        res = self.compact(layer)
+                        break
+                    except ShortLayerError as short:
+                        if round_ == self.protocol.top_up_rounds:
+                            if added:
+                                raise ShortLayerError(f"{short} (after {round_} top-ups of {added} balls in all)",
+                                                      short.surface_m, short.target_m) from None
+                            raise
+                        added += self.top_up(layer, short, per_layer[layer - 1])
+                        self.settle(layer, "settling after top-up")
+                res.balls_placed = int(sum(per_layer[layer - 1])) + added
+                res.top_up_balls = added
                 res.generation_zone_m = zone
                 self.result.layers.append(res)
                 self._save_layer(layer)
