@@ -249,7 +249,8 @@ from taichi_cbr.lab.specimen import get_protocol  # noqa: E402
 
 
 class SyntheticRunner(_Runner):
-    """Stands in for the simulations: F(d) = a_seed (k / 1e7)^0.3 d^1.2 kN, a_seed = 1 + scatter (seed - 2)."""
+    """Stands in for the simulations: F(d) = a_seed (k / 1e7)^0.3 d^1.2 kN, a_seed = 1 + scatter (seed - 2);
+    ``scatter`` a number or a function of the stiffness k."""
 
     def __init__(self, lab, seeds=(1, 2, 3), scatter=0.0):
         super().__init__(lab, SPEC, get_protocol("tiny"), MicroParameters(), seeds, SerialExecutor(), None, None,
@@ -260,8 +261,10 @@ class SyntheticRunner(_Runner):
         d = np.linspace(0, 8, 401)
         out = []
         for values in values_list:
+            k = values[parameter]
+            scatter = self.scatter(k) if callable(self.scatter) else self.scatter
             jobs = [{"seed": s, "from_disk": False,
-                     "result": {"depth_mm": d, "force_kN": (1 + self.scatter * (s - 2)) * curve(values[parameter], d),
+                     "result": {"depth_mm": d, "force_kN": (1 + scatter * (s - 2)) * curve(k, d),
                                 "penetration": {"wall_time_s": 0.0},
                                 "forming": {"wall_time_s": 0.0, "n_balls": 1, "porosity": 0.4}}} for s in self.seeds]
             self.counts["simulations_run"] += len(jobs)
@@ -308,6 +311,14 @@ def test_refinement_stops_at_the_scatter_of_the_seeds(tmp_path):
     s = search(SyntheticRunner(synthetic_lab(1.25e7, tmp_path), scatter=0.3))
     assert s.stopping_reason.startswith("within the scatter: both bracket ends")
     assert s.best.error.max_percent > 5.0  # not declared a fit: the seeds cannot tell the bracket ends apart
+
+
+def test_the_scatter_far_from_the_bracket_does_not_stop_the_refinement(tmp_path):
+    """Seeds that agree within 2 % near the answer and scatter by 100 % at 2e8 N/m (where a dense
+    specimen may give way): the refinement goes on to a fit, judged by the spread at the bracket ends."""
+    s = search(SyntheticRunner(synthetic_lab(1.25e7, tmp_path), scatter=lambda k: 1.0 if k > 1e8 else 0.02))
+    assert s.stopping_reason.startswith("within tolerance") and s.best.error.max_percent <= 5.0
+    assert 1.25e7 / 1.18 < s.best.value < 1.25e7 * 1.18
 
 
 def test_a_value_outside_the_range_is_reported_with_the_side_to_search(tmp_path):

@@ -662,7 +662,9 @@ def _search(runner: _Runner, info: ParameterInfo, fixed: dict, coarse: list[floa
             reason = (f"bracket {info.fmt(a.value)} - {info.fmt(b.value)} narrower than the resolution "
                       f"({resolution * 100:g} %)")
             break
-        bias_band = runner.pooled("bias_band", mine)
+        # the seeds' spread of the bias at the bracket ends: the spread far from the bracket (at 2e8 N/m a
+        # specimen may give way, 122 % on single-9.5 with fast) says nothing about telling a from b apart
+        bias_band = runner.pooled("bias_band", [a, b])
         if bias_band is not None and abs(a.error.bias_percent) <= bias_band and abs(b.error.bias_percent) <= bias_band:
             reason = (f"within the scatter: both bracket ends ({info.fmt(a.value)}, {info.fmt(b.value)}) match the "
                       f"lab curve within the seed-to-seed spread of the bias ({bias_band:.1f} %)")
