@@ -36,9 +36,9 @@ from taichi_cbr.engine.constants import (
     MAX_BODIES,
     PERSISTENT_INT_FIELDS,
     PERSISTENT_SCALAR_FIELDS,
-    TEAM_SLOW_POLLS,
     PERSISTENT_VECTOR_FIELDS,
     SERVO_CFG_SIZE,
+    TEAM_SLOW_POLLS,
     vec3,
 )
 from taichi_cbr.engine.facets import FacetKernels

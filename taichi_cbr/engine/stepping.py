@@ -311,10 +311,10 @@ class SteppingKernels:
     @ti.func
     def _team_step_barrier(self, target):
         """:meth:`_team_barrier` between the phases of a step (no poll limit). A member that waited
-        ``team_slow_polls`` polls or more (:data:`TEAM_SLOW_POLLS`) (its partner was descheduled: a busy machine) records
-        the barrier in ``team_sync[3]`` (the earliest such ``target``, by atomic min). A member
-        reads it after a later barrier only, so every member sees the same record and they end
-        the launch after the same step (:meth:`_team_member`)."""
+        ``team_slow_polls`` polls or more (set to :data:`TEAM_SLOW_POLLS`; its partner was
+        descheduled: a busy machine) records the barrier in ``team_sync[3]`` (the earliest such
+        ``target``, by atomic min). A member reads it after a later barrier only, so every member
+        sees the same record and they end the launch after the same step (:meth:`_team_member`)."""
         arrived = ti.atomic_add(self.team_sync[0], 1) + 1
         polls = ti.i64(0)
         while arrived < target:

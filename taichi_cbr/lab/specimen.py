@@ -70,8 +70,8 @@ COMPACTION_MODES = ("stress", "height")
 # Top-up: the number of balls of a layer follows from the target porosity (eq. 17), but how
 # densely a seed's balls pack varies; a layer whose surface ends short of its target with the
 # plate touching nothing gets more balls of the same classes, in the layer's proportions, for the
-# missing height at the porosity the layer reached (as a lab adds material to a short layer), is
-# settled and compacted again. Measured (tiny, frictional, 2026-12-20, benchmarks/forming_seeds.py,
+# missing height (_Former.top_up; as a lab adds material to a short layer), is settled and
+# compacted again. Measured (tiny, frictional, 2026-12-20, benchmarks/forming_seeds.py,
 # seeds 1-10): 74 of 80 formings succeeded without it; all six failures were layer 3 ending
 # 2.5-11 mm short ("too few balls"). The balls added are recorded (LayerResult.top_up_balls).
 
@@ -473,7 +473,8 @@ class _Former:
         # the balls land within a settling stage
         zone_top = min(self.protocol.generation_tops[layer - 1] * self.mould_height,
                        short.surface_m + 3.0 * missing + 4.0 * r_max)
-        self.generate(layer, tuple(int(n) for n in counts), bottom=short.surface_m, top=zone_top, stage="top-up")
+        self.generate(layer, tuple(int(n) for n in counts), bottom=short.surface_m, top=zone_top,
+                      stage="top-up placement")
         self.record(layer, "top-up", t0s, t0w, f"{n_total} balls for the {missing * 1000:.1f} mm below the target "
                                                f"({in_layer} balls in the layer)")
         return n_total
