@@ -134,13 +134,20 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/diagnosis-suite")
     ap.add_argument("--workers", type=int, default=1, help="local pool size (0: this process)")
     ap.add_argument("--threads", type=int, default=1, help="CPU threads per simulation")
-    ap.add_argument("--held-out-rule", default="max", choices=("max", "scaled", "median"),
+    ap.add_argument("--held-out-rule", default="max", choices=("max", "scaled", "median", "median_cut"),
                     help="how the held-out seeds set the threshold (DiagnosisConfig.held_out_rule)")
+    ap.add_argument("--null-seeds", type=int, nargs="*", default=[],
+                    help="seeds of effect-free specimens that set the thresholds in place of the held-out seeds "
+                         "(DiagnosisConfig.null_seeds)")
     args = ap.parse_args(argv)
 
     effects = list(args.effects or EFFECTS)
     if set(args.seeds) & set(range(args.recording_seed, args.recording_seed + args.n)):
         ap.error("the recordings' seeds must differ from the diagnosis' seeds")
+    if set(args.null_seeds) & (set(args.seeds) | set(range(args.recording_seed, args.recording_seed + args.n))):
+        ap.error("the null seeds must differ from the diagnosis' seeds and the recordings' seeds")
+    variant = "" if args.held_out_rule == "max" else f"-{args.held_out_rule}"
+    variant += "-null" if args.null_seeds else ""
     out = os.path.abspath(args.out)
     os.makedirs(os.path.join(out, "recordings"), exist_ok=True)
     cache = os.path.join(out, "cache")
@@ -191,8 +198,10 @@ def main(argv=None) -> int:
         for k in key:
             name = os.path.splitext(os.path.basename(k["recording"]))[0]
             t1 = time.perf_counter()
-            res = diagnose(k["recording"], spec, preset=args.preset, config=DiagnosisConfig(seeds=tuple(args.seeds), held_out_rule=args.held_out_rule),
-                           penetration=pen, executor=executor, out_dir=os.path.join(out, "diagnoses" if args.held_out_rule == "max" else f"diagnoses-{args.held_out_rule}", name), cache_dir=cache,
+            res = diagnose(k["recording"], spec, preset=args.preset, config=DiagnosisConfig(seeds=tuple(args.seeds), held_out_rule=args.held_out_rule,
+                                                  null_seeds=tuple(args.null_seeds)),
+                           penetration=pen, executor=executor, out_dir=os.path.join(out, f"diagnoses{variant}", name),
+                           cache_dir=cache,
                            progress=lambda m: None)
             called = res.best["name"] if res.verdict == "explained" else (
                 "none" if res.verdict == "within_scatter" else "unexplained")
@@ -266,9 +275,10 @@ def main(argv=None) -> int:
         print(f"  {os.path.basename(r['recording'])}: {r['effect']}"
               + ("" if r["value"] is None else f" ({r['parameter']} = {r['value']:.3g})")
               + f" -> {r['diagnosis']}{fitted}; RMSE {r['rmse_before_percent']:.1f} -> {r['rmse_after_percent']:.1f} %")
-    suite_name = "suite.json" if args.held_out_rule == "max" else f"suite-{args.held_out_rule}.json"
+    suite_name = f"suite{variant}.json"
     with open(os.path.join(out, suite_name), "w") as fh:
-        json.dump({"preset": args.preset, "specimen": args.specimen, "seeds": args.seeds, "rows": rows,
+        json.dump({"preset": args.preset, "specimen": args.specimen, "seeds": args.seeds,
+                   "null_seeds": args.null_seeds, "held_out_rule": args.held_out_rule, "rows": rows,
                    "confusion_matrix": matrix, "correct": correct, "targets": targets, "n": len(rows), "planting_failed": skipped,
                    "planting_wall_s": t_plant,
                    "diagnosis_wall_s": diag_wall}, fh, indent=2, default=float)

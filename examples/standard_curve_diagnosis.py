@@ -50,9 +50,12 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=None, help="local pool size (default: CPU cores)")
     ap.add_argument("--max-simulated", type=int, default=None,
                     help="simulate only the N best-matching simulated candidates (default all)")
-    ap.add_argument("--held-out-rule", default="max", choices=("max", "scaled", "median"),
+    ap.add_argument("--held-out-rule", default="max", choices=("max", "scaled", "median", "median_cut"),
                     help="how the held-out seeds set the threshold (DiagnosisConfig.held_out_rule); "
                          "'scaled' writes into <out>/diagnosis-scaled and shares the simulations")
+    ap.add_argument("--null-seeds", type=int, nargs="*", default=[],
+                    help="effect-free seeds that set the thresholds in place of the held-out seeds "
+                         "(DiagnosisConfig.null_seeds); writes into <out>/diagnosis[-rule]-null")
     ap.add_argument("--out", default="runs/standard_curve")
     args = ap.parse_args(argv)
 
@@ -63,14 +66,15 @@ def main(argv=None) -> int:
     from taichi_cbr.studies.executor import get_executor
 
     out = Path(args.out)
-    diagnosis_dir = "diagnosis" if args.held_out_rule == "max" else f"diagnosis-{args.held_out_rule}"
+    diagnosis_dir = ("diagnosis" if args.held_out_rule == "max" else f"diagnosis-{args.held_out_rule}") + (
+        "-null" if args.null_seeds else "")
     recording = write_standard_curve(out / "standard_curve.csv")
     spec = named_specimen(args.specimen, porosity=default_porosity(args.specimen, args.preset))
     executor = get_executor(None, args.workers, threads_per_task=1)
     try:
         result = diagnose(recording, spec, preset=args.preset,
                           config=DiagnosisConfig(seeds=tuple(args.seeds), max_simulated_candidates=args.max_simulated,
-                                                 held_out_rule=args.held_out_rule),
+                                                 held_out_rule=args.held_out_rule, null_seeds=tuple(args.null_seeds)),
                           executor=executor, out_dir=out / diagnosis_dir, cache_dir=out / "diagnosis" / "cache")
     finally:
         executor.close()

@@ -801,7 +801,8 @@ def _add_diagnose_parser(subparsers) -> None:
             "transforms (seating, frame compliance: no simulation). (4) They are ranked by BIC = chi2 + k ln n with "
             "the seed scatter and the recording noise as the covariance; a candidate explains the mismatch when it "
             "beats the baseline by 6 and by more than it does on any held-out seed (each seed as an effect-free "
-            "recording against the others, with 3 or more seeds), a force factor alone by 2, and the baseline on "
+            "recording against the others, with 3 or more seeds; with --null-seeds, every null seed's specimen against all "
+            "the seeds), a force factor alone by 2, and the baseline on "
             "most seeds (paired). Writes "
             "diagnosis.json, diagnosis.png and report.html into --out; every simulation is kept under --cache "
             "(default OUT/cache), so a rerun resumes. Exit status: 0 explained or within the scatter, 1 unexplained, "
@@ -818,6 +819,10 @@ def _add_diagnose_parser(subparsers) -> None:
                    help="candidate to try (repeatable; default all)")
     p.add_argument("--max-simulated", type=int, metavar="N",
                    help="simulate only the N simulated candidates whose signature matches best (default all)")
+    p.add_argument("--null-seeds", type=int, nargs="*", default=[], metavar="SEED",
+                   help="seeds of effect-free baseline specimens, each diagnosed like the recording against the "
+                        "envelope of all --seeds, that set the thresholds in place of the held-out seeds (one "
+                        "forming and one penetration each)")
     p.add_argument("--noise", type=float, default=2.0, metavar="PERCENT",
                    help="least relative noise of a recording (used when its high-frequency residual is smaller and "
                         "no replicates are given)")
@@ -845,7 +850,8 @@ def _cmd_diagnose(args) -> int:
             raise ValueError(f"--threads must be >= 1, got {args.threads}")
         config = DiagnosisConfig(seeds=tuple(args.seeds), candidates=tuple(args.candidate) if args.candidate else None,
                                  depth_range_mm=tuple(args.depth_range), window_mm=args.window,
-                                 noise_fraction=args.noise / 100.0, max_simulated_candidates=args.max_simulated)
+                                 noise_fraction=args.noise / 100.0, max_simulated_candidates=args.max_simulated,
+                                 null_seeds=tuple(args.null_seeds))
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         protocol = _settings_protocol(args)
         executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)

@@ -125,6 +125,38 @@ def test_held_out_seeds_measure_what_a_candidate_buys_without_an_effect():
     assert gain > max(6.0, max(held["delta_bic"]["rolling"])) and 0.1 < fit["value"] < 0.4
 
 
+def test_null_seeds_meet_the_recordings_envelope_where_one_held_out_seed_sets_the_threshold():
+    """Null seeds are diagnosed against all S seeds, as the recording is: a diagnosis seed far from
+    the other two, held out against their narrow band, lets a force factor buy far more than it
+    buys on effect-free null seeds of the same population."""
+    from taichi_cbr.studies.diagnosis import DiagnosisConfig, DiagnosisError, _held_out_seeds, _Model
+
+    rng = np.random.default_rng(5)
+    d = np.arange(0.5, 8.01, 0.5)
+    m = 0.2 * d
+
+    def curves(levels):
+        return np.array([(1 + o) * m * (1 + rng.normal(0, 0.03, d.size)) for o in levels])
+
+    def model(per_seed):
+        return _Model(per_seed, [(d, f) for f in per_seed])
+
+    base = curves((0.0, 0.05, 0.6))  # the third seed far from the other two
+    null = curves((0.1, 0.2, 0.3))
+    rolling = get_candidates(["rolling"])[0]
+    nodes = [(v, model(base * (1 + 4 * v * d / 8))) for v in (0.03, 0.2, 0.5)]
+    fits = {"rolling": (rolling, "simulated", nodes)}
+    loo = _held_out_seeds(fits, model(base), d, 0.02)
+    held = _held_out_seeds(fits, model(base), d, 0.02, null_model=model(null))
+    assert loo["kind"] == "leave-one-seed-out" and held["kind"] == "null seeds"
+    assert len(held["delta_bic"]["rolling"]) == 3 and len(held["baseline_rmse_percent"]) == 3
+    assert max(held["delta_bic"]["rolling"]) < max(loo["delta_bic"]["rolling"]) / 3
+    assert DiagnosisConfig(seeds=(1, 2, 3), null_seeds=[4, 5]).null_seeds == (4, 5)
+    for bad in ((3, 4), (4, 4)):
+        with pytest.raises(DiagnosisError, match="null seeds must be distinct and not among the seeds"):
+            DiagnosisConfig(seeds=(1, 2, 3), null_seeds=bad)
+
+
 def test_candidate_table_declares_parameter_range_stage_signature_and_fit():
     from taichi_cbr import registry
 
@@ -301,3 +333,6 @@ def test_cli_diagnose_bad_input_exits_2(tmp_path, capsys):
     assert main(["diagnose", "--recording", short, "--specimen", "single-4.75", "--seeds", "1", "--out",
                  str(tmp_path / "o")]) == 2
     assert "at least 2 distinct seeds" in capsys.readouterr().err
+    assert main(["diagnose", "--recording", short, "--specimen", "single-4.75", "--seeds", "1", "2", "3",
+                 "--null-seeds", "3", "4", "--out", str(tmp_path / "o")]) == 2
+    assert "null seeds must be distinct and not among the seeds [1, 2, 3]" in capsys.readouterr().err

@@ -63,7 +63,7 @@ __all__ = ["DiagnosisError", "DiagnosisConfig", "DiagnosisResult", "diagnose", "
            "summary_lines", "VERDICTS"]
 
 VERDICTS = ("explained", "within_scatter", "unexplained")
-HELD_OUT_RULES = ("max", "scaled", "median")
+HELD_OUT_RULES = ("max", "scaled", "median", "median_cut")
 
 
 class DiagnosisError(CalibrationError):
@@ -82,9 +82,15 @@ class DiagnosisConfig:
     noise of a recording [-]; accept_delta_bic / nested_delta_bic: the criterion (module
     docstring); max_simulated_candidates: simulate only the best-matching ones (None: all);
     held_out_rule: how the held-out seeds set a candidate's threshold: ``"max"``, the largest dBIC
-    it reaches on a held-out seed, or ``"scaled"``, each held-out seed's dBIC divided by that seed's
+    it reaches on a held-out seed; ``"scaled"``, each held-out seed's dBIC divided by that seed's
     baseline chi^2 / n (at least 1): a seed far from the other S - 1 (their band is narrow) is
-    first scaled to an effect-free misfit, so that it alone cannot set the threshold.
+    first scaled to an effect-free misfit, so that it alone cannot set the threshold; ``"median"``,
+    the median of the held-out seeds' dBIC and RMSE cut; ``"median_cut"``, the largest dBIC and the
+    median RMSE cut (a cut is a ratio: a held-out seed that lies near the mean, with a small
+    baseline RMSE, reaches a large one while its dBIC stays small);
+    null_seeds: seeds (distinct from ``seeds``) of effect-free baseline specimens that are each
+    diagnosed like the recording, against the envelope of all ``seeds``, to set the thresholds in
+    place of the held-out seeds (empty: the held-out seeds, leave-one-seed-out).
     """
 
     seeds: tuple = (1, 2, 3)
@@ -96,6 +102,7 @@ class DiagnosisConfig:
     nested_delta_bic: float = 2.0
     max_simulated_candidates: int | None = None
     held_out_rule: str = "max"
+    null_seeds: tuple = ()
 
     def __post_init__(self):
         seeds = tuple(int(s) for s in self.seeds)
@@ -103,6 +110,11 @@ class DiagnosisConfig:
             raise DiagnosisError(f"a diagnosis needs at least 2 distinct seeds (the scatter of the simulation), "
                                  f"got {list(self.seeds)}")
         object.__setattr__(self, "seeds", seeds)
+        null = tuple(int(s) for s in self.null_seeds)
+        if len(set(null)) != len(null) or set(null) & set(seeds):
+            raise DiagnosisError(f"null seeds must be distinct and not among the seeds {list(seeds)}, "
+                                 f"got {list(self.null_seeds)}")
+        object.__setattr__(self, "null_seeds", null)
         if self.candidates is not None:
             try:
                 get_candidates(self.candidates)
@@ -256,23 +268,30 @@ def _subset(model: _Model, keep) -> _Model:
     return _Model(model.per_seed[keep], [model.curves[i] for i in keep])
 
 
-def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction: float) -> dict:
-    """Leave-one-seed-out: each seed's baseline curve as an effect-free 'recording' against the
-    other seeds, every candidate fitted to it as to the recording. Returns the baseline chi^2 of
-    each held-out seed and, per candidate, the dBIC it reaches on each: what fitting that
-    candidate buys on a specimen with no effect at all (needs S >= 3)."""
+def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction: float,
+                    null_model: _Model | None = None) -> dict:
+    """What fitting each candidate buys on a specimen with no effect at all. Without ``null_model``
+    (leave-one-seed-out, S >= 3): each seed's baseline curve as an effect-free 'recording' against
+    the other seeds. With it: each null seed's baseline curve against all S seeds, the envelope the
+    recording meets. Every candidate is fitted to it as to the recording. Returns the baseline chi^2
+    of each trial and, per candidate, the dBIC and RMSE cut it reaches on each."""
     n_seeds = base_model.per_seed.shape[0]
     n = base_model.per_seed.shape[1]
-    out = {"baseline_chi2": [], "delta_bic": {name: [] for name in cands_fits},
+    out = {"kind": "null seeds" if null_model is not None else "leave-one-seed-out",
+           "baseline_chi2": [], "baseline_rmse_percent": [], "delta_bic": {name: [] for name in cands_fits},
            "misfit_cut": {name: [] for name in cands_fits}}
-    for h in range(n_seeds):
-        keep = [i for i in range(n_seeds) if i != h]
-        y = base_model.per_seed[h]
+    if null_model is None:
+        trials = [([i for i in range(n_seeds) if i != h], base_model.per_seed[h]) for h in range(n_seeds)]
+    else:
+        trials = [(list(range(n_seeds)), y) for y in null_model.per_seed]
+    for keep, y in trials:
         env = sig.seed_envelope(at_mm, base_model.per_seed[keep])
         noise, _ = sig.recording_noise(at_mm, y, None, noise_fraction)
         scorer = _Scorer(y, env, noise)
         chi_base = scorer.misfit(env.mean_kN, False)[0]
         out["baseline_chi2"].append(chi_base)
+        rmse_base = rmse_percent(y, env.mean_kN)
+        out["baseline_rmse_percent"].append(rmse_base)
         for name, (c, kind, data) in cands_fits.items():
             if kind == "simulated":
                 fit = _fit_grid(c, [(v, _subset(m, keep)) for v, m in data], scorer)
@@ -280,7 +299,7 @@ def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction:
                 fit = _fit_post(c, data, scorer, keep)
             out["delta_bic"][name].append(chi_base - (fit["chi2"] + c.k * math.log(n)))
             rmse_fit = rmse_percent(y, fit["scale"] * fit["per_seed"].mean(axis=0))
-            out["misfit_cut"][name].append(rmse_percent(y, env.mean_kN) / max(rmse_fit, 1e-12))
+            out["misfit_cut"][name].append(rmse_base / max(rmse_fit, 1e-12))
     return out
 
 
@@ -364,10 +383,14 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         say(f"diagnose: {spec.name} · preset {protocol.name} · contact model {base.params.contact_model} · seeds "
             f"{', '.join(map(str, seeds))} · {lab.describe_depths()} · on {executor.describe()}")
         # 1. baseline and its scatter
-        res = runs.run([("baseline", base_setup, s) for s in seeds])
+        null_seeds = list(cfg.null_seeds)
+        res = runs.run([("baseline", base_setup, s) for s in seeds] + [("null", base_setup, s) for s in null_seeds])
         base_model = _model_from_results(res, "baseline", seeds, at, cfg.window_mm)
         if isinstance(base_model, Exception):
             raise DiagnosisError(f"the baseline cannot be run: {base_model}") from base_model
+        null_model = _model_from_results(res, "null", null_seeds, at, cfg.window_mm) if null_seeds else None
+        if isinstance(null_model, Exception):
+            raise DiagnosisError(f"a null seed cannot be run: {null_model}") from null_model
         env = sig.seed_envelope(at, base_model.per_seed)
         noise_all, noise_info = sig.recording_noise(lab.depth_mm, lab.force_kN,
                                                     lab.std_kN if len(lab.paths) > 1 else None, cfg.noise_fraction)
@@ -477,7 +500,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
 
     # 4. select: the threshold each candidate must pass is at least accept_delta_bic and at least what
     # it reaches on an effect-free held-out seed (leave-one-seed-out, S >= 3)
-    held_out = _held_out_seeds(fits, base_model, at, cfg.noise_fraction) if len(seeds) >= 3 else None
+    held_out = (_held_out_seeds(fits, base_model, at, cfg.noise_fraction, null_model)
+                if len(seeds) >= 3 or null_model is not None else None)
+    trials = "held-out seeds" if null_model is None else "null seeds"
     inflation = 1.0
     if held_out is not None:
         inflation = max(1.0, float(np.mean(held_out["baseline_chi2"])) / n)
@@ -491,13 +516,13 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         r["held_out_delta_bic"] = null
         cuts = held_out["misfit_cut"][r["name"]] if held_out is not None else []
         r["held_out_misfit_cut"] = cuts
-        pick = (lambda v: [float(np.median(v))] if v else []) if cfg.held_out_rule == "median" else list
-        r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + pick(null))
-        r["threshold_misfit_cut"] = max([1.0] + pick(cuts))
+        median = lambda v: [float(np.median(v))] if v else []  # noqa: E731
+        r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + (median(null) if cfg.held_out_rule == "median" else null))
+        r["threshold_misfit_cut"] = max([1.0] + (median(cuts) if cfg.held_out_rule in ("median", "median_cut") else cuts))
         r["accepted"] = bool(r["accepted"] and r["delta_bic_vs_baseline"] >= r["threshold_delta_bic"]
                              and r["misfit_cut"] > r["threshold_misfit_cut"])
         say(f"diagnose: candidate {r['name']}: dBIC {r['delta_bic_vs_baseline']:+.1f} against a threshold of "
-            f"{r['threshold_delta_bic']:.1f}" + (f" (held-out seeds {', '.join(f'{x:+.1f}' for x in null)})" if null else "")
+            f"{r['threshold_delta_bic']:.1f}" + (f" ({trials} {', '.join(f'{x:+.1f}' for x in null)})" if null else "")
             + f", RMSE cut {r['misfit_cut']:.2f}x against {r['threshold_misfit_cut']:.2f}x"
             + f", {r['seeds_improved']}/{len(seeds)} seeds better{' -> explains' if r['accepted'] else ''}")
     fitted_rows = [r for r in rows if r["status"] == "fitted"]
@@ -521,7 +546,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     elif p_base >= 0.01:
         verdict = "within_scatter"
         message = (f"within the simulation's scatter: nothing to add (baseline chi2 {chi_base:.1f} over {n} depths, "
-                   f"P = {p_base:.2g}{'' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the held-out seeds'}; "
+                   f"P = {p_base:.2g}{'' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the {trials}'}; "
                    f"no candidate improves the BIC beyond its threshold on most seeds)")
         rmse_after, model_after = rmse_base, env.mean_kN
     else:
@@ -533,7 +558,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         if scale_row["delta_bic_vs_baseline"] >= cfg.accept_delta_bic:
             looks = f"a common force factor x{a_scale:.2f} (a level the stiffness and density in range do not reach); " + looks
         message = (f"none of my candidates explains it (baseline chi2 {chi_base:.1f} over {n} depths, P = {p_base:.2g}"
-                   f"{'' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the held-out seeds'}); "
+                   f"{'' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the {trials}'}); "
                    f"the residual looks like: {looks}")
         rmse_after, model_after = rmse_base, env.mean_kN
     say(f"diagnose: {verdict}: {message}")
@@ -543,7 +568,10 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                    cache)
     data["held_out_seeds"] = None if held_out is None else {
         **held_out, "scatter_inflation": inflation,
-        "meaning": "each seed's baseline curve as an effect-free recording against the other seeds: its baseline "
+        "null_seeds": list(cfg.null_seeds),
+        "meaning": ("each null seed's baseline curve as an effect-free recording against all the seeds"
+                    if null_model is not None else
+                    "each seed's baseline curve as an effect-free recording against the other seeds") + ": its baseline "
                    "chi2 (mean / n = the factor the scatter is scaled by, at least 1) and the dBIC each candidate "
                    "reaches on it (a candidate must beat the largest, and accept_delta_bic, to be accepted)"}
     files = {}
