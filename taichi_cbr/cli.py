@@ -786,6 +786,7 @@ def _cmd_validate(args) -> int:
 
 def _add_diagnose_parser(subparsers) -> None:
     from taichi_cbr.studies.candidates import CANDIDATES
+    from taichi_cbr.studies.diagnosis import HELD_OUT_RULES
 
     p = subparsers.add_parser(
         "diagnose",
@@ -823,6 +824,10 @@ def _add_diagnose_parser(subparsers) -> None:
                    help="seeds of effect-free baseline specimens, each diagnosed like the recording against the "
                         "envelope of all --seeds, that set the thresholds in place of the held-out seeds (one "
                         "forming and one penetration each)")
+    p.add_argument("--held-out-rule", default="max", choices=HELD_OUT_RULES,
+                   help="how the held-out (or null) seeds set a candidate's thresholds: max = the largest dBIC and "
+                        "RMSE cut they reach, median_cut = the largest dBIC and the median cut, median = the medians, "
+                        "scaled = each dBIC scaled to an effect-free misfit first (docs/diagnosis.md)")
     p.add_argument("--noise", type=float, default=2.0, metavar="PERCENT",
                    help="least relative noise of a recording (used when its high-frequency residual is smaller and "
                         "no replicates are given)")
@@ -851,7 +856,7 @@ def _cmd_diagnose(args) -> int:
         config = DiagnosisConfig(seeds=tuple(args.seeds), candidates=tuple(args.candidate) if args.candidate else None,
                                  depth_range_mm=tuple(args.depth_range), window_mm=args.window,
                                  noise_fraction=args.noise / 100.0, max_simulated_candidates=args.max_simulated,
-                                 null_seeds=tuple(args.null_seeds))
+                                 null_seeds=tuple(args.null_seeds), held_out_rule=args.held_out_rule)
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         protocol = _settings_protocol(args)
         executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)

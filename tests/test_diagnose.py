@@ -321,6 +321,28 @@ def test_cli_diagnose_reads_the_cache_and_prints_the_verdict(planted, tmp_path, 
     assert data["best"]["name"] == "seating" and (tmp_path / "cli" / "report.html").exists()
 
 
+def test_cli_diagnose_with_a_null_seed_and_the_median_cut_rule(planted, tmp_path, capsys):
+    """--null-seeds: the effect-free specimen of another seed sets the
+    thresholds; --held-out-rule reaches the criterion. Both are recorded in diagnosis.json."""
+    from taichi_cbr.cli import main
+
+    _, cache, recs, _ = planted
+    args = ["diagnose", "--recording", recs["seating"], "--specimen", "single-4.75", "--porosity", "0.56", "--preset",
+            "tiny", "--contact-model", "linear", "--seeds", *map(str, SEEDS), "--speed", "50", "--workers", "0",
+            "--null-seeds", str(RECORDING_SEED), "--held-out-rule", "median_cut", "--cache", str(cache),
+            "--out", str(tmp_path / "cli"), "--quiet"]
+    for name in CANDIDATES_TESTED:
+        args += ["--candidate", name]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("explained: seating offset explains the mismatch")
+    data = json.loads((tmp_path / "cli" / "diagnosis.json").read_text())
+    held = data["held_out_seeds"]
+    assert held["kind"] == "null seeds" and held["null_seeds"] == [RECORDING_SEED] and len(held["baseline_chi2"]) == 1
+    assert data["parameters"]["config"]["held_out_rule"] == "median_cut"
+    assert data["parameters"]["config"]["null_seeds"] == [RECORDING_SEED]
+
+
 def test_cli_diagnose_bad_input_exits_2(tmp_path, capsys):
     from taichi_cbr.cli import main
 

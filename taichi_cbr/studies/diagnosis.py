@@ -21,8 +21,9 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    chi^2 + k ln n (n counted depths, k fitted parameters; the baseline has k = 0). A candidate
    *explains* the mismatch when its BIC is lower than the baseline's by at least
    ``accept_delta_bic`` (6: "strong") and by more than it reaches on any held-out seed (S >= 3:
-   each seed's baseline curve as an effect-free recording against the other seeds; its RMSE cut
-   must also exceed the cut it reaches there), lower than that of a common force factor alone by at least
+   each seed's baseline curve as an effect-free recording against the other seeds; or, with
+   ``null_seeds``, on every effect-free specimen of those seeds against all S; its RMSE cut must
+   also exceed the cut it reaches there; ``held_out_rule`` reads these), lower than that of a common force factor alone by at least
    ``nested_delta_bic`` (2) when it fits such a factor too, and its paired per-seed misfit (same
    seeds, same specimens, each seed's curve with its own force factor) is lower than the baseline's,
    in chi^2 and in RMSE, on more than half of the seeds, and its RMSE is lower than the baseline's. The held-out seeds' mean baseline chi^2 / n (at least 1) scales
@@ -60,7 +61,7 @@ from taichi_cbr.studies.diagnosis_runs import Runs as _Runs
 from taichi_cbr.studies.diagnosis_runs import simulated_curves
 
 __all__ = ["DiagnosisError", "DiagnosisConfig", "DiagnosisResult", "diagnose", "rmse_percent", "simulated_curves",
-           "summary_lines", "VERDICTS"]
+           "summary_lines", "VERDICTS", "HELD_OUT_RULES"]
 
 VERDICTS = ("explained", "within_scatter", "unexplained")
 HELD_OUT_RULES = ("max", "scaled", "median", "median_cut")

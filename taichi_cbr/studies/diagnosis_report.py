@@ -86,12 +86,13 @@ def diagnosis_record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_in
         "located": located, "features": bands,
         "criterion": {"definition": "chi2 = r^T C^-1 r, C = (1 + 1/S) (tau^2 m m^T + rho^2 diag(sigma_j^2)) + "
                                     "diag(noise^2); BIC = chi2 + k ln n; explains: dBIC vs baseline >= accept_delta_bic "
-                                    "and >= the dBIC the candidate reaches on every held-out seed (S >= 3), RMSE cut above the "
-                                    "cut it reaches there, vs the "
+                                    "and >= the dBIC the candidate reaches on every held-out seed (S >= 3) or null seed, RMSE "
+                                    "cut above the cut it reaches there (as held_out_rule reads them), vs the "
                                     "force factor alone >= nested_delta_bic (candidates that fit one), better on more "
                                     "than half of the seeds in chi2 and RMSE (paired, each seed with its own force factor), RMSE below "
                                     "the baseline's", "n": n,
-                      "accept_delta_bic": cfg.accept_delta_bic, "nested_delta_bic": cfg.nested_delta_bic},
+                      "accept_delta_bic": cfg.accept_delta_bic, "nested_delta_bic": cfg.nested_delta_bic,
+                      "held_out_rule": cfg.held_out_rule, "null_seeds": list(cfg.null_seeds)},
         "force_factor_reference": scale_row,
         "candidates": rows, "counts": dict(counts), "wall_s": wall,
     }
