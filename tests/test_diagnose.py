@@ -322,8 +322,8 @@ def test_cli_diagnose_reads_the_cache_and_prints_the_verdict(planted, tmp_path, 
 
 
 def test_cli_diagnose_with_a_null_seed_and_the_median_cut_rule(planted, tmp_path, capsys):
-    """--null-seeds: the effect-free specimen of another seed sets the
-    thresholds; --held-out-rule reaches the criterion. Both are recorded in diagnosis.json."""
+    """--null-seeds: the effect-free specimen of another seed sets the thresholds (with two seeds,
+    where no seed can be held out); --held-out-rule reaches the criterion; both are recorded."""
     from taichi_cbr.cli import main
 
     _, cache, recs, _ = planted
