@@ -116,6 +116,7 @@ def main(argv=None) -> int:
     from taichi_cbr.lab.specimen import default_porosity, get_protocol
     from taichi_cbr.lab.transforms import Seating
     from taichi_cbr.studies.calibration import lab_like_recording
+    from taichi_cbr.studies.diagnosis import HELD_OUT_RULES
     from taichi_cbr.studies.candidates import BaseSetup
     from taichi_cbr.studies.diagnosis import DiagnosisConfig, diagnose
     from taichi_cbr.studies.executor import get_executor
@@ -134,7 +135,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/diagnosis-suite")
     ap.add_argument("--workers", type=int, default=1, help="local pool size (0: this process)")
     ap.add_argument("--threads", type=int, default=1, help="CPU threads per simulation")
-    ap.add_argument("--held-out-rule", default="max", choices=("max", "scaled", "median", "median_cut"),
+    ap.add_argument("--held-out-rule", default="max", choices=HELD_OUT_RULES,
                     help="how the held-out seeds set the threshold (DiagnosisConfig.held_out_rule)")
     ap.add_argument("--null-seeds", type=int, nargs="*", default=[],
                     help="seeds of effect-free specimens that set the thresholds in place of the held-out seeds "

@@ -43,6 +43,8 @@ def write_standard_curve(path: Path, spacing_mm: float = 0.5) -> Path:
 
 
 def main(argv=None) -> int:
+    from taichi_cbr.studies.diagnosis import HELD_OUT_RULES
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--specimen", default="gradation-one")
     ap.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"))
@@ -50,7 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=None, help="local pool size (default: CPU cores)")
     ap.add_argument("--max-simulated", type=int, default=None,
                     help="simulate only the N best-matching simulated candidates (default all)")
-    ap.add_argument("--held-out-rule", default="max", choices=("max", "scaled", "median", "median_cut"),
+    ap.add_argument("--held-out-rule", default="max", choices=HELD_OUT_RULES,
                     help="how the held-out seeds set the threshold (DiagnosisConfig.held_out_rule); "
                          "'scaled' writes into <out>/diagnosis-scaled and shares the simulations")
     ap.add_argument("--null-seeds", type=int, nargs="*", default=[],

@@ -338,7 +338,7 @@ def test_cli_diagnose_with_a_null_seed_and_the_median_cut_rule(planted, tmp_path
     assert out.startswith("explained: seating offset explains the mismatch")
     data = json.loads((tmp_path / "cli" / "diagnosis.json").read_text())
     held = data["held_out_seeds"]
-    assert held["kind"] == "null seeds" and held["null_seeds"] == [RECORDING_SEED] and len(held["baseline_chi2"]) == 1
+    assert held["kind"] == "null seeds" and len(held["baseline_chi2"]) == 1
     assert data["parameters"]["config"]["held_out_rule"] == "median_cut"
     assert data["parameters"]["config"]["null_seeds"] == [RECORDING_SEED]
 

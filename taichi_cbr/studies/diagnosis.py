@@ -517,9 +517,13 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         r["held_out_delta_bic"] = null
         cuts = held_out["misfit_cut"][r["name"]] if held_out is not None else []
         r["held_out_misfit_cut"] = cuts
-        median = lambda v: [float(np.median(v))] if v else []  # noqa: E731
-        r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + (median(null) if cfg.held_out_rule == "median" else null))
-        r["threshold_misfit_cut"] = max([1.0] + (median(cuts) if cfg.held_out_rule in ("median", "median_cut") else cuts))
+        if cfg.held_out_rule == "median":
+            null_used = [float(np.median(null))] if null else []
+        else:
+            null_used = list(null)
+        cuts_used = [float(np.median(cuts))] if cuts and cfg.held_out_rule in ("median", "median_cut") else list(cuts)
+        r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + null_used)
+        r["threshold_misfit_cut"] = max([1.0] + cuts_used)
         r["accepted"] = bool(r["accepted"] and r["delta_bic_vs_baseline"] >= r["threshold_delta_bic"]
                              and r["misfit_cut"] > r["threshold_misfit_cut"])
         say(f"diagnose: candidate {r['name']}: dBIC {r['delta_bic_vs_baseline']:+.1f} against a threshold of "
@@ -569,7 +573,6 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                    cache)
     data["held_out_seeds"] = None if held_out is None else {
         **held_out, "scatter_inflation": inflation,
-        "null_seeds": list(cfg.null_seeds),
         "meaning": ("each null seed's baseline curve as an effect-free recording against all the seeds"
                     if null_model is not None else
                     "each seed's baseline curve as an effect-free recording against the other seeds") + ": its baseline "
