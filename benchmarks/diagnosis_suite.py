@@ -16,7 +16,11 @@ effect: the chi^2 of their difference under the diagnosis' covariance says wheth
 change lies beyond the simulation's scatter (P < 0.01), and the targets (right effect named, RMSE
 cut, effect-free recordings within the scatter, no effect named that is not there) are counted
 on those, as the issue states them. Effects, in the order they are drawn for i = 0, 1, ...: see
-EFFECTS. A rerun into the same --out reuses every simulation.
+EFFECTS. With --twins every twin is also read like a lab (its own offset and noise) and diagnosed
+as an effect-free recording: more effect-free recordings at no simulation cost. With
+--with-porosity each diagnosis is given its recorded specimen's formed porosity, as a lab
+measures it (a planted density is then no longer concealed and counts as effect-free). A rerun into
+the same --out reuses every simulation.
 """
 
 from __future__ import annotations
@@ -57,7 +61,8 @@ def _plant_all(planned, base, cache, executor, progress):
     """The planted records (depth mm, force kN) of all recordings, before lab-side reading, each
     with its twin (the same specimen seed without the effect), run as one batch through the
     executor (specimens formed once, in parallel, then the penetrations). ``planned``: [(effect,
-    value, seed)]. Returns per recording ``((d, f), twin)`` or the Exception that stopped it."""
+    value, seed)]. Returns per recording ``((d, f), twin, porosity)`` (porosity: the formed
+    porosity of the twin's and of the planted specimen) or the Exception that stopped it."""
     from taichi_cbr.lab.transforms import FrameCompliance, Seating
     from taichi_cbr.studies.candidates import RunSetup, get_candidates
     from taichi_cbr.studies.diagnosis_runs import Runs
@@ -77,14 +82,40 @@ def _plant_all(planned, base, cache, executor, progress):
         if bad is not None:
             out.append(bad)
             continue
+        porosity = {"specimen_porosity": (twin.get("forming") or {}).get("porosity"),
+                    "planted_specimen_porosity": (planted.get("forming") or {}).get("porosity")}
         twin = (np.asarray(twin["depth_mm"], float), np.asarray(twin["force_kN"], float))
         d, f = np.asarray(planted["depth_mm"], float), np.asarray(planted["force_kN"], float)
         if effect == "seating":
             d, f = Seating(value, 0.5).apply(d, f)
         elif effect == "frame_compliance":
             d, f = FrameCompliance(value / max(float(np.max(f)), 1e-9)).apply(d, f)
-        out.append(((d, f), twin))
+        out.append(((d, f), twin, porosity))
     return out
+
+
+def _read_like_a_lab(curve, shift_mm: float, rng):
+    """A simulated curve read as a lab reads it: seated ``shift_mm`` late, sampled every 0.5 mm
+    (studies/calibration.py lab_like_recording), with NOISE_FRACTION multiplicative noise drawn
+    from ``rng``. Returns ``(depth_mm, force_kN)``."""
+    from taichi_cbr.lab.transforms import Seating
+    from taichi_cbr.studies.calibration import lab_like_recording
+
+    d, f = Seating(shift_mm, 0.0).apply(np.maximum(curve[0], 0.0), curve[1])
+    d, f = np.concatenate([[0.0], d]), np.concatenate([[0.0], f])
+    depth, force = lab_like_recording(d, f)
+    force = np.maximum(force * (1 + rng.normal(0, NOISE_FRACTION, force.size)), 0.0)
+    force[0] = 0.0
+    return depth, force
+
+
+def _porosity_note(row) -> str:
+    """The recorded specimen's formed porosity against the mean of the diagnosis seeds' specimens:
+    forming scatter alone makes a recorded specimen denser or looser than the seeds."""
+    p, seeds = row.get("planted_specimen_porosity"), row.get("seeds_porosity") or []
+    if p is None or not seeds or any(x is None for x in seeds):
+        return ""
+    return f"; specimen porosity {p:.3f} ({p - float(np.mean(seeds)):+.3f} against the seeds' {np.mean(seeds):.3f})"
 
 
 def planted_change(result, planted, twin, window_mm: float) -> dict:
@@ -114,8 +145,6 @@ def main(argv=None) -> int:
     from taichi_cbr.lab.penetration import PenetrationConfig
     from taichi_cbr.lab.recording import write_curve_csv
     from taichi_cbr.lab.specimen import default_porosity, get_protocol
-    from taichi_cbr.lab.transforms import Seating
-    from taichi_cbr.studies.calibration import lab_like_recording
     from taichi_cbr.studies.diagnosis import HELD_OUT_RULES
     from taichi_cbr.studies.candidates import BaseSetup
     from taichi_cbr.studies.diagnosis import DiagnosisConfig, diagnose
@@ -140,6 +169,13 @@ def main(argv=None) -> int:
     ap.add_argument("--null-seeds", type=int, nargs="*", default=[],
                     help="seeds of effect-free specimens that set the thresholds in place of the held-out seeds "
                          "(DiagnosisConfig.null_seeds)")
+    ap.add_argument("--twins", action="store_true",
+                    help="also diagnose each planted recording's effect-free twin (its specimen seed without the "
+                         "effect, read with its own offset and noise) as an effect-free recording: more effect-free "
+                         "recordings at no simulation cost")
+    ap.add_argument("--with-porosity", action="store_true",
+                    help="give each diagnosis the recorded specimen's formed porosity, as a lab measures it "
+                         "(DiagnosisConfig.recorded_porosity): the baseline is formed to it, density is no candidate")
     args = ap.parse_args(argv)
 
     effects = list(args.effects or EFFECTS)
@@ -149,6 +185,8 @@ def main(argv=None) -> int:
         ap.error("the null seeds must differ from the diagnosis' seeds and the recordings' seeds")
     variant = "" if args.held_out_rule == "max" else f"-{args.held_out_rule}"
     variant += "-null" if args.null_seeds else ""
+    variant += "-twins" if args.twins else ""
+    variant += "-porosity" if args.with_porosity else ""
     out = os.path.abspath(args.out)
     os.makedirs(os.path.join(out, "recordings"), exist_ok=True)
     cache = os.path.join(out, "cache")
@@ -176,22 +214,34 @@ def main(argv=None) -> int:
                 print(f"suite: rec-{i:02d}: planting {effect} failed ({type(exc).__name__}: {exc}); left out",
                       flush=True)
                 continue
-            (d, f), twin = planted_curves
+            (d, f), twin, porosity = planted_curves
             d_planted, f_planted = d, f
             shift = float(rng.uniform(*NUISANCE_SHIFT_MM))
-            d, f = Seating(shift, 0.0).apply(np.maximum(d, 0.0), f)
-            d, f = np.concatenate([[0.0], d]), np.concatenate([[0.0], f])
-            depth, force = lab_like_recording(d, f)
-            force = np.maximum(force * (1 + rng.normal(0, NOISE_FRACTION, force.size)), 0.0)
-            force[0] = 0.0
+            depth, force = _read_like_a_lab((d, f), shift, rng)
             path = os.path.join(out, "recordings", f"rec-{i:02d}.csv")
             write_curve_csv(path, depth, force)
             planted[path] = ((d_planted, f_planted), twin)
             key.append({"recording": path, "effect": effect,
                         "parameter": None if EFFECTS[effect] is None else EFFECTS[effect][0], "value": value,
-                        "specimen_seed": seed, "nuisance_seating_shift_mm": shift, "noise_fraction": NOISE_FRACTION})
+                        "specimen_seed": seed, "nuisance_seating_shift_mm": shift, "noise_fraction": NOISE_FRACTION,
+                        **porosity})
             print(f"suite: planted rec-{i:02d}: {effect}"
                   + ("" if value is None else f" {EFFECTS[effect][0]} = {value:.3g}") + f" (seed {seed})", flush=True)
+        if args.twins:  # drawn from their own stream, after every recording: the recordings stay the same
+            rng_twins = np.random.default_rng([args.draw_seed, 1])
+            for k in [k for k in key if k["effect"] != "none"]:
+                name = "twin-" + os.path.basename(k["recording"])[len("rec-"):]
+                twin = planted[k["recording"]][1]
+                path = os.path.join(out, "recordings", name)
+                shift = float(rng_twins.uniform(*NUISANCE_SHIFT_MM))
+                depth, force = _read_like_a_lab(twin, shift, rng_twins)
+                write_curve_csv(path, depth, force)
+                planted[path] = (twin, twin)
+                key.append({"recording": path, "effect": "none", "parameter": None, "value": None,
+                            "specimen_seed": k["specimen_seed"], "nuisance_seating_shift_mm": shift,
+                            "noise_fraction": NOISE_FRACTION, "twin_of": k["recording"],
+                            "specimen_porosity": k["specimen_porosity"],
+                            "planted_specimen_porosity": k["specimen_porosity"]})
         t_plant = time.perf_counter() - t0
         with open(os.path.join(out, "answer_key.json"), "w") as fh:
             json.dump(key, fh, indent=2)
@@ -199,8 +249,9 @@ def main(argv=None) -> int:
         for k in key:
             name = os.path.splitext(os.path.basename(k["recording"]))[0]
             t1 = time.perf_counter()
-            res = diagnose(k["recording"], spec, preset=args.preset, config=DiagnosisConfig(seeds=tuple(args.seeds), held_out_rule=args.held_out_rule,
-                                                  null_seeds=tuple(args.null_seeds)),
+            res = diagnose(k["recording"], spec, preset=args.preset, config=DiagnosisConfig(
+                               seeds=tuple(args.seeds), held_out_rule=args.held_out_rule, null_seeds=tuple(args.null_seeds),
+                               recorded_porosity=k["planted_specimen_porosity"] if args.with_porosity else None),
                            penetration=pen, executor=executor, out_dir=os.path.join(out, f"diagnoses{variant}", name),
                            cache_dir=cache,
                            progress=lambda m: None)
@@ -208,12 +259,15 @@ def main(argv=None) -> int:
                 "none" if res.verdict == "within_scatter" else "unexplained")
             c = res.data["counts"]
             change = planted_change(res, *planted[k["recording"]], DiagnosisConfig().window_mm)
-            rows.append({**k, "diagnosis": called, "planted_change": change, "verdict": res.verdict, "message": res.message,
+            # with the measured porosity given, a planted density is no longer concealed: nothing is to be named
+            expected = "none" if args.with_porosity and k["effect"] == "density" else k["effect"]
+            rows.append({**k, "expected": expected, "diagnosis": called, "planted_change": change, "verdict": res.verdict, "message": res.message,
                          "fitted": None if res.best is None else res.best["fitted"],
                          "rmse_before_percent": res.data["rmse_before_percent"],
                          "rmse_after_percent": res.data["rmse_after_percent"],
                          "simulations_run": c["simulations_run"], "simulations_from_disk": c["simulations_from_disk"],
-                         "specimens_formed": c["specimens_formed"], "wall_s": time.perf_counter() - t1})
+                         "specimens_formed": c["specimens_formed"], "wall_s": time.perf_counter() - t1,
+                         "seeds_porosity": res.data["baseline"].get("porosity_per_seed")})
             print(f"suite: {name}: planted {k['effect']} -> {called}: {res.message}", flush=True)
     finally:
         executor.close()
@@ -224,17 +278,17 @@ def main(argv=None) -> int:
     planted_labels = [e for e in labels if any(r["effect"] == e for r in rows)]
     matrix = {p: {c: sum(1 for r in rows if r["effect"] == p and r["diagnosis"] == c) for c in called_labels}
               for p in planted_labels}
-    correct = sum(1 for r in rows if r["diagnosis"] == r["effect"])
+    correct = sum(1 for r in rows if r["diagnosis"] == r["expected"])
     w = max(len(x) for x in called_labels + planted_labels) + 1
     print("\nconfusion matrix (rows: planted effect, columns: diagnosis; none = within the scatter)")
     print(" " * w + "".join(f"{c[:w - 1]:>{w}}" for c in called_labels))
     for p in planted_labels:
         print(f"{p:<{w}}" + "".join(f"{matrix[p][c]:>{w}}" for c in called_labels))
     # the issue's targets: on the recordings whose planted change lies beyond the scatter
-    beyond = [r for r in rows if r["effect"] != "none" and r["planted_change"]["beyond_scatter"]]
-    free = [r for r in rows if r["effect"] == "none"]
-    wrong = [r for r in rows if r["verdict"] == "explained" and r["diagnosis"] != r["effect"]]
-    right = [r for r in beyond if r["diagnosis"] == r["effect"]]
+    beyond = [r for r in rows if r["expected"] != "none" and r["planted_change"]["beyond_scatter"]]
+    free = [r for r in rows if r["expected"] == "none"]
+    wrong = [r for r in rows if r["verdict"] == "explained" and r["diagnosis"] != r["expected"]]
+    right = [r for r in beyond if r["diagnosis"] == r["expected"]]
     cuts = [r["rmse_before_percent"] / max(r["rmse_after_percent"], 1e-12) for r in beyond]
     targets = {
         "beyond_scatter": len(beyond), "named_right": len(right),
@@ -243,6 +297,8 @@ def main(argv=None) -> int:
         "rmse_cut_at_least_3x": sum(c >= 3.0 for c in cuts),
         "effect_free": len(free), "effect_free_within_scatter": sum(r["verdict"] == "within_scatter" for r in free),
         "named_wrongly": len(wrong),
+        "twins": sum("twin_of" in r for r in rows),
+        "twins_within_scatter": sum(r["verdict"] == "within_scatter" for r in rows if "twin_of" in r),
     }
     print(f"\nplanted change beyond the scatter (chi2 of planted minus twin under the diagnosis' covariance, "
           f"P < 0.01): {len(beyond)} of {sum(r['effect'] != 'none' for r in rows)} recordings with an effect")
@@ -256,6 +312,9 @@ def main(argv=None) -> int:
           f"({', '.join(f'{c:.1f}x' for c in cuts) or '-'}); effect-free within the scatter "
           f"{targets['effect_free_within_scatter']}/{len(free)} (target 90 %); effects named that are not there: "
           f"{len(wrong)} (target 0)")
+    if targets["twins"]:
+        print(f"of the effect-free recordings, the planted recordings' twins: {targets['twins_within_scatter']}/"
+              f"{targets['twins']} within the scatter")
     before = np.array([r["rmse_before_percent"] for r in rows])
     after = np.array([r["rmse_after_percent"] for r in rows])
     print(f"\ncorrect: {correct}/{len(rows)}" + (f" ({len(skipped)} recording(s) left out: planting failed)"
@@ -275,7 +334,8 @@ def main(argv=None) -> int:
         fitted = "" if not r["fitted"] else " " + ", ".join(f"{k}={v:.3g}" for k, v in r["fitted"].items())
         print(f"  {os.path.basename(r['recording'])}: {r['effect']}"
               + ("" if r["value"] is None else f" ({r['parameter']} = {r['value']:.3g})")
-              + f" -> {r['diagnosis']}{fitted}; RMSE {r['rmse_before_percent']:.1f} -> {r['rmse_after_percent']:.1f} %")
+              + f" -> {r['diagnosis']}{fitted}; RMSE {r['rmse_before_percent']:.1f} -> {r['rmse_after_percent']:.1f} %"
+              + _porosity_note(r))
     suite_name = f"suite{variant}.json"
     with open(os.path.join(out, suite_name), "w") as fh:
         json.dump({"preset": args.preset, "specimen": args.specimen, "seeds": args.seeds,

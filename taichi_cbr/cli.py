@@ -831,6 +831,9 @@ def _add_diagnose_parser(subparsers) -> None:
     p.add_argument("--noise", type=float, default=2.0, metavar="PERCENT",
                    help="least relative noise of a recording (used when its high-frequency residual is smaller and "
                         "no replicates are given)")
+    p.add_argument("--recorded-porosity", type=float, metavar="N",
+                   help="porosity measured on the recorded specimen (1 - dry density / grain density): the baseline "
+                        "is formed to it and density is no candidate (one probe forming per seed)")
     p.add_argument("--out", default="runs/diagnosis", help="output folder")
     p.add_argument("--cache", metavar="DIR", help="folder of simulations and formed specimens (default OUT/cache)")
     p.add_argument("--threads", type=int, default=1, metavar="N", help="CPU threads per simulation")
@@ -856,7 +859,8 @@ def _cmd_diagnose(args) -> int:
         config = DiagnosisConfig(seeds=tuple(args.seeds), candidates=tuple(args.candidate) if args.candidate else None,
                                  depth_range_mm=tuple(args.depth_range), window_mm=args.window,
                                  noise_fraction=args.noise / 100.0, max_simulated_candidates=args.max_simulated,
-                                 null_seeds=tuple(args.null_seeds), held_out_rule=args.held_out_rule)
+                                 null_seeds=tuple(args.null_seeds), held_out_rule=args.held_out_rule,
+                                 recorded_porosity=args.recorded_porosity)
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         protocol = _settings_protocol(args)
         executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)

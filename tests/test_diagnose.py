@@ -192,6 +192,8 @@ def test_bad_settings_and_recordings_give_clear_errors(tmp_path):
         DiagnosisConfig(seeds=(1,))
     with pytest.raises(DiagnosisError, match="unknown candidate"):
         DiagnosisConfig(candidates=("nothing",))
+    with pytest.raises(DiagnosisError, match=r"recorded_porosity must be in \(0.2, 0.8\).*got 40"):
+        DiagnosisConfig(recorded_porosity=40)
     run = dict(preset="tiny", executor=SerialExecutor(), progress=False, config=DiagnosisConfig(seeds=(1, 2)))
     with pytest.raises(RecordingError, match="missing.csv: file not found"):
         diagnose(str(tmp_path / "missing.csv"), spec, **run)
@@ -281,6 +283,9 @@ def test_a_planted_rolling_resistance_is_diagnosed_as_rolling(planted):
     data = json.loads((planted[0] / "rolling" / "diagnosis.json").read_text())
     assert data["verdict"] == "explained" and data["seeds"] == list(SEEDS)
     assert {c["name"] for c in data["candidates"]} == set(CANDIDATES_TESTED)
+    # the seeds' formed specimens, for a recording of known density to be compared with
+    assert len(data["baseline"]["porosity_per_seed"]) == len(SEEDS)
+    assert all(0.3 < p < 0.7 for p in data["baseline"]["porosity_per_seed"])
     assert (planted[0] / "rolling" / "diagnosis.png").stat().st_size > 10_000
     assert any("candidate rolling" in ln for ln in lines)
 
@@ -341,6 +346,29 @@ def test_cli_diagnose_with_a_null_seed_and_the_median_cut_rule(planted, tmp_path
     assert held["kind"] == "null seeds" and len(held["baseline_chi2"]) == 1
     assert data["parameters"]["config"]["held_out_rule"] == "median_cut"
     assert data["parameters"]["config"]["null_seeds"] == [RECORDING_SEED]
+
+
+def test_cli_diagnose_forms_the_baseline_to_the_recorded_porosity(planted, tmp_path, capsys):
+    """--recorded-porosity: the seeds formed at the specimen's target (the baseline of the tests
+    above, from disk) show how far forming lands from it; the baseline is re-formed at the target
+    that brings their mean to the lab's porosity, and density is no candidate."""
+    from taichi_cbr.cli import main
+
+    _, cache, recs, _ = planted
+    recorded = 0.51  # the two seeds reach about 0.52 at the target 0.56
+    args = ["diagnose", "--recording", recs["none"], "--specimen", "single-4.75", "--porosity", "0.56", "--preset",
+            "tiny", "--contact-model", "linear", "--seeds", *map(str, SEEDS), "--speed", "50", "--workers", "0",
+            "--recorded-porosity", str(recorded), "--candidate", "seating", "--candidate", "density",
+            "--cache", str(cache), "--out", str(tmp_path / "cli"), "--quiet"]
+    assert main(args) in (0, 1)
+    data = json.loads((tmp_path / "cli" / "diagnosis.json").read_text())
+    match = data["baseline"]["recorded_porosity"]
+    assert match["recorded"] == recorded and match["probe_target"] == 0.56
+    assert match["target"] == pytest.approx(0.56 + recorded - np.mean(match["probe_porosity_per_seed"]))
+    assert data["parameters"]["specimen"]["porosity"] == pytest.approx(match["target"])
+    assert match["formed_mean"] == pytest.approx(recorded, abs=0.008)
+    assert data["baseline"]["porosity_per_seed"] != match["probe_porosity_per_seed"]
+    assert [c["name"] for c in data["candidates"]] == ["seating"]
 
 
 def test_cli_diagnose_bad_input_exits_2(tmp_path, capsys):

@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -91,7 +91,13 @@ class DiagnosisConfig:
     baseline RMSE, reaches a large one while its dBIC stays small);
     null_seeds: seeds (distinct from ``seeds``) of effect-free baseline specimens that are each
     diagnosed like the recording, against the envelope of all ``seeds``, to set the thresholds in
-    place of the held-out seeds (empty: the held-out seeds, leave-one-seed-out).
+    place of the held-out seeds (empty: the held-out seeds, leave-one-seed-out);
+    recorded_porosity: the porosity the lab measured on the recorded specimen (from its dry
+    density and the grains' density) [-], in (0.2, 0.8), or None: the baseline is then formed at
+    the target that brings the seeds' mean porosity to it (one probe forming per seed at the
+    specimen's own target shows the shift), and density is no candidate. Forming scatter alone
+    makes a recorded specimen denser or looser than the seeds (tiny: a porosity sd of about
+    0.01 between seeds), and the density candidate fits that.
     """
 
     seeds: tuple = (1, 2, 3)
@@ -104,6 +110,7 @@ class DiagnosisConfig:
     max_simulated_candidates: int | None = None
     held_out_rule: str = "max"
     null_seeds: tuple = ()
+    recorded_porosity: float | None = None
 
     def __post_init__(self):
         seeds = tuple(int(s) for s in self.seeds)
@@ -135,6 +142,9 @@ class DiagnosisConfig:
                 raise DiagnosisError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.held_out_rule not in HELD_OUT_RULES:
             raise DiagnosisError(f"held_out_rule must be one of {', '.join(HELD_OUT_RULES)}, got {self.held_out_rule!r}")
+        if self.recorded_porosity is not None and not 0.2 < float(self.recorded_porosity) < 0.8:
+            raise DiagnosisError(f"recorded_porosity must be in (0.2, 0.8) (a porosity, not a percentage), "
+                                 f"got {self.recorded_porosity!r}")
         if self.max_simulated_candidates is not None and int(self.max_simulated_candidates) < 0:
             raise DiagnosisError(f"max_simulated_candidates must be >= 0, got {self.max_simulated_candidates!r}")
 
@@ -167,6 +177,7 @@ class _Model:
 
     per_seed: np.ndarray
     curves: list  # [(depth_mm, force_kN)] per seed
+    porosity: list | None = None  # the formed specimen's porosity per seed, where the run records it
 
     @property
     def mean(self) -> np.ndarray:
@@ -266,7 +277,8 @@ def _fit_post(c: Candidate, grid: list, scorer: _Scorer, keep=None) -> dict:
 
 
 def _subset(model: _Model, keep) -> _Model:
-    return _Model(model.per_seed[keep], [model.curves[i] for i in keep])
+    return _Model(model.per_seed[keep], [model.curves[i] for i in keep],
+                  None if model.porosity is None else [model.porosity[i] for i in keep])
 
 
 def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction: float,
@@ -306,18 +318,44 @@ def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction:
 
 # ----------------------------------------------------------------------------- the diagnosis
 def _model_from_results(results: dict, label: str, seeds, at_mm, window_mm) -> _Model | Exception:
-    per_seed, curves = [], []
+    per_seed, curves, porosity = [], [], []
     for s in seeds:
         r = results.get((label, s))
         if isinstance(r, Exception):
             return r
+        porosity.append((r.get("forming") or {}).get("porosity"))
         d, f = np.asarray(r["depth_mm"], float), np.asarray(r["force_kN"], float)
         if d.size == 0 or d.max() < at_mm[-1] - 0.05:
             return DiagnosisError(f"{label} seed {s}: the curve ends at {0 if d.size == 0 else d.max():.2f} mm, "
                                   f"before {at_mm[-1]:g} mm")
         per_seed.append(sample_curve(d, f, at_mm, window_mm))
         curves.append((d, f))
-    return _Model(np.asarray(per_seed), curves)
+    return _Model(np.asarray(per_seed), curves, porosity)
+
+
+def _match_recorded_porosity(runs, setup: RunSetup, seeds, recorded: float, say) -> tuple:
+    """The specimen at the target porosity that brings the seeds' mean formed porosity to
+    ``recorded``: the seeds formed at the specimen's own target show how far forming lands from
+    its target, and that shift is taken to hold at the new target (the achieved porosity is
+    recorded in diagnosis.json). Returns ``(spec, record)``."""
+    spec = setup.spec
+    res = runs.run([("porosity probe", setup, s) for s in seeds])
+    bad = next((r for r in res.values() if isinstance(r, Exception)), None)
+    if bad is not None:
+        raise DiagnosisError(f"the baseline cannot be run: {bad}") from bad
+    formed = [(res[("porosity probe", s)].get("forming") or {}).get("porosity") for s in seeds]
+    if any(p is None for p in formed):
+        raise DiagnosisError("the runs record no formed porosity: recorded_porosity cannot be matched")
+    target = float(spec.porosity) + recorded - float(np.mean(formed))
+    try:
+        matched = replace(spec, porosity=target)
+    except ValueError as exc:
+        raise DiagnosisError(f"recorded_porosity {recorded:g} needs a target porosity of {target:.4f}: {exc}") from None
+    say(f"diagnose: recorded porosity {recorded:.3f}: the seeds formed at target {spec.porosity:.4f} reach "
+        f"{', '.join(f'{p:.3f}' for p in formed)}; the baseline is formed at target {target:.4f}, and density is "
+        f"no candidate")
+    return matched, {"recorded": recorded, "probe_target": float(spec.porosity), "probe_porosity_per_seed": formed,
+                     "target": target}
 
 
 def _seed_features(model: _Model, lab: LabCurve, spacing: float) -> list[dict]:
@@ -380,9 +418,16 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     executor = executor or get_executor()
     runs = _Runs(base, executor, cache, say)
     base_setup = RunSetup(spec, protocol, base.params, base.penetration, crushing, True)
+    porosity_match = None
     try:
         say(f"diagnose: {spec.name} · preset {protocol.name} · contact model {base.params.contact_model} · seeds "
             f"{', '.join(map(str, seeds))} · {lab.describe_depths()} · on {executor.describe()}")
+        if cfg.recorded_porosity is not None:  # the baseline at the recorded specimen's density
+            spec, porosity_match = _match_recorded_porosity(runs, base_setup, seeds, float(cfg.recorded_porosity), say)
+            base = BaseSetup(spec, protocol, base.params, base.penetration, crushing)
+            probe_counts, runs = runs.counts, _Runs(base, executor, cache, say)
+            runs.counts = dict(probe_counts)
+            base_setup = RunSetup(spec, protocol, base.params, base.penetration, crushing, True)
         # 1. baseline and its scatter
         null_seeds = list(cfg.null_seeds)
         res = runs.run([("baseline", base_setup, s) for s in seeds] + [("null", base_setup, s) for s in null_seeds])
@@ -409,6 +454,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         say(f"diagnose: baseline chi2 {chi_base:.1f} over {n} depths (P = {p_base:.3g}), RMSE {rmse_base:.1f} % of "
             f"the recording's mean force; seed level scatter {env.level_sd * 100:.0f} %; recording noise "
             f"{noise_info['fraction'] * 100:.1f} % ({noise_info['method']})")
+        if all(p is not None for p in base_model.porosity):
+            say(f"diagnose: the seeds' specimens: porosity {', '.join(f'{p:.3f}' for p in base_model.porosity)} "
+                f"(a recorded specimen of another density shows as the density candidate)")
         for r in located:
             say(f"diagnose: {r['side']} the envelope from {r['from_mm']:g} to {r['to_mm']:g} mm "
                 f"(max |z| {r['max_z']:.1f}, {r['mean_relative_percent']:+.0f} %)")
@@ -417,7 +465,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                 say(f"diagnose: feature {name}: {b['value']:.3g} (seeds {b['band'][0]:.3g} .. {b['band'][1]:.3g}, "
                     f"z {b['z']:+.1f}){'  <- leaves the band' if b['departs'] else ''}")
         # 3. candidates, best-matching signature first
-        cands = list(get_candidates(cfg.candidates))
+        cands = [c for c in get_candidates(cfg.candidates) if not (porosity_match and c.name == "density")]
         match = {c.name: sig.signature_match(bands, c.signature, c.two_sided) for c in cands}
         cands.sort(key=lambda c: -match[c.name])
         simulated = [c for c in cands if c.simulated]
@@ -571,6 +619,11 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     data = _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base,
                    located, bands, rows, ranked, scale_row, verdict, message, best, rmse_after, runs.counts, wall,
                    cache)
+    data["baseline"]["porosity_per_seed"] = base_model.porosity
+    if porosity_match is not None:
+        data["baseline"]["recorded_porosity"] = {**porosity_match, "formed_mean": float(np.mean(base_model.porosity))}
+    if null_model is not None:
+        data["baseline"]["null_seed_porosity"] = null_model.porosity
     data["held_out_seeds"] = None if held_out is None else {
         **held_out, "scatter_inflation": inflation,
         "meaning": ("each null seed's baseline curve as an effect-free recording against all the seeds"
