@@ -361,6 +361,7 @@ def test_cli_diagnose_forms_the_baseline_to_the_recorded_porosity(planted, tmp_p
             "--recorded-porosity", str(recorded), "--candidate", "seating", "--candidate", "density",
             "--cache", str(cache), "--out", str(tmp_path / "cli"), "--quiet"]
     assert main(args) in (0, 1)
+    assert f"for the recorded {recorded:.3f}" in capsys.readouterr().out
     data = json.loads((tmp_path / "cli" / "diagnosis.json").read_text())
     match = data["baseline"]["recorded_porosity"]
     assert match["recorded"] == recorded and match["probe_target"] == 0.56

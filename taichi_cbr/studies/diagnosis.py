@@ -7,7 +7,9 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    baseline's formed specimens are the common random numbers of every later run. The seed curves
    at the counted depths give the envelope and its covariance
    (:func:`~taichi_cbr.studies.signatures.seed_envelope`); the recording's noise comes from its
-   replicates, else its high-frequency residual, at least 2 %.
+   replicates, else its high-frequency residual, at least 2 %. With ``recorded_porosity`` (the
+   lab's measured porosity of the specimen) the baseline is formed to that porosity first, and
+   density is no candidate.
 2. **Locate.** z(d) per depth, the depth ranges where |z| > 2, and the signature features of the
    recording against the seeds' band (:func:`~taichi_cbr.studies.signatures.feature_bands`).
 3. **Candidates** (:mod:`taichi_cbr.studies.candidates`), ordered by how well their declared

@@ -145,6 +145,12 @@ def summary_lines(result) -> list[str]:
     d = result.data
     lines = [f"{result.verdict}: {result.message}",
              f"  RMSE {d['rmse_before_percent']:.1f} % -> {d['rmse_after_percent']:.1f} % of the recording's mean force"]
+    porosity = d["baseline"].get("porosity_per_seed") or []
+    if porosity and all(p is not None for p in porosity):
+        match = d["baseline"].get("recorded_porosity")
+        lines.append(f"  the seeds' specimens: porosity {', '.join(f'{p:.3f}' for p in porosity)}"
+                     + ("" if not match else f" (formed at target {match['target']:.4f} for the recorded "
+                                             f"{match['recorded']:.3f})"))
     for r in d["located"]:
         lines.append(f"  located: {r['side']} the envelope {r['from_mm']:g}-{r['to_mm']:g} mm "
                      f"({r['mean_relative_percent']:+.0f} %)")
