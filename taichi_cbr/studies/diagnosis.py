@@ -96,8 +96,9 @@ class DiagnosisConfig:
     place of the held-out seeds (empty: the held-out seeds, leave-one-seed-out);
     recorded_porosity: the porosity the lab measured on the recorded specimen (from its dry
     density and the grains' density) [-], in (0.2, 0.8), or None: the baseline is then formed at
-    the target that brings the seeds' mean porosity to it (one probe forming per seed at the
-    specimen's own target shows the shift), and density is no candidate. Forming scatter alone
+    the target that brings the seeds' mean porosity to it (the default baseline, run on every
+    seed or read from disk, shows how far forming lands from the specimen's own target), and
+    density is no candidate. Forming scatter alone
     makes a recorded specimen denser or looser than the seeds (tiny: a porosity sd of about
     0.01 between seeds), and the density candidate fits that.
     """
@@ -457,8 +458,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
             f"the recording's mean force; seed level scatter {env.level_sd * 100:.0f} %; recording noise "
             f"{noise_info['fraction'] * 100:.1f} % ({noise_info['method']})")
         if all(p is not None for p in base_model.porosity):
-            say(f"diagnose: the seeds' specimens: porosity {', '.join(f'{p:.3f}' for p in base_model.porosity)} "
-                f"(a recorded specimen of another density shows as the density candidate)")
+            say(f"diagnose: the seeds' specimens: porosity {', '.join(f'{p:.3f}' for p in base_model.porosity)}"
+                + ("" if porosity_match else " (a recorded specimen of another density shows as the density "
+                                             "candidate; --recorded-porosity gives the lab's)"))
         for r in located:
             say(f"diagnose: {r['side']} the envelope from {r['from_mm']:g} to {r['to_mm']:g} mm "
                 f"(max |z| {r['max_z']:.1f}, {r['mean_relative_percent']:+.0f} %)")
