@@ -287,6 +287,14 @@ def test_a_planted_rolling_resistance_is_diagnosed_as_rolling(planted):
     assert len(data["baseline"]["porosity_per_seed"]) == len(SEEDS)
     assert all(0.3 < p < 0.7 for p in data["baseline"]["porosity_per_seed"])
     assert (planted[0] / "rolling" / "diagnosis.png").stat().st_size > 10_000
+    # every simulation is charged to its candidate (the grids run as one batch) or to the baseline
+    counts = data["counts"]
+    charged = sum(c["cost"]["simulations_run"] + c["cost"]["simulations_from_disk"] for c in data["candidates"]
+                  if c["status"] == "fitted")
+    assert charged + len(SEEDS) == counts["simulations_run"] + counts["simulations_from_disk"]
+    for c in data["candidates"]:
+        if c["status"] == "fitted" and c["stage"] == "post-processing":
+            assert c["cost"]["simulations_run"] + c["cost"]["simulations_from_disk"] == 0
     assert any("candidate rolling" in ln for ln in lines)
 
 

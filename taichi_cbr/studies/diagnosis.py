@@ -484,20 +484,27 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         rows = []
         base_paired, base_paired_rmse = scorer.paired(base_model.per_seed)
         fits = {}
+        # every simulated candidate's grid in one batch: the pool stays busy across candidates (the
+        # grids are fixed, so no run waits for another candidate's fit)
+        grids = {c.name: list(c.values(base)) for c in simulated if c.name not in skipped}
+        for c in simulated:
+            if c.name in grids:
+                say(f"diagnose: candidate {c.name} ({c.effect}): {c.parameter} at "
+                    f"{', '.join(f'{v:.3g}' for v in grids[c.name])} x {len(seeds)} seeds")
+        jobs = [(f"{c.name}={v:.6g}", c.setup(v, base), s) for c in simulated if c.name in grids
+                for v in grids[c.name] for s in seeds]
+        t_batch = time.perf_counter()
+        res = runs.run(jobs)
+        batch_wall_s = time.perf_counter() - t_batch
         for c in cands:
             row = {"name": c.name, "effect": c.effect, "parameter": c.parameter, "stage": c.stage, "k": c.k,
                    "signature": c.signature, "signature_match": match[c.name], "free_force_scale": c.free_scale}
             t_c = time.perf_counter()
-            n_before = dict(runs.counts)
             if c.name in skipped:
                 rows.append({**row, "status": "skipped", "reason": "signature match below the simulated budget"})
                 continue
             if c.simulated:
-                vals = list(c.values(base))
-                say(f"diagnose: candidate {c.name} ({c.effect}): {c.parameter} at {', '.join(f'{v:.3g}' for v in vals)}"
-                    f" x {len(seeds)} seeds")
-                jobs = [(f"{c.name}={v:.6g}", c.setup(v, base), s) for v in vals for s in seeds]
-                res = runs.run(jobs)
+                vals = grids[c.name]
                 nodes, failure = [], None
                 for v in vals:
                     m = _model_from_results(res, f"{c.name}={v:.6g}", seeds, at, cfg.window_mm)
@@ -534,11 +541,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
             rmse = rmse_percent(y, model_kN)
             accepted = bool(improved * 2 > len(seeds) and (d_scale is None or d_scale >= cfg.nested_delta_bic)
                             and rmse < rmse_base)
-            cost = {"simulations_run": runs.counts["simulations_run"] - n_before["simulations_run"],
-                    "simulations_from_disk": runs.counts["simulations_from_disk"] - n_before["simulations_from_disk"],
-                    "specimens_formed": runs.counts["specimens_formed"] - n_before["specimens_formed"],
-                    "simulation_wall_s": runs.counts["simulation_wall_s"] - n_before["simulation_wall_s"],
-                    "wall_s": time.perf_counter() - t_c}
+            cost = {**runs.cost_of(f"{c.name}=" if c.simulated else None), "fit_wall_s": time.perf_counter() - t_c}
+            if c.simulated:
+                cost["batch_wall_s"] = batch_wall_s
             rows.append({**row, "status": "fitted", "fitted": fitted, "chi2": chi, "bic": bic,
                          "delta_bic_vs_baseline": d_base, "delta_bic_vs_force_factor": d_scale,
                          "paired_chi2": paired.tolist(), "paired_rmse_percent": paired_rmse.tolist(),

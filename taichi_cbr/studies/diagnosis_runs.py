@@ -32,6 +32,18 @@ class Runs:
         self.counts = {"simulations_run": 0, "simulations_from_disk": 0, "specimens_formed": 0,
                        "specimens_from_disk": 0, "simulation_wall_s": 0.0}
         self._specimens: dict[str, bytes] = {}
+        # what each label cost: [(label, kind, from_disk, worker seconds)], kind "run" or "forming"
+        self._ledger: list[tuple[str, str, bool, float]] = []
+
+    def cost_of(self, label_prefix: str | None) -> dict:
+        """Simulations and formings of the labels starting with ``label_prefix`` (None: none) so far:
+        counts run and read from disk, and the worker seconds they took (a forming counts for the
+        first label that needed it)."""
+        mine = [e for e in self._ledger if label_prefix is not None and e[0].startswith(label_prefix)]
+        return {"simulations_run": sum(1 for e in mine if e[1] == "run" and not e[2]),
+                "simulations_from_disk": sum(1 for e in mine if e[1] == "run" and e[2]),
+                "specimens_formed": sum(1 for e in mine if e[1] == "forming"),
+                "simulation_wall_s": sum(e[3] for e in mine)}
 
     @staticmethod
     def _forming_inputs(spec, protocol, params, seed):
@@ -82,6 +94,7 @@ class Runs:
             res = self._load_run(key)
             if res is not None:
                 self.counts["simulations_from_disk"] += 1
+                self._ledger.append((label, "run", True, 0.0))
                 out[(label, seed)] = res
             else:
                 todo.append((label, setup, seed, fkey, key))
@@ -110,6 +123,7 @@ class Runs:
                 self._specimens[k] = res["checkpoint"]
                 self.counts["specimens_formed"] += 1
                 self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
+                self._ledger.append((need[k][4], "forming", False, float(res.get("wall_s", 0.0))))
                 self.say(f"diagnose: formed a specimen ({need[k][4]}, seed {need[k][3]}) in {res['wall_s']:.1f} s")
                 path = self._path("specimens", k, "npz")
                 if path is not None:
@@ -134,6 +148,7 @@ class Runs:
                 continue
             self.counts["simulations_run"] += 1
             self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
+            self._ledger.append((label, "run", False, float(res.get("wall_s", 0.0))))
             out[(label, seed)] = res
             path = self._path("runs", key, "json")
             if path is not None:
