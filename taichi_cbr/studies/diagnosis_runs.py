@@ -108,34 +108,45 @@ class Runs:
                 spec, prot, par = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
                                                                                      setup.params)
                 need[fkey] = (spec, prot, par, seed, label)
-        failed_forming = {}
-        if need:
-            futures = {self.executor.submit(form_specimen_task, s, p, q, seed): k for k, (s, p, q, seed, _) in
-                       need.items()}
-            for fut in self.executor.as_completed(list(futures)):
-                k = futures[fut]
-                try:
-                    res = fut.result()
-                except Exception as exc:  # a candidate's specimen that cannot be formed: that candidate fails
-                    failed_forming[k] = exc
-                    self.say(f"diagnose: forming ({need[k][4]}, seed {need[k][3]}) failed: {exc}")
-                    continue
-                self._specimens[k] = res["checkpoint"]
-                self.counts["specimens_formed"] += 1
-                self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
-                self._ledger.append((need[k][4], "forming", False, float(res.get("wall_s", 0.0))))
-                self.say(f"diagnose: formed a specimen ({need[k][4]}, seed {need[k][3]}) in {res['wall_s']:.1f} s")
-                path = self._path("specimens", k, "npz")
-                if path is not None:
-                    write_atomically(path, lambda tmp, data=res["checkpoint"]: Path(tmp).write_bytes(data))
-        futures = {}
+        # longest first (so that no long run starts last while the other workers idle), by the estimate
+        # of its steps; a crushing run counts twice: a fragment's time step is half its parent's
+        todo.sort(key=lambda job: -_penetration_cost(job[1]))
+        # the formings go first; a penetration is submitted as soon as its specimen is at hand (the
+        # specimens on disk or in memory at once, the others as their forming ends), so no worker waits
+        # for the last forming while there is a penetration to run
+        failed_forming, futures = {}, {}
+
+        def submit_penetrations(fk):
+            for label, setup, seed, fkey, key in todo:
+                if fkey == fk:
+                    fut = self.executor.submit(penetrate_task, self._specimens[fkey], setup.spec, setup.protocol,
+                                               setup.params, setup.penetration, setup.crushing)
+                    futures[fut] = (label, setup, seed, key)
+
+        forming = {self.executor.submit(form_specimen_task, s, p, q, seed): k for k, (s, p, q, seed, _) in
+                   need.items()}
+        for fk in dict.fromkeys(fkey for _l, _s, _seed, fkey, _k in todo if fkey not in need):
+            submit_penetrations(fk)
+        for fut in (self.executor.as_completed(list(forming)) if forming else ()):
+            k = forming[fut]
+            try:
+                res = fut.result()
+            except Exception as exc:  # a candidate's specimen that cannot be formed: that candidate fails
+                failed_forming[k] = exc
+                self.say(f"diagnose: forming ({need[k][4]}, seed {need[k][3]}) failed: {exc}")
+                continue
+            self._specimens[k] = res["checkpoint"]
+            self.counts["specimens_formed"] += 1
+            self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
+            self._ledger.append((need[k][4], "forming", False, float(res.get("wall_s", 0.0))))
+            self.say(f"diagnose: formed a specimen ({need[k][4]}, seed {need[k][3]}) in {res['wall_s']:.1f} s")
+            path = self._path("specimens", k, "npz")
+            if path is not None:
+                write_atomically(path, lambda tmp, data=res["checkpoint"]: Path(tmp).write_bytes(data))
+            submit_penetrations(k)
         for label, setup, seed, fkey, key in todo:
             if fkey in failed_forming:
                 out[(label, seed)] = failed_forming[fkey]
-                continue
-            fut = self.executor.submit(penetrate_task, self._specimens[fkey], setup.spec, setup.protocol,
-                                       setup.params, setup.penetration, setup.crushing)
-            futures[fut] = (label, setup, seed, key)
         n_total, done = len(futures), 0
         for fut in self.executor.as_completed(list(futures)):
             label, setup, seed, key = futures[fut]
@@ -157,6 +168,16 @@ class Runs:
             self.say(f"diagnose: run {done}/{n_total} {label} seed {seed}: {res['wall_s']:.1f} s "
                      f"({self.counts['simulations_run']} run, {self.counts['simulations_from_disk']} from disk)")
         return out
+
+
+def _penetration_cost(setup: RunSetup) -> float:
+    """Relative cost of penetrating with ``setup``: estimated steps x the contact model's cost per step
+    (:mod:`taichi_cbr.estimate`), x 2 with crushing."""
+    from taichi_cbr.estimate import MODEL_STEP_COST, estimate_run
+
+    est = estimate_run(setup.spec, setup.protocol, setup.params, setup.penetration)
+    return est.penetration_steps * MODEL_STEP_COST.get(setup.params.contact_model, 1.0) * (
+        1.0 if setup.crushing is None else 2.0)
 
 
 def simulated_curves(spec, setup: RunSetup, seeds, *, preset=None, params=None, penetration=None, executor=None,
