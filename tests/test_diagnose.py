@@ -159,8 +159,10 @@ def test_null_seeds_meet_the_recordings_envelope_where_one_held_out_seed_sets_th
 
 def test_candidate_table_declares_parameter_range_stage_signature_and_fit():
     from taichi_cbr import registry
+    from taichi_cbr.lab.specimen import get_protocol
 
-    base = BaseSetup(named_specimen("single-9.5", porosity=0.61), None, MicroParameters(), PenetrationConfig())
+    fast = get_protocol("fast")
+    base = BaseSetup(named_specimen("single-9.5", porosity=0.61), fast, MicroParameters(), PenetrationConfig())
     names = [c.name for c in CANDIDATES]
     assert {"ball_stiffness", "rolling", "hertz", "crushing", "wall_friction", "density", "speed", "seating",
             "frame_compliance"} <= set(names)
@@ -182,6 +184,14 @@ def test_candidate_table_declares_parameter_range_stage_signature_and_fit():
     rolled = BaseSetup(base.spec, None, MicroParameters(contact_model="rolling", contact={"rolling_friction": 0.1}), None)
     assert rolling.baseline_value(rolled) == 0.1 and 0.1 not in rolling.values(rolled)
     assert get_candidates(["density"])[0].setup(0.02, base).reuse is False
+    # speed: a quasi-static baseline is the slow end (its own curves the node), the grid lies above it;
+    # a set speed is re-fitted on both sides
+    speed = get_candidates(["speed"])[0]
+    v0 = PenetrationConfig().speed_for_density(MicroParameters().density_kg_m3 * fast.density_scaling)
+    assert speed.baseline_value(base) == pytest.approx(v0)
+    assert speed.values(base) == pytest.approx((3 * v0, 10 * v0))
+    set_speed = BaseSetup(base.spec, fast, MicroParameters(), PenetrationConfig(speed_m_s=0.05))
+    assert speed.baseline_value(set_speed) == 0.05 and speed.values(set_speed) == pytest.approx((0.0125, 0.2))
     with pytest.raises(ValueError, match="unknown candidate 'rolls'"):
         get_candidates(["rolls"])
 
