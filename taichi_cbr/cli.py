@@ -833,8 +833,8 @@ def _add_diagnose_parser(subparsers) -> None:
                         "no replicates are given)")
     p.add_argument("--recorded-porosity", type=float, metavar="N",
                    help="porosity measured on the recorded specimen (1 - dry density / grain density): the baseline "
-                        "is formed to it and density is no candidate (the default baseline is run first, or read from disk, to "
-                        "see where forming lands)")
+                        "is formed to it and density is no candidate (the default baseline's specimens are formed first, or "
+                        "read from disk, to see where forming lands)")
     p.add_argument("--out", default="runs/diagnosis", help="output folder")
     p.add_argument("--cache", metavar="DIR", help="folder of simulations and formed specimens (default OUT/cache)")
     p.add_argument("--threads", type=int, default=1, metavar="N", help="CPU threads per simulation")

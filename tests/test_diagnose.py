@@ -388,6 +388,10 @@ def test_cli_diagnose_forms_the_baseline_to_the_recorded_porosity(planted, tmp_p
     assert match["formed_mean"] == pytest.approx(recorded, abs=0.008)
     assert data["baseline"]["porosity_per_seed"] != match["probe_porosity_per_seed"]
     assert [c["name"] for c in data["candidates"]] == ["seating"]
+    # the probe forms (here: reads) the specimens and penetrates none: the only runs are the new baseline's
+    counts = data["counts"]
+    assert counts["simulations_run"] + counts["simulations_from_disk"] == len(SEEDS)
+    assert counts["specimens_formed"] == len(SEEDS) and counts["specimens_from_disk"] >= len(SEEDS)
 
 
 def test_cli_diagnose_bad_input_exits_2(tmp_path, capsys):

@@ -96,8 +96,9 @@ class DiagnosisConfig:
     place of the held-out seeds (empty: the held-out seeds, leave-one-seed-out);
     recorded_porosity: the porosity the lab measured on the recorded specimen (from its dry
     density and the grains' density) [-], in (0.2, 0.8), or None: the baseline is then formed at
-    the target that brings the seeds' mean porosity to it (the default baseline, run on every
-    seed or read from disk, shows how far forming lands from the specimen's own target), and
+    the target that brings the seeds' mean porosity to it (the default baseline's specimens,
+    formed on every seed (not penetrated) or read from disk, show how far forming lands from the
+    specimen's own target), and
     density is no candidate. Forming scatter alone
     makes a recorded specimen denser or looser than the seeds (tiny: a porosity sd of about
     0.01 between seeds), and the density candidate fits that.
@@ -342,13 +343,13 @@ def _match_recorded_porosity(runs, setup: RunSetup, seeds, recorded: float, say)
     its target, and that shift is taken to hold at the new target (the achieved porosity is
     recorded in diagnosis.json). Returns ``(spec, record)``."""
     spec = setup.spec
-    res = runs.run([("porosity probe", setup, s) for s in seeds])
+    res = runs.form("porosity probe", setup, seeds)  # formed only: the probe needs no penetration
     bad = next((r for r in res.values() if isinstance(r, Exception)), None)
     if bad is not None:
-        raise DiagnosisError(f"the baseline cannot be run: {bad}") from bad
-    formed = [(res[("porosity probe", s)].get("forming") or {}).get("porosity") for s in seeds]
+        raise DiagnosisError(f"the baseline cannot be formed: {bad}") from bad
+    formed = [res[s].get("porosity") for s in seeds]
     if any(p is None for p in formed):
-        raise DiagnosisError("the runs record no formed porosity: recorded_porosity cannot be matched")
+        raise DiagnosisError("the formed specimens record no porosity: recorded_porosity cannot be matched")
     target = float(spec.porosity) + recorded - float(np.mean(formed))
     try:
         matched = replace(spec, porosity=target)

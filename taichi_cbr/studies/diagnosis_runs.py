@@ -83,10 +83,64 @@ class Runs:
             return self._specimens[fkey]
         return None
 
+    def _to_form(self, jobs) -> dict:
+        """The specimens ``[(label, setup, seed, fkey), ...]`` need that are neither in memory nor on
+        disk: ``{fkey: (spec, protocol, params, seed, label)}``, once per (forming inputs, seed)."""
+        need = {}
+        for label, setup, seed, fkey in jobs:
+            if fkey not in need and self._specimen(fkey) is None:
+                b = self.base
+                spec, prot, par = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
+                                                                                     setup.params)
+                need[fkey] = (spec, prot, par, seed, label)
+        return need
+
+    def _submit_formings(self, need: dict) -> dict:
+        """Submit the formings of ``need`` (:meth:`_to_form`); returns ``{future: fkey}``."""
+        from taichi_cbr.studies.tasks import form_specimen_task
+
+        return {self.executor.submit(form_specimen_task, s, p, q, seed): k for k, (s, p, q, seed, _) in need.items()}
+
+    def _collect_formings(self, forming: dict, need: dict, formed=lambda fkey: None) -> dict:
+        """Wait for the formings ``forming`` (:meth:`_submit_formings`), keep and write each specimen,
+        and call ``formed(fkey)`` as each one ends; returns ``{fkey: Exception}`` of those that failed."""
+        from taichi_cbr.io.files import write_atomically
+
+        failed = {}
+        for fut in (self.executor.as_completed(list(forming)) if forming else ()):
+            k = forming[fut]
+            try:
+                res = fut.result()
+            except Exception as exc:  # a candidate's specimen that cannot be formed: that candidate fails
+                failed[k] = exc
+                self.say(f"diagnose: forming ({need[k][4]}, seed {need[k][3]}) failed: {exc}")
+                continue
+            self._specimens[k] = res["checkpoint"]
+            self.counts["specimens_formed"] += 1
+            self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
+            self._ledger.append((need[k][4], "forming", False, float(res.get("wall_s", 0.0))))
+            self.say(f"diagnose: formed a specimen ({need[k][4]}, seed {need[k][3]}) in {res['wall_s']:.1f} s")
+            path = self._path("specimens", k, "npz")
+            if path is not None:
+                write_atomically(path, lambda tmp, data=res["checkpoint"]: Path(tmp).write_bytes(data))
+            formed(k)
+        return failed
+
+    def form(self, label: str, setup: RunSetup, seeds) -> dict:
+        """The specimens of ``setup`` on ``seeds`` formed (or read from disk), not penetrated; returns
+        ``{seed: the forming record (FormingResult.to_dict) or Exception}``."""
+        from taichi_cbr.studies.tasks import checkpoint_from_bytes
+
+        fkeys = {seed: self.keys(setup, seed)[0] for seed in seeds}
+        need = self._to_form((label, setup, seed, fkeys[seed]) for seed in seeds)
+        failed = self._collect_formings(self._submit_formings(need), need)
+        return {seed: failed[fk] if fk in failed else checkpoint_from_bytes(self._specimens[fk])[1]["forming"]
+                for seed, fk in fkeys.items()}
+
     def run(self, jobs: list[tuple[str, RunSetup, int]]) -> dict:
         """Run ``[(label, setup, seed), ...]``; returns ``{(label, seed): result or Exception}``."""
-        from taichi_cbr.io.files import write_atomically, write_json
-        from taichi_cbr.studies.tasks import form_specimen_task, penetrate_task
+        from taichi_cbr.io.files import write_json
+        from taichi_cbr.studies.tasks import penetrate_task
 
         out, todo = {}, []
         for label, setup, seed in jobs:
@@ -100,50 +154,25 @@ class Runs:
                 todo.append((label, setup, seed, fkey, key))
         if not todo:
             return out
-        # forming, once per (forming inputs, seed)
-        need = {}
-        for label, setup, seed, fkey, key in todo:
-            if fkey not in need and self._specimen(fkey) is None:
-                b = self.base
-                spec, prot, par = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
-                                                                                     setup.params)
-                need[fkey] = (spec, prot, par, seed, label)
+        need = self._to_form((label, setup, seed, fkey) for label, setup, seed, fkey, _key in todo)
         # longest first (so that no long run starts last while the other workers idle), by the estimate
         # of its steps; a crushing run counts twice: a fragment's time step is half its parent's
         todo.sort(key=lambda job: -_penetration_cost(job[1]))
         # the formings go first; a penetration is submitted as soon as its specimen is at hand (the
         # specimens on disk or in memory at once, the others as their forming ends), so no worker waits
         # for the last forming while there is a penetration to run
-        failed_forming, futures = {}, {}
+        futures = {}
 
-        def submit_penetrations(fk):
-            for label, setup, seed, fkey, key in todo:
-                if fkey == fk:
+        def submit_penetrations(ready):
+            for label, setup, seed, fkey, key in todo:  # in todo's order: longest first
+                if fkey in ready:
                     fut = self.executor.submit(penetrate_task, self._specimens[fkey], setup.spec, setup.protocol,
                                                setup.params, setup.penetration, setup.crushing)
                     futures[fut] = (label, setup, seed, key)
 
-        forming = {self.executor.submit(form_specimen_task, s, p, q, seed): k for k, (s, p, q, seed, _) in
-                   need.items()}
-        for fk in dict.fromkeys(fkey for _l, _s, _seed, fkey, _k in todo if fkey not in need):
-            submit_penetrations(fk)
-        for fut in (self.executor.as_completed(list(forming)) if forming else ()):
-            k = forming[fut]
-            try:
-                res = fut.result()
-            except Exception as exc:  # a candidate's specimen that cannot be formed: that candidate fails
-                failed_forming[k] = exc
-                self.say(f"diagnose: forming ({need[k][4]}, seed {need[k][3]}) failed: {exc}")
-                continue
-            self._specimens[k] = res["checkpoint"]
-            self.counts["specimens_formed"] += 1
-            self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
-            self._ledger.append((need[k][4], "forming", False, float(res.get("wall_s", 0.0))))
-            self.say(f"diagnose: formed a specimen ({need[k][4]}, seed {need[k][3]}) in {res['wall_s']:.1f} s")
-            path = self._path("specimens", k, "npz")
-            if path is not None:
-                write_atomically(path, lambda tmp, data=res["checkpoint"]: Path(tmp).write_bytes(data))
-            submit_penetrations(k)
+        forming = self._submit_formings(need)
+        submit_penetrations({fkey for _l, _s, _seed, fkey, _k in todo if fkey not in need})
+        failed_forming = self._collect_formings(forming, need, lambda fkey: submit_penetrations({fkey}))
         for label, setup, seed, fkey, key in todo:
             if fkey in failed_forming:
                 out[(label, seed)] = failed_forming[fkey]
