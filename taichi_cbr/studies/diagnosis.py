@@ -98,8 +98,7 @@ class DiagnosisConfig:
     density and the grains' density) [-], in (0.2, 0.8), or None: the baseline is then formed at
     the target that brings the seeds' mean porosity to it (the default baseline's specimens,
     formed on every seed (not penetrated) or read from disk, show how far forming lands from the
-    specimen's own target), and
-    density is no candidate. Forming scatter alone
+    specimen's own target), and density is no candidate. Forming scatter alone
     makes a recorded specimen denser or looser than the seeds (tiny: a porosity sd of about
     0.01 between seeds), and the density candidate fits that.
     """
@@ -429,8 +428,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         if cfg.recorded_porosity is not None:  # the baseline at the recorded specimen's density
             spec, porosity_match = _match_recorded_porosity(runs, base_setup, seeds, float(cfg.recorded_porosity), say)
             base = BaseSetup(spec, protocol, base.params, base.penetration, crushing)
-            probe_counts, runs = runs.counts, _Runs(base, executor, cache, say)
-            runs.counts = dict(probe_counts)
+            runs.base = base  # the same runs on disk and in memory, counted once
             base_setup = RunSetup(spec, protocol, base.params, base.penetration, crushing, True)
         # 1. baseline and its scatter
         null_seeds = list(cfg.null_seeds)

@@ -29,21 +29,32 @@ class Runs:
     def __init__(self, base: BaseSetup, executor, cache_dir, say):
         self.base, self.executor, self.say = base, executor, say
         self.cache = Path(cache_dir) if cache_dir is not None else None
-        self.counts = {"simulations_run": 0, "simulations_from_disk": 0, "specimens_formed": 0,
-                       "specimens_from_disk": 0, "simulation_wall_s": 0.0}
         self._specimens: dict[str, bytes] = {}
-        # what each label cost: [(label, kind, from_disk, worker seconds)], kind "run" or "forming"
+        # every simulation and forming: [(label, kind, from_disk, worker seconds)], kind "run" or
+        # "forming" (a specimen read from disk: "forming", from_disk True, 0 s)
         self._ledger: list[tuple[str, str, bool, float]] = []
+
+    @staticmethod
+    def _tally(entries) -> dict:
+        entries = list(entries)
+        return {"simulations_run": sum(1 for e in entries if e[1] == "run" and not e[2]),
+                "simulations_from_disk": sum(1 for e in entries if e[1] == "run" and e[2]),
+                "specimens_formed": sum(1 for e in entries if e[1] == "forming" and not e[2]),
+                "specimens_from_disk": sum(1 for e in entries if e[1] == "forming" and e[2]),
+                "simulation_wall_s": sum(e[3] for e in entries)}
+
+    @property
+    def counts(self) -> dict:
+        """Simulations run and read from disk, specimens formed and read, worker seconds, so far."""
+        return self._tally(self._ledger)
 
     def cost_of(self, label_prefix: str | None) -> dict:
         """Simulations and formings of the labels starting with ``label_prefix`` (None: none) so far:
         counts run and read from disk, and the worker seconds they took (a forming counts for the
         first label that needed it)."""
-        mine = [e for e in self._ledger if label_prefix is not None and e[0].startswith(label_prefix)]
-        return {"simulations_run": sum(1 for e in mine if e[1] == "run" and not e[2]),
-                "simulations_from_disk": sum(1 for e in mine if e[1] == "run" and e[2]),
-                "specimens_formed": sum(1 for e in mine if e[1] == "forming"),
-                "simulation_wall_s": sum(e[3] for e in mine)}
+        mine = self._tally(e for e in self._ledger if label_prefix is not None and e[0].startswith(label_prefix))
+        del mine["specimens_from_disk"]
+        return mine
 
     @staticmethod
     def _forming_inputs(spec, protocol, params, seed):
@@ -73,13 +84,13 @@ class Runs:
         except (OSError, ValueError, KeyError):
             return None
 
-    def _specimen(self, fkey):
+    def _specimen(self, fkey, label="specimen"):
         if fkey in self._specimens:
             return self._specimens[fkey]
         path = self._path("specimens", fkey, "npz")
         if path is not None and path.exists():
             self._specimens[fkey] = path.read_bytes()
-            self.counts["specimens_from_disk"] += 1
+            self._ledger.append((label, "forming", True, 0.0))
             return self._specimens[fkey]
         return None
 
@@ -88,7 +99,7 @@ class Runs:
         disk: ``{fkey: (spec, protocol, params, seed, label)}``, once per (forming inputs, seed)."""
         need = {}
         for label, setup, seed, fkey in jobs:
-            if fkey not in need and self._specimen(fkey) is None:
+            if fkey not in need and self._specimen(fkey, label) is None:
                 b = self.base
                 spec, prot, par = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
                                                                                      setup.params)
@@ -116,8 +127,6 @@ class Runs:
                 self.say(f"diagnose: forming ({need[k][4]}, seed {need[k][3]}) failed: {exc}")
                 continue
             self._specimens[k] = res["checkpoint"]
-            self.counts["specimens_formed"] += 1
-            self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
             self._ledger.append((need[k][4], "forming", False, float(res.get("wall_s", 0.0))))
             self.say(f"diagnose: formed a specimen ({need[k][4]}, seed {need[k][3]}) in {res['wall_s']:.1f} s")
             path = self._path("specimens", k, "npz")
@@ -147,7 +156,6 @@ class Runs:
             fkey, key = self.keys(setup, seed)
             res = self._load_run(key)
             if res is not None:
-                self.counts["simulations_from_disk"] += 1
                 self._ledger.append((label, "run", True, 0.0))
                 out[(label, seed)] = res
             else:
@@ -186,16 +194,15 @@ class Runs:
                 out[(label, seed)] = exc
                 self.say(f"diagnose: run {done}/{n_total} {label} seed {seed} failed: {type(exc).__name__}: {exc}")
                 continue
-            self.counts["simulations_run"] += 1
-            self.counts["simulation_wall_s"] += float(res.get("wall_s", 0.0))
             self._ledger.append((label, "run", False, float(res.get("wall_s", 0.0))))
             out[(label, seed)] = res
             path = self._path("runs", key, "json")
             if path is not None:
                 write_json(path, {"label": label, "seed": seed, "params": _params_dict(setup.params),
                                   "package_version": __version__, "result": res})
+            counts = self.counts
             self.say(f"diagnose: run {done}/{n_total} {label} seed {seed}: {res['wall_s']:.1f} s "
-                     f"({self.counts['simulations_run']} run, {self.counts['simulations_from_disk']} from disk)")
+                     f"({counts['simulations_run']} run, {counts['simulations_from_disk']} from disk)")
         return out
 
 
