@@ -196,6 +196,39 @@ def test_candidate_table_declares_parameter_range_stage_signature_and_fit():
         get_candidates(["rolls"])
 
 
+def test_a_specimen_that_cannot_be_formed_is_recorded_and_not_formed_again(tmp_path, monkeypatch):
+    """A forming that fails for its inputs and seed (FormingError) is a file in the cache: a rerun
+    (every further recording of a suite) gets the failure at once instead of forming it again."""
+    from taichi_cbr.lab.specimen import FormingError, get_protocol
+    from taichi_cbr.studies import tasks
+    from taichi_cbr.studies.candidates import RunSetup
+    from taichi_cbr.studies.diagnosis_runs import Runs
+
+    tried = []
+
+    def cannot_form(spec, protocol, params, seed):
+        tried.append(seed)
+        raise FormingError(f"{spec.name}, layer 3: porosity out of reach")
+
+    monkeypatch.setattr(tasks, "form_specimen_task", cannot_form)
+    protocol = get_protocol("tiny")
+    base = BaseSetup(SPEC, protocol, BASELINE, TEST_PENETRATION)
+    denser = RunSetup(SPEC, protocol, BASELINE, TEST_PENETRATION, None, False)
+    for attempt in range(2):
+        runs = Runs(base, SerialExecutor(), tmp_path, lambda _m: None)
+        res = runs.run([("denser", denser, 1), ("denser", denser, 2)])
+        assert all(isinstance(res[("denser", s)], FormingError) for s in (1, 2))
+        assert "layer 3" in str(res[("denser", 1)])
+        assert runs.form("denser", denser, [1])[1].__class__ is FormingError
+    assert tried == [1, 2]  # formed once per seed, on the first attempt only
+    assert len(list((tmp_path / "specimens").glob("*.failed.json"))) == 2
+    # another kind of failure (a worker that died) is not a property of the specimen: tried again
+    monkeypatch.setattr(tasks, "form_specimen_task", lambda *a: (_ for _ in ()).throw(OSError("worker lost")))
+    res = Runs(base, SerialExecutor(), tmp_path, lambda _m: None).run([("denser", denser, 3)])
+    assert isinstance(res[("denser", 3)], OSError)
+    assert len(list((tmp_path / "specimens").glob("*.failed.json"))) == 2
+
+
 def test_bad_settings_and_recordings_give_clear_errors(tmp_path):
     spec = named_specimen("single-9.5", porosity=0.61)
     with pytest.raises(DiagnosisError, match="at least 2 distinct seeds"):

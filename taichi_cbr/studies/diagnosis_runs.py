@@ -16,6 +16,10 @@ from taichi_cbr.studies.candidates import BaseSetup, RunSetup
 
 __all__ = ["Runs", "simulated_curves"]
 
+#: the forming failures that follow from the inputs and the seed alone (the specimen cannot reach its
+#: porosity, the balls cannot be placed): recorded on disk so that a rerun does not form it again
+_DETERMINISTIC_FORMING_FAILURES = ("FormingError", "ShortLayerError", "PlacementError")
+
 
 def _say_default(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
@@ -94,12 +98,46 @@ class Runs:
             return self._specimens[fkey]
         return None
 
-    def _to_form(self, jobs) -> dict:
+    def _recorded_failure(self, fkey) -> Exception | None:
+        """The forming failure recorded on disk for ``fkey`` by this package version (None: none)."""
+        import json
+
+        from taichi_cbr.lab.specimen import FormingError
+
+        path = self._path("specimens", fkey, "failed.json")
+        if path is None or not path.exists():
+            return None
+        try:
+            rec = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+        if rec.get("package_version") != __version__:
+            return None
+        return FormingError(f"{rec.get('error', 'FormingError')}: {rec.get('message', '')} (recorded in {path.name})")
+
+    def _record_failure(self, fkey, exc, label, seed) -> None:
+        from taichi_cbr.io.files import write_json
+
+        path = self._path("specimens", fkey, "failed.json")
+        if path is not None and type(exc).__name__ in _DETERMINISTIC_FORMING_FAILURES:
+            write_json(path, {"label": label, "seed": seed, "error": type(exc).__name__, "message": str(exc),
+                              "package_version": __version__})
+
+    def _to_form(self, jobs, failed: dict | None = None) -> dict:
         """The specimens ``[(label, setup, seed, fkey), ...]`` need that are neither in memory nor on
-        disk: ``{fkey: (spec, protocol, params, seed, label)}``, once per (forming inputs, seed)."""
+        disk: ``{fkey: (spec, protocol, params, seed, label)}``, once per (forming inputs, seed).
+        A forming whose failure is recorded on disk is not formed again: it goes into ``failed``
+        (``{fkey: Exception}``)."""
         need = {}
         for label, setup, seed, fkey in jobs:
-            if fkey not in need and self._specimen(fkey, label) is None:
+            if fkey in need or (failed is not None and fkey in failed):
+                continue
+            exc = self._recorded_failure(fkey)
+            if exc is not None:
+                if failed is not None:
+                    failed[fkey] = exc
+                continue
+            if self._specimen(fkey, label) is None:
                 b = self.base
                 spec, prot, par = (b.spec, b.protocol, b.params) if setup.reuse else (setup.spec, setup.protocol,
                                                                                      setup.params)
@@ -124,6 +162,7 @@ class Runs:
                 res = fut.result()
             except Exception as exc:  # a candidate's specimen that cannot be formed: that candidate fails
                 failed[k] = exc
+                self._record_failure(k, exc, need[k][4], need[k][3])
                 self.say(f"diagnose: forming ({need[k][4]}, seed {need[k][3]}) failed: {exc}")
                 continue
             self._specimens[k] = res["checkpoint"]
@@ -141,8 +180,9 @@ class Runs:
         from taichi_cbr.studies.tasks import checkpoint_from_bytes
 
         fkeys = {seed: self.keys(setup, seed)[0] for seed in seeds}
-        need = self._to_form((label, setup, seed, fkeys[seed]) for seed in seeds)
-        failed = self._collect_formings(self._submit_formings(need), need)
+        failed = {}
+        need = self._to_form(((label, setup, seed, fkeys[seed]) for seed in seeds), failed)
+        failed.update(self._collect_formings(self._submit_formings(need), need))
         return {seed: failed[fk] if fk in failed else checkpoint_from_bytes(self._specimens[fk])[1]["forming"]
                 for seed, fk in fkeys.items()}
 
@@ -162,7 +202,12 @@ class Runs:
                 todo.append((label, setup, seed, fkey, key))
         if not todo:
             return out
-        need = self._to_form((label, setup, seed, fkey) for label, setup, seed, fkey, _key in todo)
+        recorded_failures = {}
+        need = self._to_form(((label, setup, seed, fkey) for label, setup, seed, fkey, _key in todo), recorded_failures)
+        for label, setup, seed, fkey, key in todo:
+            if fkey in recorded_failures:
+                out[(label, seed)] = recorded_failures[fkey]
+        todo = [job for job in todo if job[3] not in recorded_failures]
         # longest first (so that no long run starts last while the other workers idle), by the estimate
         # of its steps; a crushing run counts twice: a fragment's time step is half its parent's
         todo.sort(key=lambda job: -_penetration_cost(job[1]))
