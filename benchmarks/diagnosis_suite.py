@@ -19,8 +19,11 @@ on those, as the issue states them. Effects, in the order they are drawn for i =
 EFFECTS. With --twins every twin is also read like a lab (its own offset and noise) and diagnosed
 as an effect-free recording: more effect-free recordings at no simulation cost. With
 --with-porosity each diagnosis is given its recorded specimen's formed porosity, as a lab
-measures it (a planted density is then no longer concealed and counts as effect-free). A rerun into
-the same --out reuses every simulation.
+measures it (a planted density is then no longer concealed and counts as effect-free). With
+--replicates R each recording is R replicate specimens, as a lab tests parallel specimens: the same
+effect at the same magnitude planted on R specimen seeds (``--recording-seed`` + i + k n for
+k = 0 .. R-1; k = 0 is the recording of R = 1), each read with its own offset and noise, and the
+diagnosis is given all R files. A rerun into the same --out reuses every simulation.
 """
 
 from __future__ import annotations
@@ -61,36 +64,41 @@ def _plant_all(planned, base, cache, executor, progress):
     """The planted records (depth mm, force kN) of all recordings, before lab-side reading, each
     with its twin (the same specimen seed without the effect), run as one batch through the
     executor (specimens formed once, in parallel, then the penetrations). ``planned``: [(effect,
-    value, seed)]. Returns per recording ``((d, f), twin, porosity)`` (porosity: the formed
-    porosity of the twin's and of the planted specimen) or the Exception that stopped it."""
+    value, seeds)], one seed per replicate specimen. Returns per recording a list over its seeds
+    of ``((d, f), twin, porosity)`` (porosity: the formed porosity of the twin's and of the planted
+    specimen), or the Exception that stopped one of them."""
     from taichi_cbr.lab.transforms import FrameCompliance, Seating
     from taichi_cbr.studies.candidates import RunSetup, get_candidates
     from taichi_cbr.studies.diagnosis_runs import Runs
 
     plain = RunSetup(base.spec, base.protocol, base.params, base.penetration, base.crushing, True)
     jobs = []
-    for i, (effect, value, seed) in enumerate(planned):
-        jobs.append((f"twin-{i}", plain, seed))
-        if effect not in ("none", "seating", "frame_compliance"):
-            jobs.append((f"planted-{i}", get_candidates([effect])[0].setup(value, base), seed))
+    for i, (effect, value, seeds) in enumerate(planned):
+        for seed in seeds:
+            jobs.append((f"twin-{i}", plain, seed))
+            if effect not in ("none", "seating", "frame_compliance"):
+                jobs.append((f"planted-{i}", get_candidates([effect])[0].setup(value, base), seed))
     res = Runs(base, executor, cache, progress).run(jobs)
     out = []
-    for i, (effect, value, seed) in enumerate(planned):
-        twin = res[(f"twin-{i}", seed)]
-        planted = res.get((f"planted-{i}", seed), twin)
-        bad = next((r for r in (twin, planted) if isinstance(r, Exception)), None)
-        if bad is not None:
-            out.append(bad)
-            continue
-        porosity = {"specimen_porosity": (twin.get("forming") or {}).get("porosity"),
-                    "planted_specimen_porosity": (planted.get("forming") or {}).get("porosity")}
-        twin = (np.asarray(twin["depth_mm"], float), np.asarray(twin["force_kN"], float))
-        d, f = np.asarray(planted["depth_mm"], float), np.asarray(planted["force_kN"], float)
-        if effect == "seating":
-            d, f = Seating(value, 0.5).apply(d, f)
-        elif effect == "frame_compliance":
-            d, f = FrameCompliance(value / max(float(np.max(f)), 1e-9)).apply(d, f)
-        out.append(((d, f), twin, porosity))
+    for i, (effect, value, seeds) in enumerate(planned):
+        replicates = []
+        for seed in seeds:
+            twin = res[(f"twin-{i}", seed)]
+            planted = res.get((f"planted-{i}", seed), twin)
+            bad = next((r for r in (twin, planted) if isinstance(r, Exception)), None)
+            if bad is not None:
+                replicates = bad
+                break
+            porosity = {"specimen_porosity": (twin.get("forming") or {}).get("porosity"),
+                        "planted_specimen_porosity": (planted.get("forming") or {}).get("porosity")}
+            twin = (np.asarray(twin["depth_mm"], float), np.asarray(twin["force_kN"], float))
+            d, f = np.asarray(planted["depth_mm"], float), np.asarray(planted["force_kN"], float)
+            if effect == "seating":
+                d, f = Seating(value, 0.5).apply(d, f)
+            elif effect == "frame_compliance":
+                d, f = FrameCompliance(value / max(float(np.max(f)), 1e-9)).apply(d, f)
+            replicates.append(((d, f), twin, porosity))
+        out.append(replicates)
     return out
 
 
@@ -120,19 +128,22 @@ def _porosity_note(row) -> str:
 
 def planted_change(result, planted, twin, window_mm: float) -> dict:
     """How far the planted effect moves the curve, in the diagnosis' own units: chi^2 of the change
-    (planted curve minus its twin, at the diagnosis' counted depths) under the diagnosis' covariance
-    of the seed scatter and the recording noise, and its tail probability with n degrees of freedom.
-    ``beyond_scatter``: P < 0.01, the level at which the diagnosis itself calls a misfit more than
-    the scatter. The issue's targets count the recordings beyond the scatter."""
+    (planted curve minus its twin, at the diagnosis' counted depths; with replicate specimens, the
+    mean of the planted curves minus the mean of the twins) under the diagnosis' covariance of the
+    seed scatter (for the mean of the R specimens) and the recording noise, and its tail
+    probability with n degrees of freedom. ``planted``, ``twin``: lists of (depth, force), one per
+    replicate specimen. ``beyond_scatter``: P < 0.01, the level at which the diagnosis itself calls
+    a misfit more than the scatter. The issue's targets count the recordings beyond the scatter."""
     from taichi_cbr.studies import signatures as sig
     from taichi_cbr.studies.calibration import sample_curve
 
     at = np.asarray(result.data["recording"]["counted_depths_mm"], float)
     env = sig.seed_envelope(at, np.asarray(result.data["baseline"]["per_seed_kN"], float))
     noise = np.asarray(result.data["baseline"]["noise_kN"], float)
-    f_twin = sample_curve(np.asarray(twin[0]), np.asarray(twin[1]), at, window_mm)
-    f_planted = sample_curve(np.asarray(planted[0]), np.asarray(planted[1]), at, window_mm)
-    cov = sig.covariance(env, noise, level_ratio=sig.level_ratio(env, f_twin))
+    f_twin = np.mean([sample_curve(np.asarray(d), np.asarray(f), at, window_mm) for d, f in twin], axis=0)
+    f_planted = np.mean([sample_curve(np.asarray(d), np.asarray(f), at, window_mm) for d, f in planted], axis=0)
+    cov = sig.covariance(env, noise, level_ratio=sig.level_ratio(env, f_twin),
+                         n_specimens=result.data["recording"]["noise"].get("effective_specimens", 1.0))
     chi2 = sig.chi2(f_planted - f_twin, cov)
     p = sig.chi2_tail(chi2, at.size)
     return {"chi2": chi2, "n": int(at.size), "tail_probability": p, "beyond_scatter": bool(p < 0.01),
@@ -173,20 +184,27 @@ def main(argv=None) -> int:
                     help="also diagnose each planted recording's effect-free twin (its specimen seed without the "
                          "effect, read with its own offset and noise) as an effect-free recording: more effect-free "
                          "recordings at no simulation cost")
+    ap.add_argument("--replicates", type=int, default=1, metavar="R",
+                    help="replicate specimens per recording (the same effect on R specimen seeds, each read with its "
+                         "own offset and noise; the diagnosis gets the R files)")
     ap.add_argument("--with-porosity", action="store_true",
                     help="give each diagnosis the recorded specimen's formed porosity, as a lab measures it "
                          "(DiagnosisConfig.recorded_porosity): the baseline is formed to it, density is no candidate")
     args = ap.parse_args(argv)
 
     effects = list(args.effects or EFFECTS)
-    if set(args.seeds) & set(range(args.recording_seed, args.recording_seed + args.n)):
+    if args.replicates < 1:
+        ap.error(f"--replicates must be at least 1, got {args.replicates}")
+    recording_seeds = set(range(args.recording_seed, args.recording_seed + args.n * args.replicates))
+    if set(args.seeds) & recording_seeds:
         ap.error("the recordings' seeds must differ from the diagnosis' seeds")
-    if set(args.null_seeds) & (set(args.seeds) | set(range(args.recording_seed, args.recording_seed + args.n))):
+    if set(args.null_seeds) & (set(args.seeds) | recording_seeds):
         ap.error("the null seeds must differ from the diagnosis' seeds and the recordings' seeds")
     variant = "" if args.held_out_rule == "max" else f"-{args.held_out_rule}"
     variant += "-null" if args.null_seeds else ""
     variant += "-twins" if args.twins else ""
     variant += "-porosity" if args.with_porosity else ""
+    variant += f"-r{args.replicates}" if args.replicates > 1 else ""
     out = os.path.abspath(args.out)
     os.makedirs(os.path.join(out, "recordings"), exist_ok=True)
     cache = os.path.join(out, "cache")
@@ -202,43 +220,56 @@ def main(argv=None) -> int:
         for i in range(args.n):  # every magnitude first, then every recording's offset and noise
             effect = effects[i % len(effects)]
             planned.append((effect, None if EFFECTS[effect] is None else _draw(rng, EFFECTS[effect]),
-                            args.recording_seed + i))
+                            [args.recording_seed + i + k * args.n for k in range(args.replicates)]))
         print(f"suite: planting {len(planned)} recordings (each with its effect-free twin)", flush=True)
         curves = _plant_all(planned, base, cache, executor,
                             lambda m: print(m.replace("diagnose:", "suite: planting:"), flush=True))
-        for i, ((effect, value, seed), planted_curves) in enumerate(zip(planned, curves)):
+        # replicate k > 0 reads from its own streams: the first replicate is the recording of R = 1
+        rng_replicates = np.random.default_rng([args.draw_seed, 2])
+        for i, ((effect, value, seeds), planted_curves) in enumerate(zip(planned, curves)):
             if isinstance(planted_curves, Exception):  # e.g. a denser specimen that cannot be formed: said so
                 exc = planted_curves
-                skipped.append({"effect": effect, "value": value, "specimen_seed": seed,
+                skipped.append({"effect": effect, "value": value, "specimen_seed": seeds[0], "specimen_seeds": seeds,
                                 "error": f"{type(exc).__name__}: {exc}"})
                 print(f"suite: rec-{i:02d}: planting {effect} failed ({type(exc).__name__}: {exc}); left out",
                       flush=True)
                 continue
-            (d, f), twin, porosity = planted_curves
-            d_planted, f_planted = d, f
-            shift = float(rng.uniform(*NUISANCE_SHIFT_MM))
-            depth, force = _read_like_a_lab((d, f), shift, rng)
-            path = os.path.join(out, "recordings", f"rec-{i:02d}.csv")
-            write_curve_csv(path, depth, force)
-            planted[path] = ((d_planted, f_planted), twin)
-            key.append({"recording": path, "effect": effect,
+            paths, shifts = [], []
+            for k, ((d, f), _twin, _porosity) in enumerate(planted_curves):
+                shift = float((rng if k == 0 else rng_replicates).uniform(*NUISANCE_SHIFT_MM))
+                depth, force = _read_like_a_lab((d, f), shift, rng if k == 0 else rng_replicates)
+                paths.append(os.path.join(out, "recordings", f"rec-{i:02d}.csv" if k == 0 else f"rec-{i:02d}-r{k + 1}.csv"))
+                write_curve_csv(paths[-1], depth, force)
+                shifts.append(shift)
+            planted[paths[0]] = ([c[0] for c in planted_curves], [c[1] for c in planted_curves])
+            porosity = {name: float(np.mean([c[2][name] for c in planted_curves]))
+                        if all(c[2][name] is not None for c in planted_curves) else None
+                        for name in ("specimen_porosity", "planted_specimen_porosity")}
+            key.append({"recording": paths[0], "replicates": paths, "effect": effect,
                         "parameter": None if EFFECTS[effect] is None else EFFECTS[effect][0], "value": value,
-                        "specimen_seed": seed, "nuisance_seating_shift_mm": shift, "noise_fraction": NOISE_FRACTION,
-                        **porosity})
+                        "specimen_seed": seeds[0], "specimen_seeds": seeds, "nuisance_seating_shift_mm": shifts[0],
+                        "nuisance_seating_shifts_mm": shifts, "noise_fraction": NOISE_FRACTION, **porosity})
             print(f"suite: planted rec-{i:02d}: {effect}"
-                  + ("" if value is None else f" {EFFECTS[effect][0]} = {value:.3g}") + f" (seed {seed})", flush=True)
-        if args.twins:  # drawn from their own stream, after every recording: the recordings stay the same
+                  + ("" if value is None else f" {EFFECTS[effect][0]} = {value:.3g}")
+                  + f" (seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))})", flush=True)
+        if args.twins:  # drawn from their own streams, after every recording: the recordings stay the same
             rng_twins = np.random.default_rng([args.draw_seed, 1])
+            rng_twin_replicates = np.random.default_rng([args.draw_seed, 3])
             for k in [k for k in key if k["effect"] != "none"]:
-                name = "twin-" + os.path.basename(k["recording"])[len("rec-"):]
-                twin = planted[k["recording"]][1]
-                path = os.path.join(out, "recordings", name)
-                shift = float(rng_twins.uniform(*NUISANCE_SHIFT_MM))
-                depth, force = _read_like_a_lab(twin, shift, rng_twins)
-                write_curve_csv(path, depth, force)
-                planted[path] = (twin, twin)
-                key.append({"recording": path, "effect": "none", "parameter": None, "value": None,
-                            "specimen_seed": k["specimen_seed"], "nuisance_seating_shift_mm": shift,
+                name = "twin-" + os.path.basename(k["recording"])[len("rec-"):-len(".csv")]
+                twins = planted[k["recording"]][1]
+                paths, shifts = [], []
+                for j, twin in enumerate(twins):
+                    stream = rng_twins if j == 0 else rng_twin_replicates
+                    shift = float(stream.uniform(*NUISANCE_SHIFT_MM))
+                    depth, force = _read_like_a_lab(twin, shift, stream)
+                    paths.append(os.path.join(out, "recordings", f"{name}.csv" if j == 0 else f"{name}-r{j + 1}.csv"))
+                    write_curve_csv(paths[-1], depth, force)
+                    shifts.append(shift)
+                planted[paths[0]] = (twins, twins)
+                key.append({"recording": paths[0], "replicates": paths, "effect": "none", "parameter": None,
+                            "value": None, "specimen_seed": k["specimen_seed"], "specimen_seeds": k["specimen_seeds"],
+                            "nuisance_seating_shift_mm": shifts[0], "nuisance_seating_shifts_mm": shifts,
                             "noise_fraction": NOISE_FRACTION, "twin_of": k["recording"],
                             "specimen_porosity": k["specimen_porosity"],
                             "planted_specimen_porosity": k["specimen_porosity"]})
@@ -249,7 +280,7 @@ def main(argv=None) -> int:
         for k in key:
             name = os.path.splitext(os.path.basename(k["recording"]))[0]
             t1 = time.perf_counter()
-            res = diagnose(k["recording"], spec, preset=args.preset, config=DiagnosisConfig(
+            res = diagnose(k["replicates"], spec, preset=args.preset, config=DiagnosisConfig(
                                seeds=tuple(args.seeds), held_out_rule=args.held_out_rule, null_seeds=tuple(args.null_seeds),
                                recorded_porosity=k["planted_specimen_porosity"] if args.with_porosity else None),
                            penetration=pen, executor=executor, out_dir=os.path.join(out, f"diagnoses{variant}", name),
