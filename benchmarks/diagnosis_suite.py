@@ -294,6 +294,7 @@ def main(argv=None) -> int:
             expected = "none" if args.with_porosity and k["effect"] == "density" else k["effect"]
             rows.append({**k, "expected": expected, "diagnosis": called, "planted_change": change, "verdict": res.verdict, "message": res.message,
                          "fitted": None if res.best is None else res.best["fitted"],
+                         "nearly_as_good": res.data.get("nearly_as_good", []),
                          "rmse_before_percent": res.data["rmse_before_percent"],
                          "rmse_after_percent": res.data["rmse_after_percent"],
                          "simulations_run": c["simulations_run"], "simulations_from_disk": c["simulations_from_disk"],
@@ -328,6 +329,8 @@ def main(argv=None) -> int:
         "rmse_cut_at_least_3x": sum(c >= 3.0 for c in cuts),
         "effect_free": len(free), "effect_free_within_scatter": sum(r["verdict"] == "within_scatter" for r in free),
         "named_wrongly": len(wrong),
+        # a wrong name whose runner-up within 2 of its BIC is the planted effect: the recording hardly tells them apart
+        "named_wrongly_planted_nearly_as_good": sum(r["expected"] in r["nearly_as_good"] for r in wrong),
         "twins": sum("twin_of" in r for r in rows),
         "twins_within_scatter": sum(r["verdict"] == "within_scatter" for r in rows if "twin_of" in r),
     }
@@ -342,7 +345,9 @@ def main(argv=None) -> int:
           f"RMSE cut >= 3x on {targets['rmse_cut_at_least_3x']}/{len(beyond)} of them "
           f"({', '.join(f'{c:.1f}x' for c in cuts) or '-'}); effect-free within the scatter "
           f"{targets['effect_free_within_scatter']}/{len(free)} (target 90 %); effects named that are not there: "
-          f"{len(wrong)} (target 0)")
+          f"{len(wrong)} (target 0)"
+          + (f", of which {targets['named_wrongly_planted_nearly_as_good']} with the planted effect nearly as good "
+             f"(BIC within 2)" if targets["named_wrongly_planted_nearly_as_good"] else ""))
     if targets["twins"]:
         print(f"of the effect-free recordings, the planted recordings' twins: {targets['twins_within_scatter']}/"
               f"{targets['twins']} within the scatter")

@@ -604,6 +604,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     scale_row = {"name": "force_factor", "effect": "common force factor alone (no named physics)", "k": 1,
                  "chi2": chi_scale, "bic": bic_scale, "delta_bic_vs_baseline": bic_base - bic_scale,
                  "fitted": {"force_factor": a_scale}, "rmse_percent": rmse_percent(y, a_scale * env.mean_kN)}
+    runner_up = []  # accepted candidates within 2 of the best's BIC: the recording hardly tells them apart
     if best is not None:
         verdict = "explained"
         runner_up = [r for r in accepted[1:] if r["bic"] - best["bic"] < 2.0]
@@ -638,6 +639,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     data = _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base,
                    located, bands, rows, ranked, scale_row, verdict, message, best, rmse_after, runs.counts, wall,
                    cache)
+    data["nearly_as_good"] = [r["name"] for r in runner_up]
     data["baseline"]["porosity_per_seed"] = base_model.porosity
     if porosity_match is not None:
         data["baseline"]["recorded_porosity"] = {**porosity_match, "formed_mean": float(np.mean(base_model.porosity))}
