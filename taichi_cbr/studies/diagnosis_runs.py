@@ -113,7 +113,7 @@ class Runs:
             return None
         if rec.get("package_version") != __version__:
             return None
-        return FormingError(f"{rec.get('error', 'FormingError')}: {rec.get('message', '')} (recorded in {path.name})")
+        return FormingError(f"{rec.get('message', '')} ({rec.get('error', 'FormingError')} recorded in {path.name})")
 
     def _record_failure(self, fkey, exc, label, seed) -> None:
         from taichi_cbr.io.files import write_json
@@ -123,19 +123,18 @@ class Runs:
             write_json(path, {"label": label, "seed": seed, "error": type(exc).__name__, "message": str(exc),
                               "package_version": __version__})
 
-    def _to_form(self, jobs, failed: dict | None = None) -> dict:
+    def _to_form(self, jobs, failed: dict) -> dict:
         """The specimens ``[(label, setup, seed, fkey), ...]`` need that are neither in memory nor on
         disk: ``{fkey: (spec, protocol, params, seed, label)}``, once per (forming inputs, seed).
         A forming whose failure is recorded on disk is not formed again: it goes into ``failed``
         (``{fkey: Exception}``)."""
         need = {}
         for label, setup, seed, fkey in jobs:
-            if fkey in need or (failed is not None and fkey in failed):
+            if fkey in need or fkey in failed:
                 continue
             exc = self._recorded_failure(fkey)
             if exc is not None:
-                if failed is not None:
-                    failed[fkey] = exc
+                failed[fkey] = exc
                 continue
             if self._specimen(fkey, label) is None:
                 b = self.base
