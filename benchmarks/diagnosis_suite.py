@@ -130,7 +130,7 @@ def planted_change(result, planted, twin, window_mm: float) -> dict:
     """How far the planted effect moves the curve, in the diagnosis' own units: chi^2 of the change
     (planted curve minus its twin, at the diagnosis' counted depths; with replicate specimens, the
     mean of the planted curves minus the mean of the twins) under the diagnosis' covariance of the
-    seed scatter (for the mean of the R specimens) and the recording noise, and its tail
+    seed scatter and the recording noise (for replicates, their spread), and its tail
     probability with n degrees of freedom. ``planted``, ``twin``: lists of (depth, force), one per
     replicate specimen. ``beyond_scatter``: P < 0.01, the level at which the diagnosis itself calls
     a misfit more than the scatter. The issue's targets count the recordings beyond the scatter."""
@@ -142,8 +142,7 @@ def planted_change(result, planted, twin, window_mm: float) -> dict:
     noise = np.asarray(result.data["baseline"]["noise_kN"], float)
     f_twin = np.mean([sample_curve(np.asarray(d), np.asarray(f), at, window_mm) for d, f in twin], axis=0)
     f_planted = np.mean([sample_curve(np.asarray(d), np.asarray(f), at, window_mm) for d, f in planted], axis=0)
-    cov = sig.covariance(env, noise, level_ratio=sig.level_ratio(env, f_twin),
-                         n_specimens=result.data["recording"]["noise"].get("effective_specimens", 1.0))
+    cov = sig.covariance(env, noise, level_ratio=sig.level_ratio(env, f_twin))
     chi2 = sig.chi2(f_planted - f_twin, cov)
     p = sig.chi2_tail(chi2, at.size)
     return {"chi2": chi2, "n": int(at.size), "tail_probability": p, "beyond_scatter": bool(p < 0.01),

@@ -794,9 +794,8 @@ def _add_diagnose_parser(subparsers) -> None:
         description=(
             "Diagnose the mismatch between the virtual test and a recording. (1) The baseline (MicroParameters() and "
             "the preset's forming protocol, or --params / --set) is run on every --seeds; the seeds' curves give the "
-            "simulation's envelope and scatter, the recording's noise comes from its high-frequency residual (at least "
-            "2 %%); several --recording are replicate specimens, diagnosed as their mean with 1/R of one specimen's "
-            "scatter (more where they scatter more than the seeds). (2) The residual is located in depth and described by signature features "
+            "simulation's envelope and scatter, the recording's noise comes from its replicates or its high-frequency "
+            "residual (at least 2 %%). (2) The residual is located in depth and described by signature features "
             "(zero offset, initial curvature and slope, level, F(5)/F(2.5), late curvature, load drops), each against "
             "the seeds' band. (3) Candidates from the parameter registry (%s) are fitted, best-matching signature "
             "first, by simulation on the baseline's formed specimens (forming candidates re-form them) or by curve "
@@ -830,8 +829,8 @@ def _add_diagnose_parser(subparsers) -> None:
                         "RMSE cut they reach, median_cut = the largest dBIC and the median cut, median = the medians, "
                         "scaled = each dBIC scaled to an effect-free misfit first (docs/diagnosis.md)")
     p.add_argument("--noise", type=float, default=2.0, metavar="PERCENT",
-                   help="least relative noise of a recording (used when its high-frequency residual is smaller; "
-                        "divided by sqrt R for the mean of R replicate recordings)")
+                   help="least relative noise of a recording (used when its high-frequency residual is smaller and "
+                        "no replicates are given)")
     p.add_argument("--recorded-porosity", type=float, metavar="N",
                    help="porosity measured on the recorded specimen (1 - dry density / grain density): the baseline "
                         "is formed to it and density is no candidate (the default baseline's specimens are formed first, or "

@@ -54,31 +54,8 @@ def test_recording_noise_from_the_high_frequency_residual_or_the_default():
     assert 0.03 < info["fraction"] < 0.12 and "residual" in info["method"]
     _, info = sig.recording_noise(d, smooth)
     assert info["fraction"] == sig.DEFAULT_NOISE_FRACTION and "default" in info["method"]
-    # the mean of 4 replicate specimens: the default floor of the mean curve is halved
-    noise, info = sig.recording_noise(d, smooth, sig.DEFAULT_NOISE_FRACTION / 2)
-    assert info["fraction"] == sig.DEFAULT_NOISE_FRACTION / 2 and noise[-1] == pytest.approx(0.01 * smooth[-1])
-
-
-def test_replicate_specimens_narrow_the_envelope_unless_the_lab_scatters_more():
-    rng = np.random.default_rng(3)
-    d = np.arange(0.5, 8.01, 0.5)
-    m = 3.0 * d
-    seeds = m * (1 + rng.normal(0, 0.2, (3, 1))) * (1 + rng.normal(0, 0.05, (3, d.size)))
-    env = sig.seed_envelope(d, seeds)
-    noise = 0.02 * m
-    one, three = sig.covariance(env, noise), sig.covariance(env, noise, n_specimens=3)
-    seed_part = (sig.covariance(env, 0 * noise) / (1 + 1 / 3))
-    assert np.allclose(three - np.diag(noise ** 2), (1 / 3 + 1 / 3) * seed_part)
-    assert np.allclose(one - np.diag(noise ** 2), (1 + 1 / 3) * seed_part)
-    y = env.mean_kN
-    # replicates that scatter like the seeds count in full; twice as much: a quarter
-    n_eff, q = sig.effective_specimens(env, y, 0.5 * env.band_kN, 3)
-    assert n_eff == 3.0 and q == pytest.approx(0.5)
-    n_eff, q = sig.effective_specimens(env, y, 2.0 * env.band_kN, 3)
-    assert q == pytest.approx(2.0) and n_eff == pytest.approx(0.75)
-    assert sig.effective_specimens(env, y, 0 * y, 1)[0] == 1.0
-    with pytest.raises(ValueError, match="n_specimens"):
-        sig.covariance(env, noise, n_specimens=0)
+    noise, info = sig.recording_noise(d, smooth, replicate_sd_kN=0.1 * smooth)
+    assert info["method"] == "replicate recordings" and noise[-1] == pytest.approx(0.1 * smooth[-1])
 
 
 def test_features_see_a_seating_shift_a_toe_softening_and_drops():
@@ -383,10 +360,9 @@ def test_a_seating_offset_is_found_as_seating(planted):
     assert res.data["counts"]["simulations_run"] == 0  # post-processing: nothing new to simulate
 
 
-def test_replicate_specimens_are_diagnosed_as_their_mean(planted, tmp_path):
+def test_replicate_recordings_are_diagnosed_as_their_mean(planted, tmp_path):
     """Two replicate recordings (the seating recording read twice, another noise each): their mean is
-    diagnosed, counted as two specimens of the model's population (they scatter less than the seeds),
-    with the reading noise of the mean; still seating."""
+    diagnosed, with their spread (at least 2 %) as its noise; still seating."""
     from taichi_cbr.lab.recording import read_recording
 
     root, cache, recs, ex = planted
@@ -397,10 +373,8 @@ def test_replicate_specimens_are_diagnosed_as_their_mean(planted, tmp_path):
     res = diagnose([recs["seating"], second], SPEC, preset="tiny", params=BASELINE,
                    config=DiagnosisConfig(seeds=SEEDS, candidates=CANDIDATES_TESTED), penetration=TEST_PENETRATION,
                    executor=ex, out_dir=tmp_path / "out", cache_dir=cache, progress=False, plot=False)
-    noise = res.data["recording"]["noise"]
-    assert noise["replicate_specimens"] == 2 and noise["effective_specimens"] == 2.0
-    assert noise["lab_scatter_over_seed_scatter"] < 1.0
-    assert noise["fraction"] >= sig.DEFAULT_NOISE_FRACTION / np.sqrt(2) - 1e-12  # the floor of a mean of 2
+    assert res.data["recording"]["noise"]["method"] == "replicate recordings"
+    assert res.data["recording"]["paths"] == [recs["seating"], second]
     assert res.data["counts"]["simulations_run"] == 0
     assert res.verdict == "explained" and res.best["name"] == "seating", res.message
 

@@ -7,9 +7,7 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    baseline's formed specimens are the common random numbers of every later run. The seed curves
    at the counted depths give the envelope and its covariance
    (:func:`~taichi_cbr.studies.signatures.seed_envelope`); the recording's noise comes from its
-   high-frequency residual, at least 2 %. Replicate recordings are replicate specimens: their
-   mean is compared, with 1/R of one specimen's seed scatter (more where the replicates scatter
-   more than the seeds) and 2 % / sqrt R of noise at least. With ``recorded_porosity`` (the
+   replicates, else its high-frequency residual, at least 2 %. With ``recorded_porosity`` (the
    lab's measured porosity of the specimen) the baseline is formed to that porosity first, and
    density is no candidate.
 2. **Locate.** z(d) per depth, the depth ranges where |z| > 2, and the signature features of the
@@ -191,15 +189,14 @@ class _Model:
 
 class _Scorer:
     """chi^2 and paired per-seed misfits of model curves against the recording, under one covariance
-    (the baseline's relative scatter at the recording's level, for the mean of ``n_specimens``
-    recorded specimens, plus the recording's noise)."""
+    (the baseline's relative scatter at the recording's level, plus the recording's noise)."""
 
-    def __init__(self, lab_kN, env: sig.SeedEnvelope, noise_kN, n_specimens: float = 1.0):
+    def __init__(self, lab_kN, env: sig.SeedEnvelope, noise_kN):
         self.y, self.env, self.noise = np.asarray(lab_kN, float), env, np.asarray(noise_kN, float)
         self.n = self.y.size
         self.rho = sig.level_ratio(env, self.y)
-        self.cov = sig.covariance(env, self.noise, level_ratio=self.rho, n_specimens=n_specimens)
-        self.cov_one = sig.covariance(env, self.noise, n_mean=1, level_ratio=self.rho, n_specimens=n_specimens)
+        self.cov = sig.covariance(env, self.noise, level_ratio=self.rho)
+        self.cov_one = sig.covariance(env, self.noise, n_mean=1, level_ratio=self.rho)
 
     def misfit(self, model_kN, free_scale: bool) -> tuple[float, float]:
         f = np.asarray(model_kN, float)
@@ -305,7 +302,7 @@ def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction:
         trials = [(list(range(n_seeds)), y) for y in null_model.per_seed]
     for keep, y in trials:
         env = sig.seed_envelope(at_mm, base_model.per_seed[keep])
-        noise, _ = sig.recording_noise(at_mm, y, noise_fraction)
+        noise, _ = sig.recording_noise(at_mm, y, None, noise_fraction)
         scorer = _Scorer(y, env, noise)
         chi_base = scorer.misfit(env.mean_kN, False)[0]
         out["baseline_chi2"].append(chi_base)
@@ -443,16 +440,14 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         if isinstance(null_model, Exception):
             raise DiagnosisError(f"a null seed cannot be run: {null_model}") from null_model
         env = sig.seed_envelope(at, base_model.per_seed)
-        # replicate recordings are replicate specimens (the standard's parallel specimens): their mean
-        # deviates from the model's population by 1/R of one specimen's scatter, and its reading noise
-        # is that of the mean curve
-        n_rec = len(lab.paths)
-        noise_all, noise_info = sig.recording_noise(lab.depth_mm, lab.force_kN, cfg.noise_fraction / math.sqrt(n_rec))
+        # replicate recordings (parallel specimens): their mean against one specimen's scatter, with
+        # their spread as its noise. Counting the mean of R specimens as 1/R of one specimen's scatter
+        # named effects that are not there: with S = 3 seeds the seeds' own mean is the larger error
+        # then (docs/diagnosis.md, "Replicate specimens, and more seeds")
+        noise_all, noise_info = sig.recording_noise(lab.depth_mm, lab.force_kN,
+                                                    lab.std_kN if len(lab.paths) > 1 else None, cfg.noise_fraction)
         noise = noise_all[lab.counted]
-        n_specimens, lab_scatter_ratio = sig.effective_specimens(env, y, lab.std_kN[lab.counted], n_rec)
-        noise_info = {**noise_info, "replicate_specimens": n_rec, "effective_specimens": n_specimens,
-                      "lab_scatter_over_seed_scatter": None if math.isnan(lab_scatter_ratio) else lab_scatter_ratio}
-        scorer = _Scorer(y, env, noise, n_specimens)
+        scorer = _Scorer(y, env, noise)
         n = y.size
         chi_base = scorer.misfit(env.mean_kN, False)[0]
         p_base = sig.chi2_tail(chi_base, n)
@@ -464,9 +459,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         bands = sig.feature_bands(rec_features, _seed_features(base_model, lab, spacing))
         say(f"diagnose: baseline chi2 {chi_base:.1f} over {n} depths (P = {p_base:.3g}), RMSE {rmse_base:.1f} % of "
             f"the recording's mean force; seed level scatter {env.level_sd * 100:.0f} %; recording noise "
-            f"{noise_info['fraction'] * 100:.1f} % ({noise_info['method']})"
-            + ("" if n_rec == 1 else f"; the mean of {n_rec} replicate specimens (their scatter {lab_scatter_ratio:.2f} x "
-                                     f"the seeds': counted as {n_specimens:.2g} specimens of the model's population)"))
+            f"{noise_info['fraction'] * 100:.1f} % ({noise_info['method']})")
         if all(p is not None for p in base_model.porosity):
             say(f"diagnose: the seeds' specimens: porosity {', '.join(f'{p:.3f}' for p in base_model.porosity)}"
                 + ("" if porosity_match else " (a recorded specimen of another density shows as the density "

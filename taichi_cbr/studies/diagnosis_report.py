@@ -84,9 +84,8 @@ def diagnosis_record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_in
                      "level_sd": env.level_sd, "jitter_sd_kN": env.jitter_sd_kN.tolist(), "chi2": chi_base,
                      "chi2_tail_probability": p_base, "noise_kN": np.asarray(noise).tolist()},
         "located": located, "features": bands,
-        "criterion": {"definition": "chi2 = r^T C^-1 r, C = (1/R + 1/S) ((1 - w) (tau^2 m m^T + rho^2 diag(sigma_j^2)) "
-                                    "+ w S_seeds) + diag(noise^2), R the recorded specimens (recording.noise."
-                                    "effective_specimens); BIC = chi2 + k ln n; explains: dBIC vs baseline >= accept_delta_bic "
+        "criterion": {"definition": "chi2 = r^T C^-1 r, C = (1 + 1/S) ((1 - w) (tau^2 m m^T + rho^2 diag(sigma_j^2)) "
+                                    "+ w S_seeds) + diag(noise^2), w = 0.5; BIC = chi2 + k ln n; explains: dBIC vs baseline >= accept_delta_bic "
                                     "and >= the dBIC the candidate reaches on every held-out seed (S >= 3) or null seed, RMSE "
                                     "cut above the cut it reaches there (as held_out_rule reads them), vs the "
                                     "force factor alone >= nested_delta_bic (candidates that fit one), better on more "

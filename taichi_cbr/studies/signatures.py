@@ -14,17 +14,16 @@ estimate and half the value pooled over depths: S = 2-3 seeds give a poor per-de
 The jitter is relative: at the recording's force level it is scaled by rho = mean(F_lab) /
 mean(m); the level part is not (a recording at another level than m deviates along m, which is
 what tau measures). The same covariance serves every model compared (so chi^2 differences are
-likelihood ratios). The recording adds its own noise sigma_r(d) (its high-frequency residual,
-never below ``DEFAULT_NOISE_FRACTION`` of the force; for the mean of R replicate specimens that of
-the mean curve, never below ``DEFAULT_NOISE_FRACTION`` / sqrt R). A recording compared with the
-mean of the S seeds then has the covariance
+likelihood ratios). The recording adds
+its own noise sigma_r(d) (from replicate recordings, else from its high-frequency residual,
+never below ``DEFAULT_NOISE_FRACTION`` of the force). A recording compared with the mean of the
+S seeds then has the covariance
 
-    C = (1/R + 1/S) ((1 - w) (tau^2 m m^T + rho^2 diag(sigma_j^2)) + w S_seeds) + diag(sigma_r^2)
+    C = (1 + 1/S) ((1 - w) (tau^2 m m^T + rho^2 diag(sigma_j^2)) + w S_seeds) + diag(sigma_r^2)
 
-(the mean of R recorded specimens drawn from the model's population, R = 1 for one recording, plus
-the uncertainty of the S-seed mean, plus the recording's noise), S_seeds the seeds' sample
-covariance (their shape modes: curves that fan out with depth, which level and jitter alone miss),
-w = 0.5, and a model curve f misfits it by chi^2 = r^T C^-1 r, r = F_lab - f.
+(one specimen drawn from the model's population, plus the uncertainty of the S-seed mean, plus
+the recording's noise), S_seeds the seeds' sample covariance (their shape modes: curves that fan
+out with depth, which level and jitter alone miss), w = 0.5, and a model curve f misfits it by chi^2 = r^T C^-1 r, r = F_lab - f.
 A common force factor a (the re-fitted stiffness) is fitted in closed form (generalised least
 squares). Forces that are zero (the piston not yet bearing) need no special case: the
 residuals are in force, not log force.
@@ -45,7 +44,6 @@ __all__ = [
     "recording_noise",
     "covariance",
     "level_ratio",
-    "effective_specimens",
     "chi2",
     "chi2_with_scale",
     "FORCE_FACTOR_RANGE",
@@ -123,14 +121,13 @@ def seed_envelope(depth_mm, per_seed_kN, min_fraction: float = 0.01) -> SeedEnve
     return SeedEnvelope(d, f, m, tau, jitter, band, (r.T @ r) / (s - 1))
 
 
-def recording_noise(depth_mm, force_kN, default_fraction: float = DEFAULT_NOISE_FRACTION):
+def recording_noise(depth_mm, force_kN, replicate_sd_kN=None, default_fraction: float = DEFAULT_NOISE_FRACTION):
     """Noise of a recording at each depth [kN] and how it was found.
 
-    The high-frequency residual, i.e. the median absolute second difference of the readings /
-    (0.6745 sqrt 6) relative to the force (white noise of relative size e gives second differences
-    of sd e F sqrt 6), at least ``default_fraction`` (for the mean of R replicate specimens pass
-    the mean curve and ``default_fraction / sqrt R``: the spread between the specimens is the
-    model's seed scatter, :func:`covariance`'s ``n_specimens``, not reading noise). Returns
+    Replicates: their standard deviation (at least ``default_fraction`` of the force). One
+    recording: the high-frequency residual, i.e. the median absolute second difference of the
+    readings / (0.6745 sqrt 6) relative to the force (white noise of relative size e gives
+    second differences of sd e F sqrt 6), at least ``default_fraction``. Returns
     ``(noise_kN, {"method", "fraction"})``; a floor of 0.5 % of the largest force keeps zero
     readings finite. The second differences take the readings as evenly spaced in depth
     (``depth_mm`` is checked for that: steps within 10 % of their median), as lab readings are;
@@ -141,6 +138,10 @@ def recording_noise(depth_mm, force_kN, default_fraction: float = DEFAULT_NOISE_
     steps = np.diff(d)
     even = steps.size > 0 and np.all(np.abs(steps - np.median(steps)) <= 0.1 * abs(np.median(steps)))
     top = max(float(np.max(np.abs(f))), 1e-12)
+    if replicate_sd_kN is not None and np.any(np.asarray(replicate_sd_kN) > 0):
+        sd = np.maximum(np.asarray(replicate_sd_kN, dtype=float), default_fraction * np.abs(f))
+        frac = float(np.median(sd / np.maximum(np.abs(f), 1e-3 * top)))
+        return np.maximum(sd, 0.005 * top), {"method": "replicate recordings", "fraction": frac}
     frac = default_fraction
     method = f"default {default_fraction * 100:g} % (the high-frequency residual is smaller)"
     pos = f > 0.05 * top
@@ -160,44 +161,20 @@ def recording_noise(depth_mm, force_kN, default_fraction: float = DEFAULT_NOISE_
 SAMPLE_WEIGHT = 0.5
 
 
-def covariance(env: SeedEnvelope, noise_kN, n_mean: int | None = None, level_ratio: float = 1.0,
-               n_specimens: float = 1.0) -> np.ndarray:
+def covariance(env: SeedEnvelope, noise_kN, n_mean: int | None = None, level_ratio: float = 1.0) -> np.ndarray:
     """C = k ((1 - w) (tau^2 m m^T + rho^2 diag(sigma_j^2)) + w S_seeds) + diag(noise^2) [kN^2],
-    k = 1/n_specimens + 1/n_mean, S_seeds the seeds' sample covariance, w = :data:`SAMPLE_WEIGHT`.
+    k = 1 + 1/n_mean, S_seeds the seeds' sample covariance, w = :data:`SAMPLE_WEIGHT`.
 
-    ``n_mean``: seeds averaged in the model curve (default S; 0: no term); ``n_specimens``: recorded
-    specimens averaged in the recording (replicate specimens, each drawn from the model's population:
-    their mean deviates from the population's by 1/n_specimens of one specimen's variance; a float
-    where the lab's specimens scatter more than the seeds, see :func:`effective_specimens`);
-    ``level_ratio``: rho, the force level the baseline's relative jitter applies at (mean recorded /
-    mean baseline force).
+    ``n_mean``: seeds averaged in the model curve (default S; 0: k = 1); ``level_ratio``: rho,
+    the force level the baseline's relative jitter applies at (mean recorded / mean baseline force).
     """
     n = env.n_seeds if n_mean is None else n_mean
-    if not n_specimens > 0:
-        raise ValueError(f"n_specimens must be > 0, got {n_specimens!r}")
-    k = 1.0 / float(n_specimens) + (1.0 / n if n else 0.0)
+    k = 1.0 + (1.0 / n if n else 0.0)
     m = env.mean_kN
     structured = env.level_sd ** 2 * np.outer(m, m) + level_ratio ** 2 * np.diag(env.jitter_sd_kN ** 2)
     seeds = structured if env.sample_cov_kN2 is None else (
         (1 - SAMPLE_WEIGHT) * structured + SAMPLE_WEIGHT * env.sample_cov_kN2)
     return k * seeds + np.diag(np.asarray(noise_kN, dtype=float) ** 2)
-
-
-def effective_specimens(env: SeedEnvelope, lab_kN, lab_sd_kN, n_replicates: int) -> tuple[float, float]:
-    """The replicate specimens' mean counted as ``n_replicates / max(1, q^2)`` specimens of the
-    model's population, q = the lab's relative scatter over the seeds' (median over the depths of
-    (sd_lab / F_lab) / (band / m), band the seeds' standard deviation): a lab whose specimens
-    scatter more than the seeds gets a wider envelope, never a narrower one. Returns ``(n_eff, q)``;
-    one recording: ``(1, nan)``."""
-    if n_replicates < 2:
-        return 1.0, float("nan")
-    y, sd = np.asarray(lab_kN, dtype=float), np.asarray(lab_sd_kN, dtype=float)
-    m, band = env.mean_kN, env.band_kN
-    ok = (y > 0) & (m > 0) & (band > 0)
-    if not np.any(ok):
-        return float(n_replicates), float("nan")
-    q = float(np.median((sd[ok] / y[ok]) / (band[ok] / m[ok])))
-    return float(n_replicates) / max(1.0, q * q), q
 
 
 def level_ratio(env: SeedEnvelope, lab_kN, limits=(0.1, 10.0)) -> float:
