@@ -117,6 +117,23 @@ def _read_like_a_lab(curve, shift_mm: float, rng):
     return depth, force
 
 
+def _write_replicates(out, stem, curves, first_rng, other_rng):
+    """Read every replicate curve like a lab (the first with ``first_rng``, the others with
+    ``other_rng``, so the first is the recording of R = 1) and write ``stem.csv``, ``stem-r2.csv``,
+    ...; returns ``(paths, seating shifts)``."""
+    from taichi_cbr.lab.recording import write_curve_csv
+
+    paths, shifts = [], []
+    for k, curve in enumerate(curves):
+        rng = first_rng if k == 0 else other_rng
+        shift = float(rng.uniform(*NUISANCE_SHIFT_MM))
+        depth, force = _read_like_a_lab(curve, shift, rng)
+        paths.append(os.path.join(out, "recordings", f"{stem}.csv" if k == 0 else f"{stem}-r{k + 1}.csv"))
+        write_curve_csv(paths[-1], depth, force)
+        shifts.append(shift)
+    return paths, shifts
+
+
 def _porosity_note(row) -> str:
     """The recorded specimen's formed porosity against the mean of the diagnosis seeds' specimens:
     forming scatter alone makes a recorded specimen denser or looser than the seeds."""
@@ -153,7 +170,6 @@ def main(argv=None) -> int:
     from taichi_cbr.lab.gradation import NAMED_SPECIMENS, named_specimen
     from taichi_cbr.lab.params import MicroParameters
     from taichi_cbr.lab.penetration import PenetrationConfig
-    from taichi_cbr.lab.recording import write_curve_csv
     from taichi_cbr.lab.specimen import default_porosity, get_protocol
     from taichi_cbr.studies.diagnosis import HELD_OUT_RULES
     from taichi_cbr.studies.candidates import BaseSetup
@@ -233,13 +249,8 @@ def main(argv=None) -> int:
                 print(f"suite: rec-{i:02d}: planting {effect} failed ({type(exc).__name__}: {exc}); left out",
                       flush=True)
                 continue
-            paths, shifts = [], []
-            for k, ((d, f), _twin, _porosity) in enumerate(planted_curves):
-                shift = float((rng if k == 0 else rng_replicates).uniform(*NUISANCE_SHIFT_MM))
-                depth, force = _read_like_a_lab((d, f), shift, rng if k == 0 else rng_replicates)
-                paths.append(os.path.join(out, "recordings", f"rec-{i:02d}.csv" if k == 0 else f"rec-{i:02d}-r{k + 1}.csv"))
-                write_curve_csv(paths[-1], depth, force)
-                shifts.append(shift)
+            paths, shifts = _write_replicates(out, f"rec-{i:02d}", [c[0] for c in planted_curves], rng,
+                                              rng_replicates)
             planted[paths[0]] = ([c[0] for c in planted_curves], [c[1] for c in planted_curves])
             porosity = {name: float(np.mean([c[2][name] for c in planted_curves]))
                         if all(c[2][name] is not None for c in planted_curves) else None
@@ -257,14 +268,7 @@ def main(argv=None) -> int:
             for k in [k for k in key if k["effect"] != "none"]:
                 name = "twin-" + os.path.basename(k["recording"])[len("rec-"):-len(".csv")]
                 twins = planted[k["recording"]][1]
-                paths, shifts = [], []
-                for j, twin in enumerate(twins):
-                    stream = rng_twins if j == 0 else rng_twin_replicates
-                    shift = float(stream.uniform(*NUISANCE_SHIFT_MM))
-                    depth, force = _read_like_a_lab(twin, shift, stream)
-                    paths.append(os.path.join(out, "recordings", f"{name}.csv" if j == 0 else f"{name}-r{j + 1}.csv"))
-                    write_curve_csv(paths[-1], depth, force)
-                    shifts.append(shift)
+                paths, shifts = _write_replicates(out, name, twins, rng_twins, rng_twin_replicates)
                 planted[paths[0]] = (twins, twins)
                 key.append({"recording": paths[0], "replicates": paths, "effect": "none", "parameter": None,
                             "value": None, "specimen_seed": k["specimen_seed"], "specimen_seeds": k["specimen_seeds"],
