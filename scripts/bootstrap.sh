@@ -218,12 +218,16 @@ ensure_venv() {
 }
 
 # --------------------------------------------------------------- 4. install
+# The versions the README's figures were made with (on Python 3.11; see the file's header).
+CONSTRAINTS="scripts/constraints.txt"
+
 pyproject_hash() {
+    # pyproject.toml and the constraints: a change of either reinstalls.
     if command -v sha256sum >/dev/null 2>&1; then
-        sha256sum pyproject.toml | cut -d' ' -f1
+        cat pyproject.toml "$CONSTRAINTS" | sha256sum | cut -d' ' -f1
     else
         "$VENV/bin/python" -c 'import hashlib, sys
-print(hashlib.sha256(open("pyproject.toml", "rb").read()).hexdigest())'
+print(hashlib.sha256(open("pyproject.toml", "rb").read() + open(sys.argv[1], "rb").read()).hexdigest())' "$CONSTRAINTS"
     fi
 }
 
@@ -243,12 +247,15 @@ ensure_installed() {
         return 0
     fi
     if [[ -n "$have" && "$have" != "$want" ]]; then
-        log "pyproject.toml changed since last install"
+        log "pyproject.toml or $CONSTRAINTS changed since last install"
     fi
-    log "pip install -e \".[dev]\" (first time can take a few minutes)"
+    if [[ "$PY_VER" != "3.11" ]]; then
+        log "Python $PY_VER: the pinned versions of $CONSTRAINTS are for Python 3.11; pip takes the newest versions pyproject.toml allows, so curves differ from the README's figures"
+    fi
+    log "pip install -c $CONSTRAINTS -e \".[dev]\" (first time can take a few minutes)"
     rm -f "$MARKER"
-    "$VENV/bin/python" -m pip install --disable-pip-version-check -q -e ".[dev]" ||
-        die "pip install -e \".[dev]\" failed"
+    "$VENV/bin/python" -m pip install --disable-pip-version-check -q -c "$CONSTRAINTS" -e ".[dev]" ||
+        die "pip install -c $CONSTRAINTS -e \".[dev]\" failed"
     package_installed || die "pip finished but taichi_cbr is not installed in $VENV"
     printf '%s\n' "$want" >"$MARKER"
 }

@@ -51,3 +51,14 @@ def test_ci_run_calls_readme_test_command():
     assert os.access(CI_RUN, os.X_OK)
     res = _bash("-n", str(CI_RUN))
     assert res.returncode == 0, res.stderr
+
+
+def test_bootstrap_installs_the_pinned_versions():
+    """The fresh clone gets the versions the README's figures were made with (on Python 3.11)."""
+    constraints = (REPO / "scripts" / "constraints.txt").read_text()
+    pins = {line.split("==")[0].lower(): line for line in constraints.splitlines()
+            if "==" in line and not line.startswith("#")}
+    for name in ("taichi", "numpy", "pyvista", "vtk", "matplotlib"):
+        assert name in pins and 'python_version == "3.11"' in pins[name], name
+    text = BOOTSTRAP.read_text()
+    assert 'CONSTRAINTS="scripts/constraints.txt"' in text and '-c "$CONSTRAINTS"' in text

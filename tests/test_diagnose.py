@@ -261,7 +261,8 @@ RECORDING_SEED = 3       # the 'lab' specimen: a seed the diagnosis does not use
 # rolling resistance it leaves out
 BASELINE = MicroParameters(contact_model="linear")
 PLANTED_MU_R = 0.15      # between the rolling grid's values 0.08 and 0.2
-PLANTED_SEATING = (1.0, 0.6)  # shift d0, toe L (mm): the tangent meets zero at d0 + L/2 = 1.3 mm
+PLANTED_SEATING = (1.5, 1.0)  # shift d0, toe L (mm): the tangent meets zero at d0 + L/2 = 2.0 mm, a shift
+# far beyond the seeds' scatter (1.0 + 0.6 mm was within it on another trajectory of the same seeds)
 CANDIDATES_TESTED = ("ball_stiffness", "rolling", "seating", "frame_compliance")
 
 

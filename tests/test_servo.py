@@ -69,10 +69,11 @@ def test_servo_config_errors(kwargs, message):
         ServoConfig(**args)
 
 
-def _plate_on_bed(n=150):
+def _plate_on_bed(n=150, gap_m=2e-3):
+    """A stress servo on a plate ``gap_m`` above the highest ball of a settled bed."""
     sim, radius = settled_bed(n=n)
     top = float(np.max(sim.positions()[:, 2] + sim.radii()))
-    sim.add_wall_body("plate", walls.disc(radius - 5e-4, top + 2e-3, 24), kn=1e9, ks=1e9)
+    sim.add_wall_body("plate", walls.disc(radius - 5e-4, top + gap_m, 24), kn=1e9, ks=1e9)
     config = ServoConfig(target_stress_Pa=40e3, area_m2=math.pi * radius**2, alpha=0.5, tolerance=0.02,
                          max_speed_m_s=0.05, update_interval=5)
     return sim, StressServo(sim, "plate", config)
@@ -80,18 +81,23 @@ def _plate_on_bed(n=150):
 
 def test_kernel_servo_follows_the_host_servo_law():
     """The servo run inside the stepping kernels (laws.servo_wall_speed) and the host loop
-    (StressServo.update, then the steps) apply the same law: same stress history."""
-    kernel_sim, kernel_servo = _plate_on_bed()
-    host_sim, host_servo = _plate_on_bed()
+    (StressServo.update, then the steps) apply the same law: same stress history, from the approach
+    until 30 updates after the plate loads the bed beyond a quarter of the target (however many
+    steps the approach takes on this machine's packing)."""
+    kernel_sim, kernel_servo = _plate_on_bed(gap_m=5e-4)
+    host_sim, host_servo = _plate_on_bed(gap_m=5e-4)
     kernel_servo.engage()
     kernel_stress, host_stress = [], []
-    for _ in range(40):
+    loaded_at = None
+    while len(kernel_stress) < 400 and (loaded_at is None or len(kernel_stress) < loaded_at + 30):
         kernel_stress.append(kernel_servo.run(100).measured_stress_Pa)
         for _ in range(20):
             host_servo.update()
             host_sim.run(5)
         host_stress.append(host_servo.evaluate().measured_stress_Pa)
-    assert max(kernel_stress) > 10e3  # the plate reached the bed and loads it
+        if loaded_at is None and kernel_stress[-1] > 10e3:
+            loaded_at = len(kernel_stress)
+    assert loaded_at is not None, f"the plate never loaded the bed beyond 10 kPa: {max(kernel_stress):.0f} Pa"
     np.testing.assert_allclose(kernel_stress, host_stress, rtol=1e-6, atol=1.0)
 
 

@@ -48,6 +48,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from taichi_cbr.declarations import check_declared, declarations, declared
+from taichi_cbr.engine import portable_math
 
 
 # --------------------------------------------------------------------------- parameters
@@ -121,7 +122,7 @@ def characteristic_strength(diameter_m, config: CrushingConfig) -> np.ndarray:
     """sigma_c(d) = sigma0 (d / d0)^(-3/m) [Pa]: the stress 37 % of the balls of diameter d [m]
     survive (McDowell & Bolton 1998, eq. for the Weibull size effect at constant P_s)."""
     d = np.asarray(diameter_m, dtype=np.float64)
-    return config.sigma0_Pa * (d / config.reference_diameter_m) ** (-3.0 / config.weibull_modulus)
+    return config.sigma0_Pa * portable_math.power(d / config.reference_diameter_m, -3.0 / config.weibull_modulus)
 
 
 def draw_strengths(radius_m, config: CrushingConfig, rng: np.random.Generator) -> np.ndarray:
@@ -131,7 +132,8 @@ def draw_strengths(radius_m, config: CrushingConfig, rng: np.random.Generator) -
     r = np.asarray(radius_m, dtype=np.float64).reshape(-1)
     u = rng.random(len(r))
     u = np.where(u > 0.0, u, np.finfo(float).tiny)  # random() is in [0, 1): -ln 0 would be infinite
-    strength = characteristic_strength(2.0 * r, config) * (-np.log(u)) ** (1.0 / config.weibull_modulus)
+    strength = characteristic_strength(2.0 * r, config) * portable_math.power(-portable_math.log(u),
+                                                                              1.0 / config.weibull_modulus)
     return np.where(FRAGMENT_RADIUS_RATIO * r >= config.min_fragment_radius_m, strength, np.inf)
 
 
@@ -171,7 +173,7 @@ def ball_stress_tensors(snap: dict) -> np.ndarray:
     touching = np.any(wall_force != 0.0, axis=2, keepdims=True)
     arm = np.where(touching, wall_point - pos[:, None, :], 0.0)
     total += np.einsum("nba,nbc->nac", wall_force, arm)
-    volume = 4.0 / 3.0 * math.pi * r**3
+    volume = 4.0 / 3.0 * math.pi * portable_math.cube(r)
     return 0.5 * (total + np.transpose(total, (0, 2, 1))) / volume[:, None, None]
 
 

@@ -320,7 +320,7 @@ class Simulation:
             )
         omega = (np.zeros((k, 3)) if angular_velocities_rad_s is None
                  else _as_points(angular_velocities_rad_s, "angular_velocities_rad_s", k))
-        mass = rho * (4.0 / 3.0) * math.pi * r**3
+        mass = rho * (4.0 / 3.0) * math.pi * (r * r * r)  # r*r*r: numpy's r**3 is CPU-dependent
         inertia = 0.4 * mass * r * r if inertia_kg_m2 is None else _per_ball(inertia_kg_m2, "inertia_kg_m2", k,
                                                                                  positive=True)
         first, last = self.n, self.n + k
@@ -432,6 +432,11 @@ class Simulation:
             self._grow_ball_capacity(n_new)
         self.restore(edited)
         return renumbering
+
+    @property
+    def ball_capacity(self) -> int:
+        """Most balls this simulation holds before :meth:`reserve_balls` must grow it."""
+        return self._capacity
 
     def reserve_balls(self, needed: int) -> None:
         """Room for ``needed`` balls in all (see :meth:`_grow_ball_capacity`); the state is carried

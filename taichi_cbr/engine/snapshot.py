@@ -56,6 +56,23 @@ def take_snapshot(sim) -> dict:
     return snap
 
 
+def snapshot_digest(snap: dict) -> str:
+    """sha256 of every array and number of a snapshot, keys in sorted order: two snapshots with
+    the same digest hold the same bits (the same state, the same contacts and forces)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for key in sorted(snap):
+        value = snap[key]
+        if isinstance(value, (str, list, tuple, dict)) or value is None:
+            h.update(f"{key}={value!r};".encode())
+            continue
+        arr = np.ascontiguousarray(value)
+        h.update(f"{key}:{arr.dtype.str}:{arr.shape};".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
 def take_contact_forces(sim) -> dict:
     """The part of :func:`take_snapshot` a load measure needs, at about half its cost: the keys
     ``ball_position``, ``ball_radius``, ``contact_pairs``, ``contact_shear_force``,

@@ -254,7 +254,7 @@ def binned_curve(depth_mm: np.ndarray, force_kN: np.ndarray, step_mm: float = 0.
 def particle_density(sim) -> float:
     """Mean particle density of the balls of ``sim`` [kg/m^3] (mass-scaled where the preset scales)."""
     r = sim.radii()
-    return float(np.mean(sim._field("mass") / (4.0 / 3.0 * math.pi * r**3)))
+    return float(np.mean(sim._field("mass") / (4.0 / 3.0 * math.pi * (r * r * r))))
 
 
 def _highest_top(sim, r_min: float, r_max: float) -> float:

@@ -20,6 +20,8 @@ import math
 
 import numpy as np
 
+from taichi_cbr.engine.portable_math import round_scalar_to_grid
+
 __all__ = ["PlacementError", "place_random_nonoverlapping"]
 
 
@@ -197,8 +199,8 @@ def place_random_nonoverlapping(
             cursor += 1
             rho = rho_max * math.sqrt(u)
             theta = 2.0 * math.pi * v
-            x = rho * math.cos(theta)
-            y = rho * math.sin(theta)
+            x = rho * round_scalar_to_grid(math.cos(theta))  # the same bits on every CPU
+            y = rho * round_scalar_to_grid(math.sin(theta))
             z = zb + dz * w
             i0, i1 = floor((x - r) * inv_h), floor((x + r) * inv_h)
             j0, j1 = floor((y - r) * inv_h), floor((y + r) * inv_h)

@@ -43,6 +43,7 @@ from taichi_cbr.declarations import check_declared, declared
 from taichi_cbr.lab import walls
 from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from taichi_cbr.engine.config import EngineConfig
+from taichi_cbr.engine.portable_math import round_scalar_to_grid
 from taichi_cbr.engine.quantities import packing_state
 from taichi_cbr.io.files import json_default
 from taichi_cbr.lab.gradation import DEFAULT_POROSITY, SpecimenSpec, layer_split, particle_counts, sample_radii
@@ -467,7 +468,8 @@ class _Former:
         counts = np.floor(exact).astype(int)
         for c in np.argsort(-(exact - counts))[: n_total - int(counts.sum())]:  # largest remainders
             counts[c] += 1
-        self.sim.reserve_balls(self.sim.n + n_total)
+        # on top of the room already kept for the planned balls of the layers still to come
+        self.sim.reserve_balls(self.sim.ball_capacity + n_total)
         r_max = max(c.r_max_m for c in self.classes)
         # just above the surface (three times the missing height and two ball diameters high), so that
         # the balls land within a settling stage
@@ -510,7 +512,7 @@ class _Former:
             while done < n_steps:
                 k = min(update, n_steps - done)
                 t_mid = (done + 0.5 * k) * dt
-                phase = math.sin(2.0 * math.pi * p.vibration_frequency_hz * t_mid)
+                phase = round_scalar_to_grid(math.sin(2.0 * math.pi * p.vibration_frequency_hz * t_mid))
                 v = np.zeros(3)
                 v[2] = p.vibration_vertical_m_s * phase
                 v[axis] = p.vibration_lateral_m_s * phase

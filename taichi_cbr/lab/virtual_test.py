@@ -39,6 +39,7 @@ from taichi_cbr.lab.recording import write_curve_csv
 from taichi_cbr.lab.specimen import FormingProtocol, form_specimen, get_protocol, scaled_spec
 from taichi_cbr.io.files import publish
 from taichi_cbr.io.files import write_json
+from taichi_cbr.io.provenance import provenance, provenance_line
 
 NOT_A_PREDICTION = ("preset 'tiny' uses a mould of half the diameter, no vibration and mass scaling x100: "
                     "its CBR is a smoke test, not a prediction")
@@ -268,7 +269,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                      "porosity_target": spec.porosity, "diameter_m": sspec.diameter_m, "height_m": sspec.height_m,
                      "density_kg_m3": spec.density_kg_m3}
         meta = {"forming": forming, "protocol": asdict(protocol), "params": params.to_dict(), "specimen": spec_info,
-                "seed": seed, "package_version": __version__, "run_id": claim.run_id}
+                "seed": seed, "package_version": __version__, "run_id": claim.run_id, "made_with": provenance()}
         path = save_checkpoint(out / "specimen.npz", sim.snapshot(), meta)
         files["specimen_checkpoint"] = str(path)
     pen_cfg = penetration or PenetrationConfig()
@@ -328,7 +329,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         render_seconds = observer.seconds_per_frame
     forces = {f"force_at_{d:g}_mm_kN": force_at_depth(pen.depth_mm, pen.force_kN, d) for d in (2.5, 5.0, 8.0)}
     result = {
-        "package": "taichi_cbr", "package_version": __version__,
+        "package": "taichi_cbr", "package_version": __version__, "made_with": provenance(),
         "run": {"run_id": claim.run_id, "config_key": claim.config_key, "attempt": claim.attempt,
                 "resumed": claim.resumed, "superseded": None if claim.moved_aside is None else str(claim.moved_aside)},
         "specimen": spec_info, "preset": protocol.name, "seed": seed,
@@ -351,7 +352,8 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     }
     comments = {"package": f"taichi_cbr {__version__}", "run_id": claim.run_id, "specimen": spec_info["name"],
                 "preset": protocol.name,
-                "seed": seed, "cbr_percent": f"{cbr.cbr_percent:.2f}", "standard": standard}
+                "seed": seed, "cbr_percent": f"{cbr.cbr_percent:.2f}", "standard": standard,
+                "made_with": provenance_line()}
     write_curve_csv(out / "curve.csv", depth, force, header_comments=comments)
     files["curve_csv"] = str(out / "curve.csv")
     plot_curve(out / "curve.png", depth, force, cbr,

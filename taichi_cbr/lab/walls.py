@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from taichi_cbr.engine.portable_math import round_to_grid, unit_circle
+
 
 def _check(resolution: int, name: str = "resolution", minimum: int = 3) -> int:
     if int(resolution) != resolution or resolution < minimum:
@@ -18,13 +20,13 @@ def _check(resolution: int, name: str = "resolution", minimum: int = 3) -> int:
 
 
 def _ring(radius: float, z: float, n: int, centre=(0.0, 0.0), phase: float = 0.0) -> np.ndarray:
-    a = phase + 2.0 * math.pi * np.arange(n) / n
-    return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), np.full(n, z)], axis=1)
+    cos, sin = unit_circle(n, phase)  # the same bits on every CPU
+    return np.stack([centre[0] + radius * cos, centre[1] + radius * sin, np.full(n, z)], axis=1)
 
 
 def polygon_inradius_factor(resolution: int) -> float:
     """Ratio of the inscribed radius of a regular ``resolution``-gon to its corner radius."""
-    return math.cos(math.pi / resolution)
+    return float(round_to_grid(math.cos(math.pi / resolution)))  # the same bits on every CPU
 
 
 def cylinder_side(radius_m: float, z_min_m: float, z_max_m: float, resolution: int = 48,

@@ -82,6 +82,7 @@ from taichi_cbr import __version__
 from taichi_cbr.io.files import json_default as _json_default
 from taichi_cbr.io.files import publish
 from taichi_cbr.io.files import write_json as _write_json
+from taichi_cbr.io.provenance import provenance
 
 __all__ = [
     "TOLERANCE_PERCENT",
@@ -923,7 +924,7 @@ def calibrate(recording, spec, *, preset="fast", parameters: Sequence[str] = ("b
                                time.perf_counter() - t0, {})
     result.data = {
         "format": CALIBRATION_FORMAT, "package": "taichi_cbr", "package_version": __version__,
-        "status": status, "message": message, "stopping_reason": stopping, "notes": notes,
+        "made_with": provenance(), "status": status, "message": message, "stopping_reason": stopping, "notes": notes,
         "specimen": {**_spec_dict(spec), "classes_lower_mm": [c.d_min_mm for c in classes],
                      "classes": [c.label for c in classes]},
         "preset": protocol.name, "seeds": seeds, "parameters": parameters,
@@ -1102,7 +1103,8 @@ def validate(recording, spec, params, *, preset="fast", seeds: Sequence[int] = (
     verdict = "within" if ok else "outside"
     message = (f"{spec.name}: max error {trial.error.max_percent:.1f} % (mean {trial.error.mean_percent:.1f} %, bias "
                f"{trial.error.bias_percent:+.1f} %) at {lab.describe_depths()}: {verdict} the tolerance {tol:g} %")
-    data = {"format": "taichi_cbr.validation/1", "package_version": __version__, "specimen": _spec_dict(spec),
+    data = {"format": "taichi_cbr.validation/1", "package_version": __version__, "made_with": provenance(),
+            "specimen": _spec_dict(spec),
             "preset": protocol.name, "seeds": list(seeds), "params": _params_dict(params),
             "tolerance_percent": tol, "within_tolerance": ok, "message": message,
             "seed_band_percent": trial.band, "recordings": list(lab.paths),

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from taichi_cbr import __version__
+from taichi_cbr.io.provenance import provenance
 from taichi_cbr.studies import signatures as sig
 from taichi_cbr.studies.calibration import LabCurve, _params_dict, _spec_dict
 
@@ -78,6 +79,7 @@ def diagnosis_record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_in
         "seeds": seeds,
         "versions": {"taichi_cbr": __version__, "taichi": ".".join(map(str, taichi.__version__)),
                      "numpy": np.__version__, "python": sys.version.split()[0]},
+        "made_with": provenance(),
         "recording": {"paths": list(lab.paths), "depth_mm": lab.depth_mm.tolist(), "force_kN": lab.force_kN.tolist(),
                       "noise": noise_info, "counted_depths_mm": lab.counted_depths_mm.tolist()},
         "baseline": {"mean_kN": env.mean_kN.tolist(), "per_seed_kN": env.per_seed_kN.tolist(),

@@ -51,6 +51,7 @@ from taichi_cbr import __version__
 from taichi_cbr.io.files import publish, write_atomically
 from taichi_cbr.lab.params import DEFAULT_CONTACT_MODEL
 from taichi_cbr.io.files import write_json as write_json_atomic
+from taichi_cbr.io.provenance import provenance_line
 from taichi_cbr.studies.tasks import (  # noqa: F401  (re-exported)
     checkpoint_from_bytes,
     checkpoint_to_bytes,
@@ -282,6 +283,7 @@ def _write_table(path: Path, rows: list[dict]) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
     with os.fdopen(fd, "w", newline="") as fh:
         fh.write(f"# taichi_cbr {__version__} sweep: one row per task; task files in tasks/\n")
+        fh.write(f"# made with: {provenance_line()}\n")
         w = csv.DictWriter(fh, fieldnames=columns)
         w.writeheader()
         for row in rows:
