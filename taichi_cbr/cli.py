@@ -258,6 +258,10 @@ def _add_run_parser(subparsers) -> None:
                         "tiny (half-diameter mould, about a minute; not a prediction); default fast")
     p.add_argument("--seed", type=int, default=None, help="random seed of particle sizes and placement (default 1)")
     p.add_argument("--out", default="runs/cbr", help="output folder")
+    p.add_argument("--replicates", type=int, default=1, metavar="N",
+                   help="parallel specimens: the test on seeds SEED .. SEED+N-1 side by side (the local pool or "
+                        "--scheduler), each in its own folder under --out, combined as the standard asks (3: the "
+                        "mean, or the mean of two when C_v > 12 %%; result.json at the top of --out)")
     # forming options: fields of FormingProtocol (lab/specimen.py), validated there
     forming = p.add_argument_group("forming options (override the preset's FormingProtocol)")
     forming.add_argument("--forming-friction", type=float, default=None, metavar="MU",
@@ -313,6 +317,7 @@ def _add_run_parser(subparsers) -> None:
                         "'tables' writes the tables only")
     _add_physics_args(p)
     _add_crushing_args(p)
+    _add_executor_args(p)
     p.set_defaults(handler=_cmd_run)
 
 
@@ -385,6 +390,7 @@ RUN_RANGES = (
     ("--snapshot-interval", "snapshot_interval", 0.0, 10.0, True, "s"),
     ("--threads", "threads", 1, 1024, False, ""),
     ("--seed", "seed", 0, 2**63 - 1, False, ""),
+    ("--replicates", "replicates", 1, 10, False, ""),
 )
 
 
@@ -419,6 +425,9 @@ def _cmd_run(args) -> int:
     from taichi_cbr.lab.penetration import PenetrationConfig
 
     _check_run_ranges(args)
+    if args.specimen_file and args.replicates > 1:
+        raise _CLIError("--replicates forms a specimen per seed: it does not apply to --specimen-file (one formed "
+                        "specimen); drop --replicates, or form the specimens with --specimen")
     if args.specimen_file:
         for flag, attr in (("--preset", "preset"), ("--seed", "seed"), ("--porosity", "porosity")):
             if getattr(args, attr) is not None:
@@ -470,6 +479,8 @@ def _cmd_run(args) -> int:
     from taichi_cbr.lab.specimen import FormingError
     from taichi_cbr.lab.virtual_test import run_virtual_cbr, summary_lines
 
+    if args.replicates > 1:
+        return _run_parallel_specimens(args, spec, protocol, params, given_names, penetration, estimate)
     try:
         outcome = run_virtual_cbr(spec, preset=protocol, params=params, params_given=given_names, seed=args.seed,
                                   out_dir=args.out,
@@ -482,6 +493,43 @@ def _cmd_run(args) -> int:
     except (FormingError, CheckpointError, ValueError) as exc:
         raise _CLIError(str(exc)) from None
     print("\n".join(summary_lines(outcome)))
+    _write_report(args.out)
+    return 0
+
+
+def _run_parallel_specimens(args, spec, protocol, params, given_names, penetration, estimate) -> int:
+    """``run --replicates N``: N seeds side by side, combined (taichi_cbr.studies.replicate_runs)."""
+    from taichi_cbr.lab.specimen import FormingError
+    from taichi_cbr.studies.executor import ExecutorError, get_executor
+    from taichi_cbr.studies.replicate_runs import run_parallel_specimens, specimen_folder, summary_lines
+
+    seeds = [args.seed + k for k in range(args.replicates)]
+    common = dict(preset=protocol, params=params, params_given=given_names, penetration=penetration,
+                  snapshots=not args.no_snapshots, snapshot_interval_s=args.snapshot_interval,
+                  frame_size=_frame_size(args.frame_size), arch=args.arch, threads=args.threads,
+                  export=args.export, estimate=estimate.to_dict())
+
+    def run_kwargs(seed: int) -> dict:  # the crushing strengths follow each specimen's seed, as in a single run
+        return {**common, "crushing": _crushing_from_args(args, seed)}
+
+    try:
+        executor = get_executor(args.scheduler, args.workers, arch=args.arch, threads_per_task=None)
+    except ExecutorError as exc:
+        raise _CLIError(str(exc)) from None
+    print(f"{args.replicates} parallel specimens: about {estimate.wall_time_s / 60:.1f} min each on 2 cores, "
+          f"{min(args.replicates, executor.n_workers)} at a time", flush=True)
+    try:
+        with executor:
+            result = run_parallel_specimens(spec, seeds, args.out, executor=executor, standard=args.standard,
+                                            run_kwargs=run_kwargs, progress=(lambda line: None) if args.quiet
+                                            else (lambda line: print(line, flush=True)))
+    except (FormingError, ValueError) as exc:
+        raise _CLIError(str(exc)) from None
+    print("\n".join(summary_lines(result)))
+    for k, seed in enumerate(seeds):
+        from taichi_cbr.report import write_report
+
+        write_report(specimen_folder(args.out, k, seed))
     _write_report(args.out)
     return 0
 

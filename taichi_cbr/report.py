@@ -288,6 +288,10 @@ def _run_page(folder: Path) -> dict:
 
     path = folder / "result.json"
     r = _read_json(path)
+    from taichi_cbr.lab.parallel_specimens import PARALLEL_FORMAT
+
+    if r.get("format") == PARALLEL_FORMAT:
+        return _parallel_page(folder, r)
     _require(r, path, "specimen", "preset", "seed", "cbr", "forces", "forming", "parameters", "times", "notes")
     c = r["cbr"]
     spec = r["specimen"]
@@ -422,6 +426,65 @@ def _run_page(folder: Path) -> dict:
     sections = [cbr_section, notes_section, curve_section, pictures_section, forming_section, penetration_section,
                 times_section, parameters_section, _files_section(folder)]
     return {"header": header, "sections": sections, "notices": notices}
+
+
+def _parallel_page(folder: Path, r: dict) -> dict:
+    """``run --replicates N``: each specimen, their combination by the standard's rule, their curves."""
+    path = folder / "result.json"
+    _require(r, path, "specimen", "preset", "seeds", "standard", "specimens", "combined", "times")
+    c = r["combined"]
+    notices: list[str] = []
+    result_text = (f"CBR {_fmt(c['cbr_mean_percent'], '.1f', '%')}" + (
+        f", reported {_fmt(c['reported_percent'], '.0f', '%')}" if c.get("reported_percent") is not None else ""))
+    header = _header(
+        f"Parallel specimens: {r['specimen'].get('name')}",
+        f"preset {r['preset']} · seeds {', '.join(map(str, r['seeds']))} · {result_text}",
+        [("specimen", r["specimen"].get("name")), ("preset", r["preset"]), ("seeds", r["seeds"]),
+         ("standard", r["standard"]), ("package version", f"taichi_cbr {r.get('package_version')}"),
+         ("made with", _text(r.get("made_with", {}).get("cpu", {}))), ("folder", str(folder.resolve())),
+         _built_row()])
+    rows = [[s["index"], s["seed"], _fmt(s["cbr_percent"], ".1f", "%"), _fmt(s.get("cbr_2_5_percent"), ".1f", "%"),
+             _fmt(s.get("cbr_5_0_percent"), ".1f", "%"), _fmt(s["porosity"], ".3f"),
+             _fmt(s["dry_density_g_cm3"], ".3f", "g/cm3"),
+             "dropped" if c.get("dropped") == s["index"] - 1 else "kept", f"{s['folder']}/report.html"]
+            for s in r["specimens"]]
+    combined = _section(
+        "CBR of the material",
+        _table(["specimen", "seed", "CBR", "CBR at 2.5 mm", "CBR at 5 mm", "porosity", "dry density", "rule",
+                "its report"], rows, "Each parallel specimen (its own folder holds every file of its run)"),
+        _kv([("mean of all", _fmt(c["mean_all_percent"], ".1f", "%")), ("coefficient of variation C_v",
+                                                                        _fmt(100 * c["cv_all"], ".1f", "%")),
+             ("dry density spread", _fmt(c.get("density_spread_g_cm3"), ".3f", "g/cm3")), ("rule", c["rule"]),
+             ("CBR (mean the rule gives)", _fmt(c["cbr_mean_percent"], ".1f", "%")),
+             ("reported", _fmt(c.get("reported_percent"), ".0f", "%") if c.get("reported_percent") is not None
+              else "each specimen (ASTM D1883)"), ("rule from", c.get("rule_source"))]),
+        _notes(c.get("notes", []), "note") if c.get("notes") else None, anchor="cbr")
+    curves = []
+    for s in r["specimens"]:
+        curve = _read_curve(folder / s["folder"] / "curve.csv")
+        if curve is None:
+            notices.append(f"{s['folder']}/curve.csv is missing: its curve is not drawn")
+        else:
+            curves.append((s, curve))
+    figure = _para("No curve.csv in the specimens' folders: no curves to show.")
+    if curves:
+        plt = _pyplot()
+        fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
+        for s, (d, f) in curves:
+            ax.plot(d, f, lw=1.2, label=f"specimen {s['index']} (seed {s['seed']}), CBR {s['cbr_percent']:.1f} %")
+        ax.set_xlabel("penetration depth (mm)")
+        ax.set_ylabel("force (kN)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        figure = _figure_from_plot(fig, "Force-depth curves of the parallel specimens")
+    notes = [f"specimen {s['index']}: {n}" for s in r["specimens"] for n in s.get("notes", [])]
+    sections = [combined, _section("Force-depth curves", figure, anchor="curve"),
+                _section("Notes of the specimens' runs", _notes(notes, "warning") if notes else _para("No notes."),
+                         anchor="notes"),
+                _section("Wall time", _kv([("total", _fmt(r["times"].get("total_wall_s"), ".1f", "s")),
+                                           ("executor", r.get("executor"))]), anchor="times"),
+                _files_section(folder)]
+    return {"header": header, "sections": [s for s in sections if s], "notices": notices}
 
 
 def _files_section(folder: Path) -> dict:

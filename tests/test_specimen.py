@@ -66,13 +66,15 @@ def test_porosity_the_packing_cannot_reach_stops_with_a_clear_error():
 
 
 def test_a_lower_layer_jammed_above_its_target_is_accepted_and_the_next_layers_reach_theirs():
-    """A weak stress cap (10 kPa) and a 1 mm tolerance: layer 1 of tiny single-9.5 (seed 1) jams
-    4.2 mm above its 40 mm; it is accepted (the note says so), and layers 2 and 3, compacted onto
-    it, still reach 80 and 120 mm within the tolerance. Measured: 44.17 / 79.97 / 119.71 mm."""
-    protocol = get_protocol("tiny", compaction_stress_cap_Pa=1e4, height_tolerance_m=1e-3)
+    """A weak stress cap (5 kPa) and a 1 mm tolerance: layer 1 of tiny single-9.5 (seed 1) jams
+    above its 40 mm, beyond the tolerance; it is accepted (the note says so), and layers 2 and 3,
+    compacted onto it, still reach 80 and 120 mm within the tolerance. Measured on three
+    trajectories of the seed (two CPUs, two engine arithmetics): layer 1 at 42.5-44.7 mm, layers
+    2 and 3 within 0.6 and 0.8 mm (with a 10 kPa cap layer 1 jammed only 1.8 mm high on one)."""
+    protocol = get_protocol("tiny", compaction_stress_cap_Pa=5e3, height_tolerance_m=1e-3)
     _, res = form_specimen(named_specimen("single-9.5", porosity=0.61), protocol, seed=1, progress=False)
     first, second, third = res.layers
-    assert first.compacted_height_m > first.target_height_m + 2e-3
+    assert first.compacted_height_m > first.target_height_m + protocol.height_tolerance_m
     notes = [st.note for st in res.stages if st.stage == "compaction"]
     assert "jammed" in notes[0] and "next layer presses it further" in notes[0]
     assert "jammed" not in notes[1] + notes[2]
@@ -81,17 +83,21 @@ def test_a_lower_layer_jammed_above_its_target_is_accepted_and_the_next_layers_r
 
 
 def test_a_layer_ending_short_is_topped_up_and_without_top_ups_names_the_porosity():
-    """tiny single-19 at its default 0.70, seed 3: layer 3's surface ends 11.1 mm below 120 mm
-    (measured). Without top-ups that is the "too few balls" error; with them, balls of the class
-    are added above the surface until the plate reaches the target, and the result says how many."""
-    spec = named_specimen("single-19", porosity=0.70)
-    with pytest.raises(FormingError, match=r"layer 3: too few balls to reach the target height 120.0 mm"):
+    """tiny single-19 at 0.80, far above the 0.70 its loose packing reaches (a third fewer balls than
+    that packing needs): a layer's surface ends short of its target on any trajectory (measured:
+    layer 2 at 68.2-68.3 mm of 80 mm on three). Without top-ups that is the "too few balls" error
+    naming the porosity; with them, balls of the class are added above the surface until the plate
+    reaches the target, and the result says how many."""
+    spec = named_specimen("single-19", porosity=0.80)
+    with pytest.raises(FormingError, match=r"layer \d: too few balls to reach the target height .* the target "
+                                           r"porosity 0.800 is too high"):
         form_specimen(spec, get_protocol("tiny", top_up_rounds=0), seed=3, progress=False)
     _, res = form_specimen(spec, "tiny", seed=3, progress=False)
-    third = res.layers[2]
-    assert third.top_up_balls > 0 and [layer.top_up_balls for layer in res.layers[:2]] == [0, 0]
-    assert res.n_balls == sum(res.counts_planned) + third.top_up_balls == sum(res.counts_placed)
-    assert abs(third.compacted_height_m - third.target_height_m) <= 9.5e-3  # the tolerance: the smallest radius
+    added = [layer.top_up_balls for layer in res.layers]
+    assert sum(added) > 0
+    assert res.n_balls == sum(res.counts_planned) + sum(added) == sum(res.counts_placed)
+    for layer in res.layers:  # the tolerance: the smallest radius
+        assert abs(layer.compacted_height_m - layer.target_height_m) <= 9.5e-3
     assert any(st.stage == "top-up" and "below the target" in st.note for st in res.stages)
 
 

@@ -117,3 +117,13 @@ def virtual_test_task(spec, preset, params, seed: int, penetration=None, crushin
     out["forming"] = {"n_balls": result.n_balls, "porosity": result.porosity,
                       "coordination_number": result.coordination_number, "wall_time_s": result.wall_time_s}
     return out
+
+
+def virtual_test_folder_task(spec, seed: int, out_dir: str, run_kwargs: dict) -> dict:
+    """A whole virtual test written into its own folder (``run_virtual_cbr``: curve, result.json,
+    specimen.npz, pictures); returns result.json's content and the run's summary lines. The
+    folder must be on a file system the caller reads (the local pool; a Dask cluster's shared disk)."""
+    from taichi_cbr.lab.virtual_test import run_virtual_cbr, summary_lines
+
+    outcome = run_virtual_cbr(spec, seed=seed, out_dir=out_dir, progress=False, **run_kwargs)
+    return {"result": outcome.result, "summary": summary_lines(outcome)}
