@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 
 from . import __version__
@@ -208,7 +209,12 @@ def _physics(args, params):
     """``params`` with --contact-model and --set applied (ValueError with the name and range)."""
     from taichi_cbr import registry
 
-    groups = registry.split_by_group(registry.parse_settings(args.settings))
+    parsed = registry.parse_settings(args.settings)
+    for flag, attr, field in RUN_MICRO_FLAGS:  # one parameter, two values: say which, run neither
+        if getattr(args, attr, None) is not None and field in parsed:
+            raise ValueError(f"{flag} {getattr(args, attr):g} and --set {field}={parsed[field]!r} both set {field}: "
+                             f"give one of them")
+    groups = registry.split_by_group(parsed)
     settings = {k: v for group, values in groups.items() if group == "micro" or group.startswith("contact:")
                 for k, v in values.items()}
     if args.contact_model is not None:
@@ -392,6 +398,13 @@ RUN_RANGES = (
     ("--seed", "seed", 0, 2**63 - 1, False, ""),
     ("--replicates", "replicates", 1, 10, False, ""),
 )
+
+
+def _check_out_dir(path) -> None:
+    """--out is, or can be made, a writable folder (an OutDirError, a ValueError, names it)."""
+    from taichi_cbr.run_folder import check_out_dir
+
+    check_out_dir(path)
 
 
 def _check_run_ranges(args) -> None:
@@ -585,7 +598,10 @@ def _cmd_render(args) -> int:
 
     try:
         w, h = (int(v) for v in args.size.lower().split("x"))
+        if not (16 <= w <= 8192 and 16 <= h <= 8192):
+            raise ValueError(f"--size must be between 16x16 and 8192x8192 pixels, got {args.size}")
         options = RenderOptions(window_size=(w, h), color_by=args.color_by)
+        _check_out_dir(args.out)
         snap, _ = load_checkpoint(args.checkpoint)
         paths = render_checkpoint(snap, args.out, options)
     except (ValueError, CheckpointError, RenderingUnavailable) as exc:
@@ -622,6 +638,7 @@ def _cmd_export(args) -> int:
     from taichi_cbr.io.export import export_snapshot
 
     try:
+        _check_out_dir(args.out)
         snap, meta = load_checkpoint(args.checkpoint)
         ex = export_snapshot(snap, args.out, metadata={"checkpoint": str(Path(args.checkpoint)), **meta})
     except (ValueError, CheckpointError, OSError) as exc:
@@ -731,9 +748,11 @@ def _add_calibrate_parser(subparsers) -> None:
                    help="skip the confirmation run on specimens formed at the calibrated stiffness")
     p.add_argument("--cycles", type=int, default=2, help="coordinate-search cycles for several parameters")
     p.add_argument("--stiffness", type=float, metavar="N_PER_M", help="ball stiffness while it is not calibrated")
-    p.add_argument("--friction", type=float, default=0.5, help="ball friction while it is not calibrated")
-    p.add_argument("--wall-stiffness", type=float, default=1e10, metavar="N_PER_M", help="wall kn = ks")
-    p.add_argument("--wall-friction", type=float, default=0.7, help="wall friction")
+    p.add_argument("--friction", type=float, default=None,
+                   help="ball friction while it is not calibrated (default: the parameter's, 0.5)")
+    p.add_argument("--wall-stiffness", type=float, default=None, metavar="N_PER_M",
+                   help="wall kn = ks (default: the parameter's, 1e10)")
+    p.add_argument("--wall-friction", type=float, default=None, help="wall friction (default: the parameter's, 0.7)")
     _add_physics_args(p)
     _add_executor_args(p)
     p.set_defaults(handler=_cmd_calibrate)
@@ -747,11 +766,12 @@ def _cmd_calibrate(args) -> int:
 
     try:
         spec = _spec_from_args(args)
-        base = MicroParameters(ball_stiffness_N_per_m=args.stiffness, ball_friction=args.friction,
-                               wall_stiffness_N_per_m=args.wall_stiffness, wall_friction=args.wall_friction)
+        base = MicroParameters(**{field: getattr(args, attr) for _, attr, field in RUN_MICRO_FLAGS
+                                  if getattr(args, attr, None) is not None})
         base = _physics(args, base)
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         executor = get_executor(args.scheduler, args.workers)
+        _check_out_dir(args.out)
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
     try:
@@ -815,6 +835,7 @@ def _cmd_validate(args) -> int:
         params = _physics(args, load_calibrated_params(args.params))
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         executor = get_executor(args.scheduler, args.workers)
+        _check_out_dir(args.out)
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
     try:
@@ -913,6 +934,7 @@ def _cmd_diagnose(args) -> int:
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         protocol = _settings_protocol(args)
         executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)
+        _check_out_dir(args.out)
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
     try:
@@ -985,6 +1007,7 @@ def _cmd_sweep(args) -> int:
             axes[name.strip()] = [registry.parse_value(name.strip(), v) for v in values.split(",")]
         tasks = build_grid(axes, {"preset": args.preset, "speed_mm_s": args.speed})
         executor = get_executor(args.scheduler, args.workers)
+        _check_out_dir(args.out)
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
     try:
@@ -1073,6 +1096,25 @@ def _cmd_parameters(args) -> int:
     return 0
 
 
+# a negative number argparse would take for an option ('-1e7'; argparse itself knows '-1' and '-1.5')
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """``--stiffness -1e7`` as ``--stiffness=-1e7``: the option's range check then answers with its
+    allowed range, instead of argparse's "expected one argument"."""
+    out, i = [], 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg.startswith("--") and "=" not in arg and i + 1 < len(argv) and _NEGATIVE_NUMBER.match(argv[i + 1]):
+            out.append(f"{arg}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(arg)
+            i += 1
+    return out
+
+
 def main(argv=None) -> int:
     """Run ``taichi-cbr`` with ``argv`` (default ``sys.argv[1:]``); return the exit status.
 
@@ -1080,8 +1122,12 @@ def main(argv=None) -> int:
     """
     import warnings
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        parser = build_parser()
+        args = parser.parse_args(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted (Ctrl-C) while starting: nothing was computed.", file=sys.stderr)
+        return 130
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.print_help(sys.stderr)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -37,6 +37,10 @@ CONFIRM_MEMORY_FRACTION = 0.5
 #: the indenter may move at most this fraction of the smallest ball radius per step (1 %: far
 #: above the quasi-static default speed of every preset, far below a speed that jumps balls)
 MAX_INDENTER_STEP_FRACTION = 1e-2
+#: the fastest penetration accepted, as a multiple of the quasi-static speed of the balls' density
+#: (PenetrationConfig.speed_m_s): beyond it the piston's force is mostly the balls' inertia (tiny
+#: single-9.5 at 3000 mm/s, 500 x: CBR 268 % against 16 % at the default), not the packing's bearing
+MAX_SPEED_FACTOR = 10.0
 MAX_BALLS = 2**31 - 1  # the engine indexes balls with 32-bit integers
 #: cost of a step of each contact model relative to the linear one (CPU time, docs/performance.md,
 #: "What the physics options cost": rolling 1.28-1.30, hertz 1.07-1.16)
@@ -61,6 +65,7 @@ class RunEstimate:
     wall_time_s: float
     speed_m_s: float
     forming_dt_s: float | None = None
+    quasi_static_speed_m_s: float | None = None
 
     @property
     def steps(self) -> int:
@@ -119,14 +124,15 @@ def _critical_step(params, mass, inertia, kn, ks, radius, damping_ratio: float) 
 
 
 def _cost(n: int, forming_s: float, penetration_s: float, dt: float, speed: float, r_min: float,
-          forming_dt: float | None = None, forming_cost: float = 1.0, penetration_cost: float = 1.0) -> RunEstimate:
+          forming_dt: float | None = None, forming_cost: float = 1.0, penetration_cost: float = 1.0,
+          quasi_static_speed: float | None = None) -> RunEstimate:
     forming_dt = dt if forming_dt is None else forming_dt
     forming_steps = int(math.ceil(forming_s / forming_dt))
     penetration_steps = int(math.ceil(penetration_s / dt))
     step = STEP_OVERHEAD_S + BALL_STEP_S * n
     wall = forming_steps * step * forming_cost + penetration_steps * step * penetration_cost
     return RunEstimate(int(n), BASE_MEMORY_BYTES + BYTES_PER_BALL * n, dt, r_min, forming_steps, penetration_steps,
-                       wall, speed, forming_dt)
+                       wall, speed, forming_dt, quasi_static_speed)
 
 
 def _penetration_time_s(penetration, speed: float) -> float:
@@ -156,7 +162,8 @@ def estimate_run(spec, protocol, params, penetration) -> RunEstimate:
         layer += 2.0 * protocol.vibration_cycles / protocol.vibration_frequency_hz + protocol.settle_max_time_s
     speed = penetration.speed_for_density(rho)
     return _cost(n, 3.0 * layer, _penetration_time_s(penetration, speed), dt, speed, float(r.min()), forming_dt,
-                 MODEL_STEP_COST.get(forming_params.contact_model, 1.0), MODEL_STEP_COST.get(params.contact_model, 1.0))
+                 MODEL_STEP_COST.get(forming_params.contact_model, 1.0), MODEL_STEP_COST.get(params.contact_model, 1.0),
+                 replace(penetration, speed_m_s=None).speed_for_density(rho))
 
 
 def estimate_penetration(snapshot: dict, protocol, penetration, params, ball_stiffness_N_per_m=None,
@@ -172,10 +179,11 @@ def estimate_penetration(snapshot: dict, protocol, penetration, params, ball_sti
         ks = kn * shear_ratio
     cfg = protocol.engine_config()
     dt = cfg.dt_safety * _critical_step(params, mass, snapshot["ball_inertia"], kn, ks, radius, cfg.normal_damping_ratio)
-    rho = float(np.mean(mass / (4.0 / 3.0 * math.pi * radius**3)))
+    rho = float(np.mean(mass / (4.0 / 3.0 * math.pi * (radius * radius * radius))))
     speed = penetration.speed_for_density(rho)
     return _cost(len(radius), 0.0, _penetration_time_s(penetration, speed), dt, speed, float(radius.min()),
-                 penetration_cost=MODEL_STEP_COST.get(params.contact_model, 1.0))
+                 penetration_cost=MODEL_STEP_COST.get(params.contact_model, 1.0),
+                 quasi_static_speed=replace(penetration, speed_m_s=None).speed_for_density(rho))
 
 
 def check_run(est: RunEstimate, *, yes: bool = False, memory_bytes: float | None = None) -> None:
@@ -193,11 +201,18 @@ def check_run(est: RunEstimate, *, yes: bool = False, memory_bytes: float | None
         raise RunRefused(f"cannot run here: {est.summary()}; {have}. Choose coarser sizes (the finest sieve sets "
                          f"the count), a higher --porosity or a smaller preset")
     step_limit = MAX_INDENTER_STEP_FRACTION * est.r_min_m
+    jump_fastest = step_limit / est.dt_s
+    rate_fastest = MAX_SPEED_FACTOR * est.quasi_static_speed_m_s if est.quasi_static_speed_m_s else math.inf
+    allowed = f"the allowed range is (0, {min(jump_fastest, rate_fastest) * 1e3:.4g}] mm/s here"
     if est.indenter_step_m > step_limit:
-        fastest = step_limit / est.dt_s * 1e3
         raise RunRefused(f"--speed {est.speed_m_s * 1e3:.4g} mm/s moves the indenter {est.indenter_step_m * 1e6:.3g} um "
                          f"per time step ({est.dt_s:.3g} s), more than {MAX_INDENTER_STEP_FRACTION:.1%} of the smallest "
-                         f"ball radius ({est.r_min_m * 1e3:.3g} mm): the allowed range is (0, {fastest:.4g}] mm/s here")
+                         f"ball radius ({est.r_min_m * 1e3:.3g} mm): {allowed}")
+    if est.speed_m_s > rate_fastest * (1 + 1e-9):
+        raise RunRefused(f"--speed {est.speed_m_s * 1e3:.4g} mm/s is {est.speed_m_s / est.quasi_static_speed_m_s:.0f} x "
+                         f"the quasi-static {est.quasi_static_speed_m_s * 1e3:.3g} mm/s of these balls "
+                         f"(more than {MAX_SPEED_FACTOR:g} x): the piston's force would be mostly the balls' inertia, "
+                         f"not the packing's bearing; {allowed}")
     big_memory = memory is not None and est.memory_bytes > CONFIRM_MEMORY_FRACTION * memory
     if not yes and (est.wall_time_s > CONFIRM_WALL_TIME_S or big_memory):
         why = []

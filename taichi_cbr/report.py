@@ -204,9 +204,13 @@ def _pyplot():
 
 
 # ----------------------------------------------------------------------------- reading files
+def _refuse_constant(token: str):
+    raise ValueError(f"{token} is not a JSON number (taichi-cbr writes only finite numbers)")
+
+
 def _read_json(path: Path) -> dict:
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(), parse_constant=_refuse_constant)
     except OSError as exc:
         raise ReportError(f"{path}: cannot be read ({exc.strerror})") from None
     except ValueError as exc:

@@ -188,7 +188,15 @@ def test_run_values_out_of_range(tmp_path, capsys, argv, field, allowed):
 def test_a_speed_that_jumps_balls_is_refused_with_the_allowed_range(tmp_path, capsys):
     line = error_line(capsys, ["run", "--specimen", "single-9.5", "--preset", "tiny", "--speed", "1e6",
                                "--out", str(tmp_path / "o")])
-    assert "--speed 1e+06 mm/s" in line and "per time step" in line and "allowed range is (0, 3183] mm/s" in line
+    assert "--speed 1e+06 mm/s" in line and "per time step" in line and "allowed range is (0, 60] mm/s" in line
+
+
+def test_a_rate_dominated_speed_is_refused_with_the_allowed_range(tmp_path, capsys):
+    """3000 mm/s on tiny (500 x its quasi-static 6 mm/s) gave CBR 268 % against 16 %: the inertia of
+    the balls, not their bearing. Above 10 x the quasi-static speed a run is refused."""
+    line = error_line(capsys, ["run", "--specimen", "single-9.5", "--preset", "tiny", "--speed", "3000",
+                               "--out", str(tmp_path / "o")])
+    assert "--speed 3000 mm/s is 500 x the quasi-static 6 mm/s" in line and "(0, 60] mm/s" in line
 
 
 def test_a_gradation_of_a_billion_balls_is_refused_with_its_figures(tmp_path, capsys):
@@ -312,3 +320,89 @@ def test_damaged_checkpoints_are_refused_by_every_reader(tmp_path, capsys, damag
                  ["export", str(path), "--out", str(tmp_path / "e")]):
         line = error_line(capsys, argv)
         assert str(path) in line and expected in line, line
+
+
+# --------------------------------------------------------------------------- round two
+@pytest.mark.parametrize("argv, flag, setting", [
+    (["--set", "ball_friction=0.3", "--friction", "0.6"], "--friction 0.6", "--set ball_friction=0.3"),
+    (["--stiffness", "2e7", "--set", "ball_stiffness_N_per_m=3e7"], "--stiffness 2e+07",
+     "--set ball_stiffness_N_per_m=30000000.0"),
+    (["--wall-friction", "0.2", "--set", "wall_friction=0.4"], "--wall-friction 0.2", "--set wall_friction=0.4"),
+])
+def test_two_values_for_one_parameter_are_an_error_naming_both(tmp_path, capsys, argv, flag, setting):
+    for command in (["run", "--specimen", "single-9.5", "--preset", "tiny"],
+                    ["calibrate", "--recording", str(tmp_path / "none.csv"), "--specimen", "single-9.5"]):
+        line = error_line(capsys, [*command, *argv, "--out", str(tmp_path / "o")])
+        assert flag in line and setting in line and "give one of them" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_negative_number_after_an_option_gets_the_range_not_argparse(tmp_path, capsys):
+    line = error_line(capsys, ["run", "--specimen", "single-9.5", "--preset", "tiny", "--stiffness", "-1e7",
+                               "--out", str(tmp_path / "o")])
+    assert "ball_stiffness_N_per_m" in line and "(0, inf) N/m" in line and "-10000000" in line
+
+
+@pytest.mark.parametrize("name", ["two\nlines", "tab\there", "x" * 101])
+def test_a_gradation_name_that_would_break_a_file_is_refused_before_the_run(tmp_path, capsys, name):
+    grading = tmp_path / "g.json"
+    grading.write_text(json.dumps({"name": name, "sieve_mm": [9.5, 13.2], "passing_percent": [0, 100]}))
+    line = error_line(capsys, ["run", "--gradation-file", str(grading), "--preset", "tiny", "--out", str(tmp_path / "o")])
+    assert "--gradation-file" in line and "name" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_every_command_refuses_an_out_it_cannot_write_before_it_works(tmp_path, capsys):
+    blocker = write(tmp_path, "a-file", "x")
+    out = str(blocker / "sub")  # a folder under a file cannot be made
+    rec = write(tmp_path, "lab.csv", "depth_mm,force_kN\n" + "".join(f"{d / 2},{d}\n" for d in range(1, 17)))
+    specimen = str(tmp_path / "specimen.npz")  # the folder is checked first: the file need not exist
+    commands = [["sweep", "--specimen", "single-9.5", "--preset", "tiny", "--seeds", "1"],
+                ["diagnose", "--recording", str(rec), "--specimen", "single-9.5", "--preset", "tiny"],
+                ["calibrate", "--recording", str(rec), "--specimen", "single-9.5", "--preset", "tiny"],
+                ["render", specimen], ["export", specimen]]
+    for argv in commands:
+        line = error_line(capsys, [*argv, "--out", out])
+        assert "--out" in line and "cannot create the folder" in line, argv
+
+
+def test_a_render_size_beyond_8192_pixels_is_refused(tmp_path, capsys):
+    line = error_line(capsys, ["render", str(tmp_path / "missing.npz"), "--size", "100000x100000",
+                               "--out", str(tmp_path / "o")])
+    assert "--size must be between 16x16 and 8192x8192 pixels" in line
+
+
+def test_a_result_file_with_infinity_is_refused_by_the_report(tmp_path, capsys):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "result.json").write_text('{"cbr": {"cbr_percent": Infinity}}')
+    line = error_line(capsys, ["report", str(folder)])
+    assert "Infinity is not a JSON number" in line
+
+
+def test_json_files_never_hold_a_non_finite_number(tmp_path):
+    from taichi_cbr.io.files import write_json
+
+    path = write_json(tmp_path / "x.json", {"a": float("nan"), "b": np.array([1.0, np.inf]), "c": [np.float64("-inf")]})
+    assert finite_json(path.read_text()) == {"a": None, "b": [1.0, None], "c": [None]}
+
+
+@pytest.mark.parametrize("shape, expected", [
+    ("sine", "oscillates"), ("falling", "falls from its first reading"),
+])
+def test_a_recording_that_is_no_penetration_curve_is_said_before_any_simulation(tmp_path, capsys, shape, expected):
+    d = np.arange(0.0, 8.01, 0.25)
+    force = {"sine": 5.0 + 4.0 * np.sin(3.0 * d), "falling": 10.0 - d}[shape]
+    rec = write(tmp_path, f"{shape}.csv", "depth_mm,force_kN\n" + "".join(f"{a:g},{b:.4f}\n" for a, b in zip(d, force)))
+    line = error_line(capsys, ["diagnose", "--recording", str(rec), "--specimen", "single-9.5", "--preset", "tiny",
+                               "--seeds", "1", "2", "3", "--workers", "0", "--out", str(tmp_path / "o")])
+    assert "not a CBR penetration curve" in line and expected in line
+
+
+def test_a_recording_a_thousand_times_the_model_names_the_unit():
+    from taichi_cbr.studies.signatures import level_problem
+
+    d = np.arange(0.5, 8.01, 0.5)
+    assert "newtons read as kN" in level_problem(1000.0 * 2.0 * d, 2.0 * d)
+    assert "another unit or another test" in level_problem(100.0 * 2.0 * d, 2.0 * d)
+    assert level_problem(2.5 * d, 2.0 * d) is None

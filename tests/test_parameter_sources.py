@@ -52,3 +52,15 @@ def test_what_does_not_apply_to_a_specimen_file_is_refused(frictionless, tmp_pat
         assert main(["run", "--specimen-file", specimen, *argv, "--out", str(tmp_path / "x"), *RUN]) == 2
         err = capsys.readouterr().err
         assert expected in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_a_refused_density_leaves_the_previous_run_in_its_folder(frictionless, tmp_path, capsys):
+    """The density check reads the specimen file before the output folder is claimed: the run already
+    in --out is neither moved to superseded/ nor touched."""
+    specimen = str(frictionless / "specimen.npz")
+    out = tmp_path / "previous"
+    assert main(["run", "--specimen-file", specimen, "--out", str(out), *RUN]) == 0
+    before = sorted(p.name for p in out.iterdir())
+    assert main(["run", "--specimen-file", specimen, "--density", "3000", "--out", str(out), *RUN]) == 2
+    assert "--density 3000 cannot change the formed specimen" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == before and not (out / "superseded").exists()

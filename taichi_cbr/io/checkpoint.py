@@ -52,9 +52,14 @@ def load_checkpoint(path) -> tuple[dict, dict]:
     Every array is checked before it is returned (:func:`taichi_cbr.snapshot_check.validate_snapshot`:
     keys, shapes, finite values, ranges). Raises :class:`CheckpointError` with the path and the
     problem: no such file, a folder, not an ``.npz``, an ``.npz`` that is no taichi_cbr checkpoint
-    (no ``meta_json``), Python objects inside (never loaded), or an invalid snapshot.
+    (no ``meta_json``), a single array (an ``.npy``, perhaps renamed), Python objects inside (never
+    loaded), or an invalid snapshot. A formed specimen (metadata with ``forming``, not a layer
+    checkpoint) is checked against its metadata too
+    (:func:`taichi_cbr.snapshot_check.validate_formed_specimen`: radii in their size classes, every
+    ball inside the mould, no coincident or deeply overlapping balls, the recorded porosity), so a
+    file no forming can have written is refused before any simulation starts.
     """
-    from taichi_cbr.snapshot_check import SnapshotInvalid, validate_snapshot
+    from taichi_cbr.snapshot_check import SnapshotInvalid, validate_formed_specimen, validate_snapshot
 
     path = Path(path)
     hint = "give a specimen.npz written by 'taichi-cbr run'"
@@ -67,7 +72,11 @@ def load_checkpoint(path) -> tuple[dict, dict]:
         raise CheckpointError(f"{path}: no such checkpoint file; {hint}") from None
     except OSError as exc:
         raise CheckpointError(f"{path}: cannot read the file ({exc.strerror or exc}); {hint}") from None
-    if not magic.startswith((b"PK\x03\x04", b"PK\x05\x06", b"\x93NUMPY")):
+    if magic.startswith(b"\x93NUMPY"):
+        raise CheckpointError(f"{path}: a single NumPy array (an .npy file{' renamed .npz' if path.suffix == '.npz' else ''}), "
+                              f"not a taichi_cbr checkpoint (an .npz archive of the snapshot arrays and their metadata); "
+                              f"{hint}")
+    if not magic.startswith((b"PK\x03\x04", b"PK\x05\x06")):
         raise CheckpointError(f"{path}: not a readable taichi_cbr checkpoint (not a NumPy .npz archive); {hint}")
     try:
         with np.load(path, allow_pickle=False) as data:
@@ -96,13 +105,15 @@ def load_checkpoint(path) -> tuple[dict, dict]:
     if not isinstance(meta.get("snapshot_scalars"), dict):
         raise CheckpointError(f"{path}: the checkpoint's metadata has no snapshot_scalars; {hint}")
     snap.update(meta["snapshot_scalars"])
+    metadata = meta.get("metadata", {})
     try:
         validate_snapshot(snap, str(path))
+        if isinstance(metadata, dict) and not ("layer" in metadata and "key" in metadata):
+            validate_formed_specimen(snap, metadata, str(path))  # a formed specimen: its balls against its metadata
     except SnapshotInvalid as exc:
         raise CheckpointError(str(exc)) from None
     if "body_roles" in snap:
         snap["body_roles"] = [str(r) for r in snap["body_roles"]]
-    metadata = meta["metadata"]
     if isinstance(metadata, dict):
         from taichi_cbr.run_folder import foreign_file_warning
 

@@ -65,11 +65,34 @@ def json_default(obj):
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+def finite_for_json(obj):
+    """``obj`` with every NaN or infinite float (numpy's included) replaced by None: JSON has no
+    such numbers, and a file with them is not JSON that other tools read."""
+    import math
+
+    import numpy as np
+
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, np.generic):
+        return finite_for_json(obj.item())
+    if isinstance(obj, np.ndarray):
+        return finite_for_json(obj.tolist())
+    if isinstance(obj, Mapping):
+        return {k: finite_for_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_for_json(v) for v in obj]
+    return obj
+
+
 def write_json(path, data, indent: int = 1) -> Path:
-    """Write ``data`` as JSON to ``path`` atomically (numpy values allowed)."""
+    """Write ``data`` as JSON to ``path`` atomically (numpy values allowed; a NaN or infinite
+    number is written as null)."""
+    clean = finite_for_json(data)
+
     def write(tmp):
         with open(tmp, "w") as fh:
-            json.dump(data, fh, indent=indent, default=json_default)
+            json.dump(clean, fh, indent=indent, default=json_default, allow_nan=False)
             fh.write("\n")
 
     return write_atomically(path, write)

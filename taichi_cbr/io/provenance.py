@@ -135,9 +135,10 @@ def provenance() -> dict:
     return out
 
 
-def provenance_line() -> str:
-    """One line for a CSV comment or a report: versions and CPU level."""
-    p = provenance()
+def provenance_line(p: dict | None = None) -> str:
+    """One line for a CSV comment or a report: versions and CPU level (of ``p``, a
+    :func:`provenance` dict read from a file; default: this process)."""
+    p = provenance() if p is None else p
     v = p["versions"]
     return (f"taichi_cbr {p['package_version']}, Python {p['python']}, taichi {v['taichi']}, numpy {v['numpy']}; "
             f"CPU {p['cpu']['level']} (numpy {p['cpu']['numpy_level']})")

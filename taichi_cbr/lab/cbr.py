@@ -93,6 +93,10 @@ class CBRStandard:
 
 #: ASTM D1883's piston has a face of 3 in^2 = 1935.48 mm^2: diameter 49.64 mm
 ASTM_PISTON_DIAMETER_MM = math.sqrt(4.0 * 3.0 * 25.4**2 / math.pi)
+#: fewest readings from the start of a curve to the second standard depth (or the curve's end) that
+#: give a CBR: labs read every 0.5 mm or so (ASTM D1883 every 0.025 in = 0.64 mm), eight to ten
+#: readings to 5 mm; with fewer than four the CBR is a straight line drawn between two or three of them
+MIN_READINGS_TO_SECOND_DEPTH = 4
 #: --piston-diameter is accepted in this range [mm] (the standards' pistons are about 50 mm)
 PISTON_DIAMETER_RANGE_MM = (10.0, 200.0)
 
@@ -453,11 +457,14 @@ def compute_cbr(
     If the curve reaches the first standard depth but not the second, the second-depth
     values are ``None``, the first depth governs and a note says so.
 
+    The retest note is given when the second-depth CBR is larger as reported, to 0.1 %.
+
     Raises
     ------
     ValueError
-        bad arrays (see :func:`validate_curve`), unknown standard or seating mode, or a
-        curve that does not cover the first standard depth.
+        bad arrays (see :func:`validate_curve`), unknown standard or seating mode, a
+        curve that does not cover the first standard depth, or one with fewer than
+        :data:`MIN_READINGS_TO_SECOND_DEPTH` readings up to the second standard depth.
     """
     std = _get_standard(standard)
     if piston_diameter_mm is not None:
@@ -515,6 +522,14 @@ def compute_cbr(
             f"the curve ends at {format_number(end_mm)} mm{shifted}; CBR needs at least {format_number(d1)} mm"
         )
     reaches_second = end_mm >= d2 - 1e-9
+    n_readings = int(np.count_nonzero(depth <= d2 + 1e-9))
+    if n_readings < MIN_READINGS_TO_SECOND_DEPTH:
+        shown = ", ".join(format_number(d) for d in depth[:n_readings])
+        raise ValueError(
+            f"only {n_readings} readings up to {format_number(d2)} mm (at {shown} mm): a CBR needs at least "
+            f"{MIN_READINGS_TO_SECOND_DEPTH} (the standards read every 0.5 mm), else it is a straight line "
+            "drawn between them; give the readings in between"
+        )
 
     # --- values -------------------------------------------------------------------
     area_m2 = std.piston_area_m2
@@ -541,13 +556,14 @@ def compute_cbr(
 
     if cbr2 is not None and cbr2 > cbr1:
         cbr, governing = cbr2, d2
+    else:
+        cbr, governing = cbr1, d1
+    if cbr2 is not None and round(cbr2, 1) > round(cbr1, 1):  # as reported, to 0.1 %: never "0.0 % exceeds 0.0 %"
         notes.append(
             f"CBR at {format_number(d2)} mm ({cbr2:.1f} %) exceeds CBR at {format_number(d1)} mm ({cbr1:.1f} %): "
             f"{std.name} asks for the test to be repeated; if the repeat agrees, "
             f"the {format_number(d2)} mm value is the CBR"
         )
-    else:
-        cbr, governing = cbr1, d1
 
     return CBRResult(
         cbr_percent=float(cbr),

@@ -94,6 +94,26 @@ def _finite(name: str, value) -> float:
     return v
 
 
+#: the most characters a gradation or specimen name may have (it goes into CSV comments, file
+#: headers and report titles)
+NAME_MAX_CHARACTERS = 100
+
+
+def check_name(field: str, value) -> str:
+    """A label that goes into files (CSV comments, result.json, report titles): a non-empty
+    string of at most NAME_MAX_CHARACTERS printable characters, no line breaks, tabs or other
+    control characters."""
+    if not isinstance(value, str) or not value.strip():
+        raise ValueError(f"{field} must be a non-empty string, got {value!r}")
+    bad = sorted({c for c in value if not c.isprintable()})
+    if bad:
+        raise ValueError(f"{field} {value!r} contains {', '.join(repr(c) for c in bad)}: a name must be one line of "
+                         f"printable characters (it is written into CSV headers and file comments)")
+    if len(value) > NAME_MAX_CHARACTERS:
+        raise ValueError(f"{field} must have at most {NAME_MAX_CHARACTERS} characters, got {len(value)}")
+    return value
+
+
 def _positive(name: str, value, unit: str = "") -> float:
     v = _finite(name, value)
     if v <= 0.0:
@@ -213,8 +233,7 @@ class Gradation:
     passing_percent: tuple[float, ...]
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name.strip():
-            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+        check_name("name", self.name)
         if isinstance(self.sieve_mm, (str, bytes)) or not hasattr(self.sieve_mm, "__len__"):
             raise ValueError(f"sieve_mm must be a sequence of numbers, got {self.sieve_mm!r}")
         if isinstance(self.passing_percent, (str, bytes)) or not hasattr(
@@ -399,8 +418,7 @@ class SpecimenSpec:
     density_kg_m3: float = 2700.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name.strip():
-            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+        check_name("name", self.name)
         if not isinstance(self.gradation, Gradation):
             raise ValueError(f"gradation must be a Gradation, got {type(self.gradation).__name__}")
         n = _finite("porosity", self.porosity)

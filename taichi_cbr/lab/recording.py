@@ -14,6 +14,23 @@ read as mm / kN unless that is implausible: depths that end below 0.5 are read a
 forces that would give a CBR above 1000 % as newtons; :attr:`Recording.notes` says what
 was assumed and :attr:`Recording.units` where each unit came from.
 
+Readings a lab gets wrong are refused with the line and what to do (see :func:`read_recording`):
+
+* a cell that is no plain number: ``1_000`` (Python would read 1000), digits other than 0-9;
+* depths below zero (the depth gauge was not zeroed at the start of the test);
+* depths beyond :data:`MAX_DEPTH_MM` (25 mm): a CBR test penetrates 12.7 mm (0.5 in) at most, so
+  such depths are in another unit (µm, 0.01 mm dial divisions, mm under an inch header);
+* an isolated force spike (:func:`_find_spike`): a reading more than :data:`SPIKE_RATIO` (20) times
+  the median of the readings within two rows of it and more than 20 times every reading that is
+  no such spike, e.g. one reading in N among readings in kN (14439 among 5 to 30); ordinary growth
+  and load drops are never 20 times their neighbours.  The last reading is not checked, as a
+  curve may rise steeply at its end.
+
+A recording whose largest force is below :data:`EMPTY_FORCE_FRACTION` (1e-3) of the force the
+CBR 100 % standard takes at 2.5 mm (13.74 kN on the 50 mm piston) is read, with a note that the
+forces look like another unit or an empty test (a virtual test that carried no force is such a
+recording, and is still read).
+
 Other columns are ignored.  Blank lines and lines starting with ``#`` are skipped;
 ``# key: value`` lines are kept as :attr:`Recording.comments`.  The delimiter is a comma
 (a semicolon or a tab is accepted when the header has no comma); decimal commas
@@ -44,12 +61,22 @@ from taichi_cbr.lab.cbr import STANDARDS, format_number, validate_curve
 __all__ = [
     "DEPTH_COLUMNS",
     "FORCE_COLUMNS",
+    "MAX_DEPTH_MM",
+    "SPIKE_RATIO",
+    "EMPTY_FORCE_FRACTION",
     "Recording",
     "RecordingError",
     "read_recording",
     "write_curve_csv",
     "average_recordings",
 ]
+
+#: largest depth [mm] a recording may reach: a CBR test penetrates 12.7 mm (0.5 in) at most
+MAX_DEPTH_MM = 25.0
+#: a force reading this many times the readings around it, and every other reading, is a spike
+SPIKE_RATIO = 20.0
+#: a recording whose largest force is below this fraction of the CBR 100 % force at 2.5 mm gets a note
+EMPTY_FORCE_FRACTION = 1e-3
 
 DEPTH_COLUMNS = ("depth_mm", "depth", "penetration_mm", "penetration_depth_mm")
 FORCE_COLUMNS = ("force_kn", "force", "load_kn", "penetration_force_kn")
@@ -72,7 +99,8 @@ class Recording:
     Attributes
     ----------
     depth_mm:
-        Penetration depth, mm, strictly increasing (read-only float64 array).
+        Penetration depth, mm, strictly increasing, between 0 and :data:`MAX_DEPTH_MM`
+        (read-only float64 array).
     force_kN:
         Force on the piston, kN, >= 0 (read-only float64 array).
     path:
@@ -111,9 +139,11 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
     ------
     RecordingError
         with the file path and the problem: missing or unreadable file, not a CSV file
-        or no header row, missing columns, an unknown unit, a non-numeric or non-finite
-        cell (line and column named), a row with more cells than the header, no data rows,
-        depth not strictly increasing, a negative force, forces implausible in kN and in N.
+        or no header row, missing columns, an unknown unit, a non-numeric, non-plain
+        (``1_000``) or non-finite cell (line and column named), a row with more cells than
+        the header, no data rows, depth not strictly increasing, a depth below zero or
+        beyond :data:`MAX_DEPTH_MM`, a negative force, an isolated force spike (a reading
+        in N among kN), forces implausible in kN and in N.
         Line numbers are those of the file, counted from 1.
     """
     path = str(path)
@@ -220,6 +250,16 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
                 raise RecordingError(
                     path, f"line {lineno}, column {name!r}: {shown} is not a number"
                 ) from None
+            if "_" in cell:
+                raise RecordingError(
+                    path, f"line {lineno}, column {name!r}: {cell!r} is not a plain number (an underscore is no digit "
+                          f"separator in a CSV file); write {cell.replace('_', '')}"
+                )
+            if not cell.isascii():
+                raise RecordingError(
+                    path, f"line {lineno}, column {name!r}: {cell!r} is not a plain number; write it with the "
+                          "digits 0-9"
+                )
             if not math.isfinite(value):
                 raise RecordingError(
                     path, f"line {lineno}, column {name!r}: {cell!r} is not a finite number"
@@ -242,11 +282,29 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
                 f"depth must increase strictly; line {lines[k]} has {format_number(depths[k])}{d_shown} after "
                 f"{format_number(depths[k - 1])}{d_shown} (column {depth_name!r})",
             )
+    if depths[0] < 0:
+        raise RecordingError(
+            path, f"depth {format_number(depths[0])}{d_shown} on line {lines[0]} (column {depth_name!r}) is below "
+                  f"zero: depths are measured from the start of the penetration; zero the depth there (add "
+                  f"{format_number(-depths[0])} to every depth)"
+        )
     for k, value in enumerate(forces):
         if value < 0:
             raise RecordingError(
                 path, f"negative force {format_number(value)}{f_shown} on line {lines[k]} (column {force_name!r})"
             )
+    unit_factor = _units.FORCE_UNITS[given_force or header_force_unit or "kN"]
+    spike = _find_spike(forces, _empty_force_kN() / unit_factor)
+    if spike is not None:
+        k, around, largest_other = spike
+        times = f"{forces[k] / around:.0f} times" if around > 0 else "far above"
+        raise RecordingError(
+            path, f"line {lines[k]} (depth {format_number(depths[k])}{d_shown}): the force {format_number(forces[k])}"
+                  f"{f_shown} is {times} the median {format_number(around)}{f_shown} of the readings around it "
+                  f"and {forces[k] / largest_other:.0f} times the largest other reading "
+                  f"({format_number(largest_other)}{f_shown}): one reading in N among readings in kN, or a typing "
+                  f"error? correct the line or delete it (column {force_name!r})"
+        )
     if comma_lines:
         notes.append(f"decimal commas read as decimal points ({len(comma_lines)} lines, first line {comma_lines[0]})")
 
@@ -261,6 +319,9 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
         notes.append(foreign)
     depth_arr = depth_arr * _units.DEPTH_UNITS[unit_info["depth"]]
     force_arr = force_arr * _units.FORCE_UNITS[unit_info["force"]]
+    empty = _empty_force_note(force_arr, force_name, unit_info)
+    if empty:
+        notes.append(empty)
     depth_arr.setflags(write=False)
     force_arr.setflags(write=False)
     return Recording(
@@ -302,6 +363,7 @@ def _resolve_units(path, depth, force, depth_name, force_name, given_depth, give
         info["depth"], info["depth_source"] = "mm", "assumed"
         notes.append(f"the depth column {depth_name!r} names no unit: read as mm (give --depth-unit in for inches)")
     depth_mm = depth * _units.DEPTH_UNITS[info["depth"]]
+    _check_depth_range(path, depth, depth_mm, depth_name, info)
     if given_force:
         info["force"], info["force_source"] = given_force, "given"
         if header_force and header_force != given_force:
@@ -327,6 +389,85 @@ def _resolve_units(path, depth, force, depth_name, force_name, given_depth, give
             notes.append(f"the force column {force_name!r} names no unit: read as kN (give --force-unit N, kgf or "
                          f"lbf otherwise)")
     return info
+
+
+def _empty_force_kN() -> float:
+    """Below this force [kN] a recording looks empty: :data:`EMPTY_FORCE_FRACTION` of the CBR 100 % force at 2.5 mm."""
+    return EMPTY_FORCE_FRACTION * STANDARDS["gbt50123"].standard_forces_kN[0]
+
+
+def _find_spike(forces, least_other: float) -> tuple | None:
+    """The first isolated force spike: ``(index, median around it, largest other reading)``, or None.
+
+    A reading is a spike when it is more than :data:`SPIKE_RATIO` times the median of the
+    readings within two rows of it (up to four) and more than :data:`SPIKE_RATIO` times every
+    reading that is no such candidate.  A monotone curve is at most twice that median; a load
+    drop lowers the reading against its neighbours.  The last reading is not checked (a curve
+    may rise steeply at its end), nor a recording of fewer than three readings, nor one whose
+    other readings are all below ``least_other`` (in the file's unit): an empty test, such as a
+    virtual test with a few contacts, not one bad reading.
+    """
+    f = np.asarray(forces, dtype=float)
+    n = f.size
+    if n < 3:
+        return None
+    padded = np.concatenate(([np.nan, np.nan], f, [np.nan, np.nan]))
+    neighbours = np.stack([padded[2 + i:2 + i + n] for i in (-2, -1, 1, 2)], axis=1)  # NaN beyond the ends
+    around = np.nanmedian(neighbours / SPIKE_RATIO, axis=1) * SPIKE_RATIO  # scaled: no overflow near 1e308
+    candidate = f / SPIKE_RATIO > around
+    candidate[-1] = False
+    if not candidate.any():
+        return None
+    largest_other = float(np.max(f[~candidate]))
+    if largest_other < least_other:
+        return None
+    for k in np.flatnonzero(candidate):
+        if f[k] / SPIKE_RATIO > largest_other:
+            return int(k), float(around[k]), largest_other
+    return None
+
+
+def _source_text(source: str, column: str) -> str:
+    """Where a column's unit came from, for a message."""
+    return {"given": "as given", "header": f"from the header {column!r}", "assumed": "the header names none",
+            "detected": "detected"}[source]
+
+
+def _check_depth_range(path, depth, depth_mm, depth_name, info) -> None:
+    """Refuse depths beyond :data:`MAX_DEPTH_MM`, with the unit they are more likely in."""
+    end = float(depth[-1])
+    end_mm = float(depth_mm[-1])
+    if end_mm <= MAX_DEPTH_MM:
+        return
+    unit = info["depth"]
+    source = _source_text(info["depth_source"], depth_name)
+    in_mm = "" if unit == "mm" else f" = {format_number(end_mm)} mm"
+    if unit == "in":
+        hint = "if they are mm, give --depth-unit mm"
+    elif end <= MAX_DEPTH_MM * 100:
+        hint = "in dial gauge divisions of 0.01 mm? multiply them by 0.01; in µm? divide them by 1000"
+    elif end <= MAX_DEPTH_MM * 1000:
+        hint = "in µm? divide them by 1000"
+    else:
+        hint = "check the column and its unit"
+    raise RecordingError(
+        path, f"the depths end at {format_number(end)} {unit}{in_mm} (read as {unit}, {source}), "
+              f"beyond the {MAX_DEPTH_MM:g} mm a CBR test reaches (it penetrates 12.7 mm at most): {hint} "
+              f"(column {depth_name!r})"
+    )
+
+
+def _empty_force_note(force_kN, force_name, info) -> str | None:
+    """A note when every force is below :data:`EMPTY_FORCE_FRACTION` of the CBR 100 % force at 2.5 mm."""
+    std = STANDARDS["gbt50123"]
+    standard_kN = std.standard_forces_kN[0]
+    largest = float(np.max(force_kN))
+    if largest >= _empty_force_kN():
+        return None
+    source = _source_text(info["force_source"], force_name)
+    return (f"the largest force is {largest:.4g} kN, below {EMPTY_FORCE_FRACTION:g} of the {standard_kN:.2f} kN the "
+            f"CBR 100 % standard takes at {format_number(std.depths_mm[0])} mm ({std.name}): the forces look like "
+            f"another unit (read as {info['force']}, {source}; give --force-unit) or an empty test")
 
 
 def _is_number(text: str) -> bool:

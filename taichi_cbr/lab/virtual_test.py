@@ -156,6 +156,41 @@ def _check_formed_specimen(path, meta) -> None:
                               "form the specimen again") from None
 
 
+SEED_SCATTER_FILE = "seed_scatter.json"  # in the package data: measured CBR of seeds 1-3, default settings
+
+
+def measured_seed_scatter(specimen_name: str, protocol, params: MicroParameters, penetration, crushing,
+                          standard: str, porosity: float | None) -> dict | None:
+    """The measured CBR of seeds 1-3 for this specimen and preset (package data
+    :data:`SEED_SCATTER_FILE`), when the run uses the settings they were measured with: the
+    default physics, porosity, protocol and penetration, no crushing, GB/T 50123. None otherwise."""
+    import json
+    from importlib import resources
+
+    try:
+        table = json.loads(resources.files("taichi_cbr").joinpath("data", SEED_SCATTER_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    entry = table.get(f"{specimen_name}|{protocol.name}")
+    if entry is None or crushing is not None or standard != "gbt50123":
+        return None
+    from taichi_cbr.lab.specimen import default_porosity
+
+    defaults = (params == MicroParameters() and (penetration or PenetrationConfig()) == PenetrationConfig()
+                and protocol == get_protocol(protocol.name)
+                and porosity == default_porosity(specimen_name, protocol.name))
+    return entry if defaults else None
+
+
+def _check_given_density(specimen_file, meta, params: MicroParameters, params_given) -> None:
+    """A density given for a formed specimen must be the one its stored masses were formed at."""
+    stored = MicroParameters.from_dict(meta["params"])
+    if "density_kg_m3" in params_given and params.density_kg_m3 != stored.density_kg_m3:
+        raise ValueError(f"--density {params.density_kg_m3:g} cannot change the formed specimen of "
+                         f"--specimen-file {specimen_file} (its balls were formed at {stored.density_kg_m3:g} "
+                         "kg/m^3, the masses are stored): drop --density, or form a new specimen")
+
+
 def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol = "fast",
                     params: MicroParameters | None = None, seed: int = 1, out_dir="runs/cbr",
                     penetration: PenetrationConfig | None = None, specimen_file=None, snapshots: bool = True,
@@ -201,6 +236,10 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
               "standard": standard, "arch": arch,
               "specimen_file": None if specimen_file is None else {"path": str(specimen_file),
                                                                    "sha256": file_sha256(specimen_file)}}
+    if specimen_file is not None:  # refused before the folder is claimed: an earlier run's outputs stay in place
+        _, meta = load_checkpoint(specimen_file)
+        _check_formed_specimen(specimen_file, meta)
+        _check_given_density(specimen_file, meta, params, params_given)
     claim = claim_run_folder(out, config)
     t_start = time.perf_counter()
     observer = None
@@ -237,10 +276,6 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in protocol_dict.items()})
         stored = MicroParameters.from_dict(meta["params"])
         given = {k: (getattr(params, k) if k in base_fields else params.contact[k]) for k in params_given}
-        if "density_kg_m3" in given and given["density_kg_m3"] != stored.density_kg_m3:
-            raise ValueError(f"--density {given['density_kg_m3']:g} cannot change the formed specimen of "
-                             f"--specimen-file {specimen_file} (its balls were formed at {stored.density_kg_m3:g} "
-                             "kg/m^3, the masses are stored): drop --density, or form a new specimen")
         params = stored.with_values(given)
         sources = _parameter_sources(params, params_given, "specimen file")
         spec_info = meta["specimen"]
@@ -304,7 +339,11 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         notes.append(NOT_A_PREDICTION)
     if protocol.density_scaling != 1.0:
         notes.append(f"particle masses scaled x{protocol.density_scaling:g} (quasi-static mass scaling)")
-    if pen.inertial_number > 1e-3:
+    if pen.inertial_number > 1e-2:
+        notes.append(f"inertial number {pen.inertial_number:.2e} is ten times the quasi-static bound 1e-3: the result "
+                     "is rate-dominated (much of the force is the balls' inertia) and is not the material's CBR; run "
+                     "at the default --speed or slower")
+    elif pen.inertial_number > 1e-3:
         notes.append(f"inertial number {pen.inertial_number:.2e} is above the usual quasi-static bound 1e-3: check "
                      "that half the --speed gives the same curve (at the default it did for gradation one, fast "
                      "preset: +5 % at 5 mm)")
@@ -329,7 +368,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         render_seconds = observer.seconds_per_frame
     forces = {f"force_at_{d:g}_mm_kN": force_at_depth(pen.depth_mm, pen.force_kN, d) for d in (2.5, 5.0, 8.0)}
     result = {
-        "package": "taichi_cbr", "package_version": __version__, "made_with": provenance(),
+        "package": "taichi_cbr", "package_version": __version__,
         "run": {"run_id": claim.run_id, "config_key": claim.config_key, "attempt": claim.attempt,
                 "resumed": claim.resumed, "superseded": None if claim.moved_aside is None else str(claim.moved_aside)},
         "specimen": spec_info, "preset": protocol.name, "seed": seed,
@@ -349,6 +388,9 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
         "times": {"forming_wall_s": forming_wall, "penetration_wall_s": pen.wall_time_s,
                   "total_wall_s": time.perf_counter() - t_start, "render_s_per_frame": render_seconds},
         "notes": notes,
+        "made_with": provenance(),
+        "seed_scatter": None if spec is None else measured_seed_scatter(
+            spec.name, protocol, params, penetration, crushing, standard, spec.porosity),
     }
     comments = {"package": f"taichi_cbr {__version__}", "run_id": claim.run_id, "specimen": spec_info["name"],
                 "preset": protocol.name,
@@ -413,6 +455,13 @@ def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
         lines.append(f"  crushing: {crushed['crushed_balls']} balls crushed in {crushed['crushing_events']} of "
                      f"{crushed['checks']} checks ({crushed['balls_before']} -> {crushed['balls_after']} balls, "
                      f"{crushed['wall_s']:.1f} s)")
+    scatter = r.get("seed_scatter")
+    if scatter:
+        cbrs = " / ".join(f"{v:.1f}" for v in scatter["cbr_percent"].values())
+        lines.append(f"  other seeds: seeds {', '.join(scatter['cbr_percent'])} gave CBR {cbrs} % ({scatter['measured']}); "
+                     "another seed, or this seed with other versions of taichi or numpy, lands within that scatter")
+    if r.get("made_with"):
+        lines.append(f"  made with: {provenance_line(r['made_with'])}")
     lines += [f"  note: {n}" for n in r["notes"]]
     lines.append(f"  outputs in {outcome.out_dir}/")
     return lines

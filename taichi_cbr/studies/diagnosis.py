@@ -410,6 +410,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         lab = recording
     else:
         lab = load_lab_curve(recording, cfg.depth_range_mm, require_positive=False)
+    problem = sig.penetration_curve_problem(lab.counted_depths_mm, lab.counted_force_kN)
+    if problem:  # before any simulation: no candidate explains what is not a penetration curve
+        raise DiagnosisError(f"{', '.join(map(str, lab.paths)) or 'the recording'}: not a CBR penetration curve: {problem}")
     protocol = get_protocol(preset) if isinstance(preset, str) else preset
     base = BaseSetup(spec, protocol, params or MicroParameters(), penetration or PenetrationConfig(), crushing)
     seeds = list(cfg.seeds)
@@ -440,6 +443,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         if isinstance(null_model, Exception):
             raise DiagnosisError(f"a null seed cannot be run: {null_model}") from null_model
         env = sig.seed_envelope(at, base_model.per_seed)
+        problem = sig.level_problem(y, env.mean_kN)
+        if problem:
+            raise DiagnosisError(f"{', '.join(map(str, lab.paths)) or 'the recording'}: {problem}")
         # replicate recordings (parallel specimens): their mean against one specimen's scatter, with
         # their spread as its noise. Counting the mean of R specimens as 1/R of one specimen's scatter
         # named effects that are not there: with S = 3 seeds the seeds' own mean is the larger error

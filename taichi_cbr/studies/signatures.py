@@ -330,3 +330,63 @@ def signature_match(bands: dict, signature: dict, two_sided: bool = False) -> fl
         return 0.0
     score = float(np.mean(terms))
     return abs(score) if two_sided else score
+
+
+# ----------------------------------------------------------------------------- is it a penetration curve?
+#: a swing counts as an oscillation when the force turns back by more than this fraction of the
+#: curve's largest force (load drops of a granular packing are 5-30 % of it)
+OSCILLATION_SWING = 0.25
+#: reversals of direction (each by at least OSCILLATION_SWING) above which a curve oscillates
+OSCILLATION_REVERSALS = 4
+#: a recording whose force level is this many times the model's, or 1 / this, is another unit or
+#: another test: the candidates' force factor spans 1/3-3, density 10-60 x on loose spheres
+LEVEL_FACTOR_LIMIT = 30.0
+
+
+def penetration_curve_problem(depth_mm, force_kN) -> str | None:
+    """A sentence saying what a recording looks like when it is not a CBR penetration curve
+    (None when it is one): a curve that falls from its first reading, or that oscillates
+    (OSCILLATION_REVERSALS reversals of at least OSCILLATION_SWING of its largest force). A curve
+    that rises and then gives way (a peak, then a fall) is a penetration curve."""
+    d = np.asarray(depth_mm, dtype=float)
+    f = np.asarray(force_kN, dtype=float)
+    if f.size < 3:
+        return f"{f.size} readings: too few to be a penetration curve"
+    top = float(np.max(np.abs(f)))
+    if top <= 0.0:
+        return "every force is zero"
+    reversals, direction, anchor = 0, 0, f[0]
+    for value in f[1:]:
+        step = value - anchor
+        if direction >= 0 and value > anchor:
+            anchor = value
+            direction = 1 if direction == 0 else direction
+        elif direction <= 0 and value < anchor:
+            anchor = value
+            direction = -1 if direction == 0 else direction
+        elif abs(step) >= OSCILLATION_SWING * top:  # turned back by a swing
+            reversals += 1
+            direction, anchor = -direction, value
+    if reversals >= OSCILLATION_REVERSALS:
+        return (f"the force turns back {reversals} times by more than {OSCILLATION_SWING:.0%} of its largest value: it "
+                "oscillates, which a penetration curve does not (load drops of a packing are single and smaller)")
+    if int(np.argmax(f)) == 0 and f[-1] < 0.5 * f[0]:
+        return (f"the force falls from its first reading ({f[0]:.4g} kN at {d[0]:g} mm to {f[-1]:.4g} kN at {d[-1]:g} mm): "
+                "a penetration curve rises from zero as the piston goes in; are the depths reversed?")
+    return None
+
+
+def level_problem(lab_kN, model_kN) -> str | None:
+    """A sentence when the recording's force level is LEVEL_FACTOR_LIMIT times the model's or
+    1 / that (None otherwise): another unit or another test, which no candidate explains."""
+    lab = float(np.median(np.abs(np.asarray(lab_kN, dtype=float))))
+    model = float(np.median(np.abs(np.asarray(model_kN, dtype=float))))
+    if lab <= 0.0 or model <= 0.0:
+        return None
+    ratio = lab / model
+    if ratio > LEVEL_FACTOR_LIMIT or ratio < 1.0 / LEVEL_FACTOR_LIMIT:
+        unit = " (x1000: newtons read as kN?)" if 300.0 < ratio < 3000.0 else (
+            " (x0.001: kN read as N?)" if 1 / 3000.0 < ratio < 1 / 300.0 else "")
+        return (f"the recording carries {ratio:.3g} x the model's force (median {lab:.4g} kN against {model:.4g} kN)"
+                f"{unit}: another unit or another test than this specimen's, beyond what any candidate can explain")
+    return None
