@@ -28,8 +28,10 @@ class Progress:
     def advance_to(self, sim_time_in_stage_s: float, **postfix) -> None:
         if self._bar is None:
             return
+        if self._bar.total:  # a stage may run a step past its planned time: the bar stops at its end
+            sim_time_in_stage_s = min(sim_time_in_stage_s, float(self._bar.total))
         self._bar.update(max(sim_time_in_stage_s - self._last, 0.0))
-        self._last = sim_time_in_stage_s
+        self._last = max(self._last, sim_time_in_stage_s)
         if postfix:
             self._bar.set_postfix(postfix, refresh=False)
 
