@@ -24,3 +24,19 @@ def make_snapshot(n=3, m=1, n_facets=2, bodies=8):
         "body_velocity": np.zeros((bodies, 3)), "body_force": np.zeros((bodies, 3)),
         "gravity": np.array([0.0, 0.0, -9.8]),
     }
+
+
+def cli_error_line(capsys, argv, no_output: bool = False):
+    """Run the CLI on ``argv``; it must exit 2 with a single 'taichi-cbr: error:' line on stderr and no
+    traceback (``no_output``: and nothing on stdout). Returns the line."""
+    from taichi_cbr.cli import main
+
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("taichi-cbr: error: ")
+    assert "Traceback" not in captured.err and "Traceback" not in captured.out
+    if no_output:
+        assert captured.out == "", captured.out
+    return lines[0]

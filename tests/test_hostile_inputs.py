@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import cli_error_line
 from taichi_cbr.cli import main
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -26,13 +27,7 @@ def write(tmp_path, name, text):
 
 def error_line(capsys, argv):
     """Run the CLI; it must exit 2 with a single 'taichi-cbr: error:' line and no traceback."""
-    assert main(argv) == 2
-    captured = capsys.readouterr()
-    lines = captured.err.strip().splitlines()
-    assert len(lines) == 1, captured.err
-    assert lines[0].startswith("taichi-cbr: error: ")
-    assert "Traceback" not in captured.err and "Traceback" not in captured.out
-    return lines[0]
+    return cli_error_line(capsys, argv)
 
 
 def finite_json(text):

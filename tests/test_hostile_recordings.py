@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from conftest import cli_error_line
 from taichi_cbr.cli import main
 from taichi_cbr.lab.cbr import compute_cbr
 from taichi_cbr.lab.recording import RecordingError, read_recording
@@ -27,14 +28,8 @@ def csv_text(header, depths, forces):
 
 
 def error_line(capsys, argv):
-    """Run the CLI; it must exit 2 with a single 'taichi-cbr: error:' line and no traceback."""
-    assert main(argv) == 2
-    captured = capsys.readouterr()
-    lines = captured.err.strip().splitlines()
-    assert len(lines) == 1, captured.err
-    assert lines[0].startswith("taichi-cbr: error: ")
-    assert "Traceback" not in captured.err and captured.out == ""
-    return lines[0]
+    """Run the CLI; it must exit 2 with a single 'taichi-cbr: error:' line, no traceback, no output."""
+    return cli_error_line(capsys, argv, no_output=True)
 
 
 def cbr_json(capsys, path):
