@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from taichi_cbr.engine import portable_math
-from taichi_cbr.io.provenance import cpu_level, emulated_cpu_levels, provenance, provenance_line
+from taichi_cbr.io.provenance import cpu_level, provenance, provenance_line
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -46,7 +46,6 @@ def test_portable_functions_are_exact_where_ieee_is_and_grid_rounded_elsewhere()
     assert portable_math.round_scalar_to_grid(0.3) == g
 
 
-@pytest.mark.skipif(not emulated_cpu_levels(), reason="numpy runs at its baseline here: no lower level to emulate")
 def test_forming_and_a_crushing_penetration_are_bit_identical_under_every_emulated_cpu_level():
     """benchmarks/cpu_levels.py on a tiny specimen with crushing (placement, walls, masses, the
     servo, the surcharge, the strengths and the fragments): each emulated level in its own
@@ -58,7 +57,8 @@ def test_forming_and_a_crushing_penetration_are_bit_identical_under_every_emulat
     assert res.returncode in (0, 1), res.stderr[-3000:]
     report = json.loads(res.stdout.strip().splitlines()[-1])
     runs = report["runs"]
-    assert len(runs) == 1 + len(emulated_cpu_levels())
+    if len(runs) == 1:  # decided in the benchmark's process, which runs without NPY_DISABLE_CPU_FEATURES
+        pytest.skip("numpy runs at its baseline here: no lower level to emulate")
     assert runs[0]["cpu"].get("npy_disable_cpu_features") is None
     for run in runs[1:]:  # the emulation took effect: numpy ran below the native level
         assert run["cpu"]["numpy_level"] != runs[0]["cpu"]["numpy_level"]

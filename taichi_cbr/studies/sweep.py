@@ -282,8 +282,8 @@ def _write_table(path: Path, rows: list[dict]) -> None:
         columns = list(dict.fromkeys(k for row in rows for k in row))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + ".", suffix=".tmp")
     with os.fdopen(fd, "w", newline="") as fh:
-        fh.write(f"# taichi_cbr {__version__} sweep: one row per task; task files in tasks/\n")
-        fh.write(f"# made with: {provenance_line()}\n")
+        fh.write(f"# taichi_cbr {__version__} sweep: one row per task; task files in tasks/; made with "
+                 f"{provenance_line().replace(',', ';')}\n")
         w = csv.DictWriter(fh, fieldnames=columns)
         w.writeheader()
         for row in rows:
