@@ -50,3 +50,15 @@ def test_check_surcharge_finds_a_window_that_was_not_held_and_the_run_says_so():
     (note,) = surcharge_notes(check)
     assert "the surcharge was not held" in note and "over 4.0-5.0 mm" in note and "tolerance 5%" in note
     assert check_surcharge(depth, np.full(len(depth), 3100.0), 3000.0, n_curve=801)["held"]  # 3.3 % off
+
+
+def test_a_surcharge_stage_that_did_not_settle_gets_a_note():
+    from taichi_cbr.lab.virtual_test import surcharge_stage_notes
+
+    settled = [{"stage": "surcharge", "sim_time_s": 0.036, "stress_Pa": 3059.0, "stress_averaged_over_s": 0.01,
+                "held": True}, {"stage": "approach", "sim_time_s": 0.01}]
+    assert surcharge_stage_notes(settled) == []
+    unsettled = [{"stage": "surcharge", "sim_time_s": 0.05, "stress_Pa": 0.0, "stress_averaged_over_s": 0.01,
+                  "held": False}]
+    (note,) = surcharge_stage_notes(unsettled)
+    assert "had not settled" in note and "0.000 kPa after 50 ms" in note

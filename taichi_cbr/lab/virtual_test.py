@@ -354,6 +354,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                      f"{pen.moving_force_kN:.3f} to {pen.held_force_kN:.3f} kN ({pen.static_fraction * 100:.0f} % held): the "
                      "specimen creeps under the indenter, so the curve is its resistance to penetration at this "
                      "speed, not a load it carries at rest")
+    notes.extend(surcharge_stage_notes(pen.stages))
     notes.extend(surcharge_notes(pen.surcharge_check))
     render_seconds = None
     if observer is not None:
@@ -408,6 +409,18 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     result["files"] = files
     write_json(out / "result.json", result, indent=2)
     return VirtualTestOutcome(out, result, depth, force, files)
+
+
+def surcharge_stage_notes(stages: list) -> list[str]:
+    """A note when the surcharge ring had not settled at its stress when the indenter started
+    (the surcharge stage's record: ``held`` false)."""
+    for st in stages:
+        if isinstance(st, dict) and st.get("stage") == "surcharge" and st.get("held") is False:
+            return [f"the surcharge ring had not settled when the indenter started: its mean stress over the last "
+                    f"{st.get('stress_averaged_over_s', 0.0) * 1e3:.1f} ms was {st.get('stress_Pa', 0.0) / 1e3:.3f} kPa "
+                    f"after {st.get('sim_time_s', 0.0) * 1e3:.0f} ms of settling (the penetration's own surcharge "
+                    "check follows)"]
+    return []
 
 
 def surcharge_notes(check: dict) -> list[str]:
