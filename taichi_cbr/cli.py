@@ -1122,6 +1122,9 @@ def main(argv=None) -> int:
     """
     import warnings
 
+    from taichi_cbr import interrupts
+
+    interrupts.install()
     try:
         parser = build_parser()
         args = parser.parse_args(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
@@ -1145,6 +1148,7 @@ def main(argv=None) -> int:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        interrupts.delivered()
         print(f"{PROG}: interrupted (Ctrl-C). {_what_is_kept(args)}", file=sys.stderr)
         return 130
 

@@ -141,3 +141,27 @@ def test_sigkill_and_ctrl_c_during_the_outputs_of_another_configuration(tmp_path
     result = json.loads((out / "result.json").read_text())
     assert result["parameters"]["micro"]["ball_friction"] == 0.3 and result["run"]["attempt"] == 3
     assert sorted(p.name for p in (out / "superseded").iterdir()) == [a_id]
+
+
+def test_a_ctrl_c_swallowed_by_a_library_is_raised_again():
+    """A SIGINT whose KeyboardInterrupt a library catches (as one during taichi's start-up was, once
+    in about fifteen tries at 1.05 s) is raised again at the next check (engine.runtime after ti.init)."""
+    import signal
+
+    from taichi_cbr import interrupts
+
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        interrupts.install()
+        try:  # a library that catches everything
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):
+                pass
+        except KeyboardInterrupt:
+            pass
+        with pytest.raises(KeyboardInterrupt):
+            interrupts.raise_if_swallowed()
+        interrupts.raise_if_swallowed()  # raised once: nothing pending any more
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        interrupts._STATE["installed"] = False

@@ -10,6 +10,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
+from taichi_cbr.interrupts import raise_if_swallowed
+
 _STATE: dict = {"arch": None, "threads": None}
 
 SUPPORTED_ARCHS = ("cpu", "cuda")
@@ -66,6 +68,7 @@ def ensure_taichi(arch: str = "cpu", threads: int | None = None) -> RuntimeInfo:
         ti.init(arch=ti.cpu, **kwargs)
     else:
         ti.init(arch=ti.cuda, **kwargs)
+    raise_if_swallowed()  # a Ctrl-C during the import or ti.init can be caught inside taichi
     _STATE["arch"] = arch
     _STATE["threads"] = threads
     return RuntimeInfo(arch, threads)
