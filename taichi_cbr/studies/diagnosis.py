@@ -47,6 +47,7 @@ from typing import Callable
 
 import numpy as np
 
+from taichi_cbr.lab.lab_facts import combined_porosity, read_lab_facts
 from taichi_cbr.studies import signatures as sig
 from taichi_cbr.studies.calibration import (
     CalibrationError,
@@ -413,6 +414,13 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     problem = sig.penetration_curve_problem(lab.counted_depths_mm, lab.counted_force_kN)
     if problem:  # before any simulation: no candidate explains what is not a penetration curve
         raise DiagnosisError(f"{', '.join(map(str, lab.paths)) or 'the recording'}: not a CBR penetration curve: {problem}")
+    # what the lab knows (lab/lab_facts.py): a stated porosity is the recorded porosity unless one is given
+    facts = [read_lab_facts(p) for p in lab.paths if Path(p).is_file()]
+    stated = combined_porosity(facts)
+    if stated is not None and cfg.recorded_porosity is None:
+        cfg = replace(cfg, recorded_porosity=stated)
+        say(f"diagnose: the recording states porosity {stated:.3f}: the baseline is formed to it (density is no "
+            "candidate)")
     protocol = get_protocol(preset) if isinstance(preset, str) else preset
     base = BaseSetup(spec, protocol, params or MicroParameters(), penetration or PenetrationConfig(), crushing)
     seeds = list(cfg.seeds)
@@ -639,6 +647,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                    located, bands, rows, ranked, scale_row, verdict, message, best, rmse_after, runs.counts, wall,
                    cache)
     data["nearly_as_good"] = [r["name"] for r in runner_up]
+    data["lab_facts"] = [f.to_dict() for f in facts]
     data["baseline"]["porosity_per_seed"] = base_model.porosity
     if porosity_match is not None:
         data["baseline"]["recorded_porosity"] = {**porosity_match, "formed_mean": float(np.mean(base_model.porosity))}
