@@ -32,6 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--porosity", type=float, default=None)
     ap.add_argument("--speed", type=float, default=None, metavar="MM_PER_S", help="default: quasi-static")
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--surcharge-mode", default="weight", choices=("weight", "servo"))
     ap.add_argument("--out", default=None, help="keep the run's outputs here (default: a temporary folder)")
     args = ap.parse_args(argv)
 
@@ -46,7 +47,8 @@ def main(argv=None) -> int:
         porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
         spec = named_specimen(args.specimen, porosity=porosity)
     out = args.out or tempfile.mkdtemp(prefix="surcharge_bench_")
-    pen = PenetrationConfig(speed_m_s=None if args.speed is None else args.speed * 1e-3)
+    pen = PenetrationConfig(speed_m_s=None if args.speed is None else args.speed * 1e-3,
+                            surcharge_mode=args.surcharge_mode)
     outcome = run_virtual_cbr(spec, preset=args.preset, seed=args.seed, out_dir=out, snapshots=False, progress=True,
                               threads=args.threads, penetration=pen, specimen_file=args.specimen_file)
     r = outcome.result
@@ -66,6 +68,7 @@ def main(argv=None) -> int:
     print(f"target {target / 1e3:.3f} kPa, mean {check['mean_Pa'] / 1e3:.4f} kPa, worst window "
           f"{check['worst_error']:.2%} (tolerance {check['tolerance']:.0%}): {'held' if check['held'] else 'NOT held'}")
     print(json.dumps({"specimen": r["specimen"]["name"], "preset": r["preset"], "seed": r["seed"],
+                      "surcharge_mode": args.surcharge_mode, "cbr_percent": r["cbr"]["cbr_percent"],
                       "n_balls": r["forming"]["n_balls"], "speed_mm_s": p["speed_m_s"] * 1e3,
                       "target_Pa": target, "mean_Pa": check["mean_Pa"], "worst_error": check["worst_error"],
                       "held": check["held"], "surcharge_stage_held": stage["held"],

@@ -62,3 +62,12 @@ def test_a_surcharge_stage_that_did_not_settle_gets_a_note():
                   "held": False}]
     (note,) = surcharge_stage_notes(unsettled)
     assert "had not settled" in note and "0.000 kPa after 50 ms" in note
+
+
+def test_the_surcharge_mode_is_one_of_the_known():
+    from taichi_cbr.lab.penetration import PenetrationConfig
+
+    assert PenetrationConfig().surcharge_mode == "weight"
+    assert PenetrationConfig(surcharge_mode="servo").surcharge_mode == "servo"
+    with pytest.raises(ValueError, match="surcharge_mode must be one of weight, servo"):
+        PenetrationConfig(surcharge_mode="spring")

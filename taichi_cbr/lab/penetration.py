@@ -55,6 +55,7 @@ LAUNCH_DEPTH_MM = 0.25  # most depth per stepping launch during the penetration 
 # accelerates on average.
 SURCHARGE_TOLERANCE = 0.05  # the mean surcharge stress over every window must be within 5 % of the target
 SURCHARGE_WINDOW_MM = 1.0  # windows of penetration depth (the hold is one more window)
+SURCHARGE_MODES = ("weight", "servo")  # PenetrationConfig.surcharge_mode
 SURCHARGE_MAX_SPEED_M_S = 0.1  # speed limit of the ring, far above what it reaches (it moves with the surface)
 
 
@@ -90,6 +91,13 @@ class PenetrationConfig:
         static fraction of the resistance (1 = the specimen carries the load at rest, near 0 = the
         packing creeps away under a held indenter, as the built-in specimens do: 0.06-0.41 after
         10 ms in the paper study). 0 = no hold.
+    surcharge_mode: how the ring presses: "weight" (the default), a dead weight of the load
+        blocks' mass, free to ride on the surface; "servo", the ring held at its target stress
+        by the wall servo of the plate (paper section 3.3: "the above-mentioned servo method is
+        used to simulate the gravity effect of the load block"), at most SURCHARGE_MAX_SPEED_M_S.
+        Measured (benchmarks/surcharge.py, 2026-12-23): on tiny single-9.5 seed 1 at 6 mm/s the
+        weight held 3.156 kPa (worst millimetre 0.75 % off), the servo 5.71 kPa on average with a
+        millimetre 419 % off: the servo's gain follows the few stiff contacts under the ring.
     """
 
     surcharge_mass_kg: float = 5.0
@@ -109,8 +117,11 @@ class PenetrationConfig:
     diagnostics_interval_steps: int = 5000
     observe_interval_steps: int = 100
     hold_time_s: float = 0.01
+    surcharge_mode: str = "weight"
 
     def __post_init__(self):
+        if self.surcharge_mode not in SURCHARGE_MODES:
+            raise ValueError(f"surcharge_mode must be one of {', '.join(SURCHARGE_MODES)}, got {self.surcharge_mode!r}")
         for name in ("surcharge_outer_diameter_m", "surcharge_hole_diameter_m", "indenter_diameter_m",
                      "indenter_height_m", "speed_m_s", "approach_speed_m_s", "max_depth_mm", "scale"):
             v = getattr(self, name)
@@ -315,7 +326,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     servo = StressServo(sim, "surcharge", ServoConfig(
         target_stress_Pa=target, area_m2=area, alpha=0.5, tolerance=SURCHARGE_TOLERANCE,
         max_speed_m_s=SURCHARGE_MAX_SPEED_M_S, update_interval=config.servo_update_steps,
-        mass_kg=mass))
+        mass_kg=mass if config.surcharge_mode == "weight" else None))
     t0 = sim.time_s
     max_wait = max(5.0 * config.surcharge_settle_time_s, 0.05)
     settle_steps = max(int(math.ceil(config.surcharge_settle_time_s / sim.dt)), 10)
