@@ -539,9 +539,9 @@ def _run_parallel_specimens(args, spec, protocol, params, given_names, penetrati
     except (FormingError, ValueError) as exc:
         raise _CLIError(str(exc)) from None
     print("\n".join(summary_lines(result)))
-    for k, seed in enumerate(seeds):
-        from taichi_cbr.report import write_report
+    from taichi_cbr.report import write_report
 
+    for k, seed in enumerate(seeds):
         write_report(specimen_folder(args.out, k, seed))
     _write_report(args.out)
     return 0

@@ -38,8 +38,9 @@ CONFIRM_MEMORY_FRACTION = 0.5
 #: above the quasi-static default speed of every preset, far below a speed that jumps balls)
 MAX_INDENTER_STEP_FRACTION = 1e-2
 #: the fastest penetration accepted, as a multiple of the quasi-static speed of the balls' density
-#: (PenetrationConfig.speed_m_s): beyond it the piston's force is mostly the balls' inertia (tiny
-#: single-9.5 at 3000 mm/s, 500 x: CBR 268 % against 16 % at the default), not the packing's bearing
+#: (PenetrationConfig.speed_m_s): beyond it the piston's force is mostly the balls' inertia, not the
+#: packing's bearing (tiny single-9.5 seed 1, one formed specimen: CBR 3.0 % at the default 6 mm/s,
+#: 225 % at 3000 mm/s, inertial number 0.15; docs/validation.md, "Penetration speed")
 MAX_SPEED_FACTOR = 10.0
 MAX_BALLS = 2**31 - 1  # the engine indexes balls with 32-bit integers
 #: cost of a step of each contact model relative to the linear one (CPU time, docs/performance.md,

@@ -47,9 +47,9 @@ def test_portable_functions_are_exact_where_ieee_is_and_grid_rounded_elsewhere()
 
 
 def test_forming_and_a_crushing_penetration_are_bit_identical_under_every_emulated_cpu_level():
-    """benchmarks/cpu_levels.py on a tiny specimen with crushing (placement, walls, masses, the
-    servo, the surcharge, the strengths and the fragments): each emulated level in its own
-    process, its digests against the native run's."""
+    """benchmarks/cpu_levels.py on a tiny specimen with crushing on (placement, walls, masses, the
+    servo, the surcharge, the strengths drawn, and the fragments of the balls that crush: 3 of 270
+    on this machine): each emulated level in its own process, its digests against the native run's."""
     env = {k: v for k, v in os.environ.items() if k != "NPY_DISABLE_CPU_FEATURES"}
     res = subprocess.run([sys.executable, str(REPO / "benchmarks" / "cpu_levels.py"), "--specimen", "single-9.5",
                           "--preset", "tiny", "--depth-mm", "5", "--crushing-sigma0", "2e6", "--json"],

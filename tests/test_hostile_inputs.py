@@ -187,8 +187,8 @@ def test_a_speed_that_jumps_balls_is_refused_with_the_allowed_range(tmp_path, ca
 
 
 def test_a_rate_dominated_speed_is_refused_with_the_allowed_range(tmp_path, capsys):
-    """3000 mm/s on tiny (500 x its quasi-static 6 mm/s) gave CBR 268 % against 16 %: the inertia of
-    the balls, not their bearing. Above 10 x the quasi-static speed a run is refused."""
+    """3000 mm/s on tiny (500 x its quasi-static 6 mm/s) gave CBR 225 % against 3.0 % on one formed
+    specimen: the inertia of the balls, not their bearing. Above 10 x the quasi-static speed a run is refused."""
     line = error_line(capsys, ["run", "--specimen", "single-9.5", "--preset", "tiny", "--speed", "3000",
                                "--out", str(tmp_path / "o")])
     assert "--speed 3000 mm/s is 500 x the quasi-static 6 mm/s" in line and "(0, 60] mm/s" in line

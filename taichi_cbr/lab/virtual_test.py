@@ -237,7 +237,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
               "specimen_file": None if specimen_file is None else {"path": str(specimen_file),
                                                                    "sha256": file_sha256(specimen_file)}}
     if specimen_file is not None:  # refused before the folder is claimed: an earlier run's outputs stay in place
-        _, meta = load_checkpoint(specimen_file)
+        snap, meta = load_checkpoint(specimen_file)  # read once: checked here, used below
         _check_formed_specimen(specimen_file, meta)
         _check_given_density(specimen_file, meta, params, params_given)
     claim = claim_run_folder(out, config)
@@ -269,8 +269,6 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     stage_observer = combine_observers(observer, exporter)
     files = {}
     if specimen_file is not None:
-        snap, meta = load_checkpoint(specimen_file)
-        _check_formed_specimen(specimen_file, meta)
         forming = meta["forming"]
         protocol_dict = meta["protocol"]
         protocol = FormingProtocol(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in protocol_dict.items()})
