@@ -33,6 +33,13 @@ def main(argv=None) -> int:
     ap.add_argument("--speed", type=float, default=None, metavar="MM_PER_S", help="default: quasi-static")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--surcharge-mode", default="weight", choices=("weight", "servo"))
+    ap.add_argument("--inertia", type=float, default=None,
+                    help="the ring's mass while it presses, over the load blocks' (PenetrationConfig.surcharge_inertia; "
+                         "default: its default)")
+    ap.add_argument("--start-gap", type=float, default=None, metavar="M",
+                    help="the ring's start above the highest ball (penetration.SURCHARGE_START_GAP_M)")
+    ap.add_argument("--tables", action="store_true", help="write the per-step table (--export tables) into --out")
+    ap.add_argument("--quiet", action="store_true", help="no progress bars")
     ap.add_argument("--out", default=None, help="keep the run's outputs here (default: a temporary folder)")
     args = ap.parse_args(argv)
 
@@ -42,14 +49,20 @@ def main(argv=None) -> int:
     from taichi_cbr.lab.specimen import default_porosity
     from taichi_cbr.lab.virtual_test import run_virtual_cbr
 
+    if args.start_gap is not None:
+        import taichi_cbr.lab.penetration as penetration_stage
+
+        penetration_stage.SURCHARGE_START_GAP_M = args.start_gap
     spec = None
     if args.specimen_file is None:
         porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
         spec = named_specimen(args.specimen, porosity=porosity)
     out = args.out or tempfile.mkdtemp(prefix="surcharge_bench_")
     pen = PenetrationConfig(speed_m_s=None if args.speed is None else args.speed * 1e-3,
-                            surcharge_mode=args.surcharge_mode)
-    outcome = run_virtual_cbr(spec, preset=args.preset, seed=args.seed, out_dir=out, snapshots=False, progress=True,
+                            surcharge_mode=args.surcharge_mode,
+                            **({} if args.inertia is None else {"surcharge_inertia": args.inertia}))
+    outcome = run_virtual_cbr(spec, preset=args.preset, seed=args.seed, out_dir=out, snapshots=False, progress=not args.quiet,
+                              export="tables" if args.tables else None,
                               threads=args.threads, penetration=pen, specimen_file=args.specimen_file)
     r = outcome.result
     p = r["penetration"]
@@ -68,7 +81,7 @@ def main(argv=None) -> int:
     print(f"target {target / 1e3:.3f} kPa, mean {check['mean_Pa'] / 1e3:.4f} kPa, worst window "
           f"{check['worst_error']:.2%} (tolerance {check['tolerance']:.0%}): {'held' if check['held'] else 'NOT held'}")
     print(json.dumps({"specimen": r["specimen"]["name"], "preset": r["preset"], "seed": r["seed"],
-                      "surcharge_mode": args.surcharge_mode, "cbr_percent": r["cbr"]["cbr_percent"],
+                      "surcharge_mode": args.surcharge_mode, "inertia": pen.surcharge_inertia, "cbr_percent": r["cbr"]["cbr_percent"],
                       "n_balls": r["forming"]["n_balls"], "speed_mm_s": p["speed_m_s"] * 1e3,
                       "target_Pa": target, "mean_Pa": check["mean_Pa"], "worst_error": check["worst_error"],
                       "held": check["held"], "surcharge_stage_held": stage["held"],

@@ -24,6 +24,8 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from taichi_cbr.lab.penetration import MAX_WALL_STEP_FRACTION
+
 STEP_OVERHEAD_S = 1.2e-4
 BALL_STEP_S = 4.4e-8
 BYTES_PER_BALL = 5000.0
@@ -34,9 +36,6 @@ SURCHARGE_AND_APPROACH_S = 0.1  # simulated seconds before the indenter's first 
 CONFIRM_WALL_TIME_S = 3600.0
 #: ... or above this fraction of the machine's memory; above all of it, it is refused
 CONFIRM_MEMORY_FRACTION = 0.5
-#: the indenter may move at most this fraction of the smallest ball radius per step (1 %: far
-#: above the quasi-static default speed of every preset, far below a speed that jumps balls)
-MAX_INDENTER_STEP_FRACTION = 1e-2
 #: the fastest penetration accepted, as a multiple of the quasi-static speed of the balls' density
 #: (PenetrationConfig.speed_m_s): beyond it the piston's force is mostly the balls' inertia, not the
 #: packing's bearing (tiny single-9.5 seed 1, one formed specimen: CBR 3.0 % at the default 6 mm/s,
@@ -192,7 +191,7 @@ def check_run(est: RunEstimate, *, yes: bool = False, memory_bytes: float | None
 
     Raises :class:`RunRefused` naming the figures: more than :data:`MAX_BALLS` balls or more
     memory than the machine has (always refused); an indenter moving more than
-    :data:`MAX_INDENTER_STEP_FRACTION` of the smallest radius per step (always refused);
+    :data:`MAX_WALL_STEP_FRACTION` of the smallest radius per step (always refused);
     more than :data:`CONFIRM_WALL_TIME_S` or :data:`CONFIRM_MEMORY_FRACTION` of the memory
     without ``yes``.
     """
@@ -201,13 +200,13 @@ def check_run(est: RunEstimate, *, yes: bool = False, memory_bytes: float | None
         have = f"this machine has {_bytes(memory)}" if memory is not None else "the engine holds at most 2^31 balls"
         raise RunRefused(f"cannot run here: {est.summary()}; {have}. Choose coarser sizes (the finest sieve sets "
                          f"the count), a higher --porosity or a smaller preset")
-    step_limit = MAX_INDENTER_STEP_FRACTION * est.r_min_m
+    step_limit = MAX_WALL_STEP_FRACTION * est.r_min_m
     jump_fastest = step_limit / est.dt_s
     rate_fastest = MAX_SPEED_FACTOR * est.quasi_static_speed_m_s if est.quasi_static_speed_m_s else math.inf
     allowed = f"the allowed range is (0, {min(jump_fastest, rate_fastest) * 1e3:.4g}] mm/s here"
     if est.indenter_step_m > step_limit:
         raise RunRefused(f"--speed {est.speed_m_s * 1e3:.4g} mm/s moves the indenter {est.indenter_step_m * 1e6:.3g} um "
-                         f"per time step ({est.dt_s:.3g} s), more than {MAX_INDENTER_STEP_FRACTION:.1%} of the smallest "
+                         f"per time step ({est.dt_s:.3g} s), more than {MAX_WALL_STEP_FRACTION:.1%} of the smallest "
                          f"ball radius ({est.r_min_m * 1e3:.3g} mm): {allowed}")
     if est.speed_m_s > rate_fastest * (1 + 1e-9):
         raise RunRefused(f"--speed {est.speed_m_s * 1e3:.4g} mm/s is {est.speed_m_s / est.quasi_static_speed_m_s:.0f} x "

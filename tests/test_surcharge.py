@@ -11,9 +11,9 @@ from taichi_cbr.lab.virtual_test import surcharge_notes
 
 
 def test_surcharge_held_on_tiny_at_the_default_speed():
-    """Measured (single-9.5, porosity 0.55, seed 1): the servo-held ring of before gave 2.76 kPa on average
-    at this speed, with spikes of 41 kPa and whole millimetres near 1.5 kPa; the dead weight gives
-    3.155 kPa in every millimetre (worst 0.4 %, the hold)."""
+    """Measured (single-9.5, porosity 0.55, seed 1): a stress servo on the ring gave 5.71 kPa on
+    average at this speed, one millimetre 419 % off; the dead weight holds its stress in every
+    millimetre and the hold (worst 0.75 % with the blocks' inertia)."""
     spec = named_specimen("single-9.5", porosity=0.55)
     sim, res = form_specimen(spec, "tiny", seed=1, progress=False)
     cfg = PenetrationConfig(scale=0.5)
@@ -25,6 +25,10 @@ def test_surcharge_held_on_tiny_at_the_default_speed():
     check = pen.surcharge_check
     target = cfg.surcharge_stress_Pa
     assert check["target_Pa"] == pytest.approx(target) and target == pytest.approx(3154.8, abs=0.1)
+    # it settled with the load blocks' mass and pressed with a light one (surcharge_inertia)
+    blocks_kg = target * cfg.surcharge_area_m2 / 9.81
+    assert surcharge["ring_mass_settling_kg"] == pytest.approx(blocks_kg)
+    assert surcharge["ring_mass_kg"] <= blocks_kg
     assert check["held"] is True and check["worst_error"] <= SURCHARGE_TOLERANCE
     assert len(check["windows"]) == 9 and check["windows"][-1]["hold"] is True  # 8 mm and the hold
     for w in check["windows"]:
@@ -62,6 +66,25 @@ def test_a_surcharge_stage_that_did_not_settle_gets_a_note():
                   "held": False}]
     (note,) = surcharge_stage_notes(unsettled)
     assert "had not settled" in note and "0.000 kPa after 50 ms" in note
+
+
+def test_the_ring_inertia_is_a_fraction_of_the_blocks_mass():
+    assert PenetrationConfig().surcharge_inertia == pytest.approx(0.01)
+    assert PenetrationConfig(surcharge_inertia=1.0).surcharge_inertia == 1.0
+    for bad in (0.0, -0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match=r"surcharge_inertia must be in \(0, 1\]"):
+            PenetrationConfig(surcharge_inertia=bad)
+
+
+def test_the_lightest_stable_ring_counts_its_contacts():
+    from taichi_cbr.lab.penetration import _stable_ring_mass
+
+    kn, dt = 1e8, 3e-6
+    assert _stable_ring_mass(kn, dt, 0) == pytest.approx(10 * kn * (2 * dt) ** 2)  # at least ten contacts
+    heavy = _stable_ring_mass(kn, dt, 40)
+    assert heavy == pytest.approx(80 * kn * (2 * dt) ** 2)
+    # omega dt on those contacts at that mass: 0.35, inside the 2 of the explicit scheme's stability
+    assert (40 * kn / heavy) ** 0.5 * dt == pytest.approx(0.5 ** 1.5, rel=1e-9)
 
 
 def test_the_surcharge_mode_is_one_of_the_known():

@@ -8,6 +8,10 @@ from dataclasses import asdict, dataclass, field, replace
 
 from taichi_cbr.declarations import check_declared, declared
 
+#: gravity of the virtual test [m/s^2] (Hu et al., Materials 2023, 16(1), 363, section 3.2.2): the
+#: balls fall and settle under it (the surcharge's load blocks weigh 9.81 m/s^2 x their mass,
+#: lab.penetration.G)
+GRAVITY_M_S2 = 9.8
 CONTACT_MODEL_NAMES = ("linear", "rolling", "hertz")  # taichi_cbr.contact.MODELS
 #: the contact model of a run unless told otherwise: linear spheres with rolling resistance, the
 #: crushed-stone default (docs/validation.md, "A virtual crushed stone"); the paper's model is "linear"

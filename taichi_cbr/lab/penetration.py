@@ -1,11 +1,15 @@
 """Stage 2: the CBR penetration test on a formed specimen (paper 3.4).
 
 An annular surcharge plate (outer D 150 mm, hole D 52 mm, 36 segments) is put on the
-specimen as a dead weight, as the lab's load blocks are: a free body of their mass, loaded with
-their weight (5 kg: 49.05 N on 0.01555 m^2 = 3.15 kPa; the tiny preset's narrower ring carries
-the same stress), moved every step by that weight and the balls' push (taichi_cbr.servo,
-ServoConfig.mass_kg). The stress it exerts is checked over every millimetre of penetration:
-its mean must lie within SURCHARGE_TOLERANCE of the target (``surcharge_check`` of the result).
+specimen as a dead weight, as the lab's load blocks are: a free body loaded with their weight
+(5 kg: 49 N on 0.01555 m^2 = 3.15 kPa; the tiny preset's narrower ring carries the same stress),
+moved every step by that weight and the balls' push (taichi_cbr.lab.servo, ServoConfig.mass_kg).
+It settles with the blocks' mass, then presses the same weight with a small inertia
+(PenetrationConfig.surcharge_inertia): the lab's ring moves at 1 mm/min, the virtual one 1000
+times faster, and with the blocks' mass its inertial force m a was 10-400 % of its weight over a
+millimetre or the hold where the heaving surface kicked it. The stress it exerts is checked over
+every millimetre of penetration and over the hold: each mean must lie within SURCHARGE_TOLERANCE
+of the target (``surcharge_check`` of the result).
 A closed-cylinder indenter (D 50 mm, H 50 mm) is lowered onto the
 centre, and from its first contact with the specimen it is pushed at constant speed to 8 mm
 penetration. The force the balls exert on it is recorded every step.
@@ -20,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -28,7 +32,6 @@ from taichi_cbr.lab import walls
 from taichi_cbr.io.progress import Progress
 from taichi_cbr.lab.servo import ServoConfig, StressServo
 
-G = 9.81
 # Default penetration speed at the reference particle density, scaled by sqrt(2700 / density) so
 # that mass-scaled presets run at the same inertial number (speed x sqrt(density) is what the
 # dynamic part of the force depends on). Measured on the crushed-stone default (rolling, dense
@@ -42,21 +45,31 @@ G = 9.81
 # above the quasi-static bound of 1e-3: the run says so in a note (docs/validation.md, "Speed").
 QUASI_STATIC_SPEED_M_S = 0.06
 REFERENCE_DENSITY_KG_M3 = 2700.0
+# the load blocks weigh their mass times standard gravity; the balls fall at the paper's 9.8 m/s^2
+# (lab.params.GRAVITY_M_S2): the ring presses 0.1 % more than blocks at 9.8 would
+G = 9.81
 SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the settling surcharge ring
 APPROACH_CHUNK_STEPS = 100  # steps per launch while the indenter approaches (its load recorded at every step)
 LAUNCH_DEPTH_MM = 0.25  # most depth per stepping launch during the penetration (progress and movie frames)
 # The surcharge ring was a stress servo (eq. 18-23) until the tiny and fast runs showed it was not held
-# ("held": false after the surcharge stage in every tiny run; mean stress during penetration 3.8 Pa to
-# 9.4 kPa against 3.15 kPa): the ring rests on 1-3 balls; after losing contact it approached at its
-# 50 mm/s limit, 10.6 um per 10-step update against an overlap of 0.7 um at the target (the stress
-# then jumped to 35-41 kPa, 13 x the target, in every millimetre), and on a ball that gave way the
-# servo's gain (which assumes a rigid support) closed the error only slowly (1.2-1.7 kPa held for
-# whole millimetres). A dead weight has neither problem: its mean push equals its weight unless it
-# accelerates on average.
+# (mean stress during penetration 3.8 Pa to 9.4 kPa against 3.15 kPa): the ring rests on 1-3 balls;
+# after losing contact it approached at its speed limit and the stress then jumped to 13 x the target,
+# and on a ball that gave way the servo's gain (which assumes a rigid support) closed the error only
+# slowly. A dead weight has neither problem: its mean push over a window of time T is its weight W
+# less m dv / T, and with a small inertia m that is W (docs/validation.md, "Surcharge").
 SURCHARGE_TOLERANCE = 0.05  # the mean surcharge stress over every window must be within 5 % of the target
 SURCHARGE_WINDOW_MM = 1.0  # windows of penetration depth (the hold is one more window)
 SURCHARGE_MODES = ("weight", "servo")  # PenetrationConfig.surcharge_mode
-SURCHARGE_MAX_SPEED_M_S = 0.1  # speed limit of the ring, far above what it reaches (it moves with the surface)
+#: a wall moves at most this fraction of the smallest ball radius per step (1 %: far above the
+#: quasi-static default speed of every preset, far below a speed that jumps balls); the indenter's
+#: speed is refused beyond it, and it is the speed limit of a light surcharge ring
+MAX_WALL_STEP_FRACTION = 1e-2
+#: a light ring weighs at least this many times the median ball it rests on: lighter, the balls
+#: throw it (tiny single-9.5, balls of 0.23 kg: a ring of 0.088 kg was thrown off for the whole
+#: hold and missed its weight by 20-40 % over single millimetres; 0.74 kg held it within 0.8 %)
+RING_OVER_BALL_MASS = 3.0
+SURCHARGE_START_GAP_M = 1e-4  # the ring is put this far above the highest ball under it
+SURCHARGE_MAX_SPEED_M_S = 0.1  # speed limit of the ring while it settles (and of the servo mode)
 
 
 @dataclass(frozen=True)
@@ -98,6 +111,15 @@ class PenetrationConfig:
         Measured (benchmarks/surcharge.py, 2026-12-23): on tiny single-9.5 seed 1 at 6 mm/s the
         weight held 3.156 kPa (worst millimetre 0.75 % off), the servo 5.71 kPa on average with a
         millimetre 419 % off: the servo's gain follows the few stiff contacts under the ring.
+    surcharge_inertia: in weight mode, the ring's mass during the penetration and the hold as a
+        fraction of the load blocks' (its weight stays theirs), in (0, 1]. The ring settles with
+        their mass (it lands quietly), then takes this fraction, at least what the time step
+        integrates stably, and moves at most MAX_WALL_STEP_FRACTION of the smallest radius a step.
+        Over a window of time T the ring presses its weight W less m dv / T: a lab's ring moves
+        at 1 mm/min and its inertia is nil, the virtual test is 1000 times faster, and a ring of
+        the blocks' mass kicked by the heaving surface misses its weight by 10-400 % over a
+        millimetre or the hold (docs/validation.md, "Surcharge"); at 1 % of their mass the same
+        kicks move the window's mean by less than 1 %.
     """
 
     surcharge_mass_kg: float = 5.0
@@ -118,10 +140,14 @@ class PenetrationConfig:
     observe_interval_steps: int = 100
     hold_time_s: float = 0.01
     surcharge_mode: str = "weight"
+    surcharge_inertia: float = 0.01
 
     def __post_init__(self):
         if self.surcharge_mode not in SURCHARGE_MODES:
             raise ValueError(f"surcharge_mode must be one of {', '.join(SURCHARGE_MODES)}, got {self.surcharge_mode!r}")
+        if not (isinstance(self.surcharge_inertia, (int, float)) and math.isfinite(self.surcharge_inertia)
+                and 0.0 < self.surcharge_inertia <= 1.0):
+            raise ValueError(f"surcharge_inertia must be in (0, 1], got {self.surcharge_inertia!r}")
         for name in ("surcharge_outer_diameter_m", "surcharge_hole_diameter_m", "indenter_diameter_m",
                      "indenter_height_m", "speed_m_s", "approach_speed_m_s", "max_depth_mm", "scale"):
             v = getattr(self, name)
@@ -276,6 +302,23 @@ def _highest_top(sim, r_min: float, r_max: float) -> float:
     return float(np.max(pos[sel, 2] + rad[sel])) if np.any(sel) else float(np.max(pos[:, 2] + rad))
 
 
+def _stable_ring_mass(kn_max: float, dt: float, contacts: int) -> float:
+    """The lightest ring that the time step integrates stably [kg]: omega dt <= 0.5 with
+    omega^2 = N kn / m, on N = max(10, 2 x the contacts it rests on) contacts of the stiffest
+    ball (kn_max [N/m], dt [s])."""
+    return max(10, 2 * contacts) * kn_max * (2.0 * dt) ** 2
+
+
+def _median_mass_under(sim, r_min: float, r_max: float, z_ring: float) -> float:
+    """Median mass of the balls the ring rests on [kg]: under the annulus r_min..r_max, their top
+    within a quarter of their radius of the ring's face at z_ring; 0 when there are none."""
+    pos = sim.positions()
+    rad = sim.radii()
+    rxy = np.hypot(pos[:, 0], pos[:, 1])
+    sel = (rxy + rad >= r_min) & (rxy - rad <= r_max) & (pos[:, 2] + rad >= z_ring - 0.25 * rad)
+    return float(np.median(sim._field("mass")[sel])) if np.any(sel) else 0.0
+
+
 def _balls_replaced(observer, renumbering) -> None:
     """Tell an observer that keeps per-ball arrays (reference positions) how the ids changed."""
     hook = getattr(observer, "balls_replaced", None)
@@ -317,35 +360,48 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     target = config.surcharge_stress_Pa
     area = config.surcharge_area_m2
     axis = np.array([0.0, 0.0, -1.0])
-    z_ring = _highest_top(sim, ri, ro) + (1e-4 if target > 0 else 0.05)  # no load: a ring kept clear
+    z_ring = _highest_top(sim, ri, ro) + (SURCHARGE_START_GAP_M if target > 0 else 0.05)  # no load: a ring kept clear
     sim.add_wall_body("surcharge", walls.annulus(ro, ri, z_ring, config.surcharge_segments), **wall_params)
-    # the ring's mass: the load blocks', or more where a light ring on stiff contacts would be unstable
-    # (omega dt <= 0.5 on ten contacts of the stiffest ball)
+    # while it settles the ring has the load blocks' mass and approaches at most
+    # SURCHARGE_MAX_SPEED_M_S; then (weight mode) it keeps its weight but takes the inertia of
+    # config.surcharge_inertia x their mass, moving at most a wall step a step
+    blocks_mass = target * area / G
     kn_max = float(np.max(sim._field("kn")))
-    mass = max(target * area / G, 10.0 * kn_max * (2.0 * sim.dt) ** 2)
     servo = StressServo(sim, "surcharge", ServoConfig(
         target_stress_Pa=target, area_m2=area, alpha=0.5, tolerance=SURCHARGE_TOLERANCE,
         max_speed_m_s=SURCHARGE_MAX_SPEED_M_S, update_interval=config.servo_update_steps,
-        mass_kg=mass if config.surcharge_mode == "weight" else None))
+        mass_kg=max(blocks_mass, _stable_ring_mass(kn_max, sim.dt, 0)) if config.surcharge_mode == "weight" else None))
+    mass = servo.config.mass_kg  # while it settles
     t0 = sim.time_s
     max_wait = max(5.0 * config.surcharge_settle_time_s, 0.05)
     settle_steps = max(int(math.ceil(config.surcharge_settle_time_s / sim.dt)), 10)
     chunk = config.servo_update_steps * SURCHARGE_CHECK_UPDATES
     recent = []  # per-step ring stress of the last settle_steps steps
-    settled, mean = target <= 0, 0.0
+    settled, mean, contacts = target <= 0, 0.0, 0
     if target > 0:
         bar.stage("surcharge", max_wait)
         servo.engage()
         while True:
             loads = sim.run_recording(chunk, "surcharge")[:, 0]
             recent = (recent + list(-(loads[:, :3] @ axis) / area))[-settle_steps:]
+            contacts = max(contacts, int(round(loads[-1, 3])))
             bar.advance_to(sim.time_s - t0)
             mean = float(np.mean(recent))
             settled = len(recent) == settle_steps and abs(mean - target) <= SURCHARGE_TOLERANCE * target
             if settled or sim.time_s - t0 >= max_wait:
                 break
+        if config.surcharge_mode == "weight" and config.surcharge_inertia < 1.0:
+            servo.release()
+            light = max(config.surcharge_inertia * blocks_mass, _stable_ring_mass(kn_max, sim.dt, contacts),
+                        RING_OVER_BALL_MASS * _median_mass_under(sim, ri, ro, float(sim.body_facets("surcharge")[..., 2].min())))
+            servo = StressServo(sim, "surcharge", replace(
+                servo.config, mass_kg=min(light, mass),
+                max_speed_m_s=MAX_WALL_STEP_FRACTION * float(np.min(sim.radii())) / sim.dt))
+            servo.engage()
     stages.append({"stage": "surcharge", "sim_time_s": sim.time_s - t0, "stress_Pa": mean,
-                   "stress_averaged_over_s": len(recent) * sim.dt, "held": bool(settled), "ring_mass_kg": mass})
+                   "stress_averaged_over_s": len(recent) * sim.dt, "held": bool(settled),
+                   "ring_mass_settling_kg": mass if mass is not None else blocks_mass,
+                   "ring_mass_kg": servo.config.mass_kg if servo.config.mass_kg is not None else blocks_mass})
     observe("surcharge", f"surcharge · {mean / 1e3:.2f} kPa")
 
     # indenter: approach, then constant speed from first contact
@@ -355,12 +411,10 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     dt = sim.dt
     rho = particle_density(sim)
     va, v = config.approach_speed_m_s, config.speed_for_density(rho)
-    from taichi_cbr.estimate import MAX_INDENTER_STEP_FRACTION
-
-    step_limit = MAX_INDENTER_STEP_FRACTION * float(np.min(sim.radii()))
+    step_limit = MAX_WALL_STEP_FRACTION * float(np.min(sim.radii()))
     if max(v, va) * dt > step_limit:
         raise ValueError(f"penetration speed {max(v, va) * 1e3:.4g} mm/s moves the indenter {max(v, va) * dt * 1e6:.3g} um "
-                         f"per step ({dt:.3g} s), more than {MAX_INDENTER_STEP_FRACTION:.1%} of the smallest ball radius: "
+                         f"per step ({dt:.3g} s), more than {MAX_WALL_STEP_FRACTION:.1%} of the smallest ball radius: "
                          f"the allowed range is (0, {step_limit / dt * 1e3:.4g}] mm/s")
     rec = int(config.record_interval_steps)
     depth, force, times, surcharge = [], [], [], []

@@ -47,7 +47,7 @@ from taichi_cbr.engine.portable_math import round_scalar_to_grid
 from taichi_cbr.engine.quantities import packing_state
 from taichi_cbr.io.files import json_default
 from taichi_cbr.lab.gradation import DEFAULT_POROSITY, SpecimenSpec, layer_split, particle_counts, sample_radii
-from taichi_cbr.lab.params import CONTACT_MODEL_NAMES, MicroParameters
+from taichi_cbr.lab.params import CONTACT_MODEL_NAMES, GRAVITY_M_S2, MicroParameters
 from taichi_cbr.lab.placement import place_random_nonoverlapping
 from taichi_cbr.io.progress import Progress
 from taichi_cbr.lab.servo import ServoConfig, StressServo
@@ -209,7 +209,7 @@ class FormingProtocol:
         model = dict(contact_model=params.contact_model, contact_parameters=params.contact_parameters()) \
             if params is not None else {}
         return EngineConfig(local_damping=self.local_damping, dt_safety=self.dt_safety,
-                            gravity_m_s2=(0.0, 0.0, -9.8), neighbours_per_ball=24,
+                            gravity_m_s2=(0.0, 0.0, -GRAVITY_M_S2), neighbours_per_ball=24,
                             skin_fraction=self.verlet_skin_fraction, **model)
 
 
