@@ -1,0 +1,297 @@
+"""The verdict of a diagnosis as a set of explanations with posterior probabilities.
+
+Pure numpy and the standard library (no Taichi, no simulation), used by :mod:`taichi_cbr.studies.diagnosis`.
+
+Every hypothesis h (the baseline and each fitted candidate; the smooth **discrepancy**, "none of
+the candidates", below) gets an approximate log evidence from its fit under the one covariance C
+of the diagnosis (docs/diagnosis.md, section 4):
+
+    BIC_h = chi2_h / lambda + k_h ln n,     ln E_h ~ -BIC_h / 2,
+
+lambda >= 1 the factor the held-out (or null) seeds scale the scatter by (1 without them): scaling
+C by lambda divides every chi2 by it, and its log-determinant term is common to all hypotheses.
+This is the BIC (Schwarz) approximation of the evidence, not an integral over a prior: it is right
+to O(1) in ln E, i.e. a factor of a few in the odds. Every hypothesis **class** carries the same
+prior mass; the discrepancy class spreads its mass equally over its orders, so its evidence is
+the mean of its orders' evidences (each exact for its Gaussian prior, on the same scale). The posterior is
+
+    P(h | recording) = E_h / sum_g E_g,
+
+0 for a hypothesis ruled out (the baseline, when the recording leaves the seeds' band over at
+least half of the counted depths: :func:`band_check`). The verdict is the smallest set of
+hypotheses, most probable first, that holds at least ``SET_MASS`` (0.9) of the posterior
+(:func:`explanation_set`, :func:`verdict_of`).
+
+The discrepancy (in the style of Kennedy and O'Hagan, with a parametric rather than a Gaussian-
+process correction) is the baseline mean m(d) times a Legendre series in the scaled depth
+x = 2 (d - d_lo) / (d_hi - d_lo) - 1:
+
+    f(d) = m(d) (1 + sum_{j < K} beta_j P_j(x)),   K = 1 .. DISCREPANCY_MAX_TERMS,
+
+K = 1 a common force factor, K = 2 a factor that changes linearly with depth, and so on. It is
+linear in beta: with a normal prior on every coefficient (sd ``DISCREPANCY_PRIOR_SD``) its
+evidence under the same scaled covariance is exact (:func:`discrepancy_fit`), where the
+candidates' is the BIC's. The BIC's penalty of (1/2) ln n per parameter stands for a unit-
+information prior (a prior as wide as one depth's worth of data); the discrepancy's prior, wide
+enough for any lab-plausible correction, costs it more per parameter than a candidate whose
+fitted value is as well determined, so a candidate fitting as well as a discrepancy of as many
+parameters is preferred, as physics that names the shape should be.
+"""
+
+from __future__ import annotations
+
+import math
+from statistics import NormalDist
+
+import numpy as np
+from numpy.polynomial import legendre
+
+__all__ = ["normal_quantile", "chi2_1_quantile", "SET_MASS", "DISCREPANCY_MAX_TERMS", "DISCREPANCY_PRIOR_SD", "INTERVAL_LEVEL", "VERDICTS", "band_check", "discrepancy_fit",
+           "profile_interval", "posterior", "explanation_set", "verdict_of", "describe_member", "describe_set",
+           "SYMBOLS"]
+
+#: the verdict's set holds at least this much of the posterior
+SET_MASS = 0.9
+#: the discrepancy's orders: 1 .. this many Legendre terms of a relative correction
+DISCREPANCY_MAX_TERMS = 4
+#: prior standard deviation of every coefficient of the discrepancy (a relative correction: P_j <= 1 on
+#: [-1, 1], so one term of 1 sd moves the force by up to 50 %)
+DISCREPANCY_PRIOR_SD = 0.5
+#: the profile intervals of fitted values: chi2 / lambda within chi2_1(INTERVAL_LEVEL) of its least
+INTERVAL_LEVEL = 0.95
+#: verdicts: one named candidate holds >= SET_MASS; the baseline is in the set; the discrepancy is the
+#: most probable; otherwise
+VERDICTS = ("explained", "within", "unexplained", "ambiguous")
+#: short names of fitted values in the terminal and the message
+SYMBOLS = {"rolling_friction": "μr", "shear_modulus_Pa": "G", "sigma0_Pa": "σ0", "wall_friction": "μw",
+           "speed_m_s": "v", "porosity_offset": "Δn", "ball_stiffness_factor": "k ×", "shift_mm": "shift",
+           "toe_mm": "toe", "compliance_mm_per_kN": "C", "force_factor": "force ×"}
+UNITS = {"shear_modulus_Pa": " Pa", "sigma0_Pa": " Pa", "speed_m_s": " m/s", "shift_mm": " mm", "toe_mm": " mm",
+         "compliance_mm_per_kN": " mm/kN"}
+
+
+
+# scipy is no dependency of the package (pyproject.toml): the two quantiles and the log-sum-exp come from
+# the standard library and numpy
+def normal_quantile(p: float) -> float:
+    """The standard normal quantile (``statistics.NormalDist``)."""
+    return NormalDist().inv_cdf(p)
+
+
+def chi2_1_quantile(level: float) -> float:
+    """The ``level`` quantile of chi2 with one degree of freedom: the squared normal quantile of (1 + level) / 2."""
+    return normal_quantile(0.5 + level / 2.0) ** 2
+
+
+def logsumexp(a) -> float:
+    """ln sum exp(a), without overflow (``numpy.logaddexp.reduce``)."""
+    return float(np.logaddexp.reduce(np.asarray(a, float)))
+
+
+# ----------------------------------------------------------------------------- the band
+def band_check(depth_mm, lab_kN, mean_kN, band_sd_kN, min_fraction: float = 0.5) -> dict:
+    """Where the recording leaves the seeds' band, the envelope the report draws: mean +- 2 sd over
+    the seeds (ddof 1) at each counted depth, its lower edge at 0 kN.
+
+    Returns ``{"outside_depths", "counted_depths", "outside_fraction", "outside_ranges": [{"from_mm",
+    "to_mm", "side", "mean_relative_percent"}], "baseline_excluded"}``; ``baseline_excluded`` when
+    the recording lies outside at ``min_fraction`` (half) of the counted depths or more: the
+    baseline cannot then be the whole explanation, whatever its chi2 under the scaled scatter says.
+    """
+    d = np.asarray(depth_mm, float)
+    y = np.asarray(lab_kN, float)
+    m = np.asarray(mean_kN, float)
+    sd = np.asarray(band_sd_kN, float)
+    lo, hi = np.maximum(m - 2 * sd, 0.0), m + 2 * sd
+    side = np.where(y > hi, 1, np.where(y < lo, -1, 0))
+    ranges = []
+    k = 0
+    while k < d.size:
+        if side[k] == 0:
+            k += 1
+            continue
+        j = k
+        while j + 1 < d.size and side[j + 1] == side[k]:
+            j += 1
+        rel = (y[k:j + 1] - m[k:j + 1]) / np.maximum(np.abs(m[k:j + 1]), 1e-12)
+        ranges.append({"from_mm": float(d[k]), "to_mm": float(d[j]), "side": "above" if side[k] > 0 else "below",
+                       "mean_relative_percent": float(np.mean(rel) * 100.0)})
+        k = j + 1
+    outside = int(np.count_nonzero(side))
+    frac = outside / max(d.size, 1)
+    return {"band": "seed mean +- 2 sd (ddof 1) at each counted depth, lower edge 0 kN",
+            "outside_depths": outside, "counted_depths": int(d.size), "outside_fraction": float(frac),
+            "outside_ranges": ranges, "min_fraction": float(min_fraction),
+            "baseline_excluded": bool(d.size > 0 and frac >= min_fraction)}
+
+
+def describe_band(check: dict) -> str:
+    """The band check in words (where the recording leaves the band)."""
+    where = ", ".join(f"{r['side']} from {r['from_mm']:g} to {r['to_mm']:g} mm ({r['mean_relative_percent']:+.0f} %)"
+                      if r["from_mm"] != r["to_mm"] else
+                      f"{r['side']} at {r['from_mm']:g} mm ({r['mean_relative_percent']:+.0f} %)"
+                      for r in check["outside_ranges"])
+    return (f"the recording lies outside the seeds' 2-sd band at {check['outside_depths']} of "
+            f"{check['counted_depths']} counted depths ({where})")
+
+
+# ----------------------------------------------------------------------------- the discrepancy
+def _whiten(cov):
+    return np.linalg.cholesky(np.asarray(cov, float))
+
+
+def discrepancy_fit(depth_mm, lab_kN, mean_kN, cov, inflation: float = 1.0,
+                    max_terms: int = DISCREPANCY_MAX_TERMS, prior_sd: float = DISCREPANCY_PRIOR_SD,
+                    level: float = INTERVAL_LEVEL) -> dict:
+    """The baseline plus a smooth relative correction (module docstring), every order K = 1 ..
+    ``max_terms``, under ``cov`` scaled by ``inflation``, each coefficient with a normal prior of sd
+    ``prior_sd``: a linear-Gaussian model, so its evidence against the baseline's is exact,
+
+        ln E_K - ln E_base = 1/2 b^T A (A^T A + I / s^2)^-1 A^T b - 1/2 ln det(I + s^2 A^T A),
+
+    A = L^-1 Phi and b = L^-1 (F_lab - m) whitened by L L^T = lambda C, Phi_ij = m_i P_j(x_i).
+
+    Returns the class's ``log_evidence`` on the scale of the others (-chi2_base / (2 lambda) plus
+    the log mean over the orders of exp(ln E_K - ln E_base)), ``bic`` = -2 of it, the most probable
+    order's ``terms``, ``coefficients`` (posterior means) with ``intervals`` (+- the ``level`` normal
+    quantile of their posterior sd), ``chi2`` (unscaled, at the posterior mean), ``model_kN``, and
+    every order's ``log_evidence`` (``orders``).
+    """
+    d = np.asarray(depth_mm, float)
+    y = np.asarray(lab_kN, float)
+    m = np.asarray(mean_kN, float)
+    n = y.size
+    lo, hi = float(d.min()), float(d.max())
+    x = 2.0 * (d - lo) / (hi - lo) - 1.0 if hi > lo else np.zeros_like(d)
+    chol = _whiten(np.asarray(cov, float) * inflation)
+    b = np.linalg.solve(chol, y - m)
+    base_le = -float(b @ b) / 2.0  # the baseline's -chi2 / (2 lambda)
+    q = normal_quantile(0.5 + level / 2.0)
+    orders = []
+    for k in range(1, max(1, min(int(max_terms), n - 1)) + 1):
+        phi = m[:, None] * legendre.legvander(x, k - 1)
+        a = np.linalg.solve(chol, phi)
+        ata = a.T @ a
+        post_cov = np.linalg.inv(ata + np.eye(k) / prior_sd ** 2)
+        beta = post_cov @ (a.T @ b)
+        _, logdet = np.linalg.slogdet(np.eye(k) + prior_sd ** 2 * ata)
+        gain = 0.5 * float((a.T @ b) @ beta) - 0.5 * logdet
+        se = np.sqrt(np.diag(post_cov))
+        model = m + phi @ beta
+        r = np.linalg.solve(chol, y - model)
+        orders.append({"terms": k, "log_evidence": base_le + gain, "chi2": float(r @ r) * inflation,
+                       "coefficients": beta.tolist(),
+                       "intervals": [[float(c - q * e), float(c + q * e)] for c, e in zip(beta, se)],
+                       "model_kN": model.tolist()})
+    les = np.array([o["log_evidence"] for o in orders])
+    best = orders[int(np.argmax(les))]
+    le = logsumexp(les) - math.log(len(orders))
+    return {**best, "log_evidence": float(le), "bic": -2.0 * float(le),
+            "orders": [{k: o[k] for k in ("terms", "chi2", "log_evidence")} for o in orders],
+            "prior_sd": float(prior_sd),
+            "basis": "m(d) P_j(x), Legendre P_j, x = the counted depths scaled to [-1, 1]"}
+
+
+# ----------------------------------------------------------------------------- intervals
+def profile_interval(values, chi2s, inflation: float = 1.0, level: float = INTERVAL_LEVEL):
+    """The values whose chi2 / ``inflation`` lies within chi2_1(``level``) of the least, as the
+    contiguous run of ``values`` (sorted) around the least: ``[low, high]``, or None with fewer than
+    two values. A bound at the end of ``values`` means the interval reaches the searched range's end.
+    Values on a grid of several parameters give the profile of one (the least chi2 over the others
+    at each of its values) when ``values`` repeat: the caller passes that profile."""
+    v = np.asarray(values, float)
+    c = np.asarray(chi2s, float) / inflation
+    if v.size < 2:
+        return None
+    order = np.argsort(v, kind="stable")
+    v, c = v[order], c[order]
+    i = int(np.argmin(c))
+    inside = c <= c[i] + chi2_1_quantile(level)
+    lo = hi = i
+    while lo > 0 and inside[lo - 1]:
+        lo -= 1
+    while hi < v.size - 1 and inside[hi + 1]:
+        hi += 1
+    return [float(v[lo]), float(v[hi])]
+
+
+def profile_of(points: list[tuple[dict, float]], key: str) -> tuple[list, list]:
+    """The profile of parameter ``key`` over grid points ``[(values dict, chi2)]``: at each of its
+    values, the least chi2 over the other parameters."""
+    best: dict[float, float] = {}
+    for vals, chi in points:
+        v = float(vals[key])
+        best[v] = min(chi, best.get(v, math.inf))
+    keys = sorted(best)
+    return keys, [best[k] for k in keys]
+
+
+# ----------------------------------------------------------------------------- the posterior and the set
+def posterior(hypotheses: list[dict]) -> list[dict]:
+    """Posterior probabilities of ``hypotheses`` (``{"name", "log_evidence", "excluded"?, ...}``, each
+    a class of equal prior mass): exp(log_evidence) normalised over those not ``excluded`` (these
+    get 0). Returns copies with ``probability``, sorted most probable first (ties: input order)."""
+    le = np.array([h["log_evidence"] if not h.get("excluded") else -np.inf for h in hypotheses], float)
+    if not np.any(np.isfinite(le)):
+        raise ValueError("every hypothesis is excluded: no posterior")
+    p = np.exp(le - logsumexp(le[np.isfinite(le)]))
+    out = [{**h, "probability": float(pi)} for h, pi in zip(hypotheses, p)]
+    return [out[i] for i in sorted(range(len(out)), key=lambda i: -out[i]["probability"])]
+
+
+def explanation_set(ranked: list[dict], mass: float = SET_MASS) -> list[dict]:
+    """The smallest set of hypotheses (``ranked`` by :func:`posterior`, most probable first) holding
+    at least ``mass`` of the posterior."""
+    out, total = [], 0.0
+    for h in ranked:
+        if h["probability"] <= 0.0:
+            break
+        out.append(h)
+        total += h["probability"]
+        if total >= mass - 1e-12:
+            break
+    return out
+
+
+def verdict_of(members: list[dict], mass: float = SET_MASS) -> str:
+    """``explained``: one member other than the baseline and the discrepancy holds >= ``mass``;
+    ``within``: the baseline is in the set; ``unexplained``: the discrepancy is the most probable
+    member; ``ambiguous`` otherwise."""
+    names = [h["name"] for h in members]
+    if len(members) == 1 and names[0] not in ("baseline", "discrepancy") and members[0]["probability"] >= mass - 1e-12:
+        return "explained"
+    if "baseline" in names:
+        return "within"
+    if names and names[0] == "discrepancy":
+        return "unexplained"
+    return "ambiguous"
+
+
+# ----------------------------------------------------------------------------- words
+def _num(v: float) -> str:
+    return f"{v:.2g}" if abs(v) >= 1e4 or (v != 0 and abs(v) < 1e-2) else f"{v:.3g}"
+
+
+def describe_member(h: dict) -> str:
+    """``rolling resistance (0.64, μr 0.21–0.27, force × 0.93)``: label, probability, fitted values
+    (their interval where the fit gives one)."""
+    parts = [f"{h['probability']:.2f}"]
+    if h["name"] == "discrepancy":
+        parts.append(f"{h['fitted']['terms']} smooth term{'s' if h['fitted']['terms'] != 1 else ''}")
+    else:
+        for key, v in (h.get("fitted") or {}).items():
+            sym = SYMBOLS.get(key, key)
+            iv = (h.get("intervals") or {}).get(key)
+            unit = UNITS.get(key, "")
+            if key == "force_factor":
+                parts.append(f"{sym} {v:.2f}")
+            elif iv is not None and _num(iv[0]) != _num(iv[1]):
+                parts.append(f"{sym} {_num(iv[0])}–{_num(iv[1])}{unit}")
+            else:
+                parts.append(f"{sym} {_num(v)}{unit}")
+    return f"{h['label']} ({', '.join(parts)})"
+
+
+def describe_set(members: list[dict]) -> str:
+    """The set in words: ``a (0.64, ...) or b (0.29, ...)``."""
+    return " or ".join(describe_member(h) for h in members)
