@@ -325,6 +325,16 @@ def test_a_planted_rolling_resistance_is_diagnosed_as_rolling(planted):
     assert res.data["rmse_after_percent"] < res.data["rmse_before_percent"]
     data = json.loads((planted[0] / "rolling" / "diagnosis.json").read_text())
     assert data["verdict"] == "explained" and data["seeds"] == list(SEEDS)
+    # the verdict as a set: the fields an outside reader takes
+    assert [h["name"] for h in data["explanations"]] == ["rolling"] and data["explanations"][0]["probability"] >= 0.9
+    top = data["explanations"][0]
+    assert top["fitted"]["rolling_friction"] == pytest.approx(mu)
+    lo, hi = top["intervals"]["rolling_friction"]
+    assert lo <= mu <= hi
+    assert sum(h["probability"] for h in data["posterior"]) == pytest.approx(1.0)
+    assert {h["name"] for h in data["posterior"]} == set(CANDIDATES_TESTED) | {"baseline", "discrepancy"}
+    assert data["band_check"]["counted_depths"] == data["summary"]["counted_depths"]
+    assert data["threshold_verdict"] in ("explained", "within_scatter", "unexplained")
     assert {c["name"] for c in data["candidates"]} == set(CANDIDATES_TESTED)
     # the seeds' formed specimens, for a recording of known density to be compared with
     assert len(data["baseline"]["porosity_per_seed"]) == len(SEEDS)
@@ -343,8 +353,9 @@ def test_a_planted_rolling_resistance_is_diagnosed_as_rolling(planted):
 
 def test_an_effect_free_recording_is_within_the_scatter_and_reruns_from_disk(planted):
     res, _ = _diagnose(planted, "none")
-    assert res.verdict == "within_scatter", res.message
-    assert res.best is None and "nothing to add" in res.message
+    assert res.verdict == "within", res.message
+    assert res.best is None and "within the simulation's scatter" in res.message
+    assert "baseline" in [h["name"] for h in res.data["explanations"]]
     # every simulation of this diagnosis is on disk from the one before: a rerun runs none
     again, _ = _diagnose(planted, "none")
     assert again.data["counts"]["simulations_run"] == 0 and again.data["counts"]["specimens_formed"] == 0
@@ -371,7 +382,7 @@ def assert_seating_is_found(data: dict) -> None:
     assert seating["misfit_cut"] > 5.0 and seating["rmse_percent"] < 10.0
     others = [c["rmse_percent"] for name, c in fitted.items() if name != "seating"]
     assert 3.0 * seating["rmse_percent"] < min(others)
-    assert data["verdict"] in ("explained", "within_scatter") and (
+    assert data["verdict"] in ("explained", "within") and (
         data["verdict"] != "explained" or data["best"]["name"] == "seating"), data["message"]
 
 
@@ -484,3 +495,152 @@ def test_cli_diagnose_bad_input_exits_2(tmp_path, capsys):
     assert main(["diagnose", "--recording", short, "--specimen", "single-4.75", "--seeds", "1", "2", "3",
                  "--null-seeds", "3", "4", "--out", str(tmp_path / "o")]) == 2
     assert "null seeds must be distinct and not among the seeds [1, 2, 3]" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- the verdict as a set (synthetic)
+def _hyp(name, bic, **kw):
+    return {"name": name, "label": name, "log_evidence": -bic / 2.0, "fitted": {}, "intervals": {}, **kw}
+
+
+def test_posterior_probabilities_sum_to_one_and_the_set_is_the_smallest_holding_90_percent():
+    from taichi_cbr.studies import explanations as expl
+
+    ranked = expl.posterior([_hyp("baseline", 30.0), _hyp("rolling", 10.0), _hyp("speed", 11.0),
+                             _hyp("hertz", 14.0), _hyp("discrepancy", 16.0)])
+    p = [h["probability"] for h in ranked]
+    assert sum(p) == pytest.approx(1.0, abs=1e-12) and p == sorted(p, reverse=True)
+    assert [h["name"] for h in ranked[:2]] == ["rolling", "speed"]
+    assert p[0] / p[1] == pytest.approx(np.exp(0.5))  # exp(-dBIC / 2)
+    members = expl.explanation_set(ranked)
+    held = sum(h["probability"] for h in members)
+    assert held >= 0.9 and held - members[-1]["probability"] < 0.9  # the smallest such set
+    assert [h["name"] for h in members] == ["rolling", "speed", "hertz"]
+    assert expl.verdict_of(members) == "ambiguous"
+    # one name only when it alone holds >= 0.9
+    alone = expl.explanation_set(expl.posterior([_hyp("baseline", 30.0), _hyp("rolling", 10.0),
+                                                 _hyp("discrepancy", 20.0)]))
+    assert [h["name"] for h in alone] == ["rolling"] and alone[0]["probability"] >= 0.9
+    assert expl.verdict_of(alone) == "explained"
+    # an excluded hypothesis gets nothing, the others share all
+    ex = expl.posterior([_hyp("baseline", 0.0, excluded=True), _hyp("rolling", 10.0), _hyp("speed", 10.0)])
+    assert {h["name"]: h["probability"] for h in ex} == pytest.approx({"rolling": 0.5, "speed": 0.5, "baseline": 0.0})
+    with pytest.raises(ValueError, match="every hypothesis is excluded"):
+        expl.posterior([_hyp("baseline", 0.0, excluded=True)])
+
+
+def test_the_verdict_names_the_set():
+    from taichi_cbr.studies import explanations as expl
+
+    def members(*pairs):
+        return [{"name": n, "label": n, "probability": p, "fitted": {}} for n, p in pairs]
+
+    assert expl.verdict_of(members(("rolling", 0.95))) == "explained"
+    assert expl.verdict_of(members(("baseline", 0.95))) == "within"
+    assert expl.verdict_of(members(("rolling", 0.6), ("baseline", 0.35))) == "within"
+    assert expl.verdict_of(members(("discrepancy", 0.95))) == "unexplained"
+    assert expl.verdict_of(members(("discrepancy", 0.6), ("rolling", 0.35))) == "unexplained"
+    assert expl.verdict_of(members(("rolling", 0.6), ("discrepancy", 0.35))) == "ambiguous"
+    said = expl.describe_set([{"name": "rolling", "label": "rolling resistance", "probability": 0.64,
+                               "fitted": {"rolling_friction": 0.24, "force_factor": 0.93},
+                               "intervals": {"rolling_friction": [0.21, 0.27]}},
+                              {"name": "speed", "label": "penetration rate", "probability": 0.29,
+                               "fitted": {"speed_m_s": 0.06}, "intervals": {"speed_m_s": None}}])
+    assert said == "rolling resistance (0.64, μr 0.21–0.27, force × 0.93) or penetration rate (0.29, v 0.06 m/s)"
+
+
+def test_profile_intervals_of_a_fitted_value():
+    from taichi_cbr.studies import explanations as expl
+
+    v = np.linspace(0.0, 6.0, 601)
+    lo, hi = expl.profile_interval(v, (v - 3.0) ** 2)
+    assert lo == pytest.approx(3.0 - 1.96, abs=0.011) and hi == pytest.approx(3.0 + 1.96, abs=0.011)
+    lo, hi = expl.profile_interval(2 * v, (2 * v - 6.0) ** 2, inflation=4.0)  # a scaled scatter widens it x2
+    assert hi - lo == pytest.approx(4 * 1.96, abs=0.05)
+    # the contiguous run around the least: a second dip far away is not inside
+    lo, hi = expl.profile_interval(v, np.minimum((v - 1.0) ** 2, (v - 5.0) ** 2 + 0.5))
+    assert hi < 3.0
+    keys, prof = expl.profile_of([({"a": 1, "b": 0}, 5.0), ({"a": 1, "b": 1}, 2.0), ({"a": 2, "b": 0}, 3.0)], "a")
+    assert keys == [1.0, 2.0] and prof == [2.0, 3.0]
+    assert expl.chi2_1_quantile(0.95) == pytest.approx(3.841, abs=1e-3)
+
+
+def _synthetic_envelope(rng, d, m, levels=(-0.15, 0.0, 0.18)):
+    return np.array([(1 + o) * m * (1 + rng.normal(0, 0.03, d.size)) for o in levels])
+
+
+def _synthetic_verdict(lab, base, nodes_of, inflation=1.0, names=("rolling",)):
+    """The hypotheses of a diagnosis with synthetic seed curves (no simulation): the baseline, the
+    candidates ``names`` fitted on the grid ``nodes_of(name)``, the discrepancy."""
+    from taichi_cbr.studies import explanations as expl
+    from taichi_cbr.studies.diagnosis import _fit_grid, _hypotheses, _Model, _Scorer
+
+    d = DEPTHS[1:]
+    env = sig.seed_envelope(d, base)
+    scorer = _Scorer(lab, env, 0.02 * lab + 1e-3)
+    chi_base = scorer.misfit(env.mean_kN, False)[0]
+    rows, profiles = [], {}
+    for name in names:
+        c = get_candidates([name])[0]
+        fit = _fit_grid(c, [(v, _Model(ps, [(d, f) for f in ps])) for v, ps in nodes_of(name)], scorer)
+        fitted = {c.fitted_name: fit["value"], **({"force_factor": fit["scale"]} if c.free_scale else {})}
+        rows.append({"name": name, "effect": c.effect, "status": "fitted", "k": c.k, "chi2": fit["chi2"],
+                     "fitted": fitted, "accepted": False,
+                     "model_kN": (fit["scale"] * fit["per_seed"].mean(axis=0)).tolist()})
+        profiles[name] = (c, fit)
+    band = expl.band_check(d, lab, env.mean_kN, env.band_kN)
+    ranked = expl.posterior(_hypotheses(rows, profiles, chi_base, env, scorer, d, inflation, band))
+    members = expl.explanation_set(ranked)
+    return expl.verdict_of(members), members, ranked, band
+
+
+def test_a_curve_at_half_the_envelope_is_never_within_the_scatter():
+    """The CBR 100 % standard curve against the default lies at about half the envelope's level: the
+    baseline is ruled out by the band rule whatever the held-out seeds scale the scatter by."""
+    rng = np.random.default_rng(21)
+    d = DEPTHS[1:]
+    m = 4.0 * d ** 0.8
+    base = _synthetic_envelope(rng, d, m)
+    lab = 0.5 * m * (1 + rng.normal(0, 0.02, d.size))
+
+    def stiffening(name):  # a candidate that changes the shape only (its force factor sets the level)
+        return [(v, base * (1 + 2 * v * d / 8)) for v in (0.02, 0.1, 0.5)]
+
+    for inflation in (1.0, 3.16, 30.0):
+        verdict, members, ranked, band = _synthetic_verdict(lab, base, stiffening, inflation)
+        assert band["baseline_excluded"] and band["outside_fraction"] > 0.5
+        assert band["outside_ranges"][0]["side"] == "below"
+        assert verdict != "within" and "baseline" not in [h["name"] for h in members]
+        assert next(h for h in ranked if h["name"] == "baseline")["probability"] == 0.0
+        assert sum(h["probability"] for h in ranked) == pytest.approx(1.0)
+        lo, hi = next(h for h in ranked if h["name"] == "rolling")["intervals"]["force_factor"]
+        assert sig.FORCE_FACTOR_RANGE[0] <= lo <= hi <= sig.FORCE_FACTOR_RANGE[1]  # bounded as the factor is
+    from taichi_cbr.studies.explanations import describe_band
+
+    assert "below from" in describe_band(band) and f"at {band['outside_depths']} of {d.size} counted" in describe_band(band)
+
+
+def test_the_discrepancy_wins_for_a_shape_no_candidate_has_and_a_candidate_for_its_own():
+    rng = np.random.default_rng(22)
+    d = DEPTHS[1:]
+    m = 4.0 * d ** 0.8
+    base = _synthetic_envelope(rng, d, m)
+
+    def stiffening(name):
+        return [(v, base * (1 + 2 * v * d / 8)) for v in (0.02, 0.2, 0.5)]
+
+    x = (d - d[0]) / (d[-1] - d[0])
+    hump = m * (1 + 0.6 * np.sin(np.pi * x) ** 2)  # rises mid-test and falls back: no candidate's shape
+    verdict, members, ranked, _ = _synthetic_verdict(hump, base, stiffening)
+    assert verdict == "unexplained" and members[0]["name"] == "discrepancy"
+    assert members[0]["fitted"]["terms"] >= 3 and len(members[0]["intervals"]["coefficients"]) == members[0]["k"]
+    # the candidate's own shape: the candidate, one name, its value inside its interval
+    own = m * (1 + 2 * 0.2 * d / 8) * 1.1
+    verdict, members, _, _ = _synthetic_verdict(own, base, stiffening)
+    assert verdict == "explained" and [h["name"] for h in members] == ["rolling"]
+    lo, hi = members[0]["intervals"]["rolling_friction"]
+    assert lo <= members[0]["fitted"]["rolling_friction"] <= hi and lo <= 0.2 <= hi
+    ff = members[0]["intervals"]["force_factor"]
+    assert ff[0] < members[0]["fitted"]["force_factor"] < ff[1]
+    # the seeds' own mean: the baseline is in the set
+    verdict, members, _, band = _synthetic_verdict(base.mean(axis=0), base, stiffening)
+    assert not band["baseline_excluded"] and verdict == "within" and members[0]["name"] == "baseline"

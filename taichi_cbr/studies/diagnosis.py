@@ -48,6 +48,7 @@ from typing import Callable
 import numpy as np
 
 from taichi_cbr.lab.lab_facts import combined_porosity, read_lab_facts
+from taichi_cbr.studies import explanations as expl
 from taichi_cbr.studies import signatures as sig
 from taichi_cbr.studies.calibration import (
     CalibrationError,
@@ -64,9 +65,10 @@ from taichi_cbr.studies.diagnosis_runs import Runs as _Runs
 from taichi_cbr.studies.diagnosis_runs import simulated_curves
 
 __all__ = ["DiagnosisError", "DiagnosisConfig", "DiagnosisResult", "diagnose", "rmse_percent", "simulated_curves",
-           "summary_lines", "VERDICTS", "HELD_OUT_RULES"]
+           "summary_lines", "VERDICTS", "THRESHOLD_VERDICTS", "HELD_OUT_RULES"]
 
-VERDICTS = ("explained", "within_scatter", "unexplained")
+VERDICTS = expl.VERDICTS  # the posterior set's verdict (explanations.verdict_of)
+THRESHOLD_VERDICTS = ("explained", "within_scatter", "unexplained")  # the threshold criterion's, diagnosis.json
 HELD_OUT_RULES = ("max", "scaled", "median", "median_cut")
 
 
@@ -227,14 +229,17 @@ def _fit_grid(c: Candidate, nodes: list[tuple[float, _Model]], scorer: _Scorer, 
     nodes = sorted(nodes, key=lambda t: t[0])
     us = np.array([_u(c, v) for v, _ in nodes])
     stacks = np.stack([m.per_seed for _, m in nodes])  # (G, S, n)
-    best = None
+    best, profile = None, []
     for u in np.linspace(us[0], us[-1], n_fine):
         j = int(np.clip(np.searchsorted(us, u) - 1, 0, len(us) - 2))
         t = 0.0 if us[j + 1] == us[j] else (u - us[j]) / (us[j + 1] - us[j])
         per_seed = (1 - t) * stacks[j] + t * stacks[j + 1]
         chi, a = scorer.misfit(per_seed.mean(axis=0), c.free_scale)
+        value = float(np.exp(u) if c.log else u)
+        profile.append((value, chi))
         if best is None or chi < best["chi2"]:
-            best = {"chi2": chi, "scale": a, "value": float(np.exp(u) if c.log else u), "per_seed": per_seed}
+            best = {"chi2": chi, "scale": a, "value": value, "per_seed": per_seed}
+    best["profile"] = profile  # [(value, chi2)] on the fine points: the profile the interval is read from
     return best
 
 
@@ -271,12 +276,14 @@ def _post_grid(c: Candidate, base_model: _Model, at_mm, window_mm) -> list:
 
 def _fit_post(c: Candidate, grid: list, scorer: _Scorer, keep=None) -> dict:
     """Best grid point of a post-processing candidate (on the seeds ``keep``, default all)."""
-    best = None
+    best, points = None, []
     for values, per_seed, tr in grid:
         ps = per_seed if keep is None else per_seed[keep]
         chi, a = scorer.misfit(ps.mean(axis=0), c.free_scale)
+        points.append((values, chi))
         if best is None or chi < best["chi2"]:
             best = {"chi2": chi, "scale": a, "values": values, "per_seed": ps, "transform": tr}
+    best["points"] = points  # [(values dict, chi2)] at every grid point: the profiles of the intervals
     return best
 
 
@@ -385,6 +392,57 @@ def _describe_residual(located, bands, lab_mean, base_mean, depths) -> str:
     if dep:
         parts.append("features outside the seeds' band: " + ", ".join(dep))
     return "; ".join(parts) or "no depth range or feature leaves the band, but the misfit adds up over depths"
+
+
+def _public(h: dict) -> dict:
+    """A hypothesis as diagnosis.json records it (plain values, its curve rounded)."""
+    out = {k: v for k, v in h.items() if k != "model_kN"}
+    out["model_kN"] = [round(float(x), 6) for x in h["model_kN"]]
+    return out
+
+
+def _hypotheses(rows, profiles, chi_base, env, scorer, at_mm, inflation: float, band: dict) -> list[dict]:
+    """Every hypothesis with its approximate log evidence, fitted values, intervals and model curve
+    (module :mod:`~taichi_cbr.studies.explanations`): the baseline (ruled out when ``band`` says
+    so), each fitted candidate, the smooth discrepancy."""
+    n = scorer.n
+    ln_n = math.log(n)
+    q = expl.normal_quantile(0.5 + expl.INTERVAL_LEVEL / 2.0)
+    out = [{"name": "baseline", "label": "the baseline", "k": 0, "chi2": chi_base, "bic": chi_base / inflation,
+            "log_evidence": -chi_base / inflation / 2.0, "fitted": {}, "intervals": {},
+            "excluded": bool(band["baseline_excluded"]), "model_kN": env.mean_kN.tolist()}]
+    if band["baseline_excluded"]:
+        out[0]["excluded_because"] = expl.describe_band(band)
+    for r in rows:
+        if r["status"] != "fitted":
+            continue
+        c, fit = profiles[r["name"]]
+        intervals = {}
+        if "profile" in fit:
+            vals, chis = zip(*fit["profile"])
+            intervals[c.fitted_name] = expl.profile_interval(vals, chis, inflation)
+        else:
+            for key in fit["values"]:
+                vals, chis = expl.profile_of(fit["points"], key)
+                intervals[key] = expl.profile_interval(vals, chis, inflation)
+        if c.free_scale:  # GLS standard error of the force factor at the fitted value (conditional on it)
+            f = fit["per_seed"].mean(axis=0)
+            den = float(f @ np.linalg.solve(scorer.cov, f))
+            if den > 0:
+                se = math.sqrt(inflation / den)
+                lo, hi = sig.FORCE_FACTOR_RANGE  # the factor is bounded: so is its interval
+                intervals["force_factor"] = [max(fit["scale"] - q * se, lo), min(fit["scale"] + q * se, hi)]
+        bic = r["chi2"] / inflation + r["k"] * ln_n
+        out.append({"name": r["name"], "label": r["effect"], "k": r["k"], "chi2": r["chi2"], "bic": bic,
+                    "log_evidence": -bic / 2.0, "fitted": dict(r["fitted"]), "intervals": intervals,
+                    "model_kN": list(r["model_kN"]), "passes_threshold_criterion": bool(r["accepted"])})
+    disc = expl.discrepancy_fit(at_mm, scorer.y, env.mean_kN, scorer.cov, inflation)
+    out.append({"name": "discrepancy", "label": "a smooth discrepancy none of the candidates has", "k": disc["terms"],
+                "chi2": disc["chi2"], "bic": disc["bic"], "log_evidence": disc["log_evidence"],
+                "fitted": {"terms": disc["terms"], "coefficients": disc["coefficients"]},
+                "intervals": {"coefficients": disc["intervals"]}, "orders": disc["orders"], "basis": disc["basis"],
+                "model_kN": disc["model_kN"]})
+    return out
 
 
 def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisConfig | None = None,
@@ -501,6 +559,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         rows = []
         base_paired, base_paired_rmse = scorer.paired(base_model.per_seed)
         fits = {}
+        profiles = {}  # name -> (candidate, best fit with its profile): the intervals of the explanations
         # every simulated candidate's grid in one batch: the pool stays busy across candidates (the
         # grids are fixed, so no run waits for another candidate's fit)
         grids = {c.name: list(c.values(base)) for c in simulated if c.name not in skipped}
@@ -551,6 +610,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
             chi = fit["chi2"]
             bic = chi + c.k * math.log(n)
             model_kN = fit["scale"] * fit["per_seed"].mean(axis=0)
+            profiles[c.name] = (c, fit)
             paired, paired_rmse = scorer.paired(fit["per_seed"])
             improved = int(np.count_nonzero((paired < base_paired) & (paired_rmse < base_paired_rmse)))
             d_base = bic_base - bic
@@ -607,46 +667,102 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     fitted_rows = [r for r in rows if r["status"] == "fitted"]
     ranked = sorted(fitted_rows, key=lambda r: r["bic"])
     accepted = [r for r in ranked if r["accepted"]]
-    best = accepted[0] if accepted else None
+    t_best = accepted[0] if accepted else None
     scale_row = {"name": "force_factor", "effect": "common force factor alone (no named physics)", "k": 1,
                  "chi2": chi_scale, "bic": bic_scale, "delta_bic_vs_baseline": bic_base - bic_scale,
                  "fitted": {"force_factor": a_scale}, "rmse_percent": rmse_percent(y, a_scale * env.mean_kN)}
     runner_up = []  # accepted candidates within 2 of the best's BIC: the recording hardly tells them apart
-    if best is not None:
-        verdict = "explained"
-        runner_up = [r for r in accepted[1:] if r["bic"] - best["bic"] < 2.0]
-        message = (f"{best['effect']} explains the mismatch (misfit cut {best['misfit_cut']:.1f}x, beyond the "
-                   f"scatter): {_fmt_value(None, best['fitted'])}; RMSE {rmse_base:.1f} % -> {best['rmse_percent']:.1f} %, "
-                   f"dBIC {best['delta_bic_vs_baseline']:.1f} against the baseline, better on "
-                   f"{best['seeds_improved']}/{len(seeds)} seeds")
+    if t_best is not None:
+        t_verdict = "explained"
+        runner_up = [r for r in accepted[1:] if r["bic"] - t_best["bic"] < 2.0]
+        t_message = (f"{t_best['effect']} explains the mismatch (misfit cut {t_best['misfit_cut']:.1f}x, beyond the "
+                   f"scatter): {_fmt_value(None, t_best['fitted'])}; RMSE {rmse_base:.1f} % -> {t_best['rmse_percent']:.1f} %, "
+                   f"dBIC {t_best['delta_bic_vs_baseline']:.1f} against the baseline, better on "
+                   f"{t_best['seeds_improved']}/{len(seeds)} seeds")
         if runner_up:
-            message += "; nearly as good: " + ", ".join(r["effect"] for r in runner_up)
-        rmse_after = best["rmse_percent"]
-        model_after = np.asarray(best["model_kN"])
+            t_message += "; nearly as good: " + ", ".join(r["effect"] for r in runner_up)
     elif p_base >= 0.01:
-        verdict = "within_scatter"
-        message = (f"within the simulation's scatter: nothing to add (baseline chi2 {chi_base:.1f} over {n} depths, "
+        t_verdict = "within_scatter"
+        t_message = (f"within the simulation's scatter: nothing to add (baseline chi2 {chi_base:.1f} over {n} depths, "
                    f"P = {p_base:.2g}{'' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the {trials}'}; "
                    f"no candidate improves the BIC beyond its threshold on most seeds)")
-        rmse_after, model_after = rmse_base, env.mean_kN
     else:
-        verdict = "unexplained"
+        t_verdict = "unexplained"
         looks = _describe_residual(located, bands, y, env.mean_kN, at)
         top = max(cands, key=lambda c: match[c.name]) if cands else None
         if top is not None and match[top.name] > 0.2:
             looks += f"; the features match the signature of {top.effect} best ({match[top.name]:+.2f})"
         if scale_row["delta_bic_vs_baseline"] >= cfg.accept_delta_bic:
             looks = f"a common force factor x{a_scale:.2f} (a level the stiffness and density in range do not reach); " + looks
-        message = (f"none of my candidates explains it (baseline chi2 {chi_base:.1f} over {n} depths, P = {p_base:.2g}"
+        t_message = (f"none of my candidates explains it (baseline chi2 {chi_base:.1f} over {n} depths, P = {p_base:.2g}"
                    f"{'' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the {trials}'}); "
                    f"the residual looks like: {looks}")
+
+    # the verdict: the smallest set of hypotheses holding SET_MASS of the posterior (explanations.py)
+    band = expl.band_check(at, y, env.mean_kN, env.band_kN)
+    ranked_h = expl.posterior(_hypotheses(rows, profiles, chi_base, env, scorer, at, inflation, band))
+    members = expl.explanation_set(ranked_h)
+    verdict = expl.verdict_of(members)
+    named = [h for h in members if h["name"] not in ("baseline", "discrepancy")]
+    by_name = {r["name"]: r for r in fitted_rows}
+    best = by_name[named[0]["name"]] if verdict == "explained" else None
+    said = expl.describe_set(members)
+    scaled = '' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the {trials}'
+    if verdict == "explained":
+        message = (f"{best['effect']} explains the mismatch: {said}; RMSE {rmse_base:.1f} % -> "
+                   f"{best['rmse_percent']:.1f} %, dBIC {best['delta_bic_vs_baseline']:.1f} against the baseline, better "
+                   f"on {best['seeds_improved']}/{len(seeds)} seeds")
+    elif verdict == "within":
+        head = ("within the simulation's scatter: nothing to add" if len(members) == 1 else
+                "within the simulation's scatter, but not alone: " + said)
+        message = f"{head} (baseline chi2 {chi_base:.1f} over {n} depths, P = {p_base:.2g}{scaled})"
+    elif verdict == "unexplained":
+        looks = _describe_residual(located, bands, y, env.mean_kN, at)
+        message = (f"none of my candidates explains it: {said} (baseline chi2 {chi_base:.1f} over {n} depths, "
+                   f"P = {p_base:.2g}{scaled}); the residual looks like: {looks}")
+    else:
+        message = f"ambiguous: {said}; the recording does not tell them apart"
+    if band["baseline_excluded"]:
+        message += f"; {expl.describe_band(band)}: the baseline alone is ruled out"
+    if t_verdict == "explained" and (best is None or t_best["name"] != best["name"]):
+        message += f"; the threshold criterion alone names {t_best['effect']}"
+    # RMSE after: the most probable member that is named physics or the baseline (a discrepancy fits any
+    # smooth curve: its RMSE is no cut a model has earned)
+    top_named = next((h for h in members if h["name"] != "discrepancy"), None)
+    if top_named is None or top_named["name"] == "baseline":
         rmse_after, model_after = rmse_base, env.mean_kN
+    else:
+        rmse_after, model_after = by_name[top_named["name"]]["rmse_percent"], np.asarray(top_named["model_kN"])
+    drawn = next((h for h in members if h["name"] != "baseline"), None)  # the curve the figure draws
     say(f"diagnose: {verdict}: {message}")
     wall = time.perf_counter() - t0
     data = _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base,
                    located, bands, rows, ranked, scale_row, verdict, message, best, rmse_after, runs.counts, wall,
                    cache)
     data["nearly_as_good"] = [r["name"] for r in runner_up]
+    data["explanations"] = [_public(h) for h in members]
+    data["posterior"] = [_public(h) for h in ranked_h]
+    data["band_check"] = band
+    data["verdict_rule"] = {
+        "evidence": "BIC approximation: ln E = -(chi2 / lambda + k ln n) / 2, lambda = the scatter scaling of the "
+                    "held-out or null seeds (1 without them); equal prior mass per hypothesis class (the discrepancy's "
+                    f"orders 1-{expl.DISCREPANCY_MAX_TERMS} share its mass)",
+        "set_mass": expl.SET_MASS, "interval_level": expl.INTERVAL_LEVEL,
+        "verdicts": "explained: one candidate holds >= set_mass; within: the baseline is in the set; unexplained: the "
+                    "discrepancy is the most probable; ambiguous: otherwise",
+        "band_rule": "the baseline is ruled out (probability 0) when the recording lies outside the seeds' 2-sd band "
+                     "at half of the counted depths or more"}
+    data["summary"]["explanations"] = said
+    data["tables"].insert(0, {
+        "caption": f"explanations: posterior probability of every hypothesis (BIC evidence; the verdict's set holds "
+                   f">= {expl.SET_MASS:.0%}); intervals: {expl.INTERVAL_LEVEL:.0%} profile of chi2 over the candidate's grid",
+        "columns": ["name", "what", "probability", "in the set", "k", "BIC (scaled scatter)",
+                    "probability, fitted (interval)"],
+        "rows": [[h["name"], h["label"], round(h["probability"], 4), any(h is g for g in members), h["k"],
+                  round(h["bic"], 2), expl.describe_member(h)] for h in ranked_h]})
+    data["threshold_verdict"] = t_verdict
+    data["threshold_message"] = t_message
+    data["threshold_best"] = None if t_best is None else t_best["name"]
     data["lab_facts"] = [f.to_dict() for f in facts]
     data["baseline"]["porosity_per_seed"] = base_model.porosity
     if porosity_match is not None:
@@ -665,9 +781,15 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         from taichi_cbr.report import write_diagnosis_report
 
         if plot:
-            _plot(out / "diagnosis.png", lab, env, best, model_after, verdict, spec.name)
+            shown = None if drawn is None else {
+                "effect": f"{drawn['label'] if drawn['name'] != 'discrepancy' else 'smooth discrepancy'} "
+                          f"({drawn['probability']:.2f})",
+                "fitted": {} if drawn["name"] == "discrepancy" else drawn["fitted"], "model_kN": drawn["model_kN"]}
+            _plot(out / "diagnosis.png", lab, env, shown, None if shown is None else shown["model_kN"], verdict,
+                  spec.name)
             data["figures"] = [{"file": "diagnosis.png", "caption": "recording, baseline envelope (mean and 2 sd over "
-                                                                     "the seeds), best candidate; residuals before and after"}]
+                                                                     "the seeds), the most probable explanation other than the baseline; "
+                                                                     "residuals before and after"}]
             files["diagnosis_png"] = str(out / "diagnosis.png")
         files["report_html"] = str(write_diagnosis_report(out, data))
         files["diagnosis_json"] = str(out / "diagnosis.json")

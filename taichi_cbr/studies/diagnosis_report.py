@@ -59,7 +59,8 @@ def diagnosis_record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_in
         "findings": [message] + [f"{r['side']} the envelope from {r['from_mm']:g} to {r['to_mm']:g} mm "
                                  f"({r['mean_relative_percent']:+.0f} %, max |z| {r['max_z']:.1f})" for r in located],
         "warnings": ([] if len(seeds) >= 3 else [f"{len(seeds)} seeds: the scatter of the simulation is poorly known"]),
-        "tables": [{"caption": "candidates ranked by BIC (lower is better); accepted = explains the mismatch",
+        "tables": [{"caption": "candidates ranked by BIC (lower is better); accepted = passes the threshold criterion "
+                               "(held-out dBIC and RMSE cut, paired seeds)",
                     "columns": ["name", "effect", "fitted", "k", "chi2", "BIC", "dBIC vs baseline",
                                 "dBIC vs force factor", "seeds better", "RMSE %", "accepted", "simulations"],
                     "rows": table_rows},
@@ -145,8 +146,14 @@ def plot_diagnosis(path: Path, lab: LabCurve, env: sig.SeedEnvelope, best, model
 def summary_lines(result) -> list[str]:
     """The terminal summary of a diagnosis."""
     d = result.data
-    lines = [f"{result.verdict}: {result.message}",
-             f"  RMSE {d['rmse_before_percent']:.1f} % -> {d['rmse_after_percent']:.1f} % of the recording's mean force"]
+    lines = [f"{result.verdict}: {result.message}"]
+    if d.get("explanations"):
+        lines.append("  explanations (posterior, smallest set holding 90 %): " + d["summary"]["explanations"])
+    band = d.get("band_check")
+    if band and band["outside_depths"]:
+        lines.append(f"  outside the seeds' 2-sd band at {band['outside_depths']}/{band['counted_depths']} counted depths"
+                     + (": the baseline alone is ruled out" if band["baseline_excluded"] else ""))
+    lines.append(f"  RMSE {d['rmse_before_percent']:.1f} % -> {d['rmse_after_percent']:.1f} % of the recording's mean force")
     porosity = d["baseline"].get("porosity_per_seed") or []
     if porosity and all(p is not None for p in porosity):
         match = d["baseline"].get("recorded_porosity")
@@ -157,10 +164,19 @@ def summary_lines(result) -> list[str]:
         lines.append(f"  located: {r['side']} the envelope {r['from_mm']:g}-{r['to_mm']:g} mm "
                      f"({r['mean_relative_percent']:+.0f} %)")
     lines.append("  candidates (BIC, lower is better; baseline %.1f):" % d["baseline"]["chi2"])
+    prob = {h["name"]: h["probability"] for h in d.get("posterior") or []}
     for r in sorted([r for r in d["candidates"] if r["status"] == "fitted"], key=lambda r: r["bic"]):
         lines.append(f"    {r['name']:<17} {r['bic']:8.1f}  dBIC {r['delta_bic_vs_baseline']:+7.1f}  "
-                     f"{r['seeds_improved']}/{len(d['seeds'])} seeds  {fmt_fitted(None, r['fitted'])}"
-                     f"{'  <- explains' if r['accepted'] else ''}")
+                     f"{r['seeds_improved']}/{len(d['seeds'])} seeds  P {prob.get(r['name'], 0.0):.2f}  "
+                     f"{fmt_fitted(None, r['fitted'])}{'  <- passes the threshold criterion' if r['accepted'] else ''}")
+    if "discrepancy" in prob:
+        disc = next(h for h in d["posterior"] if h["name"] == "discrepancy")
+        lines.append(f"    {'discrepancy':<17} {disc['bic']:8.1f}  (BIC with the scaled scatter; "
+                     f"{disc['fitted']['terms']} smooth term{'s' if disc['fitted']['terms'] != 1 else ''})  "
+                     f"P {prob['discrepancy']:.2f}")
+    if d.get("threshold_verdict"):
+        lines.append(f"  threshold criterion (held-out dBIC and RMSE cut): {d['threshold_verdict']}"
+                     + (f" ({d['threshold_best']})" if d.get("threshold_best") else ""))
     for r in d["candidates"]:
         if r["status"] != "fitted":
             lines.append(f"    {r['name']:<17} {r['status']}: {r.get('reason', '')}")
