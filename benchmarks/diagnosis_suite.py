@@ -290,12 +290,15 @@ def main(argv=None) -> int:
                            cache_dir=cache,
                            progress=lambda m: None)
             called = res.best["name"] if res.verdict == "explained" else (
-                "none" if res.verdict == "within_scatter" else "unexplained")
+                "none" if res.verdict == "within" else res.verdict)  # unexplained or ambiguous
             c = res.data["counts"]
             change = planted_change(res, *planted[k["recording"]], DiagnosisConfig().window_mm)
             # with the measured porosity given, a planted density is no longer concealed: nothing is to be named
             expected = "none" if args.with_porosity and k["effect"] == "density" else k["effect"]
             rows.append({**k, "expected": expected, "diagnosis": called, "planted_change": change, "verdict": res.verdict, "message": res.message,
+                         "explanations": [{"name": h["name"], "probability": h["probability"]}
+                                          for h in res.data["explanations"]],
+                         "threshold_verdict": res.data["threshold_verdict"],
                          "fitted": None if res.best is None else res.best["fitted"],
                          "nearly_as_good": res.data.get("nearly_as_good", []),
                          "rmse_before_percent": res.data["rmse_before_percent"],
@@ -307,7 +310,7 @@ def main(argv=None) -> int:
     finally:
         executor.close()
 
-    labels = [e for e in effects] + [x for x in ("unexplained",) if x not in effects]
+    labels = [e for e in effects] + [x for x in ("unexplained", "ambiguous") if x not in effects]
     called_labels = sorted({r["diagnosis"] for r in rows} | set(labels), key=lambda x: labels.index(x)
                            if x in labels else len(labels))
     planted_labels = [e for e in labels if any(r["effect"] == e for r in rows)]
@@ -330,12 +333,12 @@ def main(argv=None) -> int:
         "named_right_fraction": len(right) / len(beyond) if beyond else None,
         "rmse_cut_on_beyond": cuts,
         "rmse_cut_at_least_3x": sum(c >= 3.0 for c in cuts),
-        "effect_free": len(free), "effect_free_within_scatter": sum(r["verdict"] == "within_scatter" for r in free),
+        "effect_free": len(free), "effect_free_within_scatter": sum(r["verdict"] == "within" for r in free),
         "named_wrongly": len(wrong),
         # a wrong name whose runner-up within 2 of its BIC is the planted effect: the recording hardly tells them apart
         "named_wrongly_planted_nearly_as_good": sum(r["expected"] in r["nearly_as_good"] for r in wrong),
         "twins": sum("twin_of" in r for r in rows),
-        "twins_within_scatter": sum(r["verdict"] == "within_scatter" for r in rows if "twin_of" in r),
+        "twins_within_scatter": sum(r["verdict"] == "within" for r in rows if "twin_of" in r),
     }
     print(f"\nplanted change beyond the scatter (chi2 of planted minus twin under the diagnosis' covariance, "
           f"P < 0.01): {len(beyond)} of {sum(r['effect'] != 'none' for r in rows)} recordings with an effect")
