@@ -19,19 +19,25 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    specimen) reads them back. The fit interpolates the seed curves linearly (in log value for a
    log range) between grid values and fits a common force factor in closed form where the
    candidate declares one; post-processing candidates transform the baseline's seed curves.
-4. **Select.** chi^2 under the covariance of the seed scatter plus the recording noise, BIC =
-   chi^2 + k ln n (n counted depths, k fitted parameters; the baseline has k = 0). A candidate
-   *explains* the mismatch when its BIC is lower than the baseline's by at least
+4. **The verdict** (:mod:`~taichi_cbr.studies.explanations`). chi^2 under the covariance of the seed
+   scatter plus the recording noise, scaled by the factor the held-out (or null) seeds give
+   (their mean baseline chi^2 / n, at least 1); BIC = chi^2 + k ln n (n counted depths, k fitted
+   parameters; the baseline has k = 0). Every hypothesis (the baseline, each candidate, a smooth
+   discrepancy in depth that no candidate has) gets a posterior probability from its approximate
+   evidence (exp(-BIC / 2); the discrepancy's exact for its Gaussian prior), equal prior mass per
+   class; the verdict is the smallest set holding 90 %: ``explained`` (one candidate alone),
+   ``within`` (the baseline in the set), ``unexplained`` (the discrepancy most probable) or
+   ``ambiguous``. A recording outside the seeds' 2-sd band at half of the counted depths or more
+   rules the baseline out. The **threshold criterion** is kept beside it (``threshold_verdict``):
+   a candidate passes when its BIC is lower than the baseline's by at least
    ``accept_delta_bic`` (6: "strong") and by more than it reaches on any held-out seed (S >= 3:
    each seed's baseline curve as an effect-free recording against the other seeds; or, with
    ``null_seeds``, on every effect-free specimen of those seeds against all S; its RMSE cut must
-   also exceed the cut it reaches there; ``held_out_rule`` reads these), lower than that of a common force factor alone by at least
-   ``nested_delta_bic`` (2) when it fits such a factor too, and its paired per-seed misfit (same
-   seeds, same specimens, each seed's curve with its own force factor) is lower than the baseline's,
-   in chi^2 and in RMSE, on more than half of the seeds, and its RMSE is lower than the baseline's. The held-out seeds' mean baseline chi^2 / n (at least 1) scales
-   the scatter for the next test. Else: the
-   baseline misfit is consistent with chi^2_n (tail probability >= 0.01): "within the simulation's
-   scatter"; otherwise "none of my candidates explains it" with a description of the residual.
+   also exceed the cut it reaches there; ``held_out_rule`` reads these), lower than that of a
+   common force factor alone by at least ``nested_delta_bic`` (2) when it fits such a factor too,
+   and its paired per-seed misfit (same seeds, same specimens, each seed's curve with its own
+   force factor) is lower than the baseline's, in chi^2 and in RMSE, on more than half of the
+   seeds, and its RMSE is lower than the baseline's.
 5. **Report**: ``diagnosis.json`` + ``report.html`` (:func:`taichi_cbr.report.write_diagnosis_report`),
    ``diagnosis.png``, a summary on the terminal.
 """

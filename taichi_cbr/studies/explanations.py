@@ -127,9 +127,9 @@ def band_check(depth_mm, lab_kN, mean_kN, band_sd_kN, min_fraction: float = 0.5)
 
 def describe_band(check: dict) -> str:
     """The band check in words (where the recording leaves the band)."""
-    where = ", ".join(f"{r['side']} from {r['from_mm']:g} to {r['to_mm']:g} mm ({r['mean_relative_percent']:+.0f} %)"
+    where = "; ".join(f"{r['side']} from {r['from_mm']:g} to {r['to_mm']:g} mm, {r['mean_relative_percent']:+.0f} %"
                       if r["from_mm"] != r["to_mm"] else
-                      f"{r['side']} at {r['from_mm']:g} mm ({r['mean_relative_percent']:+.0f} %)"
+                      f"{r['side']} at {r['from_mm']:g} mm, {r['mean_relative_percent']:+.0f} %"
                       for r in check["outside_ranges"])
     return (f"the recording lies outside the seeds' 2-sd band at {check['outside_depths']} of "
             f"{check['counted_depths']} counted depths ({where})")
