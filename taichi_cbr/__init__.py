@@ -23,7 +23,7 @@ MOVED_MODULES = {
     "state": "engine.state", "config": "engine.config", "runtime": "engine.runtime",
     "quantities": "engine.quantities", "laws": "contact",
     "gradation": "lab.gradation", "placement": "lab.placement", "specimen": "lab.specimen",
-    "penetration": "lab.penetration", "servo": "lab.servo", "cbr": "lab.cbr", "recording": "lab.recording",
+    "penetration": "lab.penetration", "servo": "engine.servo", "cbr": "lab.cbr", "recording": "lab.recording",
     "walls": "lab.walls", "params": "lab.params", "virtual_test": "lab.virtual_test",
     "executor": "studies.executor", "sweep": "studies.sweep", "calibration": "studies.calibration",
     "render": "io.render", "export": "io.export", "checkpoint": "io.checkpoint", "files": "io.files",

@@ -9,7 +9,7 @@ from taichi_cbr.lab import walls
 from taichi_cbr.engine.config import EngineConfig
 from taichi_cbr.engine.simulation import Simulation
 from taichi_cbr.lab.placement import place_random_nonoverlapping
-from taichi_cbr.lab.servo import ServoConfig, StressServo
+from taichi_cbr.engine.servo import ServoConfig, StressServo
 
 
 def settled_bed(n=150, radius=0.03, seed=2):
@@ -82,7 +82,7 @@ def _plate_on_bed(n=150, gap_m=2e-3):
 
 
 def test_kernel_servo_follows_the_host_servo_law():
-    """The servo run inside the stepping kernels (laws.servo_wall_speed) and the host loop
+    """The servo run inside the stepping kernels (contact.servo_law.servo_wall_speed) and the host loop
     (StressServo.update, then the steps) apply the same law: same stress history, from the approach
     until 30 updates after the plate loads the bed beyond a quarter of the target (however many
     steps the approach takes on this machine's packing)."""

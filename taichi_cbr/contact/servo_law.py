@@ -12,7 +12,7 @@ def servo_wall_speed(stress: ti.f64, target: ti.f64, contacts: ti.f64, kn_sum: t
     (kn_avg N_c = the sum of the wall's contact stiffnesses ``kn_sum`` [N/m]), so one update
     changes the wall stress by at most alpha times the error; clipped to +-max_speed, and
     max_speed (approach) while the wall touches nothing. Same law as
-    :meth:`taichi_cbr.lab.servo.StressServo.update` on the host.
+    :meth:`taichi_cbr.engine.servo.StressServo.update` on the host.
     """
     speed = max_speed
     if contacts > 0.0 and kn_sum > 0.0:

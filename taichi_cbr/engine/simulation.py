@@ -25,6 +25,7 @@ import numpy as np
 
 from taichi_cbr.engine.config import EngineConfig
 from taichi_cbr.engine.runtime import ensure_taichi
+from taichi_cbr.engine.servo import ServoConfig
 from taichi_cbr.engine.threads import TeamChooser
 
 from taichi_cbr.engine.snapshot import READABLE_SNAPSHOT_FORMATS, SNAPSHOT_FORMAT  # noqa: F401
@@ -566,15 +567,13 @@ class Simulation:
 
     def set_servo(self, role: str, config, travel_limit_m: float = math.inf) -> None:
         """Let the stepping kernels drive wall body ``role`` by the stress servo ``config``
-        (a :class:`~taichi_cbr.lab.servo.ServoConfig`): every ``config.update_interval`` steps the
+        (a :class:`~taichi_cbr.engine.servo.ServoConfig`): every ``config.update_interval`` steps the
         body's velocity is set from its load (paper eq. 18-23), without a launch per update; with
         ``config.mass_kg`` the body is a dead weight of that mass instead, loaded with
         ``target_stress_Pa x area_m2`` and moved by it and the balls every step.
         ``travel_limit_m``: the body never moves further than this along the axis [m].
         The body's current velocity is kept until the first update."""
-        from taichi_cbr.lab import servo as _servo
-
-        if not isinstance(config, _servo.ServoConfig):
+        if not isinstance(config, ServoConfig):
             raise TypeError(f"config must be a ServoConfig, got {type(config).__name__}")
         if not travel_limit_m >= 0:
             raise ValueError(f"travel_limit_m must be >= 0 m, got {travel_limit_m!r}")

@@ -26,7 +26,7 @@ import numpy as np
 
 from taichi_cbr.lab import walls
 from taichi_cbr.io.progress import Progress
-from taichi_cbr.lab.servo import ServoConfig, StressServo
+from taichi_cbr.engine.servo import ServoConfig, StressServo
 
 G = 9.81
 # Default penetration speed at the reference particle density, scaled by sqrt(2700 / density) so

@@ -50,7 +50,7 @@ from taichi_cbr.lab.gradation import DEFAULT_POROSITY, SpecimenSpec, layer_split
 from taichi_cbr.lab.params import CONTACT_MODEL_NAMES, MicroParameters
 from taichi_cbr.lab.placement import place_random_nonoverlapping
 from taichi_cbr.io.progress import Progress
-from taichi_cbr.lab.servo import ServoConfig, StressServo
+from taichi_cbr.engine.servo import ServoConfig, StressServo
 
 LAB_COMPACTION_STRESS_PA = 15e3 / (math.pi * 0.075**2)  # 15 kN on the 150 mm face, paper 4.1.2
 PAPER_MOULD_HEIGHT_M = 0.194  # paper 3.1 (1.6 x the 120 mm specimen, rounded up by the authors)

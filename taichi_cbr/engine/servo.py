@@ -131,7 +131,7 @@ class StressServo:
     def engage(self, travel_limit_m: float = math.inf) -> ServoState:
         """Set the velocity from the current load, then hand the loop to the stepping kernels:
         they update the velocity every ``update_interval`` steps (the same law, in
-        :func:`taichi_cbr.contact.laws.servo_wall_speed`) and never move the wall further than
+        :func:`taichi_cbr.contact.servo_law.servo_wall_speed`) and never move the wall further than
         ``travel_limit_m`` along the axis [m]. A dead weight (``mass_kg``) starts at rest."""
         if self.config.mass_kg is not None:
             self.sim.set_body_velocity(self.role, (0.0, 0.0, 0.0))
