@@ -140,3 +140,36 @@ def test_kernel_servo_is_the_same_in_the_one_launch_per_step_kernel():
     assert max(runs[0][:10]) > 0.0  # the plate reached the balls
     assert runs[0][:11] == runs[1][:11]
     assert np.array_equal(runs[0][11], runs[1][11])
+
+
+def test_kernel_servo_is_kept_through_a_restore_and_a_ball_replacement_unless_its_body_is_gone():
+    """A snapshot holds no servo: Simulation.restore keeps the one set, with its state since set
+    (particle crushing replaces balls under a servo-driven wall through it), and clears it when the
+    snapshot lacks its wall body or with keep_servo=False."""
+    sim, servo = _plate_on_bed(n=80)
+    servo.engage(travel_limit_m=5e-3)
+    servo.run(200)
+    before = sim.servo_state()
+    sim.restore(sim.snapshot())
+    assert sim.servo_state() == before
+    sim.remove_balls([0])  # as a crushing replaces balls
+    assert sim.servo_state() == before
+    sim.reserve_balls(4 * sim.ball_capacity)  # into a new Taichi state
+    assert sim.servo_state() == before
+    servo.run(100)
+    assert sim.servo_state()["steps"] == before["steps"] + 100  # the kernels still run it
+
+    sim.restore(sim.snapshot(), keep_servo=False)
+    with pytest.raises(RuntimeError, match="no servo"):
+        sim.servo_state()
+
+    servo.engage(travel_limit_m=5e-3)
+    snap = sim.snapshot()
+    plate = sim.body_index("plate")
+    keep = np.asarray(snap["facet_body"]) != plate
+    snap["facet_vertices"], snap["facet_body"] = snap["facet_vertices"][keep], snap["facet_body"][keep]
+    snap["body_roles"] = ["" if b == plate else role for b, role in enumerate(snap["body_roles"])]
+    sim.restore(snap)
+    assert "plate" not in sim.body_roles()
+    with pytest.raises(RuntimeError, match="no servo"):
+        sim.servo_state()

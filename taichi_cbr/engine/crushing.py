@@ -244,6 +244,10 @@ class Crusher:
     ``strengths_Pa``: strength of each ball by stable id (grown for balls it has not seen, which
     draw theirs at the next check; carried through every renumbering it makes). ``events``: the
     checks that crushed balls. Balls must not be removed by other code between checks.
+
+    A crushing replaces balls through :meth:`Simulation.replace_balls`, which keeps a kernel servo
+    set with its state (:meth:`Simulation.restore`): a servo-driven wall (a dead-weight
+    surcharge) goes on loading the specimen through every crushing event.
     """
 
     config: CrushingConfig
@@ -265,10 +269,8 @@ class Crusher:
     def check(self, sim) -> CrushEvent:
         """Crush every ball of ``sim`` whose octahedral shear stress in the last step is above
         its strength; returns the event (kept in ``events`` if it crushed any)."""
-        from taichi_cbr.engine.snapshot import take_contact_forces
-
         started = time.perf_counter()
-        forces = take_contact_forces(sim)
+        forces = sim.contact_forces()
         radius = np.asarray(forces["ball_radius"])
         n = len(radius)
         if n < len(self.strengths_Pa):
@@ -284,7 +286,7 @@ class Crusher:
         if over.size:
             snap = sim.snapshot()  # the whole state, to edit
             new, parents = FRAGMENTERS[self.config.fragment_pattern](snap, over)
-            renumbering = sim._replace_balls(snap, over, new, parents)
+            renumbering = sim.replace_balls(over, new, parents=parents, snapshot=snap)
             self.strengths_Pa = renumbering.carry(self.strengths_Pa,
                                                   draw_strengths(new["ball_radius"], self.config, rng))
             event.renumbering = renumbering

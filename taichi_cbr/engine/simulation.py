@@ -28,7 +28,7 @@ from taichi_cbr.engine.runtime import ensure_taichi
 from taichi_cbr.engine.servo import ServoConfig
 from taichi_cbr.engine.threads import TeamChooser
 
-from taichi_cbr.engine.snapshot import READABLE_SNAPSHOT_FORMATS, SNAPSHOT_FORMAT  # noqa: F401
+from taichi_cbr.engine.snapshot import SNAPSHOT_FORMAT, check_format, history_values, neighbour_lists, replace_in_snapshot
 
 
 class BufferOverflowError(RuntimeError):
@@ -377,7 +377,7 @@ class Simulation:
             self._check_dt(self._dt)
         self._needs_rebuild = True
 
-    def replace_balls(self, ids, new_balls: dict | None = None, *, parents=None):
+    def replace_balls(self, ids, new_balls: dict | None = None, *, parents=None, snapshot: dict | None = None):
         """Remove the balls ``ids`` (stable ids) and add ``new_balls``, between two steps of a run;
         returns the :class:`~taichi_cbr.engine.snapshot.BallRenumbering`.
 
@@ -403,8 +403,12 @@ class Simulation:
         compile at their first launch (seconds).
         With a fixed time step, new balls whose critical step is below it raise TimestepError
         (nothing is changed); with the automatic one, the step follows the new balls.
+        ``snapshot``: a :meth:`snapshot` of this simulation taken since its last step, to edit
+        instead of taking another (a caller that read it to choose the balls).
+        A kernel servo (:meth:`set_servo`) stays set, its state since set carried on
+        (:meth:`restore`).
         """
-        return self._replace_balls(self.snapshot(), ids, new_balls, parents)
+        return self._replace_balls(self.snapshot() if snapshot is None else snapshot, ids, new_balls, parents)
 
     def remove_balls(self, ids):
         """Remove the balls ``ids`` during a run (see :meth:`replace_balls`); returns the renumbering."""
@@ -412,8 +416,6 @@ class Simulation:
 
     def _replace_balls(self, snap: dict, ids, new_balls, parents):
         """:meth:`replace_balls` on ``snap``, a snapshot of this simulation taken since the last step."""
-        from taichi_cbr.engine.snapshot import replace_in_snapshot
-
         edited, renumbering = replace_in_snapshot(snap, ids, new_balls, parents)
         added = len(renumbering.added_ids)
         if added and self._dt is not None:
@@ -943,20 +945,205 @@ class Simulation:
 
     # ------------------------------------------------------------------ snapshot
     def snapshot(self) -> dict:
-        """Full state as plain numpy (docs/snapshot-format.md); balls in stable-id order."""
-        from taichi_cbr.engine.snapshot import take_snapshot
+        """Full state as plain numpy (docs/snapshot-format.md, :mod:`taichi_cbr.engine.snapshot`);
+        balls in stable-id order."""
+        n = self.n
+        st = self.s
+        idx = st.index_of_id.to_numpy()[:n]
+        get = lambda name: getattr(st, name).to_numpy()[idx]  # noqa: E731
+        wall_history = st.wall_history.to_numpy()[idx].reshape(n, self.MAX_BODIES, -1)
+        snap = {
+            "format": SNAPSHOT_FORMAT,
+            "time": self.time_s,
+            "step": self.step_count,
+            "contact_model": self.contact_model.name,
+            "contact_parameters": self.config.contact_parameter_values(),
+            "contact_history_names": list(self.contact_model.report_history()),
+            "ball_position": get("pos"), "ball_velocity": get("vel"), "ball_angular_velocity": get("omega"),
+            "ball_radius": get("radius"), "ball_mass": get("mass"), "ball_inertia": get("inertia"),
+            "ball_kn": get("kn"), "ball_ks": get("ks"), "ball_friction": get("mu"), "ball_class": get("cls"),
+            "ball_contact_force_magnitude": get("ball_force_sum"),
+            "wall_contact_shear": wall_history[:, :, :3].copy(),
+            "wall_contact_history": wall_history,
+        }
+        snap.update(self._pair_contacts(idx))
+        snap.update(self._wall_contacts(idx))
+        self._pull_facets()
+        snap["facet_vertices"] = self._facets.copy()
+        snap["facet_body"] = self._facet_body.copy()
+        snap["body_roles"] = [b["role"] if b is not None else "" for b in self._bodies]
+        snap["body_kn"] = np.array([b["kn"] if b else 0.0 for b in self._bodies])
+        snap["body_ks"] = np.array([b["ks"] if b else 0.0 for b in self._bodies])
+        snap["body_friction"] = np.array([b["friction"] if b else 0.0 for b in self._bodies])
+        snap["body_velocity"] = self._body_velocity.copy()
+        snap["body_force"] = self._body_out()[:, :3].copy() if self.step_count else np.zeros((self.MAX_BODIES, 3))
+        snap["gravity"] = self._gravity.copy()
+        snap["dt"] = self._dt
+        return snap
 
-        return take_snapshot(self)
+    def contact_forces(self) -> dict:
+        """The part of :meth:`snapshot` a load measure needs, at about half its cost: the keys
+        ``ball_position``, ``ball_radius``, ``contact_pairs``, ``contact_shear_force``,
+        ``contact_normal_force``, ``contact_history``, ``wall_contact_force`` and
+        ``wall_contact_point``, with the same values."""
+        n = self.n
+        idx = self.s.index_of_id.to_numpy()[:n]
+        out = {"ball_position": self.s.pos.to_numpy()[idx], "ball_radius": self.s.radius.to_numpy()[idx]}
+        out.update(self._pair_contacts(idx))
+        out.update(self._wall_contacts(idx))
+        return out
 
-    def restore(self, snap: dict) -> None:
-        """Replace the whole state by a snapshot (continuation is bit-for-bit identical)."""
-        from taichi_cbr.engine.snapshot import restore_snapshot
+    def _pair_contacts(self, idx: np.ndarray) -> dict:
+        """Ball pairs that touched in the last step or keep a history, from the kernels' results.
 
-        restore_snapshot(self, snap)
+        Normal force on i = the pair's force on i (``pair_force``) minus its shear force (the
+        first three history values); zero for a pair not evaluated since the last restore.
+        """
+        n = self.n
+        h = self.s.history_size
+        empty = {"contact_pairs": np.zeros((0, 2), np.int32), "contact_shear_force": np.zeros((0, 3)),
+                 "contact_normal_force": np.zeros((0, 3)), "contact_history": np.zeros((0, h))}
+        if n == 0:
+            return empty
+        start = self.s.nbr_start.to_numpy()[: n + 1]
+        total = int(start[n])
+        if total == 0:
+            return empty
+        lb = self.lb
+        nbr = lb.nbr_index.to_numpy()[:total]
+        history = lb.nbr_history.to_numpy()[:total].reshape(total, h)
+        fn = lb.pair_fn.to_numpy()[:total]
+        force = lb.pair_force.to_numpy()[:total]
+        owner = np.repeat(np.arange(n), np.diff(start))
+        ids = self.s.ball_id.to_numpy()[:n]
+        evaluated = fn >= 0.0
+        keep = (ids[owner] < ids[nbr]) & (evaluated | np.any(history != 0.0, axis=1))
+        o, j = owner[keep], nbr[keep]
+        shear = history[keep, :3]
+        normal = np.where(evaluated[keep, None], force[keep] - shear, 0.0)
+        order = np.lexsort((ids[j], ids[o]))
+        return {
+            "contact_pairs": np.stack([ids[o], ids[j]], axis=1)[order].astype(np.int32),
+            "contact_shear_force": shear[order],
+            "contact_normal_force": normal[order],
+            "contact_history": history[keep][order],
+        }
+
+    def _wall_contacts(self, idx: np.ndarray) -> dict:
+        """Per ball and wall body: the force of the last step on the ball and the touching point."""
+        n, nb = self.n, self.MAX_BODIES
+        force = np.zeros((n, nb, 3))
+        point = np.zeros((n, nb, 3))
+        n_wall = self._n_wall if self.step_count else 0
+        if n and n_wall:
+            balls = self.s.wall_ball.to_numpy()[:n_wall]
+            on_wall = self.s.wb_force.to_numpy()[:n_wall]
+            touching = self.s.wb_kn.to_numpy()[:n_wall] > 0.0
+            where = self.s.wb_point.to_numpy()[:n_wall]
+            ids = self.s.ball_id.to_numpy()[balls]
+            force[ids] = np.where(touching[..., None], -on_wall, 0.0)
+            point[ids] = np.where(touching[..., None], where, 0.0)
+        return {"wall_contact_force": force, "wall_contact_point": point}
+
+    def restore(self, snap: dict, *, keep_servo: bool = True) -> None:
+        """Replace the whole state by a snapshot (continuation is bit-for-bit identical).
+
+        A snapshot of another contact model is accepted: the histories it has are kept (the
+        shear force always), values the model keeps and the snapshot lacks start at zero (a
+        warning says which are dropped when the snapshot has more).
+
+        The kernel servo (:meth:`set_servo`) is no part of a snapshot. With ``keep_servo`` (the
+        default) a servo set on this simulation stays set when the snapshot has its wall body
+        (the same index and role): its configuration, its travel limit, and its state since it
+        was set (travel, steps, peak stress, last update; :meth:`servo_state`), so that balls
+        replaced under a servo-driven wall (:meth:`replace_balls`, particle crushing,
+        :meth:`reserve_balls`) go on under the same control. Without its body in the snapshot,
+        or with ``keep_servo=False``, the servo is cleared.
+        """
+        check_format(snap)
+        n = len(snap["ball_radius"])
+        if n > self._capacity:
+            raise BufferOverflowError(f"snapshot has {n} balls, capacity is {self._capacity}")
+        s = self.s
+        hsize = s.history_size
+        model_in_snap = str(snap.get("contact_model", "linear"))
+        if model_in_snap != self.contact_model.name:
+            names = snap.get("contact_history_names")
+            kept = len(names) if names is not None else 3
+            if kept > hsize:
+                warnings.warn(f"snapshot of contact model {model_in_snap!r} restored into a "
+                              f"{self.contact_model.name!r} simulation: {kept - hsize} history values per contact "
+                              f"are dropped", RuntimeWarning, stacklevel=2)
+        roles = list(snap["body_roles"])
+        if self._servo is not None:
+            b = self._servo[0]
+            if not keep_servo or b >= len(roles) or roles[b] != self._bodies[b]["role"]:
+                self.clear_servo()
+        cap = s.ball_capacity
+
+        def pad(a, shape_tail=()):
+            out = np.zeros((cap,) + shape_tail, dtype=a.dtype)
+            out[:n] = a
+            return out
+
+        for field, key in (("pos", "ball_position"), ("vel", "ball_velocity"), ("omega", "ball_angular_velocity")):
+            getattr(s, field).from_numpy(pad(np.asarray(snap[key], dtype=np.float64), (3,)))
+        for field, key in (("radius", "ball_radius"), ("mass", "ball_mass"), ("inertia", "ball_inertia"),
+                           ("kn", "ball_kn"), ("ks", "ball_ks"), ("mu", "ball_friction")):
+            getattr(s, field).from_numpy(pad(np.asarray(snap[key], dtype=np.float64)))
+        s.cls.from_numpy(pad(np.asarray(snap["ball_class"], dtype=np.int32)))
+        s.ball_id.from_numpy(pad(np.arange(n, dtype=np.int32)))
+        s.index_of_id.from_numpy(pad(np.arange(n, dtype=np.int32)))
+        wall_history = history_values(snap, "wall_contact_history", "wall_contact_shear", hsize, (n, self.MAX_BODIES))
+        s.wall_history.from_numpy(pad(wall_history, wall_history.shape[1:]))
+        s.ball_force_sum.fill(0.0)
+        s.ball_contacts.fill(0)
+        s.force.fill(0.0)
+        s.torque.fill(0.0)
+        self.n = n
+        self._critical_cache = None
+        self.time_s = float(snap["time"])
+        self.step_count = int(snap["step"])
+        self._dt = snap.get("dt")
+        self._gravity = np.asarray(snap["gravity"], dtype=np.float64)
+        r = np.asarray(snap["ball_radius"])
+        self._r_min = float(r.min()) if n else math.inf
+        self._r_max = float(r.max()) if n else 0.0
+        start, partner, sh = neighbour_lists(snap, hsize, cap)
+        if len(partner) > self.lb.pair_capacity:
+            self._grow_lists(pair_capacity=int(len(partner) * 1.3) + 16, what="neighbour pairs", needed=len(partner))
+        s.nbr_start.from_numpy(start)
+        nbr = np.zeros(self.lb.pair_capacity, dtype=np.int32)
+        nbr[: len(partner)] = partner
+        self.lb.nbr_index.from_numpy(nbr)
+        shr = np.zeros((self.lb.pair_capacity, hsize))
+        shr[: len(partner)] = sh
+        self.lb.nbr_history.from_numpy(shr)
+        # walls
+        self._bodies = [None] * self.MAX_BODIES
+        for b, role in enumerate(roles):
+            if role:
+                self._bodies[b] = {"role": role, "kn": float(snap["body_kn"][b]), "ks": float(snap["body_ks"][b]),
+                                   "friction": float(snap["body_friction"][b])}
+                s.body_kn[b] = float(snap["body_kn"][b])
+                s.body_ks[b] = float(snap["body_ks"][b])
+                s.body_mu[b] = float(snap["body_friction"][b])
+        self._facets = np.asarray(snap["facet_vertices"], dtype=np.float64).reshape(-1, 3, 3)
+        self._facet_body = np.asarray(snap["facet_body"], dtype=np.int32)
+        self._nf = len(self._facet_body)
+        self._push_facets()
+        self._body_velocity = np.asarray(snap["body_velocity"], dtype=np.float64).copy()
+        self._last_pushed_velocity = None
+        self.s.wall_slot.fill(-1)
+        self._n_wall = 0
+        self._loads_valid = False
+        self._needs_rebuild = True
 
     @classmethod
     def from_snapshot(cls, snap: dict, config: EngineConfig | None = None, *, ball_capacity: int | None = None,
                       facet_capacity: int | None = None, **kwargs) -> "Simulation":
+        """A new simulation holding the state of ``snap`` (:meth:`restore`); ``config`` and the other
+        arguments as :class:`Simulation`'s, the capacities by default those the snapshot needs."""
         n = len(snap["ball_radius"])
         sim = cls(config, ball_capacity=ball_capacity or max(n, 1),
                   facet_capacity=facet_capacity or max(2048, len(snap["facet_body"]) + 512), **kwargs)

@@ -1,16 +1,18 @@
-"""Snapshots of a :class:`~taichi_cbr.engine.Simulation` as plain numpy, and their restore.
+"""The snapshot format: a :class:`~taichi_cbr.engine.Simulation`'s whole state as plain numpy.
 
-The snapshot is the only thing renderers, writers and checkpoints read (keys and units in
-docs/snapshot-format.md). Contact forces in it are the ones the kernels computed in the last
-step (pair forces, wall forces and contact points), never evaluated again here; contact
-histories are every value the contact model keeps, so that a restored simulation continues
-bit for bit.
+What a snapshot holds (keys and units in docs/snapshot-format.md), and the numpy that reads,
+checks and edits one without a simulation: the format names, the digest of a snapshot, the
+contact histories of a snapshot as a model of another history size reads them, the neighbour
+lists they make, and the editing of the ball set (:func:`replace_in_snapshot`). Taking and
+restoring a snapshot is the simulation's own (:meth:`Simulation.snapshot`,
+:meth:`Simulation.restore`). Contact forces in a snapshot are the ones the kernels computed in
+the last step (pair forces, wall forces and contact points), never evaluated again; contact
+histories are every value the contact model keeps, so that a restored simulation continues bit
+for bit.
 """
 
 from __future__ import annotations
 
-import math
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,41 +21,11 @@ SNAPSHOT_FORMAT = "taichi_cbr.snapshot/2"
 READABLE_SNAPSHOT_FORMATS = ("taichi_cbr.snapshot/1", SNAPSHOT_FORMAT)
 
 
-def take_snapshot(sim) -> dict:
-    """``sim``'s state as a dict of numpy arrays and scalars, balls in stable-id order."""
-    n = sim.n
-    st = sim.s
-    idx = st.index_of_id.to_numpy()[:n]
-    get = lambda name: getattr(st, name).to_numpy()[idx]  # noqa: E731
-    wall_history = st.wall_history.to_numpy()[idx].reshape(n, sim.MAX_BODIES, -1)
-    snap = {
-        "format": SNAPSHOT_FORMAT,
-        "time": sim.time_s,
-        "step": sim.step_count,
-        "contact_model": sim.contact_model.name,
-        "contact_parameters": sim.config.contact_parameter_values(),
-        "contact_history_names": list(sim.contact_model.report_history()),
-        "ball_position": get("pos"), "ball_velocity": get("vel"), "ball_angular_velocity": get("omega"),
-        "ball_radius": get("radius"), "ball_mass": get("mass"), "ball_inertia": get("inertia"),
-        "ball_kn": get("kn"), "ball_ks": get("ks"), "ball_friction": get("mu"), "ball_class": get("cls"),
-        "ball_contact_force_magnitude": get("ball_force_sum"),
-        "wall_contact_shear": wall_history[:, :, :3].copy(),
-        "wall_contact_history": wall_history,
-    }
-    snap.update(_pair_contacts(sim, idx))
-    snap.update(_wall_contacts(sim, idx))
-    sim._pull_facets()
-    snap["facet_vertices"] = sim._facets.copy()
-    snap["facet_body"] = sim._facet_body.copy()
-    snap["body_roles"] = [b["role"] if b is not None else "" for b in sim._bodies]
-    snap["body_kn"] = np.array([b["kn"] if b else 0.0 for b in sim._bodies])
-    snap["body_ks"] = np.array([b["ks"] if b else 0.0 for b in sim._bodies])
-    snap["body_friction"] = np.array([b["friction"] if b else 0.0 for b in sim._bodies])
-    snap["body_velocity"] = sim._body_velocity.copy()
-    snap["body_force"] = sim._body_out()[:, :3].copy() if sim.step_count else np.zeros((sim.MAX_BODIES, 3))
-    snap["gravity"] = sim._gravity.copy()
-    snap["dt"] = sim._dt
-    return snap
+def check_format(snap: dict) -> None:
+    """ValueError unless ``snap`` names a snapshot format this version reads."""
+    if snap.get("format") not in READABLE_SNAPSHOT_FORMATS:
+        raise ValueError(f"not a taichi_cbr snapshot (format {snap.get('format')!r}, expected one of "
+                         f"{READABLE_SNAPSHOT_FORMATS})")
 
 
 def snapshot_digest(snap: dict) -> str:
@@ -73,74 +45,7 @@ def snapshot_digest(snap: dict) -> str:
     return h.hexdigest()
 
 
-def take_contact_forces(sim) -> dict:
-    """The part of :func:`take_snapshot` a load measure needs, at about half its cost: the keys
-    ``ball_position``, ``ball_radius``, ``contact_pairs``, ``contact_shear_force``,
-    ``contact_normal_force``, ``contact_history``, ``wall_contact_force`` and
-    ``wall_contact_point``, with the same values."""
-    n = sim.n
-    idx = sim.s.index_of_id.to_numpy()[:n]
-    out = {"ball_position": sim.s.pos.to_numpy()[idx], "ball_radius": sim.s.radius.to_numpy()[idx]}
-    out.update(_pair_contacts(sim, idx))
-    out.update(_wall_contacts(sim, idx))
-    return out
-
-
-def _pair_contacts(sim, idx: np.ndarray) -> dict:
-    """Ball pairs that touched in the last step or keep a history, from the kernels' results.
-
-    Normal force on i = the pair's force on i (``pair_force``) minus its shear force (the
-    first three history values); zero for a pair not evaluated since the last restore.
-    """
-    n = sim.n
-    h = sim.s.history_size
-    empty = {"contact_pairs": np.zeros((0, 2), np.int32), "contact_shear_force": np.zeros((0, 3)),
-             "contact_normal_force": np.zeros((0, 3)), "contact_history": np.zeros((0, h))}
-    if n == 0:
-        return empty
-    start = sim.s.nbr_start.to_numpy()[: n + 1]
-    total = int(start[n])
-    if total == 0:
-        return empty
-    lb = sim.lb
-    nbr = lb.nbr_index.to_numpy()[:total]
-    history = lb.nbr_history.to_numpy()[:total].reshape(total, h)
-    fn = lb.pair_fn.to_numpy()[:total]
-    force = lb.pair_force.to_numpy()[:total]
-    owner = np.repeat(np.arange(n), np.diff(start))
-    ids = sim.s.ball_id.to_numpy()[:n]
-    evaluated = fn >= 0.0
-    keep = (ids[owner] < ids[nbr]) & (evaluated | np.any(history != 0.0, axis=1))
-    o, j = owner[keep], nbr[keep]
-    shear = history[keep, :3]
-    normal = np.where(evaluated[keep, None], force[keep] - shear, 0.0)
-    order = np.lexsort((ids[j], ids[o]))
-    return {
-        "contact_pairs": np.stack([ids[o], ids[j]], axis=1)[order].astype(np.int32),
-        "contact_shear_force": shear[order],
-        "contact_normal_force": normal[order],
-        "contact_history": history[keep][order],
-    }
-
-
-def _wall_contacts(sim, idx: np.ndarray) -> dict:
-    """Per ball and wall body: the force of the last step on the ball and the touching point."""
-    n, nb = sim.n, sim.MAX_BODIES
-    force = np.zeros((n, nb, 3))
-    point = np.zeros((n, nb, 3))
-    n_wall = sim._n_wall if sim.step_count else 0
-    if n and n_wall:
-        balls = sim.s.wall_ball.to_numpy()[:n_wall]
-        on_wall = sim.s.wb_force.to_numpy()[:n_wall]
-        touching = sim.s.wb_kn.to_numpy()[:n_wall] > 0.0
-        where = sim.s.wb_point.to_numpy()[:n_wall]
-        ids = sim.s.ball_id.to_numpy()[balls]
-        force[ids] = np.where(touching[..., None], -on_wall, 0.0)
-        point[ids] = np.where(touching[..., None], where, 0.0)
-    return {"wall_contact_force": force, "wall_contact_point": point}
-
-
-def _history(snap: dict, history_key: str, shear_key: str, size: int, shape_lead) -> np.ndarray:
+def history_values(snap: dict, history_key: str, shear_key: str, size: int, shape_lead) -> np.ndarray:
     """A history array of ``size`` values per contact from a snapshot (padded with zeros or cut
     when the snapshot's contact model keeps another number of values)."""
     data = snap.get(history_key)
@@ -156,102 +61,23 @@ def _history(snap: dict, history_key: str, shear_key: str, size: int, shape_lead
     return out
 
 
-def restore_snapshot(sim, snap: dict) -> None:
-    """Replace ``sim``'s whole state by ``snap`` (continuation is bit-for-bit identical).
+def neighbour_lists(snap: dict, history_size: int, ball_capacity: int):
+    """The contact histories of ``snap`` as a full neighbour list in id order, CSR form: ``(start``
+    (ball_capacity + 1,) int32, ``partner`` (2 P,) int64, ``history`` (2 P, history_size)``).
 
-    A snapshot of another contact model is accepted: the histories it has are kept (the
-    shear force always), values the model keeps and the snapshot lacks start at zero (a
-    warning says which are dropped when the snapshot has more).
-    """
-    from taichi_cbr.engine.simulation import BufferOverflowError
-
-    if snap.get("format") not in READABLE_SNAPSHOT_FORMATS:
-        raise ValueError(f"not a taichi_cbr snapshot (format {snap.get('format')!r}, expected one of "
-                         f"{READABLE_SNAPSHOT_FORMATS})")
-    n = len(snap["ball_radius"])
-    if n > sim._capacity:
-        raise BufferOverflowError(f"snapshot has {n} balls, capacity is {sim._capacity}")
-    s = sim.s
-    hsize = s.history_size
-    model_in_snap = str(snap.get("contact_model", "linear"))
-    if model_in_snap != sim.contact_model.name:
-        names = snap.get("contact_history_names")
-        kept = len(names) if names is not None else 3
-        if kept > hsize:
-            warnings.warn(f"snapshot of contact model {model_in_snap!r} restored into a {sim.contact_model.name!r} "
-                          f"simulation: {kept - hsize} history values per contact are dropped", RuntimeWarning,
-                          stacklevel=3)
-    cap = s.ball_capacity
-
-    def pad(a, shape_tail=()):
-        out = np.zeros((cap,) + shape_tail, dtype=a.dtype)
-        out[:n] = a
-        return out
-
-    for field, key in (("pos", "ball_position"), ("vel", "ball_velocity"), ("omega", "ball_angular_velocity")):
-        getattr(s, field).from_numpy(pad(np.asarray(snap[key], dtype=np.float64), (3,)))
-    for field, key in (("radius", "ball_radius"), ("mass", "ball_mass"), ("inertia", "ball_inertia"),
-                       ("kn", "ball_kn"), ("ks", "ball_ks"), ("mu", "ball_friction")):
-        getattr(s, field).from_numpy(pad(np.asarray(snap[key], dtype=np.float64)))
-    s.cls.from_numpy(pad(np.asarray(snap["ball_class"], dtype=np.int32)))
-    s.ball_id.from_numpy(pad(np.arange(n, dtype=np.int32)))
-    s.index_of_id.from_numpy(pad(np.arange(n, dtype=np.int32)))
-    wall_history = _history(snap, "wall_contact_history", "wall_contact_shear", hsize, (n, sim.MAX_BODIES))
-    s.wall_history.from_numpy(pad(wall_history, wall_history.shape[1:]))
-    s.ball_force_sum.fill(0.0)
-    s.ball_contacts.fill(0)
-    s.force.fill(0.0)
-    s.torque.fill(0.0)
-    sim.n = n
-    sim._critical_cache = None
-    sim.time_s = float(snap["time"])
-    sim.step_count = int(snap["step"])
-    sim._dt = snap.get("dt")
-    sim._gravity = np.asarray(snap["gravity"], dtype=np.float64)
-    r = np.asarray(snap["ball_radius"])
-    sim._r_min = float(r.min()) if n else math.inf
-    sim._r_max = float(r.max()) if n else 0.0
-    # contact history as a full neighbour list in id (= memory) order; the history is read
-    # at each pair's owner entry (smaller id), the partner's entry holds its negative
+    Every pair is listed at both balls, in order of (ball, partner); the history is read at a
+    pair's owner entry (the smaller id), the partner's entry holds its negative."""
     pairs = np.asarray(snap["contact_pairs"], dtype=np.int64).reshape(-1, 2)
-    history = _history(snap, "contact_history", "contact_shear_force", hsize, (len(pairs),))
+    history = history_values(snap, "contact_history", "contact_shear_force", history_size, (len(pairs),))
     owner = np.concatenate([pairs[:, 0], pairs[:, 1]])
     partner = np.concatenate([pairs[:, 1], pairs[:, 0]])
     sh = np.concatenate([history, -history])
     order = np.lexsort((partner, owner))
     owner, partner, sh = owner[order], partner[order], sh[order]
-    start = np.zeros(cap + 1, dtype=np.int32)
+    start = np.zeros(ball_capacity + 1, dtype=np.int32)
     np.add.at(start, owner + 1, 1)
     start = np.cumsum(start).astype(np.int32)
-    if len(owner) > sim.lb.pair_capacity:
-        sim._grow_lists(pair_capacity=int(len(owner) * 1.3) + 16, what="neighbour pairs", needed=len(owner))
-    s.nbr_start.from_numpy(start)
-    nbr = np.zeros(sim.lb.pair_capacity, dtype=np.int32)
-    nbr[: len(partner)] = partner
-    sim.lb.nbr_index.from_numpy(nbr)
-    shr = np.zeros((sim.lb.pair_capacity, hsize))
-    shr[: len(partner)] = sh
-    sim.lb.nbr_history.from_numpy(shr)
-    # walls
-    sim._bodies = [None] * sim.MAX_BODIES
-    roles = list(snap["body_roles"])
-    for b, role in enumerate(roles):
-        if role:
-            sim._bodies[b] = {"role": role, "kn": float(snap["body_kn"][b]), "ks": float(snap["body_ks"][b]),
-                              "friction": float(snap["body_friction"][b])}
-            s.body_kn[b] = float(snap["body_kn"][b])
-            s.body_ks[b] = float(snap["body_ks"][b])
-            s.body_mu[b] = float(snap["body_friction"][b])
-    sim._facets = np.asarray(snap["facet_vertices"], dtype=np.float64).reshape(-1, 3, 3)
-    sim._facet_body = np.asarray(snap["facet_body"], dtype=np.int32)
-    sim._nf = len(sim._facet_body)
-    sim._push_facets()
-    sim._body_velocity = np.asarray(snap["body_velocity"], dtype=np.float64).copy()
-    sim._last_pushed_velocity = None
-    sim.s.wall_slot.fill(-1)
-    sim._n_wall = 0
-    sim._loads_valid = False
-    sim._needs_rebuild = True
+    return start, partner, sh
 
 
 # ------------------------------------------------------------------ editing the ball set
