@@ -192,7 +192,7 @@ def measure(args, threads) -> int:
     data = load_positions(start_state(args, threads))
     n = len(data)
     top = float(np.max(data[:, 2] + data[:, 3]))
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     params = registry.micro_parameters({"contact_model": args.contact_model, **registry.parse_settings(args.settings)})
     sim = Simulation(EngineConfig(dt_s=args.dt, local_damping=args.local_damping,

@@ -4,9 +4,12 @@ Importing the package never calls ``ti.init``; the engine initialises Taichi the
 first time a :class:`~taichi_cbr.engine.Simulation` is created (see
 :mod:`taichi_cbr.engine.runtime`).
 
-Layout: ``engine`` (Taichi state, kernels, stepping), ``contact`` (contact models and
-geometry), ``lab`` (the stages of the virtual test), ``studies`` (sweeps, calibration),
-``io`` (checkpoints, exports, rendering), ``cli``. The flat module names
+Layout, in layers, each importing only from the layers before it: ``core`` (parameter
+declarations, units, Ctrl-C handling), ``contact`` (contact models and geometry), ``engine``
+(Taichi state, kernels, stepping, snapshots, the servo, crushing), ``io`` (checkpoints,
+exports, rendering, run folders), ``lab`` (the stages of the virtual test, the parameter
+registry, the cost estimate), ``studies`` (sweeps, calibration, diagnosis, the report page of an output
+folder), then ``cli`` on top (tests/test_layers.py checks it). The flat module names
 (``taichi_cbr.gradation``, ``taichi_cbr.state``, ...) import as aliases of the modules in
 the sub-packages (:data:`MOVED_MODULES`).
 """
@@ -27,7 +30,10 @@ MOVED_MODULES = {
     "walls": "lab.walls", "params": "lab.params", "virtual_test": "lab.virtual_test",
     "executor": "studies.executor", "sweep": "studies.sweep", "calibration": "studies.calibration",
     "render": "io.render", "export": "io.export", "checkpoint": "io.checkpoint", "files": "io.files",
-    "progress": "io.progress",
+    "progress": "io.progress", "run_folder": "io.run_folder",
+    "declarations": "core.declarations", "units": "core.units", "interrupts": "core.interrupts",
+    "snapshot_check": "engine.snapshot_check", "registry": "lab.registry", "estimate": "lab.estimate",
+    "report": "studies.report",
 }
 
 

@@ -115,7 +115,7 @@ def _cmd_cbr(args) -> int:
     from taichi_cbr.lab.cbr import format_number, compute_cbr
     from taichi_cbr.lab.recording import read_recording
 
-    from taichi_cbr.units import IMPLAUSIBLE_CBR_PERCENT
+    from taichi_cbr.core.units import IMPLAUSIBLE_CBR_PERCENT
 
     try:
         rec = read_recording(args.recording, force_unit=args.force_unit, depth_unit=args.depth_unit)
@@ -207,7 +207,7 @@ def _add_physics_args(p) -> None:
 
 def _physics(args, params):
     """``params`` with --contact-model and --set applied (ValueError with the name and range)."""
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     parsed = registry.parse_settings(args.settings)
     for flag, attr, field in RUN_MICRO_FLAGS:  # one parameter, two values: say which, run neither
@@ -228,7 +228,7 @@ def _physics(args, params):
 def _settings_protocol(args):
     """The preset's FormingProtocol with the forming options of --set (calibrate, validate: the
     crushing parameters, which these commands do not apply, are refused)."""
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     settings = registry.parse_settings(args.settings)
     crushing = registry.split_by_group(settings).get("crushing")
@@ -331,7 +331,7 @@ def _add_crushing_args(p) -> None:
     """--crushing-sigma0 (turns crushing on) and --crushing-weibull-m; the other crushing
     parameters keep the defaults of taichi_cbr.engine.crushing.CrushingConfig, whose fields are
     declared there with their units and ranges."""
-    from taichi_cbr.declarations import declarations
+    from taichi_cbr.core.declarations import declarations
     from taichi_cbr.engine.crushing import CrushingConfig  # numpy only
 
     spec = declarations(CrushingConfig)
@@ -349,7 +349,7 @@ def _add_crushing_args(p) -> None:
 def _crushing_from_args(args, seed: int):
     """The CrushingConfig of --crushing-sigma0 / --crushing-weibull-m and the crushing names of
     --set (None without any of them)."""
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     settings = registry.parse_settings(args.settings)
     base = None
@@ -372,7 +372,7 @@ def _forming_protocol(args):
     """The preset's FormingProtocol with the forming options given on the command line."""
     from taichi_cbr.lab.specimen import get_protocol
 
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     overrides = {name: value for name, value in (("forming_friction", args.forming_friction),
                                                  ("compaction", args.compaction),
@@ -391,7 +391,7 @@ def _forming_protocol(args):
 # allowed ranges of the run's plain numbers that are not micro-parameters (those are declared in the
 # parameter registry and checked by MicroParameters): (flag, attribute, low, high, low_open, unit)
 RUN_RANGES = (
-    ("--speed", "speed", 0.0, math.inf, True, "mm/s"),  # its upper bound depends on the time step (estimate.py)
+    ("--speed", "speed", 0.0, math.inf, True, "mm/s"),  # its upper bound depends on the time step (lab/estimate.py)
     ("--surcharge-mass", "surcharge_mass", 0.0, 50.0, False, "kg"),
     ("--snapshot-interval", "snapshot_interval", 0.0, 10.0, True, "s"),
     ("--threads", "threads", 1, 1024, False, ""),
@@ -402,7 +402,7 @@ RUN_RANGES = (
 
 def _check_out_dir(path) -> None:
     """--out is, or can be made, a writable folder (an OutDirError, a ValueError, names it)."""
-    from taichi_cbr.run_folder import check_out_dir
+    from taichi_cbr.io.run_folder import check_out_dir
 
     check_out_dir(path)
 
@@ -464,7 +464,7 @@ def _cmd_run(args) -> int:
 
             porosity = args.porosity if args.porosity is not None else default_porosity(args.specimen, args.preset)
             spec = named_specimen(args.specimen, porosity=porosity)
-        from taichi_cbr import registry
+        from taichi_cbr.lab import registry
 
         params = _physics(args, MicroParameters(**given))
         groups = registry.split_by_group(registry.parse_settings(args.settings))
@@ -483,7 +483,7 @@ def _cmd_run(args) -> int:
         protocol = _forming_protocol(args)
         crushing = _crushing_from_args(args, args.seed)
         estimate = _estimate_run(args, spec, params, penetration, protocol)
-        from taichi_cbr.run_folder import check_out_dir
+        from taichi_cbr.io.run_folder import check_out_dir
 
         check_out_dir(args.out)
     except ValueError as exc:
@@ -539,7 +539,7 @@ def _run_parallel_specimens(args, spec, protocol, params, given_names, penetrati
     except (FormingError, ValueError) as exc:
         raise _CLIError(str(exc)) from None
     print("\n".join(summary_lines(result)))
-    from taichi_cbr.report import write_report
+    from taichi_cbr.studies.report import write_report
 
     for k, seed in enumerate(seeds):
         write_report(specimen_folder(args.out, k, seed))
@@ -549,7 +549,7 @@ def _run_parallel_specimens(args, spec, protocol, params, given_names, penetrati
 
 def _estimate_run(args, spec, params, penetration, protocol):
     """Estimate the run's cost, print it, and refuse what cannot (or may not without --yes) run."""
-    from taichi_cbr.estimate import check_run, estimate_penetration, estimate_run
+    from taichi_cbr.lab.estimate import check_run, estimate_penetration, estimate_run
 
     if spec is not None:
         est = estimate_run(spec, protocol, params, penetration)
@@ -994,7 +994,7 @@ def _cmd_sweep(args) -> int:
     from taichi_cbr.studies.executor import ExecutorError, get_executor
     from taichi_cbr.studies.sweep import build_grid, run_sweep
 
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     axes = {"specimen": args.specimen, "porosity": args.porosity or [None], "seed": args.seeds,
             "ball_stiffness": args.stiffness, "ball_friction": args.friction, "wall_stiffness": args.wall_stiffness,
@@ -1023,7 +1023,7 @@ def _cmd_sweep(args) -> int:
 
 
 # ---------------------------------------------------------------------------
-# report (taichi_cbr.report)
+# report (taichi_cbr.studies.report)
 # ---------------------------------------------------------------------------
 
 
@@ -1044,7 +1044,7 @@ def _add_report_parser(subparsers) -> None:
 
 def _write_report(folder):
     """Write folder/report.html and print its path; a folder it cannot be built from is a CLI error."""
-    from taichi_cbr.report import ReportError, write_report
+    from taichi_cbr.studies.report import ReportError, write_report
 
     try:
         path = write_report(folder)
@@ -1090,7 +1090,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_parameters(args) -> int:
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     print(registry.listing())
     return 0
@@ -1122,7 +1122,7 @@ def main(argv=None) -> int:
     """
     import warnings
 
-    from taichi_cbr import interrupts
+    from taichi_cbr.core import interrupts
 
     interrupts.install()
     try:

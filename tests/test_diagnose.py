@@ -158,7 +158,7 @@ def test_null_seeds_meet_the_recordings_envelope_where_one_held_out_seed_sets_th
 
 
 def test_candidate_table_declares_parameter_range_stage_signature_and_fit():
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
     from taichi_cbr.lab.specimen import get_protocol
 
     fast = get_protocol("fast")

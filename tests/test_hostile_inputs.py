@@ -210,7 +210,7 @@ def test_costly_runs_need_yes(tmp_path, capsys, argv):
 
 
 def test_estimate_follows_the_engine_time_step_and_yes_lifts_only_the_confirmation():
-    from taichi_cbr.estimate import RunRefused, check_run, estimate_run
+    from taichi_cbr.lab.estimate import RunRefused, check_run, estimate_run
     from taichi_cbr.lab.gradation import named_specimen
     from taichi_cbr.lab.params import MicroParameters
     from taichi_cbr.lab.penetration import PenetrationConfig

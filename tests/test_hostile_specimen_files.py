@@ -1,6 +1,6 @@
 """Hostile specimen files: a specimen.npz no forming can have written is refused when it is read,
 before any simulation, with one sentence naming the file, the ball, the value and the allowed range
-(taichi_cbr.snapshot_check.validate_formed_specimen, validate_snapshot; io.checkpoint.load_checkpoint).
+(taichi_cbr.engine.snapshot_check.validate_formed_specimen, validate_snapshot; io.checkpoint.load_checkpoint).
 
 One tiny specimen is formed per module (single-9.5, preset tiny: ~5 s) and saved as
 run_virtual_cbr saves specimen.npz; each test damages a copy. No test relies on the packing's
@@ -19,7 +19,7 @@ import pytest
 from taichi_cbr import __version__
 from taichi_cbr.cli import main
 from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from taichi_cbr.snapshot_check import (OVERLAP_LIMIT, POROSITY_TOLERANCE, WALL_TOLERANCE, validate_formed_specimen,
+from taichi_cbr.engine.snapshot_check import (OVERLAP_LIMIT, POROSITY_TOLERANCE, WALL_TOLERANCE, validate_formed_specimen,
                                        worst_overlap)
 
 

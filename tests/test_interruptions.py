@@ -16,7 +16,7 @@ import pytest
 
 from taichi_cbr.io.checkpoint import load_checkpoint
 from taichi_cbr.lab.recording import read_recording
-from taichi_cbr.run_folder import MANIFEST, read_manifest
+from taichi_cbr.io.run_folder import MANIFEST, read_manifest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 RUN = ["run", "--specimen", "single-9.5", "--preset", "tiny", "--porosity", "0.55", "--speed", "50", "--threads", "1",
@@ -148,7 +148,7 @@ def test_a_ctrl_c_swallowed_by_a_library_is_raised_again():
     in about fifteen tries at 1.05 s) is raised again at the next check (engine.runtime after ti.init)."""
     import signal
 
-    from taichi_cbr import interrupts
+    from taichi_cbr.core import interrupts
 
     previous = signal.getsignal(signal.SIGINT)
     try:

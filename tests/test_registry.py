@@ -1,13 +1,13 @@
-"""The parameter registry (taichi_cbr.registry), --set and --contact-model, end to end on tiny runs."""
+"""The parameter registry (taichi_cbr.lab.registry), --set and --contact-model, end to end on tiny runs."""
 
 import json
 
 import numpy as np
 import pytest
 
-from taichi_cbr import registry
+from taichi_cbr.lab import registry
 from taichi_cbr.cli import main
-from taichi_cbr.declarations import STAGES
+from taichi_cbr.core.declarations import STAGES
 from taichi_cbr.lab.params import MicroParameters
 
 

@@ -11,7 +11,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from taichi_cbr import __version__, report
+from taichi_cbr import __version__
+from taichi_cbr.studies import report
 from taichi_cbr.studies.calibration import calibrate, validate
 from taichi_cbr.lab.cbr import compute_cbr
 from taichi_cbr.cli import main

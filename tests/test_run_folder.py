@@ -9,7 +9,7 @@ import pytest
 from conftest import make_snapshot
 from taichi_cbr.io.checkpoint import load_checkpoint, save_checkpoint
 from taichi_cbr.lab.recording import read_recording, write_curve_csv
-from taichi_cbr.run_folder import MANIFEST, OutDirError, check_out_dir, claim_run_folder, read_manifest
+from taichi_cbr.io.run_folder import MANIFEST, OutDirError, check_out_dir, claim_run_folder, read_manifest
 
 
 def test_same_configuration_resumes_another_is_moved_aside(tmp_path):

@@ -25,7 +25,7 @@ import taichi as ti
 from taichi_cbr.contact.base import ContactModel, vec3
 from taichi_cbr.contact.common import coulomb_limit, viscous_damping_coefficient
 from taichi_cbr.contact.linear import linear_slip_contact
-from taichi_cbr.declarations import check_declared, declared
+from taichi_cbr.core.declarations import check_declared, declared
 
 
 @dataclass(frozen=True)

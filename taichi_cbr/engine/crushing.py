@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from taichi_cbr.declarations import check_declared, declarations, declared
+from taichi_cbr.core.declarations import check_declared, declarations, declared
 from taichi_cbr.engine import portable_math
 
 
@@ -63,9 +63,9 @@ _INTEGER_FIELDS = ("check_interval_steps", "seed")
 @dataclass(frozen=True)
 class CrushingConfig:
     """Settings of particle crushing (module docstring). Every field is declared with its unit,
-    allowed values and stage (:mod:`taichi_cbr.declarations`; listed by
+    allowed values and stage (:mod:`taichi_cbr.core.declarations`; listed by
     ``declarations(CrushingConfig)``); a value out of range is a ValueError naming the field and
-    the range. The fields are not registered in :mod:`taichi_cbr.registry` (``--set`` does not
+    the range. The fields are not registered in :mod:`taichi_cbr.lab.registry` (``--set`` does not
     route them; ``taichi-cbr run`` takes ``--crushing-sigma0`` and ``--crushing-weibull-m``).
 
     sigma0_Pa: the default (20 MPa at 10 mm) is of the order of the tensile strength of rock

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from taichi_cbr.interrupts import raise_if_swallowed
+from taichi_cbr.core.interrupts import raise_if_swallowed
 
 _STATE: dict = {"arch": None, "threads": None}
 

@@ -1,2 +1,2 @@
 """Files: checkpoints, exports for ParaView and pandas, off-screen rendering, atomic
-writes and progress display."""
+writes, progress display and the run folder a command owns."""

@@ -49,17 +49,17 @@ def save_checkpoint(path, snapshot: dict, metadata: dict | None = None) -> Path:
 def load_checkpoint(path) -> tuple[dict, dict]:
     """Return ``(snapshot, metadata)`` from a file written by :func:`save_checkpoint`.
 
-    Every array is checked before it is returned (:func:`taichi_cbr.snapshot_check.validate_snapshot`:
+    Every array is checked before it is returned (:func:`taichi_cbr.engine.snapshot_check.validate_snapshot`:
     keys, shapes, finite values, ranges). Raises :class:`CheckpointError` with the path and the
     problem: no such file, a folder, not an ``.npz``, an ``.npz`` that is no taichi_cbr checkpoint
     (no ``meta_json``), a single array (an ``.npy``, perhaps renamed), Python objects inside (never
     loaded), or an invalid snapshot. A formed specimen (metadata with ``forming``, not a layer
     checkpoint) is checked against its metadata too
-    (:func:`taichi_cbr.snapshot_check.validate_formed_specimen`: radii in their size classes, every
+    (:func:`taichi_cbr.engine.snapshot_check.validate_formed_specimen`: radii in their size classes, every
     ball inside the mould, no coincident or deeply overlapping balls, the recorded porosity), so a
     file no forming can have written is refused before any simulation starts.
     """
-    from taichi_cbr.snapshot_check import SnapshotInvalid, validate_formed_specimen, validate_snapshot
+    from taichi_cbr.engine.snapshot_check import SnapshotInvalid, validate_formed_specimen, validate_snapshot
 
     path = Path(path)
     hint = "give a specimen.npz written by 'taichi-cbr run'"
@@ -115,7 +115,7 @@ def load_checkpoint(path) -> tuple[dict, dict]:
     if "body_roles" in snap:
         snap["body_roles"] = [str(r) for r in snap["body_roles"]]
     if isinstance(metadata, dict):
-        from taichi_cbr.run_folder import foreign_file_warning
+        from taichi_cbr.io.run_folder import foreign_file_warning
 
         warning = foreign_file_warning(path, metadata.get("run_id"))
         if warning:

@@ -1,3 +1,4 @@
 """The virtual laboratory, one module per stage of the test: gradation and particle counts,
-placement, specimen forming, surcharge and penetration, the host-side servo, the CBR
-arithmetic, lab recordings, the mould's walls, micro-parameters and the whole virtual test."""
+placement, specimen forming, surcharge and penetration, the CBR arithmetic, lab recordings and
+their facts, the mould's walls, micro-parameters and their registry, the cost estimate of a run
+and the whole virtual test (the stress servo of a wall is the engine's, engine/servo.py)."""

@@ -6,7 +6,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 
-from taichi_cbr.declarations import check_declared, declared
+from taichi_cbr.core.declarations import check_declared, declared
 
 CONTACT_MODEL_NAMES = ("linear", "rolling", "hertz")  # taichi_cbr.contact.MODELS
 #: the contact model of a run unless told otherwise: linear spheres with rolling resistance, the
@@ -79,7 +79,7 @@ class MicroParameters:
     def contact_parameters(self):
         """The contact model's parameter object (its defaults where :attr:`contact` is silent)."""
         from taichi_cbr.contact import model_class
-        from taichi_cbr.declarations import declarations
+        from taichi_cbr.core.declarations import declarations
 
         cls = model_class(self.contact_model).Parameters
         known = declarations(cls)

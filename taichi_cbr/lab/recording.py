@@ -7,7 +7,7 @@ holds penetration depth in **mm** and force on the piston in **kN**, whatever th
 Accepted column names (case-insensitive, surrounding spaces ignored): a depth column
 ``depth``, ``penetration`` or ``penetration_depth`` and a force column ``force``, ``load``
 or ``penetration_force``, each bare or with a unit (``depth_mm``, ``Depth (in)``,
-``force_N``, ``Force (kN)``, ``load [lbf]``; see :func:`taichi_cbr.units.parse_column`).
+``force_N``, ``Force (kN)``, ``load [lbf]``; see :func:`taichi_cbr.core.units.parse_column`).
 Depth units: mm, in; force units: N, kN, kgf, lbf.  Units given to :func:`read_recording`
 (``--force-unit``, ``--depth-unit``) win over the header's.  A column without a unit is
 read as mm / kN unless that is implausible: depths that end below 0.5 are read as inches,
@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from taichi_cbr import units as _units
+from taichi_cbr.core import units as _units
 from taichi_cbr.io.files import publish
 from taichi_cbr.lab.cbr import STANDARDS, format_number, validate_curve
 
@@ -312,7 +312,7 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
     force_arr = np.array(forces, dtype=float)
     unit_info = _resolve_units(path, depth_arr, force_arr, depth_name, force_name, given_depth, given_force,
                                header_depth_unit, header_force_unit, detect_units, notes)
-    from taichi_cbr.run_folder import foreign_file_warning
+    from taichi_cbr.io.run_folder import foreign_file_warning
 
     foreign = foreign_file_warning(path, comments.get("run_id"))
     if foreign:

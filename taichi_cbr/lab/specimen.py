@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taichi_cbr.declarations import check_declared, declared
+from taichi_cbr.core.declarations import check_declared, declared
 from taichi_cbr.lab import walls
 from taichi_cbr.io.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from taichi_cbr.engine.config import EngineConfig
@@ -160,7 +160,7 @@ class FormingProtocol:
     height_tolerance_m: float | None = None
     verlet_skin_fraction: float = 0.3
     top_up_rounds: int = 8
-    # declared (taichi_cbr.declarations) but not registered in taichi_cbr.registry: --set, sweeps
+    # declared (taichi_cbr.core.declarations) but not registered in taichi_cbr.lab.registry: --set, sweeps
     # and calibration route only the micro and contact groups so far
     compaction: str = declared("stress", unit="", stage="forming", choices=COMPACTION_MODES,
                                doc="layer compaction: stress (servo capped at compaction_stress_cap_Pa) or height "
@@ -368,7 +368,7 @@ class _Former:
         self.rng = np.random.default_rng(seed)
         self.seed = seed
         self.checkpoint_dir = None
-        self.run_id = None  # the run folder's run id, kept in the layer checkpoints (run_folder.py)
+        self.run_id = None  # the run folder's run id, kept in the layer checkpoints (io/run_folder.py)
         self.resumed_from_layer = 0
         self.observer = observer
         self.progress = Progress(progress)
@@ -777,7 +777,7 @@ def form_specimen(spec: SpecimenSpec, protocol: FormingProtocol | str = "fast", 
     With ``checkpoint_dir`` each finished layer is saved there (``forming_layer<k>.npz``) and
     a new call with the same inputs resumes after the last saved layer, continuing exactly as
     the interrupted run would have (the engine and the random generator are restored).
-    ``run_id``: the run folder's id (:mod:`taichi_cbr.run_folder`), kept in every layer checkpoint.
+    ``run_id``: the run folder's id (:mod:`taichi_cbr.io.run_folder`), kept in every layer checkpoint.
 
     Raises :class:`FormingError` when a layer's balls do not fit in their generation zone or
     the compaction stalls above the target height (porosity too low for the packing).

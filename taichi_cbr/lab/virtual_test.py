@@ -3,7 +3,7 @@
 ``run_virtual_cbr(...)`` writes into ``out_dir``:
 
 * ``manifest.json`` - written first: the run id, the configuration and its key, the attempts
-  (:mod:`taichi_cbr.run_folder`: outputs of another configuration are moved to
+  (:mod:`taichi_cbr.io.run_folder`: outputs of another configuration are moved to
   ``superseded/<run id>/`` first, and every output carries the run id),
 * ``specimen.npz`` - checkpoint of the formed specimen (reusable with ``--specimen-file``),
 * ``forming_layer<k>.npz`` - checkpoint after each formed layer: running the same command
@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from taichi_cbr import __version__, registry
+from taichi_cbr import __version__
+from taichi_cbr.lab import registry
 from taichi_cbr.lab.cbr import STANDARDS, compute_cbr
 from taichi_cbr.io.checkpoint import load_checkpoint, save_checkpoint
 from taichi_cbr.lab.gradation import SpecimenSpec
@@ -135,7 +136,7 @@ def _parameter_sources(params: MicroParameters, given, otherwise: str) -> dict:
 def _check_formed_specimen(path, meta) -> None:
     """Refuse a checkpoint that is not a formed specimen (a layer checkpoint, another file's metadata)."""
     from taichi_cbr.io.checkpoint import CheckpointError
-    from taichi_cbr.snapshot_check import FORMED_SPECIMEN_KEYS
+    from taichi_cbr.engine.snapshot_check import FORMED_SPECIMEN_KEYS
 
     if isinstance(meta, dict) and "layer" in meta and "key" in meta:
         raise CheckpointError(
@@ -214,7 +215,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     """
     from taichi_cbr.engine.simulation import Simulation
 
-    from taichi_cbr.run_folder import claim_run_folder, file_sha256
+    from taichi_cbr.io.run_folder import claim_run_folder, file_sha256
 
     out = Path(out_dir)
     protocol = get_protocol(preset) if isinstance(preset, str) else preset

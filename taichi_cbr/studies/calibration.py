@@ -1028,7 +1028,7 @@ def load_calibrated_params(paths, base=None):
     base = base or MicroParameters()
     per_class: dict[float, float] = {}
     scalars: dict = {}
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     fields = (set(base.to_dict()) - {"contact_parameters"}) | set(registry.entries())
     for p in paths:

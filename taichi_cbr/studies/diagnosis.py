@@ -32,7 +32,7 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    the scatter for the next test. Else: the
    baseline misfit is consistent with chi^2_n (tail probability >= 0.01): "within the simulation's
    scatter"; otherwise "none of my candidates explains it" with a description of the residual.
-5. **Report**: ``diagnosis.json`` + ``report.html`` (:func:`taichi_cbr.report.write_diagnosis_report`),
+5. **Report**: ``diagnosis.json`` + ``report.html`` (:func:`taichi_cbr.studies.report.write_diagnosis_report`),
    ``diagnosis.png``, a summary on the terminal.
 """
 
@@ -662,7 +662,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                    "reaches on it (a candidate must beat the largest, and accept_delta_bic, to be accepted)"}
     files = {}
     if out is not None:
-        from taichi_cbr.report import write_diagnosis_report
+        from taichi_cbr.studies.report import write_diagnosis_report
 
         if plot:
             _plot(out / "diagnosis.png", lab, env, best, model_after, verdict, spec.name)

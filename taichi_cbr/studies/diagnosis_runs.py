@@ -252,8 +252,8 @@ class Runs:
 
 def _penetration_cost(setup: RunSetup) -> float:
     """Relative cost of penetrating with ``setup``: estimated steps x the contact model's cost per step
-    (:mod:`taichi_cbr.estimate`), x 2 with crushing."""
-    from taichi_cbr.estimate import MODEL_STEP_COST, estimate_run
+    (:mod:`taichi_cbr.lab.estimate`), x 2 with crushing."""
+    from taichi_cbr.lab.estimate import MODEL_STEP_COST, estimate_run
 
     est = estimate_run(setup.spec, setup.protocol, setup.params, setup.penetration)
     return est.penetration_steps * MODEL_STEP_COST.get(setup.params.contact_model, 1.0) * (

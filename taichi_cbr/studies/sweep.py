@@ -88,7 +88,7 @@ SWEEP_AXES = {
     "speed_mm_s": None,  # None = the quasi-static default (PenetrationConfig.speed_m_s)
     "contact_model": DEFAULT_CONTACT_MODEL,
 }
-# besides these, any name of the parameter registry (taichi_cbr.registry) is a sweep parameter
+# besides these, any name of the parameter registry (taichi_cbr.lab.registry) is a sweep parameter
 
 RESULT_COLUMNS = ("status", "cbr_percent", "cbr_2_5_percent", "cbr_5_0_percent", "force_2_5_kN", "force_5_kN",
                   "force_8_kN", "static_fraction", "linearity_r2", "n_balls", "porosity_formed",
@@ -111,7 +111,7 @@ def task_inputs(task: dict):
     t = {**SWEEP_AXES, **task}
     porosity = t["porosity"] if t["porosity"] is not None else default_porosity(t["specimen"], t["preset"])
     spec = named_specimen(t["specimen"], porosity=porosity)
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     params = MicroParameters(ball_stiffness_N_per_m=t["ball_stiffness"], ball_friction=t["ball_friction"],
                              wall_stiffness_N_per_m=t["wall_stiffness"], wall_friction=t["wall_friction"])
@@ -135,7 +135,7 @@ def forming_task_of(task: dict) -> dict | None:
     its micro-parameters (ball and wall values, contact model and its parameters) from
     ``form_with`` alone, the defaults of :data:`SWEEP_AXES` for the others.
     """
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     over = task.get(FORM_WITH)
     if not over:
@@ -179,7 +179,7 @@ def build_grid(axes: dict, base: dict | None = None) -> list[dict]:
 
     The order is that of :func:`itertools.product` over the axes in the order given.
     """
-    from taichi_cbr import registry
+    from taichi_cbr.lab import registry
 
     known = set(registry.entries())
     unknown = [k for k in list(axes) + list(base or {}) if k not in SWEEP_AXES and k not in known and k != FORM_WITH]

@@ -1,6 +1,6 @@
 """The parameter registry: every micro-parameter and switch of a run, declared once.
 
-Each entry comes from a declared field (:func:`taichi_cbr.declarations.declared`) of one of
+Each entry comes from a declared field (:func:`taichi_cbr.core.declarations.declared`) of one of
 the run's parameter objects, with its unit, allowed values, default and the stage it acts in:
 
 * ``micro``: :class:`~taichi_cbr.lab.params.MicroParameters` (ball and wall stiffness and
@@ -23,13 +23,13 @@ import dataclasses
 import difflib
 from collections.abc import Iterable, Mapping
 
-from taichi_cbr.declarations import Declaration, declarations
+from taichi_cbr.core.declarations import Declaration, declarations
 
 
 @dataclasses.dataclass(frozen=True)
 class Entry:
     """One registered parameter: ``name`` (what a user types), the ``group`` it belongs to,
-    its :class:`~taichi_cbr.declarations.Declaration` and its default."""
+    its :class:`~taichi_cbr.core.declarations.Declaration` and its default."""
 
     name: str
     group: str

@@ -4,7 +4,7 @@ choices, the stage of the test it acts in and a one-line description.
 Every parameter object of a run (:class:`~taichi_cbr.lab.params.MicroParameters`, the contact
 models' parameters, the forming and penetration options) declares its fields with
 :func:`declared`; :func:`check_declared` validates an instance from those declarations, and
-the parameter registry (:mod:`taichi_cbr.registry`) lists them for the CLI (``--set``),
+the parameter registry (:mod:`taichi_cbr.lab.registry`) lists them for the CLI (``--set``),
 calibration, sweeps and the diagnosis.
 
 Stages: ``"forming"`` (acts while the specimen is made), ``"penetration"`` (surcharge and
