@@ -9,7 +9,7 @@ Writes into benchmarks/data/ (or ``--out``), for each N:
   ``taichi_cbr.lab.placement.place_random_nonoverlapping`` in the 150 mm cylinder, between the floor
   and the height at which they fill 30 % of it;
 * ``bed_<N>_cyl.txt``: the same balls settled under gravity by the package's engine
-  (``settle.py --write-state``, the benchmark's walls and contacts): a fall with viscous normal
+  (the workload of ``settle_workload.py``: the benchmark's walls and contacts): a fall with viscous normal
   damping 0.3 and no local damping at dt = 1.5e-6 s, 150000 steps for N <= 2000 and 300000
   above (0.225 s / 0.45 s), then, started again at rest, 50000 steps with the benchmark's own
   settings (local damping 0.7, dt = 2e-6 s).
@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
 DATA_DIR = HERE / "data"
 DEFAULT_SEED = 12345
 CYLINDER_RADIUS_M = 0.075
@@ -89,26 +90,23 @@ def make_settle(n: int, seed: int, out: Path) -> Path:
 
 
 def make_bed(n: int, seed: int, out: Path, threads: int | None = None, arch: str = "cpu") -> Path:
-    import settle  # benchmarks/settle.py, beside this file
+    from settle_workload import contacts_line, load_positions, make_simulation, run_timed, write_state
 
     start = start_state_path("settle", n, seed, out=out)
     path = out / file_name("bed", n, seed)
     fallen = path.with_name(f"{path.name}.fall{os.getpid()}")
-    calm = path.with_name(f"{path.name}.calm{os.getpid()}")
-    common = ["--arch", arch] + (["--threads", str(threads)] if threads is not None else [])
     fall_steps, calm_steps = fall_steps_for(n), CALM_STEPS
     print(f"make_start_states: settling {start.name} ({fall_steps} + {calm_steps} steps) -> {path.name}",
           file=sys.stderr)
-    settle.main(["--positions", str(start), "--steps", str(fall_steps), "--write-state", str(fallen),
-                 "--dt", str(FALL_DT_S), "--local-damping", "0", "--normal-damping", str(FALL_NORMAL_DAMPING)]
-                + common)
-    settle.main(["--positions", str(fallen), "--steps", str(calm_steps), "--write-state", str(calm)] + common)
-    lines = calm.read_text().splitlines(keepends=True)
-    lines[0] = (f"# bed-{n} cyl from {start.name}: {fall_steps} steps of {FALL_DT_S:g} s with viscous normal "
-                f"damping {FALL_NORMAL_DAMPING:g} and no local damping, then at rest {calm_steps} steps with the "
-                f"benchmark's settings: " + lines[0].split("settle.py ", 1)[-1])
-    calm.write_text("".join(lines))
-    os.replace(calm, path)
+    sim, _ = make_simulation(load_positions(start), dt_s=FALL_DT_S, local_damping=0.0,
+                             normal_damping=FALL_NORMAL_DAMPING, arch=arch, threads=threads)
+    run_timed(sim, fall_steps)
+    write_state(fallen, sim, f"{n} balls after the fall")  # the calm starts at rest from the file's digits
+    sim, _ = make_simulation(load_positions(fallen), arch=arch, threads=threads)
+    run_timed(sim, calm_steps)
+    write_state(path, sim, f"bed-{n} cyl from {start.name}: {fall_steps} steps of {FALL_DT_S:g} s with viscous normal "
+                           f"damping {FALL_NORMAL_DAMPING:g} and no local damping, then at rest {calm_steps} steps with "
+                           f"the benchmark's settings: {contacts_line(sim)}")
     fallen.unlink()
     return path
 

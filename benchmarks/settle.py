@@ -10,7 +10,8 @@ same balls settled into a bed. Both start states are files with lines ``x y z r`
 ``#`` comments, benchmarks/data/settle_<n>_cyl.txt and bed_<n>_cyl.txt, made by
 benchmarks/make_start_states.py from the seed on first use; ``--positions FILE`` reads any other.
 ``--write-state FILE`` writes the final state in the same format, and ``--dt``, ``--local-damping``,
-``--normal-damping`` change the engine settings (make_start_states.py settles the beds with them).
+``--normal-damping`` change the engine settings. The workload itself is benchmarks/settle_workload.py
+(make_start_states.py settles the beds with it, at other settings).
 The last line printed is one JSON object.
 """
 
@@ -22,26 +23,10 @@ import os
 import sys
 import time
 
-import numpy as np
-
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
 
-
-def load_positions(path: str) -> np.ndarray:
-    data = np.loadtxt(path, comments="#", ndmin=2)
-    if data.shape[1] != 4:
-        raise SystemExit(f"{path}: expected lines 'x y z r' (4 columns), got {data.shape[1]}")
-    return data
-
-
-def write_state(path: str, sim, header: str) -> None:
-    """Write the balls of ``sim`` as lines ``x y z r`` [m] (%.9e, stable-id order) after ``# header``."""
-    snap = sim.snapshot()
-    data = np.column_stack([snap["ball_position"], snap["ball_radius"]])
-    tmp = f"{path}.tmp{os.getpid()}"
-    np.savetxt(tmp, data, fmt="%.9e", header=header, comments="# ")
-    os.replace(tmp, path)
+from settle_workload import contacts_line, load_positions, make_simulation, run_timed, write_state  # noqa: E402
 
 
 def start_state(args, threads=None) -> str:
@@ -185,36 +170,14 @@ def compare(args, argv: list) -> int:
 
 def measure(args, threads) -> int:
     t_start = time.perf_counter()
-    from taichi_cbr.lab import walls
-    from taichi_cbr.engine.config import EngineConfig
-    from taichi_cbr.engine.simulation import Simulation
-
     data = load_positions(start_state(args, threads))
     n = len(data)
-    top = float(np.max(data[:, 2] + data[:, 3]))
-    from taichi_cbr.lab import registry
-
-    params = registry.micro_parameters({"contact_model": args.contact_model, **registry.parse_settings(args.settings)})
-    sim = Simulation(EngineConfig(dt_s=args.dt, local_damping=args.local_damping,
-                                  normal_damping_ratio=args.normal_damping, gravity_m_s2=(0.0, 0.0, -9.81),
-                                  contact_model=params.contact_model, contact_parameters=params.contact_parameters()),
-                     ball_capacity=n, arch=args.arch, threads=threads)
-    sim.add_wall_body("base", walls.disc(0.0751 / np.cos(np.pi / 64), 0.0, 64), kn=1e7, ks=1e7, friction=0.7)
-    sim.add_wall_body("mould", walls.cylinder_side(0.075, -0.001, top + 0.01, 64), kn=1e7, ks=1e7, friction=0.7)
-    # wall stiffness 1e7 with the series rule would halve it; the workload asks for a 1e7 contact,
-    # so wall and ball both get 2e7 (series 1e7)
-    sim.remove_wall_body("base")
-    sim.remove_wall_body("mould")
-    sim.add_wall_body("base", walls.disc(0.0751 / np.cos(np.pi / 64), 0.0, 64), kn=1e15, ks=1e15, friction=0.7)
-    sim.add_wall_body("mould", walls.cylinder_side(0.075, -0.001, top + 0.01, 64), kn=1e15, ks=1e15, friction=0.7)
-    sim.add_balls(data[:, :3], data[:, 3], density_kg_m3=2700.0, kn=2e7, ks=2e7, friction=0.5)
-    t0 = time.perf_counter()
-    sim.run(1)
-    compile_s = time.perf_counter() - t0 + (t0 - t_start)
-    t0, c0 = time.perf_counter(), time.process_time()
-    sim.run(args.steps - 1)
-    wall_s = time.perf_counter() - t0
-    cpu_s = time.process_time() - c0  # CPU time of all this process's threads: less sensitive to a busy machine
+    sim, params = make_simulation(data, dt_s=args.dt, local_damping=args.local_damping,
+                                  normal_damping=args.normal_damping, arch=args.arch, threads=threads,
+                                  contact_model=args.contact_model, settings=args.settings)
+    set_up_s = time.perf_counter() - t_start
+    first_s, wall_s, cpu_s = run_timed(sim, args.steps)
+    compile_s = set_up_s + first_s
     steps = args.steps - 1
     result = {
         "n": n, "start": "file" if args.positions else args.start, "steps": steps, "threads": args.threads,
@@ -230,8 +193,7 @@ def measure(args, threads) -> int:
     }
     if args.write_state:
         write_state(args.write_state, sim, f"{n} balls after {args.steps} steps of benchmarks/settle.py "
-                    f"(ke={result['kinetic_energy_J']:.6g} J, contacts bb={result['ball_ball_contacts']} "
-                    f"wall={result['ball_wall_contacts']})")
+                    f"{contacts_line(sim)}")
     print(json.dumps(result))
     return 0
 
