@@ -5,7 +5,7 @@ sometimes with decimal commas. :func:`parse_column` reads the unit out of a head
 (``force_N``, ``Force (kN)``, ``load [lbf]``, ``depth in``, ``Depth (mm)``);
 :func:`force_factor_kN` and :func:`depth_factor_mm` convert to the package's units (kN, mm).
 
-Plausibility bounds used when a recording names no unit (:mod:`taichi_cbr.recording`):
+Plausibility bounds used when a recording names no unit (:mod:`taichi_cbr.lab.recording`):
 
 * :data:`INCH_DEPTH_BOUND_MM`: a recording whose depths end below 0.5 is read as inches
   (in mm it would be far too short for a CBR, which needs 2.5 mm; in inches 0.5 in is the

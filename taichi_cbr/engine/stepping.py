@@ -221,7 +221,7 @@ class SteppingKernels:
     @ti.func
     def _servo_step(self, n_wall, dt):
         """After a step: the servo wall's travel, and every SERVO_INTERVAL steps its new velocity
-        from the load of this step (paper eq. 18-23, :func:`laws.servo_wall_speed`), never
+        from the load of this step (paper eq. 18-23, :func:`taichi_cbr.contact.servo_law.servo_wall_speed`), never
         beyond SERVO_TRAVEL_LIMIT along its axis (a plate lands on its target height).
 
         With SERVO_MASS > 0 the wall is a dead weight instead: every step its velocity along the

@@ -16,7 +16,7 @@
 
 Every output then carries the run id (result.json, the ``# run_id:`` comment of curve.csv,
 the metadata of specimen.npz and of the layer checkpoints), and the readers of those files
-(:func:`taichi_cbr.checkpoint.load_checkpoint`, :func:`taichi_cbr.recording.read_recording`)
+(:func:`taichi_cbr.io.checkpoint.load_checkpoint`, :func:`taichi_cbr.lab.recording.read_recording`)
 call :func:`foreign_file_warning`: a file whose run id differs from the manifest beside it is
 reported. ``result.json`` is written last: its presence means a run of this configuration
 finished.

@@ -12,7 +12,7 @@ CONTACT_MODEL_NAMES = ("linear", "rolling", "hertz")  # taichi_cbr.contact.MODEL
 #: the contact model of a run unless told otherwise: linear spheres with rolling resistance, the
 #: crushed-stone default (docs/validation.md, "A virtual crushed stone"); the paper's model is "linear"
 DEFAULT_CONTACT_MODEL = "rolling"
-#: the contact model of a parameter file that names none (files written before models were pluggable)
+#: the contact model of a parameter file that names none (its values are the linear model's)
 UNNAMED_CONTACT_MODEL = "linear"
 
 
@@ -112,8 +112,8 @@ class MicroParameters:
 
     @classmethod
     def from_dict(cls, data: Mapping) -> "MicroParameters":
-        """Inverse of :meth:`to_dict` (also reads dicts of files without the contact model: those
-        were made with the linear model, :data:`UNNAMED_CONTACT_MODEL`)."""
+        """Inverse of :meth:`to_dict`; a dict that names no contact model is read as one of
+        :data:`UNNAMED_CONTACT_MODEL` (the linear model)."""
         d = dict(data)
         d.setdefault("contact_model", UNNAMED_CONTACT_MODEL)
         contact = d.pop("contact_parameters", None) or {}
