@@ -420,36 +420,34 @@ def test_adaptive_skin_shrinks_on_a_resting_packing_without_changing_the_run():
 
 
 def test_adaptive_skin_grows_back_for_short_lived_lists_up_to_skin_fraction():
-    sim = Simulation(EngineConfig(skin_fraction=0.3, list_life_steps=400), ball_capacity=1)
-    sim._skin_fraction = 0.05
-    sim._list_steps = 100  # stale after a quarter of the wanted life: 2x larger (the most per rebuild)
-    sim._adapt_skin()
-    assert math.isclose(sim._skin_fraction, 0.1)
-    sim._list_steps = 150  # 400 / 150 = 2.67, limited to 2x
-    sim._adapt_skin()
-    assert math.isclose(sim._skin_fraction, 0.2)
-    sim._list_steps = 100
-    sim._adapt_skin()
-    assert math.isclose(sim._skin_fraction, 0.3)  # never above skin_fraction
-    sim._list_steps = 300  # within half to twice the wanted life: unchanged
-    sim._adapt_skin()
-    assert math.isclose(sim._skin_fraction, 0.3)
-    sim._list_steps = 800
-    sim._adapt_skin()
-    assert math.isclose(sim._skin_fraction, 0.15)
+    from taichi_cbr.engine.simulation import adapted_skin_fraction
+
+    def adapt(fraction, lived):  # skin_fraction 0.3, a wanted life of 400 steps
+        return adapted_skin_fraction(fraction, lived, 400, 0.3)
+
+    f = adapt(0.05, 100)  # stale after a quarter of the wanted life: 2x larger (the most per rebuild)
+    assert math.isclose(f, 0.1)
+    f = adapt(f, 150)  # 400 / 150 = 2.67, limited to 2x
+    assert math.isclose(f, 0.2)
+    f = adapt(f, 100)
+    assert math.isclose(f, 0.3)  # never above skin_fraction
+    f = adapt(f, 300)  # within half to twice the wanted life: unchanged
+    assert math.isclose(f, 0.3)
+    f = adapt(f, 800)
+    assert math.isclose(f, 0.15)
     with pytest.raises(ValueError, match="list_life_steps"):
         EngineConfig(list_life_steps=5)
 
 
 def test_wanted_list_life_makes_rebuilds_three_percent_of_the_time():
-    sim = Simulation(EngineConfig(), ball_capacity=1)
-    assert sim._wanted_list_life() == 400  # nothing measured yet
-    sim._rebuild_times_s.extend([2.0, 0.003, 0.003])  # the first rebuild compiled the kernels
-    sim._step_times_s.extend([0.5, 1e-4, 1e-4])
-    assert sim._wanted_list_life() == 1000  # 0.003 s / (0.03 x 1e-4 s)
-    sim._step_times_s.extend([1e-9, 1e-9, 1e-9])
-    assert sim._wanted_list_life() == 20000  # bounded
-    assert Simulation(EngineConfig(list_life_steps=50), ball_capacity=1)._wanted_list_life() == 50
+    from taichi_cbr.engine.simulation import wanted_list_life
+
+    assert wanted_list_life([], []) == 400  # nothing measured yet
+    rebuilds = [2.0, 0.003, 0.003]  # the first rebuild compiled the kernels
+    steps = [0.5, 1e-4, 1e-4]
+    assert wanted_list_life(rebuilds, steps) == 1000  # 0.003 s / (0.03 x 1e-4 s)
+    assert wanted_list_life(rebuilds, steps + [1e-9, 1e-9, 1e-9]) == 20000  # bounded
+    assert wanted_list_life(rebuilds, steps, fixed=50) == 50
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -506,7 +504,7 @@ def test_serial_team_and_per_step_kernels_give_identical_trajectories():
     sims = []
     for threshold, per_step in ((10**9, False), (0, False), (0, True)):
         sim = Simulation(EngineConfig(parallel_threshold=threshold), ball_capacity=len(pos))
-        sim._per_step_kernel = per_step
+        sim.one_launch_per_step = per_step
         sim.add_wall_body("base", walls.flat_base(0.05, 0.0), kn=1e8, ks=1e8)
         sim.add_wall_body("plate", walls.disc(0.04, 0.034), kn=1e8, ks=1e8, velocity_m_s=(0.0, 0.0, -0.3))
         sim.add_balls(pos, r, kn=1e5, ks=1e5, friction=0.5)

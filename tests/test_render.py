@@ -243,7 +243,7 @@ def test_observer_thins_long_movies(fake_render, tmp_path):
         obs.observe("s", float(t), make_snapshot, caption=str(t), movie="m")
     # frames at t=0,1,2,3 -> thinned to 0,2 (interval 2) -> 5,7 -> thinned to 0,5 (interval 4)
     assert fake_render == ["0", "1", "2", "3", "5", "7"]
-    assert len(obs._movies["m"].frames) == 2
+    assert obs.frames_kept() == {"m": 2}
 
 
 def test_observer_disabled_is_noop(tmp_path):

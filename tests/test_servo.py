@@ -133,7 +133,7 @@ def test_kernel_servo_is_the_same_in_the_one_launch_per_step_kernel():
     runs = []
     for per_step in (False, True):
         sim, servo = _plate_on_bed(n=80)
-        sim._per_step_kernel = per_step
+        sim.one_launch_per_step = per_step
         servo.engage(travel_limit_m=5e-3)
         runs.append([servo.run(1000).measured_stress_Pa for _ in range(10)] + [servo.travel()])
         runs[-1].append(sim.positions())

@@ -75,7 +75,7 @@ def test_a_team_slower_than_one_thread_is_left_although_the_cores_look_free(monk
     assert c.cost_fallbacks >= 2
     team_time = sum(n * 2e-3 for t, n in sizes if t == 2)
     assert team_time < 0.35 * 20.0, "the slow team ran most of the time"
-    assert c._retry > retry
+    assert c.retry_s > retry
 
 
 def _settled(chooser, steps=3000, slow_polls=None):
@@ -89,7 +89,7 @@ def _settled(chooser, steps=3000, slow_polls=None):
     grid = np.stack(np.meshgrid(np.arange(8), np.arange(8), np.arange(6), indexing="ij"), -1).reshape(-1, 3)
     sim.add_balls(grid * 0.0102 + [0, 0, 0.0052] + rng.uniform(-1e-4, 1e-4, grid.shape), 5e-3, kn=1e6, ks=1e6)
     sim.set_timestep(2e-6)
-    sim._teams = chooser
+    sim.team_chooser = chooser
     if slow_polls is not None:
         sim.s.team_slow_polls[None] = slow_polls
     try:
@@ -133,10 +133,9 @@ def test_results_do_not_depend_on_the_team_choice(monkeypatch):
         np.testing.assert_array_equal(a[key], b[key])
 
 
-def test_other_load_is_the_busy_time_of_the_cores_less_this_process(monkeypatch):
+def test_other_load_is_the_busy_time_of_the_cores_less_this_process():
     reads = iter([(0.0, 10.0, 1.0), (1.0, 11.5, 1.5)])  # wall s, busy core-s, own CPU s
-    monkeypatch.setattr(th.OtherLoad, "_read", lambda self: next(reads))
-    assert th.OtherLoad().cores() == 1.0  # 1.5 core-s busy in 1 s, 0.5 of them this process's
+    assert th.OtherLoad(read=lambda: next(reads)).cores() == 1.0  # 1.5 core-s busy in 1 s, 0.5 of them this process's
 
 
 def test_other_load_reads_this_machine():

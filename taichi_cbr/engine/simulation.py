@@ -103,11 +103,47 @@ DEFAULT_LIST_LIFE_STEPS = 400
 MIN_LIST_LIFE_STEPS, MAX_LIST_LIFE_STEPS = 20, 20000
 
 
+def wanted_list_life(rebuild_times_s, step_times_s, fixed: int | None = None) -> int:
+    """Steps a neighbour list should last (``adaptive_skin``): ``fixed`` (``list_life_steps``) if
+    set, else the life at which rebuilding takes REBUILD_TIME_SHARE of the time, from the medians of
+    the last rebuild times and of the last lists' times per step [s] (DEFAULT_LIST_LIFE_STEPS until
+    three of each are known: the first ones include compiling the kernels), within
+    [MIN_LIST_LIFE_STEPS, MAX_LIST_LIFE_STEPS]."""
+    if fixed is not None:
+        return int(fixed)
+    if len(rebuild_times_s) < 3 or len(step_times_s) < 3:
+        return DEFAULT_LIST_LIFE_STEPS
+    rebuild_s = float(np.median(rebuild_times_s))
+    step_s = float(np.median(step_times_s))
+    life = rebuild_s / (REBUILD_TIME_SHARE * max(step_s, 1e-9))
+    return int(round(min(max(life, MIN_LIST_LIFE_STEPS), MAX_LIST_LIFE_STEPS)))
+
+
+def adapted_skin_fraction(fraction: float, lived_steps: int, wanted_steps: int, max_fraction: float) -> float:
+    """The skin [smallest radii] of the next list after one that lived ``lived_steps`` of its wanted
+    ``wanted_steps``: a list that lived twice its wanted life (ended then by the driver) spent its
+    steps testing pairs that stayed apart: the skin halves. One that went stale before half that
+    life rebuilds too often: the skin grows by wanted / lived (at most 2x). Kept inside
+    [MIN_SKIN_FRACTION, max_fraction]; otherwise unchanged."""
+    if lived_steps >= 2 * wanted_steps:
+        factor = 0.5
+    elif 0 < lived_steps < wanted_steps // 2:
+        factor = min(wanted_steps / lived_steps, 2.0)
+    else:
+        return fraction
+    return min(max(fraction * factor, MIN_SKIN_FRACTION), max_fraction)
+
+
 class Simulation:
     """Owner of the Taichi fields of one DEM model (balls + facet wall bodies).
 
     ``ball_capacity``: most balls this simulation will hold. ``facet_capacity``: most wall
     facets. ``arch``: ``"cpu"`` (default) or ``"cuda"``; ``threads``: CPU threads.
+
+    ``team_chooser``: the :class:`~taichi_cbr.engine.threads.TeamChooser` that picks the size of
+    each CPU stepping team (another may be put in its place before a run).
+    ``one_launch_per_step``: True steps on the CPU with the GPU's kernel, one launch per step
+    (the same trajectories, much slower: for checking that kernel).
     """
 
     def __init__(self, config: EngineConfig | None = None, *, ball_capacity: int, facet_capacity: int = 2048,
@@ -124,8 +160,8 @@ class Simulation:
         usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         self._team_size = max(1, min(info.threads or (os.cpu_count() or 1), usable, 64))
         # threads left automatic (None): the team size of each launch follows measured throughput
-        self._teams = TeamChooser(self._team_size, fixed=info.threads)
-        self._per_step_kernel = False  # tests: the GPU's one-launch-per-step kernel on the CPU
+        self.team_chooser = TeamChooser(self._team_size, fixed=info.threads)
+        self.one_launch_per_step = False  # True: the GPU's one-launch-per-step kernel on the CPU too
         from taichi_cbr.engine import constants, state as _state  # Taichi only once a simulation is made
 
         self._constants = constants  # the kernels' constants (servo settings, record slots, bodies)
@@ -190,7 +226,7 @@ class Simulation:
 
     def thread_choice(self) -> dict:
         """How the stepping team size is chosen and what was measured (:class:`TeamChooser.summary`)."""
-        return self._teams.summary()
+        return self.team_chooser.summary()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -202,40 +238,17 @@ class Simulation:
         return self._skin_fraction * r
 
     def _wanted_list_life(self) -> int:
-        """Steps a neighbour list should last (``adaptive_skin``): ``list_life_steps`` if set, else
-        the life at which rebuilding takes REBUILD_TIME_SHARE of the time, from the medians of
-        the last rebuild times and of the last lists' times per step (DEFAULT_LIST_LIFE_STEPS
-        until three of each are known: the first ones include compiling the kernels)."""
-        fixed = self.config.list_life_steps
-        if fixed is not None:
-            return int(fixed)
-        if len(self._rebuild_times_s) < 3 or len(self._step_times_s) < 3:
-            return DEFAULT_LIST_LIFE_STEPS
-        rebuild_s = float(np.median(self._rebuild_times_s))
-        step_s = float(np.median(self._step_times_s))
-        life = rebuild_s / (REBUILD_TIME_SHARE * max(step_s, 1e-9))
-        return int(round(min(max(life, MIN_LIST_LIFE_STEPS), MAX_LIST_LIFE_STEPS)))
+        """Steps a neighbour list should last (:func:`wanted_list_life` of this simulation's times)."""
+        return wanted_list_life(self._rebuild_times_s, self._step_times_s, self.config.list_life_steps)
 
     def _adapt_skin(self) -> None:
-        """Resize the skin for the next list from the life of the last one (``adaptive_skin``).
-
-        A list that lived twice its wanted life (ended then by :meth:`_advance`) spent its steps
-        testing pairs that stayed apart: the skin halves. One that went stale before half that
-        life rebuilds too often: the skin grows by wanted / lived (at most 2x). Kept inside
-        [MIN_SKIN_FRACTION, skin_fraction] smallest radii.
-        """
+        """Resize the skin for the next list from the life of the last one (``adaptive_skin``,
+        :func:`adapted_skin_fraction`)."""
         cfg = self.config
         if not cfg.adaptive_skin or cfg.verlet_skin_m is not None:
             return
-        target = self._list_life
-        lived = self._list_steps
-        if lived >= 2 * target:
-            factor = 0.5
-        elif 0 < lived < target // 2:
-            factor = min(target / lived, 2.0)
-        else:
-            return
-        self._skin_fraction = min(max(self._skin_fraction * factor, MIN_SKIN_FRACTION), cfg.skin_fraction)
+        self._skin_fraction = adapted_skin_fraction(self._skin_fraction, self._list_steps, self._list_life,
+                                                    cfg.skin_fraction)
 
     def _list_life_left(self) -> int | None:
         """Steps the current list may still run before an adaptive skin shrinks (None: no limit)."""
@@ -798,7 +811,7 @@ class Simulation:
         body_speed = float(np.max(np.linalg.norm(self._body_velocity, axis=1))) if moving else 0.0
         if self._servo is not None:  # the kernel servo may speed its body up to its limit
             body_speed = max(body_speed, self._servo[1].max_speed_m_s)
-        per_step = self._arch != "cpu" or self._per_step_kernel
+        per_step = self._arch != "cpu" or self.one_launch_per_step
         interval = int(callback_interval) if callback is not None else n_steps
         done = 0
         while done < n_steps:
@@ -821,7 +834,7 @@ class Simulation:
             else:
                 team, most = 1, None
                 if self.n >= cfg.parallel_threshold and _TEAM_LIMIT[0] > 1:
-                    team, most = self._teams.choose()
+                    team, most = self.team_chooser.choose()
                     team = min(team, _TEAM_LIMIT[0])
                 stop = next_stop if most is None else min(next_stop, done + most)
                 args = (self.lb, self.n, self._nf, int(moving))
@@ -838,7 +851,7 @@ class Simulation:
                 max_disp = math.sqrt(s.max_disp2[None])
                 if most is not None:  # a team launch that ended after a long wait says the machine is busy
                     waited = team > 1 and int(s.team_sync[3]) != self._constants.TEAM_NOT_SLOW
-                    self._teams.record(team, k, time.perf_counter() - launched, waited=waited)
+                    self.team_chooser.record(team, k, time.perf_counter() - launched, waited=waited)
             self._list_stepping_s += time.perf_counter() - launched
             done += k
             self._list_steps += k

@@ -57,15 +57,19 @@ class OtherLoad:
     ``/proc/stat`` gives the busy jiffies of each CPU (user, nice, system, irq, softirq, steal);
     this process's own CPU time (all its threads, ``time.process_time``) is subtracted. ``None``
     where ``/proc/stat`` cannot be read.
+
+    ``read``: instead of ``/proc/stat``, a function returning (wall time [s], busy core-seconds of
+    the CPU set, this process's CPU time [s]), or None where it cannot tell.
     """
 
-    def __init__(self):
+    def __init__(self, read=None):
         cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
         self._cpus = {f"cpu{c}" for c in cpus} if cpus else None
         self._hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        self._read = self._read_proc_stat if read is None else read
         self._last = self._read()
 
-    def _read(self):
+    def _read_proc_stat(self):
         try:
             busy = 0
             with open("/proc/stat") as fh:
@@ -118,6 +122,11 @@ class TeamChooser:
         self.switches = 0
         self.cost_fallbacks = 0
         self.long_waits = 0  # team launches ended early by a long wait at a barrier
+
+    @property
+    def retry_s(self) -> float:
+        """How long a team that lost on cost waits before it is tried again [s] (doubles at each loss)."""
+        return self._retry
 
     @property
     def automatic(self) -> bool:

@@ -474,6 +474,10 @@ class SnapshotObserver:
             if movie.reference is not None:
                 movie.reference = renumbering.carry_positions(movie.reference)
 
+    def frames_kept(self) -> dict[str, int]:
+        """Frames each movie holds now (a long movie is thinned to every other frame), by name."""
+        return {name: len(m.frames) for name, m in self._movies.items()}
+
     @property
     def seconds_per_frame(self) -> float:
         """Mean wall-clock render time per frame, s (0 before the first frame)."""
