@@ -446,7 +446,7 @@ def test_wanted_list_life_makes_rebuilds_three_percent_of_the_time():
     rebuilds = [2.0, 0.003, 0.003]  # the first rebuild compiled the kernels
     steps = [0.5, 1e-4, 1e-4]
     assert wanted_list_life(rebuilds, steps) == 1000  # 0.003 s / (0.03 x 1e-4 s)
-    assert wanted_list_life(rebuilds, steps + [1e-9, 1e-9, 1e-9]) == 20000  # bounded
+    assert wanted_list_life(rebuilds, [1e-4, 1e-4, 1e-9, 1e-9, 1e-9]) == 20000  # bounded
     assert wanted_list_life(rebuilds, steps, fixed=50) == 50
 
 
