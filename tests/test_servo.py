@@ -152,7 +152,7 @@ def test_kernel_servo_is_kept_through_a_restore_and_a_ball_replacement_unless_it
     before = sim.servo_state()
     sim.restore(sim.snapshot())
     assert sim.servo_state() == before
-    sim.remove_balls([0])  # as a crushing replaces balls
+    sim.replace_balls([0], snapshot=sim.snapshot())  # as Crusher.check replaces the crushed balls
     assert sim.servo_state() == before
     sim.reserve_balls(4 * sim.ball_capacity)  # into a new Taichi state
     assert sim.servo_state() == before
