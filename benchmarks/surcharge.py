@@ -7,7 +7,7 @@
 Forms the specimen (or loads one), penetrates it at the default quasi-static speed and prints the
 mean stress on the ring over every millimetre of depth and over the hold against the target (the
 load blocks' 3.15 kPa), the worst relative error, whether it is within the tolerance
-(taichi_cbr.penetration.SURCHARGE_TOLERANCE), and, as its last line, one JSON object with these
+(taichi_cbr.lab.penetration.SURCHARGE_TOLERANCE), and, as its last line, one JSON object with these
 figures and the wall times.
 """
 

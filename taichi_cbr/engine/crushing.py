@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from taichi_cbr.declarations import check_declared, declarations, declared
+from taichi_cbr.core.declarations import check_declared, declarations, declared
 from taichi_cbr.engine import portable_math
 
 
@@ -63,9 +63,9 @@ _INTEGER_FIELDS = ("check_interval_steps", "seed")
 @dataclass(frozen=True)
 class CrushingConfig:
     """Settings of particle crushing (module docstring). Every field is declared with its unit,
-    allowed values and stage (:mod:`taichi_cbr.declarations`; listed by
+    allowed values and stage (:mod:`taichi_cbr.core.declarations`; listed by
     ``declarations(CrushingConfig)``); a value out of range is a ValueError naming the field and
-    the range. The fields are not registered in :mod:`taichi_cbr.registry` (``--set`` does not
+    the range. The fields are not registered in :mod:`taichi_cbr.lab.registry` (``--set`` does not
     route them; ``taichi-cbr run`` takes ``--crushing-sigma0`` and ``--crushing-weibull-m``).
 
     sigma0_Pa: the default (20 MPa at 10 mm) is of the order of the tensile strength of rock
@@ -244,6 +244,10 @@ class Crusher:
     ``strengths_Pa``: strength of each ball by stable id (grown for balls it has not seen, which
     draw theirs at the next check; carried through every renumbering it makes). ``events``: the
     checks that crushed balls. Balls must not be removed by other code between checks.
+
+    A crushing replaces balls through :meth:`Simulation.replace_balls`, which keeps a kernel servo
+    set with its state (:meth:`Simulation.restore`): a servo-driven wall (a dead-weight
+    surcharge) goes on loading the specimen through every crushing event.
     """
 
     config: CrushingConfig
@@ -265,10 +269,8 @@ class Crusher:
     def check(self, sim) -> CrushEvent:
         """Crush every ball of ``sim`` whose octahedral shear stress in the last step is above
         its strength; returns the event (kept in ``events`` if it crushed any)."""
-        from taichi_cbr.engine.snapshot import take_contact_forces
-
         started = time.perf_counter()
-        forces = take_contact_forces(sim)
+        forces = sim.contact_forces()
         radius = np.asarray(forces["ball_radius"])
         n = len(radius)
         if n < len(self.strengths_Pa):
@@ -284,7 +286,7 @@ class Crusher:
         if over.size:
             snap = sim.snapshot()  # the whole state, to edit
             new, parents = FRAGMENTERS[self.config.fragment_pattern](snap, over)
-            renumbering = sim._replace_balls(snap, over, new, parents)
+            renumbering = sim.replace_balls(over, new, parents=parents, snapshot=snap)
             self.strengths_Pa = renumbering.carry(self.strengths_Pa,
                                                   draw_strengths(new["ball_radius"], self.config, rng))
             event.renumbering = renumbering

@@ -25,9 +25,10 @@ import numpy as np
 
 from taichi_cbr.engine.config import EngineConfig
 from taichi_cbr.engine.runtime import ensure_taichi
+from taichi_cbr.engine.servo import ServoConfig
 from taichi_cbr.engine.threads import TeamChooser
 
-from taichi_cbr.engine.snapshot import READABLE_SNAPSHOT_FORMATS, SNAPSHOT_FORMAT  # noqa: F401
+from taichi_cbr.engine.snapshot import SNAPSHOT_FORMAT, check_format, history_values, neighbour_lists, replace_in_snapshot
 
 
 class BufferOverflowError(RuntimeError):
@@ -102,11 +103,47 @@ DEFAULT_LIST_LIFE_STEPS = 400
 MIN_LIST_LIFE_STEPS, MAX_LIST_LIFE_STEPS = 20, 20000
 
 
+def wanted_list_life(rebuild_times_s, step_times_s, fixed: int | None = None) -> int:
+    """Steps a neighbour list should last (``adaptive_skin``): ``fixed`` (``list_life_steps``) if
+    set, else the life at which rebuilding takes REBUILD_TIME_SHARE of the time, from the medians of
+    the last rebuild times and of the last lists' times per step [s] (DEFAULT_LIST_LIFE_STEPS until
+    three of each are known: the first ones include compiling the kernels), within
+    [MIN_LIST_LIFE_STEPS, MAX_LIST_LIFE_STEPS]."""
+    if fixed is not None:
+        return int(fixed)
+    if len(rebuild_times_s) < 3 or len(step_times_s) < 3:
+        return DEFAULT_LIST_LIFE_STEPS
+    rebuild_s = float(np.median(rebuild_times_s))
+    step_s = float(np.median(step_times_s))
+    life = rebuild_s / (REBUILD_TIME_SHARE * max(step_s, 1e-9))
+    return int(round(min(max(life, MIN_LIST_LIFE_STEPS), MAX_LIST_LIFE_STEPS)))
+
+
+def adapted_skin_fraction(fraction: float, lived_steps: int, wanted_steps: int, max_fraction: float) -> float:
+    """The skin [smallest radii] of the next list after one that lived ``lived_steps`` of its wanted
+    ``wanted_steps``: a list that lived twice its wanted life (ended then by the driver) spent its
+    steps testing pairs that stayed apart: the skin halves. One that went stale before half that
+    life rebuilds too often: the skin grows by wanted / lived (at most 2x). Kept inside
+    [MIN_SKIN_FRACTION, max_fraction]; otherwise unchanged."""
+    if lived_steps >= 2 * wanted_steps:
+        factor = 0.5
+    elif 0 < lived_steps < wanted_steps // 2:
+        factor = min(wanted_steps / lived_steps, 2.0)
+    else:
+        return fraction
+    return min(max(fraction * factor, MIN_SKIN_FRACTION), max_fraction)
+
+
 class Simulation:
     """Owner of the Taichi fields of one DEM model (balls + facet wall bodies).
 
     ``ball_capacity``: most balls this simulation will hold. ``facet_capacity``: most wall
     facets. ``arch``: ``"cpu"`` (default) or ``"cuda"``; ``threads``: CPU threads.
+
+    ``team_chooser``: the :class:`~taichi_cbr.engine.threads.TeamChooser` that picks the size of
+    each CPU stepping team (another may be put in its place before a run).
+    ``one_launch_per_step``: True steps on the CPU with the GPU's kernel, one launch per step
+    (the same trajectories, much slower: for checking that kernel).
     """
 
     def __init__(self, config: EngineConfig | None = None, *, ball_capacity: int, facet_capacity: int = 2048,
@@ -123,8 +160,8 @@ class Simulation:
         usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         self._team_size = max(1, min(info.threads or (os.cpu_count() or 1), usable, 64))
         # threads left automatic (None): the team size of each launch follows measured throughput
-        self._teams = TeamChooser(self._team_size, fixed=info.threads)
-        self._per_step_kernel = False  # tests: the GPU's one-launch-per-step kernel on the CPU
+        self.team_chooser = TeamChooser(self._team_size, fixed=info.threads)
+        self.one_launch_per_step = False  # True: the GPU's one-launch-per-step kernel on the CPU too
         from taichi_cbr.engine import constants, state as _state  # Taichi only once a simulation is made
 
         self._constants = constants  # the kernels' constants (servo settings, record slots, bodies)
@@ -189,7 +226,7 @@ class Simulation:
 
     def thread_choice(self) -> dict:
         """How the stepping team size is chosen and what was measured (:class:`TeamChooser.summary`)."""
-        return self._teams.summary()
+        return self.team_chooser.summary()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -201,40 +238,17 @@ class Simulation:
         return self._skin_fraction * r
 
     def _wanted_list_life(self) -> int:
-        """Steps a neighbour list should last (``adaptive_skin``): ``list_life_steps`` if set, else
-        the life at which rebuilding takes REBUILD_TIME_SHARE of the time, from the medians of
-        the last rebuild times and of the last lists' times per step (DEFAULT_LIST_LIFE_STEPS
-        until three of each are known: the first ones include compiling the kernels)."""
-        fixed = self.config.list_life_steps
-        if fixed is not None:
-            return int(fixed)
-        if len(self._rebuild_times_s) < 3 or len(self._step_times_s) < 3:
-            return DEFAULT_LIST_LIFE_STEPS
-        rebuild_s = float(np.median(self._rebuild_times_s))
-        step_s = float(np.median(self._step_times_s))
-        life = rebuild_s / (REBUILD_TIME_SHARE * max(step_s, 1e-9))
-        return int(round(min(max(life, MIN_LIST_LIFE_STEPS), MAX_LIST_LIFE_STEPS)))
+        """Steps a neighbour list should last (:func:`wanted_list_life` of this simulation's times)."""
+        return wanted_list_life(self._rebuild_times_s, self._step_times_s, self.config.list_life_steps)
 
     def _adapt_skin(self) -> None:
-        """Resize the skin for the next list from the life of the last one (``adaptive_skin``).
-
-        A list that lived twice its wanted life (ended then by :meth:`_advance`) spent its steps
-        testing pairs that stayed apart: the skin halves. One that went stale before half that
-        life rebuilds too often: the skin grows by wanted / lived (at most 2x). Kept inside
-        [MIN_SKIN_FRACTION, skin_fraction] smallest radii.
-        """
+        """Resize the skin for the next list from the life of the last one (``adaptive_skin``,
+        :func:`adapted_skin_fraction`)."""
         cfg = self.config
         if not cfg.adaptive_skin or cfg.verlet_skin_m is not None:
             return
-        target = self._list_life
-        lived = self._list_steps
-        if lived >= 2 * target:
-            factor = 0.5
-        elif 0 < lived < target // 2:
-            factor = min(target / lived, 2.0)
-        else:
-            return
-        self._skin_fraction = min(max(self._skin_fraction * factor, MIN_SKIN_FRACTION), cfg.skin_fraction)
+        self._skin_fraction = adapted_skin_fraction(self._skin_fraction, self._list_steps, self._list_life,
+                                                    cfg.skin_fraction)
 
     def _list_life_left(self) -> int | None:
         """Steps the current list may still run before an adaptive skin shrinks (None: no limit)."""
@@ -376,7 +390,7 @@ class Simulation:
             self._check_dt(self._dt)
         self._needs_rebuild = True
 
-    def replace_balls(self, ids, new_balls: dict | None = None, *, parents=None):
+    def replace_balls(self, ids, new_balls: dict | None = None, *, parents=None, snapshot: dict | None = None):
         """Remove the balls ``ids`` (stable ids) and add ``new_balls``, between two steps of a run;
         returns the :class:`~taichi_cbr.engine.snapshot.BallRenumbering`.
 
@@ -402,8 +416,12 @@ class Simulation:
         compile at their first launch (seconds).
         With a fixed time step, new balls whose critical step is below it raise TimestepError
         (nothing is changed); with the automatic one, the step follows the new balls.
+        ``snapshot``: a :meth:`snapshot` of this simulation taken since its last step, to edit
+        instead of taking another (a caller that read it to choose the balls).
+        A kernel servo (:meth:`set_servo`) stays set, its state since set carried on
+        (:meth:`restore`).
         """
-        return self._replace_balls(self.snapshot(), ids, new_balls, parents)
+        return self._replace_balls(self.snapshot() if snapshot is None else snapshot, ids, new_balls, parents)
 
     def remove_balls(self, ids):
         """Remove the balls ``ids`` during a run (see :meth:`replace_balls`); returns the renumbering."""
@@ -411,8 +429,6 @@ class Simulation:
 
     def _replace_balls(self, snap: dict, ids, new_balls, parents):
         """:meth:`replace_balls` on ``snap``, a snapshot of this simulation taken since the last step."""
-        from taichi_cbr.engine.snapshot import replace_in_snapshot
-
         edited, renumbering = replace_in_snapshot(snap, ids, new_balls, parents)
         added = len(renumbering.added_ids)
         if added and self._dt is not None:
@@ -566,15 +582,13 @@ class Simulation:
 
     def set_servo(self, role: str, config, travel_limit_m: float = math.inf) -> None:
         """Let the stepping kernels drive wall body ``role`` by the stress servo ``config``
-        (a :class:`~taichi_cbr.lab.servo.ServoConfig`): every ``config.update_interval`` steps the
+        (a :class:`~taichi_cbr.engine.servo.ServoConfig`): every ``config.update_interval`` steps the
         body's velocity is set from its load (paper eq. 18-23), without a launch per update; with
         ``config.mass_kg`` the body is a dead weight of that mass instead, loaded with
         ``target_stress_Pa x area_m2`` and moved by it and the balls every step.
         ``travel_limit_m``: the body never moves further than this along the axis [m].
         The body's current velocity is kept until the first update."""
-        from taichi_cbr.lab import servo as _servo
-
-        if not isinstance(config, _servo.ServoConfig):
+        if not isinstance(config, ServoConfig):
             raise TypeError(f"config must be a ServoConfig, got {type(config).__name__}")
         if not travel_limit_m >= 0:
             raise ValueError(f"travel_limit_m must be >= 0 m, got {travel_limit_m!r}")
@@ -797,7 +811,7 @@ class Simulation:
         body_speed = float(np.max(np.linalg.norm(self._body_velocity, axis=1))) if moving else 0.0
         if self._servo is not None:  # the kernel servo may speed its body up to its limit
             body_speed = max(body_speed, self._servo[1].max_speed_m_s)
-        per_step = self._arch != "cpu" or self._per_step_kernel
+        per_step = self._arch != "cpu" or self.one_launch_per_step
         interval = int(callback_interval) if callback is not None else n_steps
         done = 0
         while done < n_steps:
@@ -820,7 +834,7 @@ class Simulation:
             else:
                 team, most = 1, None
                 if self.n >= cfg.parallel_threshold and _TEAM_LIMIT[0] > 1:
-                    team, most = self._teams.choose()
+                    team, most = self.team_chooser.choose()
                     team = min(team, _TEAM_LIMIT[0])
                 stop = next_stop if most is None else min(next_stop, done + most)
                 args = (self.lb, self.n, self._nf, int(moving))
@@ -837,7 +851,7 @@ class Simulation:
                 max_disp = math.sqrt(s.max_disp2[None])
                 if most is not None:  # a team launch that ended after a long wait says the machine is busy
                     waited = team > 1 and int(s.team_sync[3]) != self._constants.TEAM_NOT_SLOW
-                    self._teams.record(team, k, time.perf_counter() - launched, waited=waited)
+                    self.team_chooser.record(team, k, time.perf_counter() - launched, waited=waited)
             self._list_stepping_s += time.perf_counter() - launched
             done += k
             self._list_steps += k
@@ -944,20 +958,205 @@ class Simulation:
 
     # ------------------------------------------------------------------ snapshot
     def snapshot(self) -> dict:
-        """Full state as plain numpy (docs/snapshot-format.md); balls in stable-id order."""
-        from taichi_cbr.engine.snapshot import take_snapshot
+        """Full state as plain numpy (docs/snapshot-format.md, :mod:`taichi_cbr.engine.snapshot`);
+        balls in stable-id order."""
+        n = self.n
+        st = self.s
+        idx = st.index_of_id.to_numpy()[:n]
+        get = lambda name: getattr(st, name).to_numpy()[idx]  # noqa: E731
+        wall_history = st.wall_history.to_numpy()[idx].reshape(n, self.MAX_BODIES, -1)
+        snap = {
+            "format": SNAPSHOT_FORMAT,
+            "time": self.time_s,
+            "step": self.step_count,
+            "contact_model": self.contact_model.name,
+            "contact_parameters": self.config.contact_parameter_values(),
+            "contact_history_names": list(self.contact_model.report_history()),
+            "ball_position": get("pos"), "ball_velocity": get("vel"), "ball_angular_velocity": get("omega"),
+            "ball_radius": get("radius"), "ball_mass": get("mass"), "ball_inertia": get("inertia"),
+            "ball_kn": get("kn"), "ball_ks": get("ks"), "ball_friction": get("mu"), "ball_class": get("cls"),
+            "ball_contact_force_magnitude": get("ball_force_sum"),
+            "wall_contact_shear": wall_history[:, :, :3].copy(),
+            "wall_contact_history": wall_history,
+        }
+        snap.update(self._pair_contacts(idx))
+        snap.update(self._wall_contacts(idx))
+        self._pull_facets()
+        snap["facet_vertices"] = self._facets.copy()
+        snap["facet_body"] = self._facet_body.copy()
+        snap["body_roles"] = [b["role"] if b is not None else "" for b in self._bodies]
+        snap["body_kn"] = np.array([b["kn"] if b else 0.0 for b in self._bodies])
+        snap["body_ks"] = np.array([b["ks"] if b else 0.0 for b in self._bodies])
+        snap["body_friction"] = np.array([b["friction"] if b else 0.0 for b in self._bodies])
+        snap["body_velocity"] = self._body_velocity.copy()
+        snap["body_force"] = self._body_out()[:, :3].copy() if self.step_count else np.zeros((self.MAX_BODIES, 3))
+        snap["gravity"] = self._gravity.copy()
+        snap["dt"] = self._dt
+        return snap
 
-        return take_snapshot(self)
+    def contact_forces(self) -> dict:
+        """The part of :meth:`snapshot` a load measure needs, at about half its cost: the keys
+        ``ball_position``, ``ball_radius``, ``contact_pairs``, ``contact_shear_force``,
+        ``contact_normal_force``, ``contact_history``, ``wall_contact_force`` and
+        ``wall_contact_point``, with the same values."""
+        n = self.n
+        idx = self.s.index_of_id.to_numpy()[:n]
+        out = {"ball_position": self.s.pos.to_numpy()[idx], "ball_radius": self.s.radius.to_numpy()[idx]}
+        out.update(self._pair_contacts(idx))
+        out.update(self._wall_contacts(idx))
+        return out
 
-    def restore(self, snap: dict) -> None:
-        """Replace the whole state by a snapshot (continuation is bit-for-bit identical)."""
-        from taichi_cbr.engine.snapshot import restore_snapshot
+    def _pair_contacts(self, idx: np.ndarray) -> dict:
+        """Ball pairs that touched in the last step or keep a history, from the kernels' results.
 
-        restore_snapshot(self, snap)
+        Normal force on i = the pair's force on i (``pair_force``) minus its shear force (the
+        first three history values); zero for a pair not evaluated since the last restore.
+        """
+        n = self.n
+        h = self.s.history_size
+        empty = {"contact_pairs": np.zeros((0, 2), np.int32), "contact_shear_force": np.zeros((0, 3)),
+                 "contact_normal_force": np.zeros((0, 3)), "contact_history": np.zeros((0, h))}
+        if n == 0:
+            return empty
+        start = self.s.nbr_start.to_numpy()[: n + 1]
+        total = int(start[n])
+        if total == 0:
+            return empty
+        lb = self.lb
+        nbr = lb.nbr_index.to_numpy()[:total]
+        history = lb.nbr_history.to_numpy()[:total].reshape(total, h)
+        fn = lb.pair_fn.to_numpy()[:total]
+        force = lb.pair_force.to_numpy()[:total]
+        owner = np.repeat(np.arange(n), np.diff(start))
+        ids = self.s.ball_id.to_numpy()[:n]
+        evaluated = fn >= 0.0
+        keep = (ids[owner] < ids[nbr]) & (evaluated | np.any(history != 0.0, axis=1))
+        o, j = owner[keep], nbr[keep]
+        shear = history[keep, :3]
+        normal = np.where(evaluated[keep, None], force[keep] - shear, 0.0)
+        order = np.lexsort((ids[j], ids[o]))
+        return {
+            "contact_pairs": np.stack([ids[o], ids[j]], axis=1)[order].astype(np.int32),
+            "contact_shear_force": shear[order],
+            "contact_normal_force": normal[order],
+            "contact_history": history[keep][order],
+        }
+
+    def _wall_contacts(self, idx: np.ndarray) -> dict:
+        """Per ball and wall body: the force of the last step on the ball and the touching point."""
+        n, nb = self.n, self.MAX_BODIES
+        force = np.zeros((n, nb, 3))
+        point = np.zeros((n, nb, 3))
+        n_wall = self._n_wall if self.step_count else 0
+        if n and n_wall:
+            balls = self.s.wall_ball.to_numpy()[:n_wall]
+            on_wall = self.s.wb_force.to_numpy()[:n_wall]
+            touching = self.s.wb_kn.to_numpy()[:n_wall] > 0.0
+            where = self.s.wb_point.to_numpy()[:n_wall]
+            ids = self.s.ball_id.to_numpy()[balls]
+            force[ids] = np.where(touching[..., None], -on_wall, 0.0)
+            point[ids] = np.where(touching[..., None], where, 0.0)
+        return {"wall_contact_force": force, "wall_contact_point": point}
+
+    def restore(self, snap: dict, *, keep_servo: bool = True) -> None:
+        """Replace the whole state by a snapshot (continuation is bit-for-bit identical).
+
+        A snapshot of another contact model is accepted: the histories it has are kept (the
+        shear force always), values the model keeps and the snapshot lacks start at zero (a
+        warning says which are dropped when the snapshot has more).
+
+        The kernel servo (:meth:`set_servo`) is no part of a snapshot. With ``keep_servo`` (the
+        default) a servo set on this simulation stays set when the snapshot has its wall body
+        (the same index and role): its configuration, its travel limit, and its state since it
+        was set (travel, steps, peak stress, last update; :meth:`servo_state`), so that balls
+        replaced under a servo-driven wall (:meth:`replace_balls`, particle crushing,
+        :meth:`reserve_balls`) go on under the same control. Without its body in the snapshot,
+        or with ``keep_servo=False``, the servo is cleared.
+        """
+        check_format(snap)
+        n = len(snap["ball_radius"])
+        if n > self._capacity:
+            raise BufferOverflowError(f"snapshot has {n} balls, capacity is {self._capacity}")
+        s = self.s
+        hsize = s.history_size
+        model_in_snap = str(snap.get("contact_model", "linear"))
+        if model_in_snap != self.contact_model.name:
+            names = snap.get("contact_history_names")
+            kept = len(names) if names is not None else 3
+            if kept > hsize:
+                warnings.warn(f"snapshot of contact model {model_in_snap!r} restored into a "
+                              f"{self.contact_model.name!r} simulation: {kept - hsize} history values per contact "
+                              f"are dropped", RuntimeWarning, stacklevel=2)
+        roles = list(snap["body_roles"])
+        if self._servo is not None:
+            b = self._servo[0]
+            if not keep_servo or b >= len(roles) or roles[b] != self._bodies[b]["role"]:
+                self.clear_servo()
+        cap = s.ball_capacity
+
+        def pad(a, shape_tail=()):
+            out = np.zeros((cap,) + shape_tail, dtype=a.dtype)
+            out[:n] = a
+            return out
+
+        for field, key in (("pos", "ball_position"), ("vel", "ball_velocity"), ("omega", "ball_angular_velocity")):
+            getattr(s, field).from_numpy(pad(np.asarray(snap[key], dtype=np.float64), (3,)))
+        for field, key in (("radius", "ball_radius"), ("mass", "ball_mass"), ("inertia", "ball_inertia"),
+                           ("kn", "ball_kn"), ("ks", "ball_ks"), ("mu", "ball_friction")):
+            getattr(s, field).from_numpy(pad(np.asarray(snap[key], dtype=np.float64)))
+        s.cls.from_numpy(pad(np.asarray(snap["ball_class"], dtype=np.int32)))
+        s.ball_id.from_numpy(pad(np.arange(n, dtype=np.int32)))
+        s.index_of_id.from_numpy(pad(np.arange(n, dtype=np.int32)))
+        wall_history = history_values(snap, "wall_contact_history", "wall_contact_shear", hsize, (n, self.MAX_BODIES))
+        s.wall_history.from_numpy(pad(wall_history, wall_history.shape[1:]))
+        s.ball_force_sum.fill(0.0)
+        s.ball_contacts.fill(0)
+        s.force.fill(0.0)
+        s.torque.fill(0.0)
+        self.n = n
+        self._critical_cache = None
+        self.time_s = float(snap["time"])
+        self.step_count = int(snap["step"])
+        self._dt = snap.get("dt")
+        self._gravity = np.asarray(snap["gravity"], dtype=np.float64)
+        r = np.asarray(snap["ball_radius"])
+        self._r_min = float(r.min()) if n else math.inf
+        self._r_max = float(r.max()) if n else 0.0
+        start, partner, sh = neighbour_lists(snap, hsize, cap)
+        if len(partner) > self.lb.pair_capacity:
+            self._grow_lists(pair_capacity=int(len(partner) * 1.3) + 16, what="neighbour pairs", needed=len(partner))
+        s.nbr_start.from_numpy(start)
+        nbr = np.zeros(self.lb.pair_capacity, dtype=np.int32)
+        nbr[: len(partner)] = partner
+        self.lb.nbr_index.from_numpy(nbr)
+        shr = np.zeros((self.lb.pair_capacity, hsize))
+        shr[: len(partner)] = sh
+        self.lb.nbr_history.from_numpy(shr)
+        # walls
+        self._bodies = [None] * self.MAX_BODIES
+        for b, role in enumerate(roles):
+            if role:
+                self._bodies[b] = {"role": role, "kn": float(snap["body_kn"][b]), "ks": float(snap["body_ks"][b]),
+                                   "friction": float(snap["body_friction"][b])}
+                s.body_kn[b] = float(snap["body_kn"][b])
+                s.body_ks[b] = float(snap["body_ks"][b])
+                s.body_mu[b] = float(snap["body_friction"][b])
+        self._facets = np.asarray(snap["facet_vertices"], dtype=np.float64).reshape(-1, 3, 3)
+        self._facet_body = np.asarray(snap["facet_body"], dtype=np.int32)
+        self._nf = len(self._facet_body)
+        self._push_facets()
+        self._body_velocity = np.asarray(snap["body_velocity"], dtype=np.float64).copy()
+        self._last_pushed_velocity = None
+        self.s.wall_slot.fill(-1)
+        self._n_wall = 0
+        self._loads_valid = False
+        self._needs_rebuild = True
 
     @classmethod
     def from_snapshot(cls, snap: dict, config: EngineConfig | None = None, *, ball_capacity: int | None = None,
                       facet_capacity: int | None = None, **kwargs) -> "Simulation":
+        """A new simulation holding the state of ``snap`` (:meth:`restore`); ``config`` and the other
+        arguments as :class:`Simulation`'s, the capacities by default those the snapshot needs."""
         n = len(snap["ball_radius"])
         sim = cls(config, ball_capacity=ball_capacity or max(n, 1),
                   facet_capacity=facet_capacity or max(2048, len(snap["facet_body"]) + 512), **kwargs)

@@ -106,7 +106,7 @@ STEP_COLUMNS = {
     "surcharge_stress_kPa": "stress the balls exert on the surcharge ring (a dead weight) at this step, kPa",
     "servo_velocity_mm_s": "surcharge ring velocity, mean over the stepping launch, mm/s (positive = downwards)",
     "servo_held": "1 when the mean surcharge stress over this row's window (1 mm of depth, or the hold) was within "
-                  "the tolerance of the target (taichi_cbr.penetration.check_surcharge), else 0",
+                  "the tolerance of the target (taichi_cbr.lab.penetration.check_surcharge), else 0",
     "kinetic_energy_J": "kinetic energy of all balls, J (every diagnostics_interval_steps steps, NaN between)",
     "contact_count": "ball-ball + ball-wall contacts (every diagnostics_interval_steps steps, NaN between)",
     "unbalanced_force_ratio": "mean unbalanced force / mean contact force, - (every diagnostics_interval_steps "

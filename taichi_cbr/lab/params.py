@@ -6,7 +6,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 
-from taichi_cbr.declarations import check_declared, declared
+from taichi_cbr.core.declarations import check_declared, declared
 
 #: gravity of the virtual test [m/s^2] (Hu et al., Materials 2023, 16(1), 363, section 3.2.2): the
 #: balls fall and settle under it (the surcharge's load blocks weigh 9.81 m/s^2 x their mass,
@@ -16,7 +16,7 @@ CONTACT_MODEL_NAMES = ("linear", "rolling", "hertz")  # taichi_cbr.contact.MODEL
 #: the contact model of a run unless told otherwise: linear spheres with rolling resistance, the
 #: crushed-stone default (docs/validation.md, "A virtual crushed stone"); the paper's model is "linear"
 DEFAULT_CONTACT_MODEL = "rolling"
-#: the contact model of a parameter file that names none (files written before models were pluggable)
+#: the contact model of a parameter file that names none (its values are the linear model's)
 UNNAMED_CONTACT_MODEL = "linear"
 
 
@@ -83,7 +83,7 @@ class MicroParameters:
     def contact_parameters(self):
         """The contact model's parameter object (its defaults where :attr:`contact` is silent)."""
         from taichi_cbr.contact import model_class
-        from taichi_cbr.declarations import declarations
+        from taichi_cbr.core.declarations import declarations
 
         cls = model_class(self.contact_model).Parameters
         known = declarations(cls)
@@ -116,8 +116,8 @@ class MicroParameters:
 
     @classmethod
     def from_dict(cls, data: Mapping) -> "MicroParameters":
-        """Inverse of :meth:`to_dict` (also reads dicts of files without the contact model: those
-        were made with the linear model, :data:`UNNAMED_CONTACT_MODEL`)."""
+        """Inverse of :meth:`to_dict`; a dict that names no contact model is read as one of
+        :data:`UNNAMED_CONTACT_MODEL` (the linear model)."""
         d = dict(data)
         d.setdefault("contact_model", UNNAMED_CONTACT_MODEL)
         contact = d.pop("contact_parameters", None) or {}

@@ -3,7 +3,7 @@
 An annular surcharge plate (outer D 150 mm, hole D 52 mm, 36 segments) is put on the
 specimen as a dead weight, as the lab's load blocks are: a free body loaded with their weight
 (5 kg: 49 N on 0.01555 m^2 = 3.15 kPa; the tiny preset's narrower ring carries the same stress),
-moved every step by that weight and the balls' push (taichi_cbr.lab.servo, ServoConfig.mass_kg).
+moved every step by that weight and the balls' push (taichi_cbr.engine.servo, ServoConfig.mass_kg).
 It settles with the blocks' mass, then presses the same weight with a small inertia
 (PenetrationConfig.surcharge_inertia): the lab's ring moves at 1 mm/min, the virtual one 1000
 times faster, and with the blocks' mass its inertial force m a was 10-400 % of its weight over a
@@ -30,7 +30,7 @@ import numpy as np
 
 from taichi_cbr.lab import walls
 from taichi_cbr.io.progress import Progress
-from taichi_cbr.lab.servo import ServoConfig, StressServo
+from taichi_cbr.engine.servo import ServoConfig, StressServo
 
 # Default penetration speed at the reference particle density, scaled by sqrt(2700 / density) so
 # that mass-scaled presets run at the same inertial number (speed x sqrt(density) is what the

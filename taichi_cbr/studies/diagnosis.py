@@ -38,7 +38,7 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    and its paired per-seed misfit (same seeds, same specimens, each seed's curve with its own
    force factor) is lower than the baseline's, in chi^2 and in RMSE, on more than half of the
    seeds, and its RMSE is lower than the baseline's.
-5. **Report**: ``diagnosis.json`` + ``report.html`` (:func:`taichi_cbr.report.write_diagnosis_report`),
+5. **Report**: ``diagnosis.json`` + ``report.html`` (:func:`taichi_cbr.studies.report.write_diagnosis_report`),
    ``diagnosis.png``, a summary on the terminal.
 """
 
@@ -784,7 +784,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                    "reaches on it (a candidate must beat the largest, and accept_delta_bic, to be accepted)"}
     files = {}
     if out is not None:
-        from taichi_cbr.report import write_diagnosis_report
+        from taichi_cbr.studies.report import write_diagnosis_report
 
         if plot:
             shown = None if drawn is None else {
