@@ -736,9 +736,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     # smooth curve: its RMSE is no cut a model has earned)
     top_named = next((h for h in members if h["name"] != "discrepancy"), None)
     if top_named is None or top_named["name"] == "baseline":
-        rmse_after, model_after = rmse_base, env.mean_kN
+        rmse_after = rmse_base
     else:
-        rmse_after, model_after = by_name[top_named["name"]]["rmse_percent"], np.asarray(top_named["model_kN"])
+        rmse_after = by_name[top_named["name"]]["rmse_percent"]
     drawn = next((h for h in members if h["name"] != "baseline"), None)  # the curve the figure draws
     say(f"diagnose: {verdict}: {message}")
     wall = time.perf_counter() - t0
