@@ -38,6 +38,8 @@ def main(argv=None) -> int:
                          "default: its default)")
     ap.add_argument("--start-gap", type=float, default=None, metavar="M",
                     help="the ring's start above the highest ball (penetration.SURCHARGE_START_GAP_M)")
+    ap.add_argument("--ring-max-speed", type=float, default=None, metavar="M_PER_S",
+                    help="speed limit of the light ring (penetration.LIGHT_RING_MAX_SPEED_M_S)")
     ap.add_argument("--tables", action="store_true", help="write the per-step table (--export tables) into --out")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     ap.add_argument("--out", default=None, help="keep the run's outputs here (default: a temporary folder)")
@@ -49,6 +51,10 @@ def main(argv=None) -> int:
     from taichi_cbr.lab.specimen import default_porosity
     from taichi_cbr.lab.virtual_test import run_virtual_cbr
 
+    if args.ring_max_speed is not None:
+        import taichi_cbr.lab.penetration as penetration_stage
+
+        penetration_stage.LIGHT_RING_MAX_SPEED_M_S = args.ring_max_speed
     if args.start_gap is not None:
         import taichi_cbr.lab.penetration as penetration_stage
 

@@ -68,6 +68,12 @@ MAX_WALL_STEP_FRACTION = 1e-2
 #: throw it (tiny single-9.5, balls of 0.23 kg: a ring of 0.088 kg was thrown off for the whole
 #: hold and missed its weight by 20-40 % over single millimetres; 0.74 kg held it within 0.8 %)
 RING_OVER_BALL_MASS = 3.0
+#: speed limit of the light ring [m/s] (and 1 % of the smallest radius a step where that is less):
+#: a kicked ring flies (single-13.2 `fast` seed 1 at 7.2 mm: 0.40 m/s over a 13 ms launch) and a
+#: bound speed carries the balls' push (0.25 / 0.5 / 1 m/s: that millimetre 69 / 25 / 3.0 % off),
+#: while every m/s of it shortens the neighbour lists' life (gradation one `fast`, 1 thread,
+#: penetration 79 s with the 5 kg ring at 0.1 m/s, 88 s at 1 m/s, 129 s at 4 m/s)
+LIGHT_RING_MAX_SPEED_M_S = 1.0
 SURCHARGE_START_GAP_M = 1e-4  # the ring is put this far above the highest ball under it
 SURCHARGE_MAX_SPEED_M_S = 0.1  # speed limit of the ring while it settles (and of the servo mode)
 
@@ -114,7 +120,8 @@ class PenetrationConfig:
     surcharge_inertia: in weight mode, the ring's mass during the penetration and the hold as a
         fraction of the load blocks' (its weight stays theirs), in (0, 1]. The ring settles with
         their mass (it lands quietly), then takes this fraction, at least what the time step
-        integrates stably, and moves at most MAX_WALL_STEP_FRACTION of the smallest radius a step.
+        integrates stably, and moves at most LIGHT_RING_MAX_SPEED_M_S (1 m/s) and
+        MAX_WALL_STEP_FRACTION of the smallest radius a step.
         Over a window of time T the ring presses its weight W less m dv / T: a lab's ring moves
         at 1 mm/min and its inertia is nil, the virtual test is 1000 times faster, and a ring of
         the blocks' mass kicked by the heaving surface misses its weight by 10-400 % over a
@@ -364,7 +371,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     sim.add_wall_body("surcharge", walls.annulus(ro, ri, z_ring, config.surcharge_segments), **wall_params)
     # while it settles the ring has the load blocks' mass and approaches at most
     # SURCHARGE_MAX_SPEED_M_S; then (weight mode) it keeps its weight but takes the inertia of
-    # config.surcharge_inertia x their mass, moving at most a wall step a step
+    # config.surcharge_inertia x their mass, at most LIGHT_RING_MAX_SPEED_M_S and a wall step a step
     blocks_mass = target * area / G
     kn_max = float(np.max(sim._field("kn")))
     servo = StressServo(sim, "surcharge", ServoConfig(
@@ -396,7 +403,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
                         RING_OVER_BALL_MASS * _median_mass_under(sim, ri, ro, float(sim.body_facets("surcharge")[..., 2].min())))
             servo = StressServo(sim, "surcharge", replace(
                 servo.config, mass_kg=min(light, mass),
-                max_speed_m_s=MAX_WALL_STEP_FRACTION * float(np.min(sim.radii())) / sim.dt))
+                max_speed_m_s=min(LIGHT_RING_MAX_SPEED_M_S, MAX_WALL_STEP_FRACTION * float(np.min(sim.radii())) / sim.dt)))
             servo.engage()
     stages.append({"stage": "surcharge", "sim_time_s": sim.time_s - t0, "stress_Pa": mean,
                    "stress_averaged_over_s": len(recent) * sim.dt, "held": bool(settled),
