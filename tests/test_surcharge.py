@@ -87,6 +87,19 @@ def test_the_lightest_stable_ring_counts_its_contacts():
     assert (40 * kn / heavy) ** 0.5 * dt == pytest.approx(0.5 ** 1.5, rel=1e-9)
 
 
+def test_the_light_ring_is_heavier_than_the_balls_under_it_lighter_than_the_blocks_and_stable():
+    from taichi_cbr.lab.penetration import light_ring_mass
+
+    # gradation one fast (measured): 5 kg blocks, stable floor 0.075 kg, balls of 6.6 g under it
+    assert light_ring_mass(0.01, 5.0, 0.075, 0.0066) == pytest.approx(0.075)
+    assert light_ring_mass(0.01, 5.0, 0.01, 0.0066) == pytest.approx(0.05)  # the inertia fraction
+    # tiny single-9.5: balls of 0.23 kg under a 0.74 kg ring: 3 x 0.23 = 0.69 kg, not the 0.088 kg floor
+    assert light_ring_mass(0.01, 0.74, 0.088, 0.23) == pytest.approx(0.69)
+    assert light_ring_mass(0.01, 0.74, 0.088, 0.30) == pytest.approx(0.74)  # capped at the blocks' mass
+    assert light_ring_mass(1.0, 5.0, 0.075, 0.0066) == pytest.approx(5.0)
+    assert light_ring_mass(0.01, 0.5, 0.8, 0.3) == pytest.approx(0.8)  # stiff contacts: the stable floor wins
+
+
 def test_the_surcharge_mode_is_one_of_the_known():
     from taichi_cbr.lab.penetration import PenetrationConfig
 

@@ -66,7 +66,7 @@ SURCHARGE_MODES = ("weight", "servo")  # PenetrationConfig.surcharge_mode
 MAX_WALL_STEP_FRACTION = 1e-2
 #: a light ring weighs at least this many times the median ball it rests on: lighter, the balls
 #: throw it (tiny single-9.5, balls of 0.23 kg: a ring of 0.088 kg was thrown off for the whole
-#: hold and missed its weight by 20-40 % over single millimetres; 0.74 kg held it within 0.8 %)
+#: hold and missed its weight by 20-40 % over single millimetres; 0.74 kg held it within 0.8-1.3 %)
 RING_OVER_BALL_MASS = 3.0
 #: speed limit of the light ring [m/s] (and 1 % of the smallest radius a step where that is less):
 #: a kicked ring flies (single-13.2 `fast` seed 1 at 7.2 mm: 0.40 m/s over a 13 ms launch) and a
@@ -126,7 +126,7 @@ class PenetrationConfig:
         at 1 mm/min and its inertia is nil, the virtual test is 1000 times faster, and a ring of
         the blocks' mass kicked by the heaving surface misses its weight by 10-400 % over a
         millimetre or the hold (docs/validation.md, "Surcharge"); at 1 % of their mass the same
-        kicks move the window's mean by less than 1 %.
+        twelve runs kept every window within 3 %.
     """
 
     surcharge_mass_kg: float = 5.0
@@ -316,6 +316,14 @@ def _stable_ring_mass(kn_max: float, dt: float, contacts: int) -> float:
     return max(10, 2 * contacts) * kn_max * (2.0 * dt) ** 2
 
 
+def light_ring_mass(inertia: float, blocks_mass_kg: float, stable_mass_kg: float, median_ball_kg: float) -> float:
+    """The ring's mass while it presses [kg]: ``inertia`` x the load blocks' mass, at least the
+    lightest stable ring and RING_OVER_BALL_MASS x the median ball it rests on; at most the
+    blocks' mass, unless the time step needs a heavier ring."""
+    light = max(inertia * blocks_mass_kg, RING_OVER_BALL_MASS * median_ball_kg)
+    return max(min(light, blocks_mass_kg), stable_mass_kg)
+
+
 def _median_mass_under(sim, r_min: float, r_max: float, z_ring: float) -> float:
     """Median mass of the balls the ring rests on [kg]: under the annulus r_min..r_max, their top
     within a quarter of their radius of the ring's face at z_ring; 0 when there are none."""
@@ -399,10 +407,10 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
                 break
         if config.surcharge_mode == "weight" and config.surcharge_inertia < 1.0:
             servo.release()
-            light = max(config.surcharge_inertia * blocks_mass, _stable_ring_mass(kn_max, sim.dt, contacts),
-                        RING_OVER_BALL_MASS * _median_mass_under(sim, ri, ro, float(sim.body_facets("surcharge")[..., 2].min())))
+            under = _median_mass_under(sim, ri, ro, float(sim.body_facets("surcharge")[..., 2].min()))
             servo = StressServo(sim, "surcharge", replace(
-                servo.config, mass_kg=min(light, mass),
+                servo.config, mass_kg=light_ring_mass(config.surcharge_inertia, blocks_mass,
+                                                      _stable_ring_mass(kn_max, sim.dt, contacts), under),
                 max_speed_m_s=min(LIGHT_RING_MAX_SPEED_M_S, MAX_WALL_STEP_FRACTION * float(np.min(sim.radii())) / sim.dt)))
             servo.engage()
     stages.append({"stage": "surcharge", "sim_time_s": sim.time_s - t0, "stress_Pa": mean,
