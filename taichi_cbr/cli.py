@@ -904,6 +904,9 @@ def _add_diagnose_parser(subparsers) -> None:
                    help="porosity measured on the recorded specimen (1 - dry density / grain density): the baseline "
                         "is formed to it and density is no candidate (the default baseline's specimens are formed first, or "
                         "read from disk, to see where forming lands)")
+    p.add_argument("--no-confirm", dest="confirm", action="store_false",
+                   help="do not simulate the verdict's explanations at their fitted values (the set then rests on the "
+                        "grid's interpolation, and diagnosis.json says so)")
     p.add_argument("--out", default="runs/diagnosis", help="output folder")
     p.add_argument("--cache", metavar="DIR", help="folder of simulations and formed specimens (default OUT/cache)")
     p.add_argument("--threads", type=int, default=1, metavar="N", help="CPU threads per simulation")
@@ -930,7 +933,7 @@ def _cmd_diagnose(args) -> int:
                                  depth_range_mm=tuple(args.depth_range), window_mm=args.window,
                                  noise_fraction=args.noise / 100.0, max_simulated_candidates=args.max_simulated,
                                  null_seeds=tuple(args.null_seeds), held_out_rule=args.held_out_rule,
-                                 recorded_porosity=args.recorded_porosity)
+                                 recorded_porosity=args.recorded_porosity, confirm=args.confirm)
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         protocol = _settings_protocol(args)
         executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)

@@ -11,6 +11,7 @@ from taichi_cbr.lab.params import MicroParameters
 from taichi_cbr.lab.penetration import PenetrationConfig
 from taichi_cbr.lab.recording import RecordingError, write_curve_csv
 from taichi_cbr.lab.transforms import Seating
+from taichi_cbr.studies import explanations as expl
 from taichi_cbr.studies import signatures as sig
 from taichi_cbr.studies.calibration import CalibrationError, lab_like_recording
 from taichi_cbr.studies.candidates import CANDIDATES, BaseSetup, get_candidates
@@ -344,7 +345,15 @@ def test_a_planted_rolling_resistance_is_diagnosed_as_rolling(planted):
     counts = data["counts"]
     charged = sum(c["cost"]["simulations_run"] + c["cost"]["simulations_from_disk"] for c in data["candidates"]
                   if c["status"] == "fitted")
-    assert charged + len(SEEDS) == counts["simulations_run"] + counts["simulations_from_disk"]
+    confirming = data["confirmation"]["cost"]
+    assert charged + len(SEEDS) + confirming["simulations_run"] + confirming["simulations_from_disk"] == (
+        counts["simulations_run"] + counts["simulations_from_disk"])
+    # the explanation simulated at its fitted value on the same seeds: it fits as the interpolation said
+    rolled = data["confirmation"]["members"]["rolling"]
+    assert rolled["simulated"] and rolled["seeds"] == len(SEEDS) and rolled["value"] == pytest.approx(mu)
+    assert rolled["improved"] and rolled["rmse_percent"] < data["rmse_before_percent"]
+    assert confirming["simulations_run"] + confirming["simulations_from_disk"] == len(SEEDS)
+    assert (planted[0] / "rolling" / "confirmation.png").stat().st_size > 10_000
     for c in data["candidates"]:
         if c["status"] == "fitted" and c["stage"] == "post-processing":
             assert c["cost"]["simulations_run"] + c["cost"]["simulations_from_disk"] == 0
@@ -389,7 +398,10 @@ def assert_seating_is_found(data: dict) -> None:
 def test_a_seating_offset_is_found_as_seating(planted):
     res, _ = _diagnose(planted, "seating")
     assert_seating_is_found(res.data)
-    assert res.data["counts"]["simulations_run"] == 0  # post-processing: nothing new to simulate
+    # post-processing: nothing new to simulate but the confirmation of a simulated member of the set
+    assert res.data["counts"]["simulations_run"] == res.data["confirmation"]["cost"]["simulations_run"]
+    if "seating" in res.data["confirmation"]["members"]:
+        assert not res.data["confirmation"]["members"]["seating"]["simulated"]
 
 
 def test_replicate_recordings_are_diagnosed_as_their_mean(planted, tmp_path):
@@ -407,7 +419,7 @@ def test_replicate_recordings_are_diagnosed_as_their_mean(planted, tmp_path):
                    executor=ex, out_dir=tmp_path / "out", cache_dir=cache, progress=False, plot=False)
     assert res.data["recording"]["noise"]["method"] == "replicate recordings"
     assert res.data["recording"]["paths"] == [recs["seating"], second]
-    assert res.data["counts"]["simulations_run"] == 0
+    assert res.data["counts"]["simulations_run"] == res.data["confirmation"]["cost"]["simulations_run"]
     assert_seating_is_found(res.data)
 
 
@@ -644,3 +656,50 @@ def test_the_discrepancy_wins_for_a_shape_no_candidate_has_and_a_candidate_for_i
     # the seeds' own mean: the baseline is in the set
     verdict, members, _, band = _synthetic_verdict(base.mean(axis=0), base, stiffening)
     assert not band["baseline_excluded"] and verdict == "within" and members[0]["name"] == "baseline"
+
+
+def test_a_confirmation_that_does_not_improve_the_fit_moves_the_posterior_and_the_verdict():
+    """Pure: the set's member whose simulation at its fitted value fits worse than its interpolation
+    loses its probability to the others, and the verdict is read again."""
+    from taichi_cbr.studies import confirmation as conf
+
+    hyps = [{"name": "baseline", "log_evidence": -40.0, "chi2": 80.0, "bic": 80.0, "k": 0, "fitted": {},
+             "model_kN": [1.0]},
+            {"name": "rolling", "log_evidence": -10.0, "chi2": 14.0, "bic": 20.0, "k": 2,
+             "fitted": {"rolling_friction": 0.2, "force_factor": 1.0}, "model_kN": [1.0]},
+            {"name": "wall_friction", "log_evidence": -14.0, "chi2": 22.0, "bic": 28.0, "k": 2,
+             "fitted": {"wall_friction": 0.7, "force_factor": 1.0}, "model_kN": [1.0]}]
+    ranked = expl.posterior(hyps)
+    members = expl.explanation_set(ranked)
+    assert [h["name"] for h in members] == ["rolling"] and expl.verdict_of(members) == "explained"
+    worse = {"name": "rolling", "simulated": True, "chi2_interpolated": 14.0, "chi2": 60.0, "bic": 66.0,
+             "log_evidence": -33.0, "model_kN": [0.9], "force_factor": 1.1, "improved": False}
+    revised = conf.revise(ranked, {"rolling": worse})
+    assert sum(h["probability"] for h in revised) == pytest.approx(1.0)
+    assert revised[0]["name"] == "wall_friction"
+    rolled = next(h for h in revised if h["name"] == "rolling")
+    assert rolled["confirmed"] and rolled["chi2"] == 60.0 and rolled["chi2_interpolated"] == 14.0
+    assert rolled["fitted"]["force_factor"] == 1.1 and rolled["model_kN"] == [0.9]
+    assert expl.verdict_of(expl.explanation_set(revised)) == "explained"
+    assert expl.explanation_set(revised)[0]["name"] == "wall_friction"
+    # a failed confirmation keeps the interpolated evidence and says so
+    failed = conf.revise(ranked, {"rolling": conf.failed_confirmation(ranked[0], RuntimeError("boom"))})
+    assert failed[0]["name"] == "rolling" and failed[0]["confirmed"] is False
+    assert failed[0]["probability"] == pytest.approx(ranked[0]["probability"])
+
+
+def test_confirmation_jobs_run_each_simulated_member_at_its_fitted_value_on_every_seed():
+    from taichi_cbr.studies import confirmation as conf
+    from taichi_cbr.lab.specimen import get_protocol
+
+    base = BaseSetup(SPEC, get_protocol("tiny"), BASELINE, TEST_PENETRATION)
+    cands = {c.name: c for c in get_candidates()}
+    members = [{"name": "rolling", "fitted": {"rolling_friction": 0.12, "force_factor": 0.9}},
+               {"name": "seating", "fitted": {"shift_mm": 1.0, "toe_mm": 0.5}},
+               {"name": "baseline", "fitted": {}}, {"name": "discrepancy", "fitted": {"terms": 2}}]
+    jobs = conf.confirmation_jobs(members, cands, base, (1, 2))
+    assert [(label, seed) for label, _setup, seed in jobs] == [("confirm:rolling=0.12", 1), ("confirm:rolling=0.12", 2)]
+    setup = jobs[0][1]
+    assert setup.reuse and setup.params.contact_model == "rolling"
+    assert setup.params.contact["rolling_friction"] == pytest.approx(0.12)
+    assert conf.confirmation_jobs(members, cands, base, (1, 2), done={"rolling"}) == []

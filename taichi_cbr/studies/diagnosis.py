@@ -54,6 +54,7 @@ from typing import Callable
 import numpy as np
 
 from taichi_cbr.lab.lab_facts import combined_porosity, read_lab_facts
+from taichi_cbr.studies import confirmation as conf
 from taichi_cbr.studies import explanations as expl
 from taichi_cbr.studies import signatures as sig
 from taichi_cbr.studies.calibration import (
@@ -65,6 +66,7 @@ from taichi_cbr.studies.calibration import (
 from taichi_cbr.studies.candidates import BaseSetup, Candidate, RunSetup, get_candidates
 from taichi_cbr.studies.diagnosis_report import diagnosis_record as _record
 from taichi_cbr.studies.diagnosis_report import fmt_fitted as _fmt_value
+from taichi_cbr.studies.diagnosis_report import plot_confirmations
 from taichi_cbr.studies.diagnosis_report import plot_diagnosis as _plot
 from taichi_cbr.studies.diagnosis_report import summary_lines
 from taichi_cbr.studies.diagnosis_runs import Runs as _Runs
@@ -109,7 +111,10 @@ class DiagnosisConfig:
     formed on every seed (not penetrated) or read from disk, show how far forming lands from the
     specimen's own target), and density is no candidate. Forming scatter alone
     makes a recorded specimen denser or looser than the seeds (tiny: a porosity sd of about
-    0.01 between seeds), and the density candidate fits that.
+    0.01 between seeds), and the density candidate fits that;
+    confirm: run every simulated member of the verdict's set at its fitted value on the seeds and
+    read its evidence from those runs (:mod:`~taichi_cbr.studies.confirmation`; False: the grid's
+    interpolation stands, and diagnosis.json says the set is unconfirmed).
     """
 
     seeds: tuple = (1, 2, 3)
@@ -123,6 +128,7 @@ class DiagnosisConfig:
     held_out_rule: str = "max"
     null_seeds: tuple = ()
     recorded_porosity: float | None = None
+    confirm: bool = True
 
     def __post_init__(self):
         seeds = tuple(int(s) for s in self.seeds)
@@ -451,6 +457,63 @@ def _hypotheses(rows, profiles, chi_base, env, scorer, at_mm, inflation: float, 
     return out
 
 
+def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, window_mm, chi_base, rmse_base,
+                     inflation, say) -> tuple:
+    """Confirm the set's members by simulation (:mod:`~taichi_cbr.studies.confirmation`), up to
+    ``MAX_ROUNDS`` rounds; returns the revised ``(ranked, members, confirmations)``."""
+    by_name = {c.name: c for c in cands}
+    confirmations: dict = {}
+    for _round in range(conf.MAX_ROUNDS):
+        todo = [h for h in members if h["name"] in by_name and h["name"] not in confirmations]
+        if not todo:
+            break
+        for h in todo:
+            if not by_name[h["name"]].simulated:
+                confirmations[h["name"]] = conf.exact_confirmation(h, rmse_percent(scorer.y, h["model_kN"]), rmse_base,
+                                                                   chi_base)
+        jobs = conf.confirmation_jobs(todo, by_name, base, seeds, done=confirmations)
+        if jobs:
+            say(f"diagnose: confirming {len(jobs) // max(len(seeds), 1)} explanation(s) by simulation at the fitted "
+                f"values: {', '.join(sorted({label for label, _s, _seed in jobs}))} x {len(seeds)} seeds")
+        res = runs.run(jobs) if jobs else {}
+        for h in todo:
+            c = by_name[h["name"]]
+            if not c.simulated or h["name"] in confirmations:
+                continue
+            v = conf.fitted_value(h, c)
+            m = _model_from_results(res, conf.confirmation_label(c, v), seeds, at_mm, window_mm)
+            if isinstance(m, Exception):
+                confirmations[h["name"]] = conf.failed_confirmation(h, m)
+                say(f"diagnose: confirmation of {c.name} failed: {m}")
+                continue
+            rec = conf.score_confirmation(h, c, m.per_seed, scorer, at_mm, chi_base, rmse_base, inflation,
+                                          rmse_percent)
+            confirmations[h["name"]] = rec
+            say(f"diagnose: confirmed {c.name} at {_fmt_value(c, h['fitted'])}: chi2 {rec['chi2_interpolated']:.1f} "
+                f"interpolated -> {rec['chi2']:.1f} simulated, RMSE {rmse_base:.1f} -> {rec['rmse_percent']:.1f} % "
+                f"({'improves on' if rec['improved'] else 'no better than'} the baseline); outside its envelope at "
+                f"{rec['outside_depths']} of {len(at_mm)} depths")
+        ranked = conf.revise(ranked, confirmations)
+        members = expl.explanation_set(ranked)
+    return ranked, members, confirmations
+
+
+def _describe_confirmations(confirmations: dict, labels: dict) -> str:
+    parts = []
+    for name, c in confirmations.items():
+        if not c.get("simulated"):
+            continue
+        if "failed" in c:
+            parts.append(f"{labels.get(name, name)}: its confirmation failed ({c['failed']})")
+        else:
+            parts.append(f"{labels.get(name, name)} simulated at its fitted value: RMSE {c['rmse_baseline_percent']:.1f}"
+                         f" -> {c['rmse_percent']:.1f} %, "
+                         + ("inside its envelope" if c["inside_band"] else
+                            f"outside its envelope at {c['outside_depths']} depths")
+                         + ("" if c["improved"] else ", no better than the baseline: not confirmed"))
+    return "; ".join(parts)
+
+
 def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisConfig | None = None,
              penetration=None, crushing=None, executor=None, out_dir=None, cache_dir=None,
              progress: Callable[[str], None] | bool = True, plot: bool = True) -> DiagnosisResult:
@@ -635,9 +698,10 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                          "cost": cost})
             say(f"diagnose: candidate {c.name}: {_fmt_value(c, fitted)}: chi2 {chi:.1f}, BIC {bic:.1f} (baseline "
                 f"{bic_base:.1f}; dBIC {d_base:+.1f}), {improved}/{len(seeds)} seeds better, RMSE {rmse:.1f} %")
-    finally:
+    except BaseException:
         if own:
             executor.close()
+        raise
 
     # 4. select: the threshold each candidate must pass is at least accept_delta_bic and at least what
     # it reaches on an effect-free held-out seed (leave-one-seed-out, S >= 3)
@@ -708,6 +772,15 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     band = expl.band_check(at, y, env.mean_kN, env.band_kN)
     ranked_h = expl.posterior(_hypotheses(rows, profiles, chi_base, env, scorer, at, inflation, band))
     members = expl.explanation_set(ranked_h)
+    verdict_interpolated = expl.verdict_of(members)
+    confirmations = {}
+    try:
+        if cfg.confirm:  # 5. the set's members simulated at their fitted values (studies/confirmation.py)
+            ranked_h, members, confirmations = _confirm_members(ranked_h, members, cands, base, seeds, runs, scorer,
+                                                                at, cfg.window_mm, chi_base, rmse_base, inflation, say)
+    finally:
+        if own:
+            executor.close()
     verdict = expl.verdict_of(members)
     named = [h for h in members if h["name"] not in ("baseline", "discrepancy")]
     by_name = {r["name"]: r for r in fitted_rows}
@@ -737,8 +810,15 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     top_named = next((h for h in members if h["name"] != "discrepancy"), None)
     if top_named is None or top_named["name"] == "baseline":
         rmse_after = rmse_base
+    elif top_named["name"] in confirmations and "rmse_percent" in confirmations[top_named["name"]]:
+        rmse_after = confirmations[top_named["name"]]["rmse_percent"]
     else:
         rmse_after = by_name[top_named["name"]]["rmse_percent"]
+    said_confirmed = _describe_confirmations(confirmations, {r["name"]: r["effect"] for r in rows})
+    if said_confirmed:
+        message += f"; {said_confirmed}"
+    if confirmations and verdict != verdict_interpolated:
+        message += f" (before the confirmations: {verdict_interpolated})"
     drawn = next((h for h in members if h["name"] != "baseline"), None)  # the curve the figure draws
     say(f"diagnose: {verdict}: {message}")
     wall = time.perf_counter() - t0
@@ -766,6 +846,15 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                     "probability, fitted (interval)"],
         "rows": [[h["name"], h["label"], round(h["probability"], 4), any(h is g for g in members), h["k"],
                   round(h["bic"], 2), expl.describe_member(h)] for h in ranked_h]})
+    data["confirmation"] = {
+        "asked": bool(cfg.confirm), "rounds_max": conf.MAX_ROUNDS, "verdict_before": verdict_interpolated,
+        "cost": runs.cost_of(conf.LABEL_PREFIX),
+        "members": {k: conf.public(v) for k, v in confirmations.items()},
+        "meaning": "every simulated member of the set run at its fitted value on the seeds (the baseline's specimens, "
+                   "or new formings for a forming candidate); its evidence is the simulated chi2, not the grid's "
+                   "interpolation; 'improved': chi2 and RMSE below the baseline's"}
+    if confirmations:
+        data["tables"].insert(1, conf.confirmation_table(confirmations, {r["name"]: r["effect"] for r in rows}))
     data["threshold_verdict"] = t_verdict
     data["threshold_message"] = t_message
     data["threshold_best"] = None if t_best is None else t_best["name"]
@@ -797,6 +886,13 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                                                                      "the seeds), the most probable explanation other than the baseline; "
                                                                      "residuals before and after"}]
             files["diagnosis_png"] = str(out / "diagnosis.png")
+            if any(c.get("simulated") and "failed" not in c for c in confirmations.values()):
+                plot_confirmations(out / "confirmation.png", lab, env, confirmations,
+                                   {r["name"]: r["effect"] for r in rows}, spec.name)
+                data["figures"].append({"file": "confirmation.png", "caption": "the recording, the baseline envelope "
+                                        "and each explanation simulated at its fitted value (mean and 2 sd over the "
+                                        "seeds, times its force factor)"})
+                files["confirmation_png"] = str(out / "confirmation.png")
         files["report_html"] = str(write_diagnosis_report(out, data))
         files["diagnosis_json"] = str(out / "diagnosis.json")
     return DiagnosisResult(verdict, message, best, rows, data, files)

@@ -143,6 +143,47 @@ def plot_diagnosis(path: Path, lab: LabCurve, env: sig.SeedEnvelope, best, model
     plt.close(fig)
 
 
+def plot_confirmations(path: Path, lab: LabCurve, env: sig.SeedEnvelope, confirmations: dict, labels: dict,
+                       name: str) -> None:
+    """The recording, the baseline envelope and every confirmed envelope (mean +- 2 sd over the
+    seeds run at the fitted value, times the force factor), with each one's RMSE before and after."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from taichi_cbr.io.files import write_atomically
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(7.0, 4.6), dpi=110)
+    d = env.depth_mm
+    lo, hi = np.maximum(env.mean_kN - 2 * env.band_kN, 0.0), env.mean_kN + 2 * env.band_kN
+    ax.fill_between(d, lo, hi, color="#9ecae1", alpha=0.5, lw=0, label=f"baseline, 2 sd over {env.n_seeds} seeds")
+    ax.plot(d, env.mean_kN, color="#08519c", lw=1.6, label="baseline mean")
+    colours = ("#c0392b", "#27ae60", "#8e44ad", "#d35400", "#16a085")
+    k = 0
+    for cname, c in confirmations.items():
+        if not c.get("simulated") or "failed" in c:
+            continue
+        col = colours[k % len(colours)]
+        k += 1
+        m, sd = np.asarray(c["model_kN"]), np.asarray(c["band_kN"])
+        ax.fill_between(d, np.maximum(m - 2 * sd, 0.0), m + 2 * sd, color=col, alpha=0.15, lw=0)
+        ax.plot(d, m, color=col, lw=1.8, label=f"{labels.get(cname, cname)} at its fitted value: RMSE "
+                                               f"{c['rmse_baseline_percent']:.1f} -> {c['rmse_percent']:.1f} %"
+                                               f"{'' if c['improved'] else ' (no better)'}")
+    ax.plot(lab.depth_mm, lab.force_kN, "o", ms=3.5, color="black", label="recording", zorder=5)
+    ax.set_xlabel("penetration depth (mm)")
+    ax.set_ylabel("penetration force (kN)")
+    ax.set_title(f"{name} · the explanations, simulated at their fitted values", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_xlim(0, max(8.0, float(d[-1])))
+    fig.tight_layout()
+    write_atomically(path, fig.savefig)
+    plt.close(fig)
+
+
 def summary_lines(result) -> list[str]:
     """The terminal summary of a diagnosis."""
     d = result.data
