@@ -703,3 +703,73 @@ def test_confirmation_jobs_run_each_simulated_member_at_its_fitted_value_on_ever
     assert setup.reuse and setup.params.contact_model == "rolling"
     assert setup.params.contact["rolling_friction"] == pytest.approx(0.12)
     assert conf.confirmation_jobs(members, cands, base, (1, 2), done={"rolling"}) == []
+
+
+def test_two_effects_together_are_found_as_a_pair_where_no_single_one_fits():
+    """Pure, synthetic grids: the recording carries a rolling resistance's and a wall friction's
+    relative effects together; each alone cannot fit it, the pair class is asked for and its best
+    pair is that one, near the planted values."""
+    from types import SimpleNamespace
+
+    from taichi_cbr.studies import pairs
+    from taichi_cbr.studies.diagnosis import _Scorer
+
+    at = np.arange(0.5, 8.001, 0.5)
+    rng = np.random.default_rng(3)
+    base = np.stack([(0.6 + 0.05 * s) * at ** 0.8 for s in range(3)]) * (1 + rng.normal(0, 0.01, (3, at.size)))
+    x = (at - at[0]) / (at[-1] - at[0])
+    cands = {c.name: c for c in get_candidates(["rolling", "wall_friction", "density", "seating"])}
+
+    def rolling_effect(mu):  # grows with depth
+        return 1 + 2.0 * mu * x
+
+    def wall_effect(w):  # a bulge in the middle of the depths
+        return 1 + 0.6 * (w - 0.5) * np.sin(np.pi * x)
+
+    nodes = {"rolling": [(v, SimpleNamespace(per_seed=base * rolling_effect(v))) for v in (0.02, 0.08, 0.2, 0.5)],
+             "wall_friction": [(v, SimpleNamespace(per_seed=base * wall_effect(v))) for v in (0.1, 0.5, 1.0)],
+             "density": [(v, SimpleNamespace(per_seed=base * (1 - 5 * v))) for v in (-0.03, 0.0, 0.03)]}
+    fits = {name: (cands[name], "simulated", ns) for name, ns in nodes.items()}
+    fits["seating"] = (cands["seating"], "post-processing", [])
+    y = base.mean(axis=0) * rolling_effect(0.3) * wall_effect(0.9)
+    env = sig.seed_envelope(at, base)
+    scorer = _Scorer(y, env, 0.01 * y)
+    singles = [{"name": "baseline", "chi2": scorer.misfit(env.mean_kN, False)[0], "k": 0}]
+    for name, (c, _kind, ns) in fits.items():
+        if name in nodes:
+            singles.append({"name": name, "k": c.k,
+                            "chi2": min(scorer.misfit(m.per_seed.mean(axis=0), c.free_scale)[0] for _v, m in ns)})
+    asked = pairs.data_ask_for_pairs(singles, at.size, 1.0)
+    assert asked["asked"]
+    pair = pairs.fit_pairs(fits, base, scorer, 1.0)
+    # density (forming) and seating (post-processing) do not pair; one pair is left
+    assert [p["name"] for p in pair["pairs"]] == ["rolling+wall_friction"]
+    assert pair["name"] == "rolling+wall_friction" and pair["members"] == ["rolling", "wall_friction"]
+    assert pair["fitted"]["rolling_friction"] == pytest.approx(0.3, rel=0.2)
+    assert pair["fitted"]["wall_friction"] == pytest.approx(0.9, abs=0.1)
+    assert pair["chi2"] < 0.1 * min(h["chi2"] for h in singles)
+    lo, hi = pair["intervals"]["wall_friction"]
+    assert lo <= pair["fitted"]["wall_friction"] <= hi
+    # a recording one effect explains alone does not ask for a pair
+    y1 = base.mean(axis=0) * rolling_effect(0.2)
+    scorer1 = _Scorer(y1, env, 0.02 * y1)
+    singles1 = [{"name": "rolling", "k": 2, "chi2": scorer1.misfit(nodes["rolling"][2][1].per_seed.mean(axis=0), True)[0]}]
+    assert not pairs.data_ask_for_pairs(singles1, at.size, 1.0)["asked"]
+    assert pairs.chi2_quantile(0.5, 100) == pytest.approx(99.33, abs=0.1)
+
+
+def test_a_pair_is_confirmed_with_both_changes_on_the_baselines_specimens():
+    from taichi_cbr.lab.specimen import get_protocol
+    from taichi_cbr.studies import confirmation as conf
+
+    base = BaseSetup(SPEC, get_protocol("tiny"), BASELINE, TEST_PENETRATION)
+    cands = {c.name: c for c in get_candidates()}
+    member = {"name": "rolling+wall_friction", "class": "pair", "members": ["rolling", "wall_friction"],
+              "free_scale": True, "fitted": {"rolling_friction": 0.1, "wall_friction": 0.8, "force_factor": 1.2}}
+    label, setup, free, values = conf.plan(member, cands, base)
+    assert label == "confirm:rolling=0.1+wall_friction=0.8" and free
+    assert values == {"rolling_friction": 0.1, "wall_friction": 0.8}
+    assert setup.reuse and setup.params.contact_model == "rolling"
+    assert setup.params.contact["rolling_friction"] == pytest.approx(0.1)
+    assert setup.params.wall_friction == pytest.approx(0.8)
+    assert setup.penetration == base.penetration and setup.spec == base.spec

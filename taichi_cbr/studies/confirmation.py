@@ -18,7 +18,8 @@ is renormalised over every hypothesis, and the set and the verdict are read agai
 does not improve on the baseline (chi2 and RMSE both lower) is reported as not confirmed; a member
 the revision brings into the set unconfirmed is confirmed in a second round (``MAX_ROUNDS``).
 
-A post-processing member (seating, frame compliance) is a transform of the baseline's own seed
+A pair of candidates (:mod:`~taichi_cbr.studies.pairs`) runs with both changes at their fitted
+values. A post-processing member (seating, frame compliance) is a transform of the baseline's own seed
 curves at its fitted values: its fit ran no interpolation between simulations, and it is recorded
 as confirmed exactly (no simulation). The baseline is simulated already; the discrepancy names no
 physics to simulate.
@@ -37,7 +38,7 @@ import numpy as np
 
 from taichi_cbr.studies import explanations as expl
 
-__all__ = ["LABEL_PREFIX", "MAX_ROUNDS", "fitted_value", "confirmation_label", "confirmation_jobs",
+__all__ = ["LABEL_PREFIX", "MAX_ROUNDS", "fitted_value", "confirmation_label", "plan", "confirmation_jobs",
            "score_confirmation", "exact_confirmation", "failed_confirmation", "revise", "public",
            "confirmation_table"]
 
@@ -57,32 +58,50 @@ def confirmation_label(candidate, value: float) -> str:
     return f"{LABEL_PREFIX}{candidate.name}={value:.6g}"
 
 
+def plan(member: dict, candidates: dict, base):
+    """What confirms ``member``: ``(label, setup, free_scale, values)`` for a simulated candidate at
+    its fitted value or a pair of them (:mod:`~taichi_cbr.studies.pairs`) with both values; None
+    for the baseline, the discrepancy and a post-processing candidate (nothing to simulate)."""
+    from taichi_cbr.studies.pairs import pair_setup
+
+    if member.get("class") == "pair":
+        ca, cb = (candidates[m] for m in member["members"])
+        va, vb = fitted_value(member, ca), fitted_value(member, cb)
+        label = f"{LABEL_PREFIX}{ca.name}={va:.6g}+{cb.name}={vb:.6g}"
+        return label, pair_setup(ca, va, cb, vb, base), bool(member["free_scale"]), {ca.fitted_name: va,
+                                                                                     cb.fitted_name: vb}
+    c = candidates.get(member["name"])
+    if c is None or not c.simulated:
+        return None
+    v = fitted_value(member, c)
+    if v is None:
+        return None
+    return confirmation_label(c, v), c.setup(v, base), bool(c.free_scale), {c.fitted_name: v}
+
+
 def confirmation_jobs(members, candidates: dict, base, seeds, done=()) -> list[tuple]:
     """The runs ``[(label, setup, seed)]`` that confirm every simulated member of ``members`` (their
-    candidate in ``candidates``, name -> :class:`~taichi_cbr.studies.candidates.Candidate`) on
+    candidates in ``candidates``, name -> :class:`~taichi_cbr.studies.candidates.Candidate`) on
     ``seeds``, except those whose name is in ``done``."""
     jobs = []
     for h in members:
-        c = candidates.get(h["name"])
-        if c is None or not c.simulated or h["name"] in done:
+        if h["name"] in done:
             continue
-        v = fitted_value(h, c)
-        if v is None:
-            continue
-        setup = c.setup(v, base)
-        jobs += [(confirmation_label(c, v), setup, int(s)) for s in seeds]
+        p = plan(h, candidates, base)
+        if p is not None:
+            jobs += [(p[0], p[1], int(s)) for s in seeds]
     return jobs
 
 
-def score_confirmation(member: dict, candidate, per_seed, scorer, at_mm, chi_base: float, rmse_base: float,
-                       inflation: float, rmse) -> dict:
-    """The confirmed fit of ``member`` from its simulated seed curves ``per_seed`` (S, n) at the
-    counted depths ``at_mm``: chi2 (with a force factor re-fitted where the candidate has one), its
-    log evidence, the RMSE [%] (``rmse(lab, model)``), whether it improves on the baseline, and the
-    recording against the confirmed envelope (:func:`~taichi_cbr.studies.explanations.band_check`)."""
+def score_confirmation(member: dict, free_scale: bool, values: dict, per_seed, scorer, at_mm, chi_base: float,
+                       rmse_base: float, inflation: float, rmse) -> dict:
+    """The confirmed fit of ``member`` (simulated at ``values``) from its seed curves ``per_seed``
+    (S, n) at the counted depths ``at_mm``: chi2 (with a force factor re-fitted where ``free_scale``),
+    its log evidence, the RMSE [%] (``rmse(lab, model)``), whether it improves on the baseline, and
+    the recording against the confirmed envelope (:func:`~taichi_cbr.studies.explanations.band_check`)."""
     ps = np.atleast_2d(np.asarray(per_seed, float))
     mean = ps.mean(axis=0)
-    chi, a = scorer.misfit(mean, candidate.free_scale)
+    chi, a = scorer.misfit(mean, free_scale)
     model = a * mean
     sd = a * (ps.std(axis=0, ddof=1) if ps.shape[0] > 1 else np.zeros_like(mean))
     n = scorer.n
@@ -90,8 +109,9 @@ def score_confirmation(member: dict, candidate, per_seed, scorer, at_mm, chi_bas
     r = float(rmse(scorer.y, model))
     band = expl.band_check(at_mm, scorer.y, model, sd)
     improved = bool(chi < chi_base and r < rmse_base)
-    return {"name": member["name"], "simulated": True, "value": fitted_value(member, candidate),
-            "force_factor": float(a) if candidate.free_scale else None,
+    single = next(iter(values.values())) if len(values) == 1 else None
+    return {"name": member["name"], "simulated": True, "value": single, "values": dict(values),
+            "force_factor": float(a) if free_scale else None,
             "chi2_interpolated": float(member["chi2"]), "chi2": float(chi), "bic": float(bic),
             "log_evidence": -float(bic) / 2.0, "rmse_percent": r, "rmse_baseline_percent": float(rmse_base),
             "chi2_baseline": float(chi_base), "improved": improved, "model_kN": model.tolist(),

@@ -56,6 +56,7 @@ import numpy as np
 from taichi_cbr.lab.lab_facts import combined_porosity, read_lab_facts
 from taichi_cbr.studies import confirmation as conf
 from taichi_cbr.studies import explanations as expl
+from taichi_cbr.studies import pairs
 from taichi_cbr.studies import signatures as sig
 from taichi_cbr.studies.calibration import (
     CalibrationError,
@@ -464,32 +465,34 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
     by_name = {c.name: c for c in cands}
     confirmations: dict = {}
     for _round in range(conf.MAX_ROUNDS):
-        todo = [h for h in members if h["name"] in by_name and h["name"] not in confirmations]
-        if not todo:
-            break
+        todo = [h for h in members if h["name"] not in confirmations and h["name"] not in ("baseline", "discrepancy")]
+        plans = {}
         for h in todo:
-            if not by_name[h["name"]].simulated:
+            p = conf.plan(h, by_name, base)
+            if p is not None:
+                plans[h["name"]] = p
+            elif h["name"] in by_name:  # post-processing: exact
                 confirmations[h["name"]] = conf.exact_confirmation(h, rmse_percent(scorer.y, h["model_kN"]), rmse_base,
                                                                    chi_base)
-        jobs = conf.confirmation_jobs(todo, by_name, base, seeds, done=confirmations)
-        if jobs:
-            say(f"diagnose: confirming {len(jobs) // max(len(seeds), 1)} explanation(s) by simulation at the fitted "
-                f"values: {', '.join(sorted({label for label, _s, _seed in jobs}))} x {len(seeds)} seeds")
-        res = runs.run(jobs) if jobs else {}
+        if not plans:
+            break
+        jobs = [(p[0], p[1], int(s)) for p in plans.values() for s in seeds]
+        say(f"diagnose: confirming {len(plans)} explanation(s) by simulation at the fitted values: "
+            f"{', '.join(p[0][len(conf.LABEL_PREFIX):] for p in plans.values())} x {len(seeds)} seeds")
+        res = runs.run(jobs)
         for h in todo:
-            c = by_name[h["name"]]
-            if not c.simulated or h["name"] in confirmations:
+            if h["name"] not in plans:
                 continue
-            v = conf.fitted_value(h, c)
-            m = _model_from_results(res, conf.confirmation_label(c, v), seeds, at_mm, window_mm)
+            label, _setup, free, values = plans[h["name"]]
+            m = _model_from_results(res, label, seeds, at_mm, window_mm)
             if isinstance(m, Exception):
                 confirmations[h["name"]] = conf.failed_confirmation(h, m)
-                say(f"diagnose: confirmation of {c.name} failed: {m}")
+                say(f"diagnose: confirmation of {h['name']} failed: {m}")
                 continue
-            rec = conf.score_confirmation(h, c, m.per_seed, scorer, at_mm, chi_base, rmse_base, inflation,
+            rec = conf.score_confirmation(h, free, values, m.per_seed, scorer, at_mm, chi_base, rmse_base, inflation,
                                           rmse_percent)
             confirmations[h["name"]] = rec
-            say(f"diagnose: confirmed {c.name} at {_fmt_value(c, h['fitted'])}: chi2 {rec['chi2_interpolated']:.1f} "
+            say(f"diagnose: confirmed {label[len(conf.LABEL_PREFIX):]}: chi2 {rec['chi2_interpolated']:.1f} "
                 f"interpolated -> {rec['chi2']:.1f} simulated, RMSE {rmse_base:.1f} -> {rec['rmse_percent']:.1f} % "
                 f"({'improves on' if rec['improved'] else 'no better than'} the baseline); outside its envelope at "
                 f"{rec['outside_depths']} of {len(at_mm)} depths")
@@ -770,7 +773,16 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
 
     # the verdict: the smallest set of hypotheses holding SET_MASS of the posterior (explanations.py)
     band = expl.band_check(at, y, env.mean_kN, env.band_kN)
-    ranked_h = expl.posterior(_hypotheses(rows, profiles, chi_base, env, scorer, at, inflation, band))
+    hypotheses = _hypotheses(rows, profiles, chi_base, env, scorer, at, inflation, band)
+    # two effects together, where no single hypothesis fits within the scatter (studies/pairs.py)
+    asked = pairs.data_ask_for_pairs([h for h in hypotheses if h["name"] != "discrepancy"], n, inflation)
+    pair = pairs.fit_pairs(fits, base_model.per_seed, scorer, inflation) if asked["asked"] else None
+    if pair is not None:
+        hypotheses.append(pair)
+        say(f"diagnose: no single hypothesis fits within the scatter (best {asked['best_single']}: chi2/lambda "
+            f"{asked['chi2_scaled']:.1f} > {asked['quantile']:.1f}): {len(pair['pairs'])} pairs tried, the best "
+            f"{pair['name']} (chi2 {pair['chi2']:.1f})")
+    ranked_h = expl.posterior(hypotheses)
     members = expl.explanation_set(ranked_h)
     verdict_interpolated = expl.verdict_of(members)
     confirmations = {}
@@ -784,13 +796,22 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     verdict = expl.verdict_of(members)
     named = [h for h in members if h["name"] not in ("baseline", "discrepancy")]
     by_name = {r["name"]: r for r in fitted_rows}
+    for h in ranked_h:  # a pair, as a row of the candidate table would say it
+        if h.get("class") == "pair":
+            c_rmse = confirmations.get(h["name"], {}).get("rmse_percent")
+            by_name[h["name"]] = {"name": h["name"], "effect": h["label"], "fitted": h["fitted"], "k": h["k"],
+                                  "chi2": h["chi2"], "bic": h["bic"], "members": h["members"],
+                                  "rmse_percent": c_rmse if c_rmse is not None else rmse_percent(y, h["model_kN"]),
+                                  "delta_bic_vs_baseline": chi_base - h["chi2"] - h["k"] * math.log(n),
+                                  "seeds_improved": None, "model_kN": h["model_kN"]}
     best = by_name[named[0]["name"]] if verdict == "explained" else None
     said = expl.describe_set(members)
     scaled = '' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the {trials}'
     if verdict == "explained":
         message = (f"{best['effect']} explains the mismatch: {said}; RMSE {rmse_base:.1f} % -> "
-                   f"{best['rmse_percent']:.1f} %, dBIC {best['delta_bic_vs_baseline']:.1f} against the baseline, better "
-                   f"on {best['seeds_improved']}/{len(seeds)} seeds")
+                   f"{best['rmse_percent']:.1f} %, dBIC {best['delta_bic_vs_baseline']:.1f} against the baseline"
+                   + ("" if best["seeds_improved"] is None else
+                      f", better on {best['seeds_improved']}/{len(seeds)} seeds"))
     elif verdict == "within":
         head = ("within the simulation's scatter: nothing to add" if len(members) == 1 else
                 "within the simulation's scatter, but not alone: " + said)
@@ -846,6 +867,10 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                     "probability, fitted (interval)"],
         "rows": [[h["name"], h["label"], round(h["probability"], 4), any(h is g for g in members), h["k"],
                   round(h["bic"], 2), expl.describe_member(h)] for h in ranked_h]})
+    data["pairs"] = {**asked, "tried": [] if pair is None else pair["pairs"],
+                     "meaning": "two simulated penetration candidates together, f_ab = f_a f_b / f_base per seed on "
+                                "their grids; tried only when no single hypothesis fits within the scatter "
+                                "(chi2 / lambda above the quantile of chi2 with n - k degrees of freedom)"}
     data["confirmation"] = {
         "asked": bool(cfg.confirm), "rounds_max": conf.MAX_ROUNDS, "verdict_before": verdict_interpolated,
         "cost": runs.cost_of(conf.LABEL_PREFIX),
