@@ -15,7 +15,7 @@ TEAM_RUN_POLLS = 1 << 62  # no limit once all members run
 # launch end after the next step, so that the host sees the busy machine (engine/threads.py)
 TEAM_SLOW_POLLS = 500_000
 TEAM_NOT_SLOW = 2**31 - 1  # team_sync[3] when no member has waited that long
-RECORD_SLOTS = 2  # wall bodies whose load a stepping kernel can record after every step
+RECORD_SLOTS = 3  # wall bodies whose load a stepping kernel can record after every step (piston, ring, base)
 # stress servo run by the stepping kernels (DemState.servo_cfg / servo_out entries)
 SERVO_AXIS, SERVO_TARGET, SERVO_AREA, SERVO_ALPHA, SERVO_MAX_SPEED, SERVO_TOLERANCE, SERVO_INTERVAL, \
     SERVO_TRAVEL_LIMIT, SERVO_MASS = 0, 3, 4, 5, 6, 7, 8, 9, 10

@@ -778,7 +778,7 @@ class Simulation:
         self._advance(int(n_steps), callback, callback_interval, None)
 
     def run_recording(self, n_steps: int, *roles: str) -> np.ndarray:
-        """Advance ``n_steps`` steps; the load on each wall body of ``roles`` (at most two) after
+        """Advance ``n_steps`` steps; the load on each wall body of ``roles`` (at most RECORD_SLOTS, 3) after
         every step, shape (n_steps, len(roles), 5).
 
         Columns: Fx, Fy, Fz [N], contacts, sum of contact kn [N/m] (as :meth:`body_load`).
