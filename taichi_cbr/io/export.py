@@ -101,7 +101,7 @@ EXPORT_CHOICES = ("vtk", "tables")
 STEP_COLUMNS = {
     "time_s": "simulated time, s",
     "depth_mm": "penetration depth below the first contact of the indenter, mm (constant in the rows of the "
-                "hold at the end, where the indenter stands still)",
+                "holds, where the indenter stands still; falling in an unload segment)",
     "force_kN": "vertical force of the balls on the indenter, kN",
     "surcharge_stress_kPa": "stress the balls exert on the surcharge ring (a dead weight) at this step, kPa",
     "servo_velocity_mm_s": "surcharge ring velocity, mean over the stepping launch, mm/s (positive = downwards)",
@@ -112,6 +112,11 @@ STEP_COLUMNS = {
     "unbalanced_force_ratio": "mean unbalanced force / mean contact force, - (every diagnostics_interval_steps "
                               "steps, NaN between)",
     "crushed_balls": "balls crushed (replaced by their fragments) since the previous row (only with crushing)",
+    "segment": "0 in the rows of the CBR push and its hold, then 1, 2, ... in those of the segments after it "
+               "(PenetrationConfig.segments, taichi_cbr.lab.segments)",
+    "surcharge_heave_mm": "height of the surcharge ring above its height at the indenter's first contact, mm "
+                          "(positive = up; read after every stepping launch, linear in time within it)",
+    "base_force_kN": "vertical force of the balls on the mould's base, kN (positive = pushing down)",
 }
 
 #: Columns of ``balls_final.csv`` / keys of ``balls_final.npz``.
@@ -130,7 +135,7 @@ BALL_COLUMNS = {
     "contacts": "number of ball-ball and ball-wall contacts",
 }
 
-_INT_COLUMNS = {"id", "size_class", "contacts", "servo_held", "crushed_balls"}
+_INT_COLUMNS = {"id", "size_class", "contacts", "servo_held", "crushed_balls", "segment"}
 
 
 # --------------------------------------------------------------------------- files

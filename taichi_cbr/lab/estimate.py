@@ -136,7 +136,17 @@ def _cost(n: int, forming_s: float, penetration_s: float, dt: float, speed: floa
 
 
 def _penetration_time_s(penetration, speed: float) -> float:
-    return SURCHARGE_AND_APPROACH_S + penetration.max_depth_mm * 1e-3 / speed + penetration.hold_time_s
+    """Simulated time of the penetration stage [s]: surcharge and approach, the push, its hold and
+    the segments after it (taichi_cbr.lab.segments.segment_time_s, each at its nominal travel)."""
+    from taichi_cbr.lab.segments import segment_time_s
+
+    total = SURCHARGE_AND_APPROACH_S + penetration.max_depth_mm * 1e-3 / speed + penetration.hold_time_s
+    depth = penetration.max_depth_mm
+    for seg in penetration.segments:
+        total += segment_time_s(seg, speed * 1e3, depth)
+        if seg.depth_mm is not None:
+            depth = seg.depth_mm
+    return total
 
 
 def estimate_run(spec, protocol, params, penetration) -> RunEstimate:

@@ -31,6 +31,7 @@ import numpy as np
 from taichi_cbr.lab import walls
 from taichi_cbr.io.progress import Progress
 from taichi_cbr.engine.servo import ServoConfig, StressServo
+from taichi_cbr.lab.segments import Segment, check_sequence, segment_measures
 
 # Default penetration speed at the reference particle density, scaled by sqrt(2700 / density) so
 # that mass-scaled presets run at the same inertial number (speed x sqrt(density) is what the
@@ -51,6 +52,7 @@ G = 9.81
 SURCHARGE_CHECK_UPDATES = 10  # servo updates between the host's checks of the settling surcharge ring
 APPROACH_CHUNK_STEPS = 100  # steps per launch while the indenter approaches (its load recorded at every step)
 LAUNCH_DEPTH_MM = 0.25  # most depth per stepping launch during the penetration (progress and movie frames)
+UNLOAD_LAUNCH_DEPTH_MM = 0.01  # most piston travel per launch while unloading (it stops after the launch that reached its force)
 # The surcharge ring was a stress servo (eq. 18-23) until the tiny and fast runs showed it was not held
 # (mean stress during penetration 3.8 Pa to 9.4 kPa against 3.15 kPa): the ring rests on 1-3 balls;
 # after losing contact it approached at its speed limit and the stress then jumped to 13 x the target,
@@ -127,6 +129,10 @@ class PenetrationConfig:
         the blocks' mass kicked by the heaving surface misses its weight by 10-400 % over a
         millimetre or the hold (docs/validation.md, "Surcharge"); at 1 % of their mass the same
         twelve runs kept every window within 3 %.
+    segments: what follows the push and its hold, in order (:class:`taichi_cbr.lab.segments.Segment`:
+        push on at another speed, hold, unload to a force, reload; checked in order by
+        :func:`taichi_cbr.lab.segments.check_sequence`). Empty (the default): the test ends after
+        the hold, as the CBR test does. The CBR is read from the first push only.
     """
 
     surcharge_mass_kg: float = 5.0
@@ -148,8 +154,11 @@ class PenetrationConfig:
     hold_time_s: float = 0.01
     surcharge_mode: str = "weight"
     surcharge_inertia: float = 0.01
+    segments: tuple = ()
 
     def __post_init__(self):
+        segments = tuple(Segment(**seg) if isinstance(seg, dict) else seg for seg in (self.segments or ()))
+        object.__setattr__(self, "segments", segments)
         if self.surcharge_mode not in SURCHARGE_MODES:
             raise ValueError(f"surcharge_mode must be one of {', '.join(SURCHARGE_MODES)}, got {self.surcharge_mode!r}")
         if not (isinstance(self.surcharge_inertia, (int, float)) and math.isfinite(self.surcharge_inertia)
@@ -180,6 +189,7 @@ class PenetrationConfig:
         for name in ("diagnostics_interval_steps", "observe_interval_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1")
+        check_sequence(self.segments, self.max_depth_mm)
 
     def speed_for_density(self, particle_density_kg_m3: float) -> float:
         """Penetration speed [m/s] for balls of this (possibly mass-scaled) density."""
@@ -227,6 +237,10 @@ class PenetrationResult:
     renumberings: list = field(default_factory=list, repr=False)
     # the surcharge stress during penetration and hold, per window (see check_surcharge)
     surcharge_check: dict = field(default_factory=dict)
+    # the segments after the push and its hold (PenetrationConfig.segments), one dict each: index
+    # (1, 2, ... as the table's ``segment`` column), label, kind, first and last row of the
+    # per-step table, sim time, notes and the measures of taichi_cbr.lab.segments.segment_measures
+    segments: list = field(default_factory=list)
 
     def summary(self) -> dict:
         d = asdict(self)
@@ -271,6 +285,33 @@ def check_surcharge(depth_mm, stress_Pa, target_Pa: float, n_curve: int, toleran
             "held": bool(windows) and max(errors) <= tolerance, "windows": windows}
 
 
+def _unload_start(segments: list):
+    """(depth mm, force kN) of the first reading of the last unload among ``segments`` (the run's
+    segment records so far), or None."""
+    for seg in reversed(segments):
+        if seg["kind"] == "unload" and seg["rows"]:
+            return seg["from_depth_mm"], seg["from_force_kN"]
+    return None
+
+
+def _with_segment_windows(check: dict, stress_Pa, segments: list) -> dict:
+    """``check`` (check_surcharge of the push and its hold) with one more window per segment:
+    the mean surcharge stress over its rows; held and the worst window over all of them."""
+    target = check["target_Pa"]
+    windows = list(check["windows"])
+    for seg in segments:
+        part = np.asarray(stress_Pa[seg["first_row"]:seg["first_row"] + seg["rows"]], dtype=float)
+        if len(part):
+            windows.append({"segment": seg["segment"], "label": seg["label"], "first_row": seg["first_row"],
+                            "rows": seg["rows"], "mean_Pa": float(part.mean()), "min_Pa": float(part.min()),
+                            "max_Pa": float(part.max())})
+    errors = [abs(w["mean_Pa"] - target) / target for w in windows] if target > 0 else [0.0] * len(windows)
+    worst = int(np.argmax(errors)) if windows else 0
+    return {**check, "mean_Pa": float(np.mean(stress_Pa)) if len(stress_Pa) else 0.0,
+            "worst_error": float(max(errors)) if windows else 0.0, "worst_window": windows[worst] if windows else None,
+            "held": bool(windows) and max(errors) <= check["tolerance"], "windows": windows}
+
+
 def force_at_depth(depth_mm: np.ndarray, force_kN: np.ndarray, at_mm: float, window_mm: float = 0.1) -> float:
     """Mean force in a window around ``at_mm`` [kN] (smooths the per-step record)."""
     sel = np.abs(depth_mm - at_mm) <= window_mm / 2
@@ -293,6 +334,70 @@ def binned_curve(depth_mm: np.ndarray, force_kN: np.ndarray, step_mm: float = 0.
     f = np.asarray(f)
     keep = np.concatenate([[True], np.diff(d) > 0])
     return d[keep], f[keep]
+
+
+#: the per-step columns the curve CSV carries after depth_mm and force_kN (binned as they are)
+CURVE_COLUMNS = ("time_s", "segment", "surcharge_heave_mm", "base_force_kN")
+SEGMENT_BIN_MM = 0.002  # bins of piston travel of the segments after the push in the curve CSV
+HOLD_BINS = 50  # a hold segment's rows in the curve CSV: at most this many means over equal numbers of steps
+
+
+def binned_columns(depth_mm: np.ndarray, columns: dict, step_mm: float = 0.02) -> dict:
+    """The means of ``columns`` (per-step arrays beside ``depth_mm``) in the bins of
+    :func:`binned_curve`, row for row with it (its first row, (0, 0), takes the first step's values)."""
+    edges = np.arange(0.0, float(depth_mm.max()) + step_mm, step_mm)
+    idx = np.digitize(depth_mm, edges) - 1
+    d = [0.0]
+    out = {name: [float(np.asarray(v)[0])] for name, v in columns.items()}
+    for k in range(len(edges) - 1):
+        sel = idx == k
+        if np.any(sel):
+            d.append(float(np.mean(depth_mm[sel])))
+            for name, v in columns.items():
+                out[name].append(float(np.mean(np.asarray(v)[sel])))
+    keep = np.concatenate([[True], np.diff(np.asarray(d)) > 0])
+    return {name: np.asarray(v)[keep] for name, v in out.items()}
+
+
+def binned_segment(kind: str, columns: dict, step_mm: float = SEGMENT_BIN_MM, hold_bins: int = HOLD_BINS) -> dict:
+    """The rows of one segment after the push, binned for the curve CSV: a move (push, unload,
+    reload) in bins of ``step_mm`` of piston travel, in the order it travelled; a hold in at most
+    ``hold_bins`` means over equal numbers of steps. ``columns`` holds ``depth_mm``,
+    ``force_kN`` (clipped at 0 as the curve's) and any other per-step arrays of the segment."""
+    n = len(columns["depth_mm"])
+    if n == 0:
+        return {name: np.zeros(0) for name in columns}
+    if kind == "hold":
+        groups = [g for g in np.array_split(np.arange(n), min(n, hold_bins)) if len(g)]
+    else:
+        travel = np.asarray(columns["depth_mm"], dtype=float) * (-1.0 if kind == "unload" else 1.0)
+        idx = np.floor((travel - travel[0]) / step_mm).astype(int)
+        groups = [np.flatnonzero(idx == k) for k in np.unique(idx)]
+        groups = [g for g in groups if len(g)]
+    out = {name: np.array([float(np.mean(np.asarray(v, dtype=float)[g])) for g in groups]) for name, v in columns.items()}
+    out["force_kN"] = np.maximum(out["force_kN"], 0.0)
+    return out
+
+
+def curve_table(pen, step_mm: float = 0.02) -> dict:
+    """The curve CSV's columns: depth_mm and force_kN of the push binned every ``step_mm`` (as
+    :func:`binned_curve`: these two columns are the curve the CBR is read from), then the
+    CURVE_COLUMNS binned alike, then the rows of the segments after the push (segment 1, 2, ...;
+    :func:`binned_segment`). The hold after the push is not in it (the per-step table has it)."""
+    n = len(pen.depth_mm)
+    d, f = binned_curve(pen.depth_mm, pen.force_kN, step_mm)
+    table = {"depth_mm": d, "force_kN": f}
+    extra = [c for c in CURVE_COLUMNS if c != "segment"]
+    binned = binned_columns(np.asarray(pen.depth_mm), {c: pen.table[c][:n] for c in extra}, step_mm)
+    table.update({"time_s": binned["time_s"], "segment": np.zeros(len(d), dtype=int),
+                  **{c: binned[c] for c in extra if c != "time_s"}})
+    for seg in pen.segments:
+        rows = slice(seg["first_row"], seg["first_row"] + seg["rows"])
+        part = binned_segment(seg["kind"], {c: pen.table[c][rows] for c in ("depth_mm", "force_kN", *extra)})
+        part["segment"] = np.full(len(part["depth_mm"]), seg["segment"], dtype=int)
+        for c in table:
+            table[c] = np.concatenate([table[c], part[c]])
+    return table
 
 
 def particle_density(sim) -> float:
@@ -434,16 +539,25 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     rec = int(config.record_interval_steps)
     depth, force, times, surcharge = [], [], [], []
     extra = {"surcharge_stress_kPa": [], "servo_velocity_mm_s": [], "servo_held": [], "kinetic_energy_J": [],
-             "contact_count": [], "unbalanced_force_ratio": []}
+             "contact_count": [], "unbalanced_force_ratio": [], "segment": [], "surcharge_heave_mm": [],
+             "base_force_kN": []}
+    # the piston, the ring and (when the mould has one) the base, recorded after every step
+    roles = ("indenter", "surcharge", "base") if "base" in sim.body_roles() else ("indenter", "surcharge")
+
+    def ring_z():
+        """Height of the ring's face [m] (read after a launch)."""
+        return float(sim.body_facets("surcharge")[..., 2].min())
     if crushing is not None:
         extra["crushed_balls"] = []
     travel = (lambda: servo.travel()) if servo.engaged else (lambda: 0.0)
     track = {"z": z_ind, "contact_z": None, "done": 0, "recorded": 0, "travel": travel(),
-             "dt": dt, "crushed_pending": 0, "first_crush_mm": None}
+             "dt": dt, "crushed_pending": 0, "first_crush_mm": None, "segment": 0, "ring_z": ring_z(),
+             "ring_z0": None}
 
     def take(loads, speed, n_total):
         """Per-step records after first contact: depth, force, the stress on the surcharge ring
-        (from the recorded ring loads) and the ring's mean velocity over the launch."""
+        (from the recorded ring loads), the ring's mean velocity over the launch, its heave (its
+        height read after the launch, linear in time within it) and the balls' push on the base."""
         k = len(loads)
         if k == 0:
             return
@@ -458,6 +572,12 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         stress_kPa = stress / 1e3
         velocity_mm_s = np.full(len(kept), (now - track["travel"]) / (k * dt) * 1e3)
         track["travel"] = now
+        z_now = ring_z()
+        heave = (track["ring_z"] + (z_now - track["ring_z"]) * (kept + 1) / k - track["ring_z0"]) * 1e3
+        track["ring_z"] = z_now
+        extra["surcharge_heave_mm"].extend(heave)
+        extra["base_force_kN"].extend(-loads[kept, 2, 2] / 1e3 if len(roles) == 3 else [math.nan] * len(kept))
+        extra["segment"].extend([track["segment"]] * len(kept))
         held_flags = np.zeros(len(kept), dtype=np.int32)  # set per window after the record (check_surcharge)
         depth.extend((track["contact_z"] - z[kept]) * 1e3)
         force.extend(loads[kept, 0, 2] / 1e3)
@@ -509,13 +629,17 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     t0 = sim.time_s
     bar.stage("indenter approach", None)
     while True:
-        loads = sim.run_recording(APPROACH_CHUNK_STEPS, "indenter", "surcharge")
+        loads = sim.run_recording(APPROACH_CHUNK_STEPS, *roles)
         touching = np.flatnonzero(loads[:, 0, 3] > 0)
+        z_before, track["ring_z"] = track["ring_z"], ring_z()
         if touching.size:
             first = int(touching[0])
             track["z"] -= va * dt * (first + 1)
             track["contact_z"] = track["z"]
             tail = loads[first + 1:]
+            # the ring's height at the contact step (linear within the launch): heave 0 there
+            track["ring_z0"] = z_before + (track["ring_z"] - z_before) * (first + 1) / APPROACH_CHUNK_STEPS
+            track["ring_z"] = track["ring_z0"]
             break
         track["z"] -= va * dt * APPROACH_CHUNK_STEPS
         if z_ind - track["z"] > 0.05:
@@ -539,7 +663,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         k = min(diag_every - done % diag_every, n_steps - done, launch_most)
         if crushing is not None:
             k = min(k, crushing.steps_to_next_check(sim))
-        take(sim.run_recording(k, "indenter", "surcharge"), v, n_steps)
+        take(sim.run_recording(k, *roles), v, n_steps)
         done = track["done"]
         if done % diag_every == 0 and track["recorded"] == done:  # diagnostics of the state after this step
             extra["kinetic_energy_J"][-1] = sim.kinetic_energy()
@@ -562,7 +686,7 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         end = n_steps + n_hold
         while track["done"] < end:  # in launches ending at the crushing checks
             k = end - track["done"] if crushing is None else min(end - track["done"], crushing.steps_to_next_check(sim))
-            take(sim.run_recording(k, "indenter", "surcharge"), 0.0, end)
+            take(sim.run_recording(k, *roles), 0.0, end)
             crush(end, False)
         n_hold_time = sim.time_s - t_hold
         bar.advance_to(n_hold_time)
@@ -572,6 +696,77 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
         static_fraction = max(held, 0.0) / moving if moving > 0 else math.nan
         stages.append({"stage": "hold", "sim_time_s": n_hold_time, "moving_force_kN": moving,
                        "held_force_kN": held})
+    n_hold_end = len(depth)  # the rows of the push and its hold; the segments' follow
+    segments = []
+    unload_from_mm = None
+    for index, seg in enumerate(config.segments, start=1):
+        track["segment"] = index
+        first_row, t_seg = len(depth), sim.time_s
+        notes = []
+        if seg.kind == "hold":
+            n_seg = max(int(math.ceil(seg.time_s / track["dt"])), 1)
+            bar.stage(f"segment {index} {seg.label}", n_seg * track["dt"])
+            end = track["done"] + n_seg
+            while track["done"] < end:
+                k = end - track["done"] if crushing is None else min(end - track["done"], crushing.steps_to_next_check(sim))
+                take(sim.run_recording(k, *roles), 0.0, end)
+                crush(end, False)
+                bar.advance_to(sim.time_s - t_seg)
+        else:
+            speed = v if seg.speed_mm_s is None else seg.speed_mm_s * 1e-3
+            if speed * track["dt"] > step_limit:
+                raise ValueError(f"segment {index} ({seg.label}): speed {speed * 1e3:.4g} mm/s moves the piston "
+                                 f"{speed * track['dt'] * 1e6:.3g} um per step, more than {MAX_WALL_STEP_FRACTION:.1%} "
+                                 f"of the smallest ball radius: the allowed range is (0, "
+                                 f"{step_limit / track['dt'] * 1e3:.4g}] mm/s")
+            now_mm = (contact_z - track["z"]) * 1e3
+            if seg.kind == "unload":
+                unload_from_mm = now_mm
+                goal = 0.0 if seg.force_kN is None else seg.force_kN
+                bar.stage(f"segment {index} {seg.label}", now_mm * 1e-3 / speed)
+                sim.set_body_velocity("indenter", (0.0, 0.0, speed))
+                # short launches: the unload ends after the first launch with a step at the target force
+                launch = max(int(UNLOAD_LAUNCH_DEPTH_MM * 1e-3 / (speed * track["dt"])), 1)
+                reached = False
+                while not reached:
+                    left_mm = (contact_z - track["z"]) * 1e3
+                    if left_mm <= 0.0:
+                        notes.append(f"the piston rose back to the height of its first contact with "
+                                     f"{force[-1]:.4g} kN on it, above the {goal:g} kN it was unloaded to")
+                        break
+                    k = min(launch, max(int(math.ceil(left_mm * 1e-3 / (speed * track["dt"]))), 1))
+                    if crushing is not None:
+                        k = min(k, crushing.steps_to_next_check(sim))
+                    loads = sim.run_recording(k, *roles)
+                    reached = bool(np.any(loads[:, 0, 2] / 1e3 <= goal))
+                    take(loads, -speed, track["done"] + k)
+                    crush(track["done"] + 1, False)
+                    bar.advance_to(sim.time_s - t_seg, force_kN=f"{force[-1]:.3f}")
+            else:  # push or reload: down to the segment's depth
+                target_mm = seg.depth_mm if seg.depth_mm is not None else unload_from_mm
+                bar.stage(f"segment {index} {seg.label}", max(target_mm - now_mm, 0.0) * 1e-3 / speed)
+                sim.set_body_velocity("indenter", (0.0, 0.0, -speed))
+                while True:
+                    left = target_mm * 1e-3 - (contact_z - track["z"])
+                    n_left = int(math.ceil(left / (speed * track["dt"]) - 1e-9))
+                    if n_left <= 0:
+                        break
+                    k = min(n_left, max(int(LAUNCH_DEPTH_MM * 1e-3 / (speed * track["dt"])), 1))
+                    if crushing is not None:
+                        k = min(k, crushing.steps_to_next_check(sim))
+                    take(sim.run_recording(k, *roles), speed, track["done"] + k)
+                    crush(track["done"] + 1, False)
+                    bar.advance_to(sim.time_s - t_seg, depth_mm=f"{depth[-1]:.2f}", force_kN=f"{force[-1]:.3f}")
+                if seg.kind == "reload":
+                    unload_from_mm = None
+            sim.set_body_velocity("indenter", (0.0, 0.0, 0.0))
+        rows = slice(first_row, len(depth))
+        measure = segment_measures(seg.kind, depth[rows], force[rows], times[rows],
+                                   _unload_start(segments) if seg.kind == "reload" else None)
+        segments.append({"segment": index, "label": seg.label, "kind": seg.kind, "first_row": first_row,
+                         "rows": len(depth) - first_row, "sim_time_s": sim.time_s - t_seg, "notes": notes,
+                         **{key: val for key, val in measure.items() if key not in ("kind", "rows")}})
+        stages.append({"stage": f"segment {index}", "label": seg.label, "sim_time_s": sim.time_s - t_seg})
     bar.close()
     servo.stop()
     # inertial number I = (v / (D/2)) d_mean sqrt(rho / p) at 5 mm (undefined, NaN, without force there)
@@ -579,15 +774,20 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
     p5 = force_at_depth(depth_a, force_a, 5.0) * 1e3 / (math.pi * rind**2)
     inertial = (v / rind) * 2.0 * float(np.mean(snap_r)) * math.sqrt(rho / p5) if p5 > 0 else math.nan
     table = {"time_s": np.asarray(times), "depth_mm": np.asarray(depth), "force_kN": np.asarray(force),
-             **{key: np.asarray(val, dtype=np.int32 if key in ("servo_held", "crushed_balls") else np.float64)
+             **{key: np.asarray(val, dtype=np.int32 if key in ("servo_held", "crushed_balls", "segment") else np.float64)
                 for key, val in extra.items()}}
-    check = check_surcharge(table["depth_mm"], table["surcharge_stress_kPa"] * 1e3, target, n_curve)
+    check = check_surcharge(table["depth_mm"][:n_hold_end], table["surcharge_stress_kPa"][:n_hold_end] * 1e3,
+                            target, n_curve)
+    if segments:
+        check = _with_segment_windows(check, table["surcharge_stress_kPa"] * 1e3, segments)
     within = [abs(w["mean_Pa"] - target) <= SURCHARGE_TOLERANCE * target if target > 0 else True
               for w in check["windows"]]
     for w, ok in zip(check["windows"], within):  # servo_held: the row's window was held on average
         rows = np.zeros(len(depth), bool)
-        if w.get("hold"):
-            rows[n_curve:] = True
+        if "segment" in w:
+            rows[w["first_row"]:w["first_row"] + w["rows"]] = True
+        elif w.get("hold"):
+            rows[n_curve:n_hold_end] = True
         else:
             rows[:n_curve] = (table["depth_mm"][:n_curve] >= w["from_mm"]) & (table["depth_mm"][:n_curve] <= w["to_mm"])
         table["servo_held"][rows] = int(ok)
@@ -600,4 +800,4 @@ def run_penetration(sim, config: PenetrationConfig, *, mould_radius_m: float, wa
                              moving_force_kN=moving, held_force_kN=held, static_fraction=static_fraction,
                              crushing=crushing_summary,
                              renumberings=[e.renumbering for e in crushing.events] if crushing is not None else [],
-                             surcharge_check=check)
+                             surcharge_check=check, segments=segments)
