@@ -142,11 +142,19 @@ def _cmd_cbr(args) -> int:
         notes.append(warning)
         print(f"{PROG}: warning: {warning}", file=sys.stderr)
 
+    from taichi_cbr.lab.segments import measure_lines, measures_of
+
+    segments = measures_of(["push"] + [seg.kind for seg in rec.segments], rec.segment_rows())
+    for m, seg in zip(segments, rec.segments):
+        m["label"] = seg.label
     if args.json:
+        from taichi_cbr.io.files import finite_for_json
+
         out = result.to_dict()
         out["notes"] = notes
         out["recording"] = rec.path
         out["units"] = dict(rec.units)
+        out["segments"] = finite_for_json(segments)
         print(json.dumps(out, allow_nan=False))
         return 0
 
@@ -167,6 +175,9 @@ def _cmd_cbr(args) -> int:
         f"CBR {_fmt(result.cbr_5_0_percent, '.1f', '%')}",
         f"  CBR = {result.cbr_percent:.1f} % (governing depth {format_number(result.governing_depth_mm)} mm)",
     ]
+    if segments:
+        lines.append(f"  after the first push (segment {rec.first_label}, the CBR's):")
+        lines += ["    " + line for line in measure_lines(segments)]
     lines += [f"  note: {note}" for note in notes]
     print("\n".join(lines))
     return 0
@@ -303,6 +314,12 @@ def _add_run_parser(subparsers) -> None:
                         "with tiny's x100; "
                         "the paper's 2 mm/min = 0.033 mm/s is accepted but very slow)")
     p.add_argument("--surcharge-mass", type=float, default=5.0, metavar="KG", help="mass of the surcharge load blocks")
+    p.add_argument("--segment", action="append", default=[], metavar="KIND[:VALUE]...", dest="segments",
+                   help="a protocol segment after the 8 mm push and its hold, in order (repeatable): hold:0.05s "
+                        "(piston still), unload (piston up until contact is lost; unload:0.1kN to a force), reload "
+                        "(back to the depth the unload started from; reload:10mm on), push:10mm:20mm/s (on, at "
+                        "another speed); speeds default to --speed. The CBR is read from the first push only; "
+                        "curve.csv and result.json carry the segments (README, docs/outputs.md)")
     p.add_argument("--standard", choices=("gbt50123", "astm-d1883"), default="gbt50123",
                    help="standard depths and pressures of the CBR value")
     p.add_argument("--no-snapshots", action="store_true", help="do not render PNG stills and GIF animations")
@@ -430,6 +447,17 @@ RUN_MICRO_FLAGS = (("--stiffness", "stiffness", "ball_stiffness_N_per_m"), ("--f
                    ("--wall-friction", "wall_friction", "wall_friction"), ("--density", "density", "density_kg_m3"))
 
 
+def _segments(texts) -> tuple:
+    """The segments of --segment, checked in order after the 8 mm push (ValueError naming the flag)."""
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.lab.segments import check_sequence, parse_segment
+
+    try:
+        return check_sequence([parse_segment(text) for text in texts], PenetrationConfig().max_depth_mm)
+    except ValueError as exc:
+        raise ValueError(f"--segment {exc}") from None
+
+
 def _cmd_run(args) -> int:
     import warnings
 
@@ -479,7 +507,8 @@ def _cmd_run(args) -> int:
         if speed is not None and speed < 1e-3:
             warnings.warn(f"penetration speed {args.speed} mm/s: quasi-static but costly "
                           f"(~{8e-3 / speed:.0f} s of simulated time, millions of steps)", stacklevel=1)
-        penetration = PenetrationConfig(speed_m_s=speed, surcharge_mass_kg=args.surcharge_mass)
+        penetration = PenetrationConfig(speed_m_s=speed, surcharge_mass_kg=args.surcharge_mass,
+                                        segments=_segments(args.segments))
         protocol = _forming_protocol(args)
         crushing = _crushing_from_args(args, args.seed)
         estimate = _estimate_run(args, spec, params, penetration, protocol)

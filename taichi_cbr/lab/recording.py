@@ -31,6 +31,16 @@ CBR 100 % standard takes at 2.5 mm (13.74 kN on the 50 mm piston) is read, with 
 forces look like another unit or an empty test (a virtual test that carried no force is such a
 recording, and is still read).
 
+Segments: a recording may go on after its monotonic push (a hold, an unload and reload, a push
+at another speed; :mod:`taichi_cbr.lab.segments`). An optional ``segment`` column labels every
+row (a number or a kind: push, hold, unload, reload); rows of one segment come together. The
+first segment is the push: :attr:`Recording.depth_mm` and :attr:`Recording.force_kN` hold it,
+the rules above apply to it, and the CBR is read from it; the rows after it are
+:attr:`Recording.segments` (depths in range, forces >= 0, depth may stay or fall). Their kinds
+come from the label, else from a ``# segments: 0=push 1=hold:0.05s ...`` comment (as the virtual
+test writes it), else from the depths (:func:`taichi_cbr.lab.segments.infer_kinds`). An optional
+``time_s`` (or ``time``) column gives the segments' durations.
+
 Other columns are ignored.  Blank lines and lines starting with ``#`` are skipped;
 ``# key: value`` lines are kept as :attr:`Recording.comments`.  The delimiter is a comma
 (a semicolon or a tab is accepted when the header has no comma); decimal commas
@@ -65,6 +75,7 @@ __all__ = [
     "SPIKE_RATIO",
     "EMPTY_FORCE_FRACTION",
     "Recording",
+    "RecordedSegment",
     "RecordingError",
     "read_recording",
     "write_curve_csv",
@@ -93,6 +104,19 @@ class RecordingError(ValueError):
 
 
 @dataclass(frozen=True, eq=False)
+class RecordedSegment:
+    """A segment of a recording after its first push: its ``label`` (the ``segment`` cell),
+    ``kind`` (push, hold, unload, reload), depth mm, force kN and time s (None without a time
+    column), read-only float64 arrays."""
+
+    label: str
+    kind: str
+    depth_mm: np.ndarray
+    force_kN: np.ndarray
+    time_s: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
 class Recording:
     """One force–depth recording.
 
@@ -116,6 +140,11 @@ class Recording:
         default was plausible, ``"detected"``: the default was implausible).
     notes:
         What was assumed or converted while reading (units, decimal commas).
+    segments:
+        The segments after the first push (a ``segment`` column), :class:`RecordedSegment` each.
+    first_label, first_time_s:
+        The first segment's label (None without a ``segment`` column) and its times (None
+        without a time column).
     """
 
     depth_mm: np.ndarray
@@ -125,6 +154,14 @@ class Recording:
     comments: dict = field(default_factory=dict)
     units: dict = field(default_factory=dict)
     notes: tuple = ()
+    segments: tuple = ()
+    first_label: str | None = None
+    first_time_s: np.ndarray | None = None
+
+    def segment_rows(self) -> list:
+        """(depth, force, time or None) of the first push and of every segment after it, in order."""
+        return [(self.depth_mm, self.force_kN, self.first_time_s)] + [
+            (seg.depth_mm, seg.force_kN, seg.time_s) for seg in self.segments]
 
 
 def read_recording(path, *, force_unit: str | None = None, depth_unit: str | None = None,
@@ -218,6 +255,9 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
             "(names are matched case-insensitively)" + ("; " + "; ".join(unknown) if unknown else ""),
         )
     depth_name, force_name = header[i_depth], header[i_force]
+    names = [c.strip().lower() for c in header]
+    i_segment = names.index("segment") if "segment" in names else None
+    i_time = next((names.index(n) for n in ("time_s", "time") if n in names), None)
     header_depth_unit, header_force_unit = parsed[i_depth][1], parsed[i_force][1]
     notes: list[str] = []
     comma_lines: list[int] = []
@@ -225,6 +265,8 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
     depths: list[float] = []
     forces: list[float] = []
     lines: list[int] = []
+    labels: list[str] = []
+    times: list[float] = []
     for lineno, line in rows[1:]:
         cells = next(csv.reader([line], delimiter=delimiter))
         if len(cells) > len(header) and any(c.strip() for c in cells[len(header):]):
@@ -268,8 +310,30 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
         depths.append(values[0])
         forces.append(values[1])
         lines.append(lineno)
+        if i_segment is not None:
+            label = cells[i_segment].strip() if i_segment < len(cells) else ""
+            if not label:
+                raise RecordingError(path, f"line {lineno}, column {header[i_segment]!r}: no segment label (a number "
+                                           "or push, hold, unload, reload)")
+            if labels and label != labels[-1] and label in labels:
+                raise RecordingError(path, f"line {lineno}: segment {label!r} again after segment {labels[-1]!r}: "
+                                           "the rows of a segment come together")
+            labels.append(label)
+        if i_time is not None:
+            cell = cells[i_time].strip() if i_time < len(cells) else ""
+            try:
+                value = float(cell)
+            except ValueError:
+                value = math.nan
+            if not math.isfinite(value):
+                raise RecordingError(path, f"line {lineno}, column {header[i_time]!r}: {cell!r} is not a time in s")
+            times.append(value)
     if not depths:
         raise RecordingError(path, f"empty: the header on line {header_lineno} has no data rows")
+    # the first segment (all rows without a segment column) is the push; the rules below are its
+    n_first = next((k for k, label in enumerate(labels) if label != labels[0]), len(depths)) if labels else len(depths)
+    rest = (depths[n_first:], forces[n_first:], lines[n_first:])
+    depths, forces, lines = depths[:n_first], forces[:n_first], lines[:n_first]
 
     d_unit = given_depth or header_depth_unit
     f_unit = given_force or header_force_unit
@@ -288,11 +352,16 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
                   f"zero: depths are measured from the start of the penetration; zero the depth there (add "
                   f"{format_number(-depths[0])} to every depth)"
         )
-    for k, value in enumerate(forces):
+    for k, value in enumerate(forces + rest[1]):
         if value < 0:
             raise RecordingError(
-                path, f"negative force {format_number(value)}{f_shown} on line {lines[k]} (column {force_name!r})"
+                path, f"negative force {format_number(value)}{f_shown} on line {(lines + rest[2])[k]} (column "
+                      f"{force_name!r})"
             )
+    for value, lineno in zip(rest[0], rest[2]):
+        if value < 0:
+            raise RecordingError(path, f"depth {format_number(value)}{d_shown} on line {lineno} (column "
+                                       f"{depth_name!r}) is below zero")
     unit_factor = _units.FORCE_UNITS[given_force or header_force_unit or "kN"]
     spike = _find_spike(forces, _empty_force_kN() / unit_factor)
     if spike is not None:
@@ -324,6 +393,7 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
         notes.append(empty)
     depth_arr.setflags(write=False)
     force_arr.setflags(write=False)
+    segments, first_time = _segments_after(path, labels, times, n_first, rest, unit_info, comments, depth_name, notes)
     return Recording(
         depth_mm=depth_arr,
         force_kN=force_arr,
@@ -332,7 +402,51 @@ def read_recording(path, *, force_unit: str | None = None, depth_unit: str | Non
         comments=comments,
         units=unit_info,
         notes=tuple(notes),
+        segments=segments,
+        first_label=labels[0] if labels else None,
+        first_time_s=first_time,
     )
+
+
+def _readonly(values) -> np.ndarray:
+    a = np.array(values, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def _segments_after(path, labels, times, n_first, rest, unit_info, comments, depth_name, notes):
+    """The segments after the first push (:class:`RecordedSegment` each) and the push's times;
+    their kinds from the labels, the ``# segments:`` comment or the depths; a note when there are any."""
+    from taichi_cbr.lab.segments import infer_kinds
+
+    first_time = _readonly(times[:n_first]) if times else None
+    if not rest[0]:
+        return (), first_time
+    d_factor = _units.DEPTH_UNITS[unit_info["depth"]]
+    f_factor = _units.FORCE_UNITS[unit_info["force"]]
+    depth = np.asarray(rest[0], dtype=float) * d_factor
+    force = np.asarray(rest[1], dtype=float) * f_factor
+    deep = np.flatnonzero(depth > MAX_DEPTH_MM)
+    if deep.size:
+        raise RecordingError(path, f"depth {format_number(depth[deep[0]])} mm on line {rest[2][deep[0]]} (column "
+                                   f"{depth_name!r}) is beyond the {MAX_DEPTH_MM:g} mm a CBR test reaches")
+    named = {}
+    for token in comments.get("segments", "").split():
+        label, _, spelled = token.partition("=")
+        named[label] = spelled.split(":")[0].lower()
+    later = labels[n_first:]
+    order = list(dict.fromkeys(later))
+    all_labels = labels[:1] * n_first + later
+    all_depth = np.concatenate([np.zeros(n_first), depth])
+    kinds = infer_kinds(all_labels, all_depth, named)
+    segments = []
+    for label, kind in zip(order, kinds[1:]):
+        rows = np.asarray([lab == label for lab in later])
+        segments.append(RecordedSegment(label, kind, _readonly(depth[rows]), _readonly(force[rows]),
+                                        _readonly(np.asarray(times[n_first:])[rows]) if times else None))
+    notes.append(f"{len(segments)} segment(s) after the first push ({', '.join(s.kind for s in segments)}): the "
+                 f"curve (and its CBR) is the first push, segment {labels[0]!r}, {n_first} rows")
+    return tuple(segments), first_time
 
 
 def _cbr_ratio_gbt(depth_mm: np.ndarray, force_kN: np.ndarray) -> float:
@@ -478,14 +592,19 @@ def _is_number(text: str) -> bool:
     return True
 
 
-def write_curve_csv(path, depth_mm, force_kN, header_comments: dict | None = None) -> None:
+def write_curve_csv(path, depth_mm, force_kN, header_comments: dict | None = None, columns: dict | None = None) -> None:
     """Write a force–depth curve (depth mm, force kN) as a CSV that :func:`read_recording` reads.
 
     Layout: one ``# key: value`` line per entry of ``header_comments`` (parameters,
-    package version, ...), then the header ``depth_mm,force_kN``, then one row per
-    point.  Numbers are written with ``repr`` so they read back exactly.  The file is
+    package version, ...), then the header ``depth_mm,force_kN`` (and the names of
+    ``columns``, in their order), then one row per point.  Numbers are written with ``repr``
+    so they read back exactly (a ``segment`` column as whole numbers).  The file is
     written to a temporary file in the same folder and moved into place with
     :func:`os.replace`, so readers never see a half-written file.
+
+    ``columns``: more per-row arrays of the same length. With a ``segment`` column the
+    curve rules hold for the rows of the first segment (the push); the rows after it (other
+    segments: depth may fall or stay) need finite depths and forces >= 0.
 
     Raises
     ------
@@ -493,7 +612,22 @@ def write_curve_csv(path, depth_mm, force_kN, header_comments: dict | None = Non
         if the curve breaks the rules of :func:`taichi_cbr.lab.cbr.validate_curve`, or a
         comment key/value contains a line break (or the key a ``:``).
     """
-    depth, force = validate_curve(depth_mm, force_kN)
+    columns = dict(columns or {})
+    depth = np.asarray(depth_mm, dtype=float)
+    force = np.asarray(force_kN, dtype=float)
+    for name, values in columns.items():
+        if len(values) != len(depth):
+            raise ValueError(f"column {name!r} has {len(values)} rows, the curve {len(depth)}")
+    n_first = len(depth)
+    if "segment" in columns and len(depth):
+        seg = np.asarray(columns["segment"])
+        n_first = int(np.argmax(seg != seg[0])) if np.any(seg != seg[0]) else len(seg)
+    head = validate_curve(depth[:n_first], force[:n_first])
+    rest_d, rest_f = depth[n_first:], force[n_first:]
+    if not (np.all(np.isfinite(rest_d)) and np.all(np.isfinite(rest_f)) and np.all(rest_f >= 0)):
+        raise ValueError("the rows after the first segment need finite depths and forces >= 0")
+    depth = np.concatenate([head[0], rest_d])
+    force = np.concatenate([head[1], rest_f])
     lines = []
     for key, value in (header_comments or {}).items():
         key, value = str(key).strip(), str(value).strip()
@@ -502,8 +636,11 @@ def write_curve_csv(path, depth_mm, force_kN, header_comments: dict | None = Non
         if "\n" in value or "\r" in value:
             raise ValueError(f"comment value for {key!r} must not contain line breaks")
         lines.append(f"# {key}: {value}\n")
-    lines.append("depth_mm,force_kN\n")
-    lines.extend(f"{float(d)!r},{float(f)!r}\n" for d, f in zip(depth, force))
+    lines.append(",".join(["depth_mm", "force_kN", *columns]) + "\n")
+    cells = [[repr(float(v)) for v in depth], [repr(float(v)) for v in force]]
+    cells += [[str(int(v)) for v in values] if name == "segment" else [repr(float(v)) for v in values]
+              for name, values in columns.items()]
+    lines.extend(",".join(row) + "\n" for row in zip(*cells))
 
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))

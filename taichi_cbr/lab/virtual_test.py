@@ -8,7 +8,9 @@
 * ``specimen.npz`` - checkpoint of the formed specimen (reusable with ``--specimen-file``),
 * ``forming_layer<k>.npz`` - checkpoint after each formed layer: running the same command
   again after an interruption resumes after the last finished layer,
-* ``curve.csv``    - ``depth_mm,force_kN`` (binned every 0.02 mm; parameters as # comments),
+* ``curve.csv``    - ``depth_mm,force_kN`` of the push (binned every 0.02 mm; parameters as # comments),
+  then ``time_s,segment,surcharge_heave_mm,base_force_kN``; with segments
+  (``PenetrationConfig.segments``) their rows follow, ``segment`` 1, 2, ... (docs/outputs.md),
 * ``result.json``  - CBR values and forces, specimen summary, every parameter, seed, version;
   written last, so that its presence means the run finished,
 * ``curve.png``    - force-depth plot with the 2.5 / 5 mm points and the standard curve,
@@ -35,7 +37,8 @@ from taichi_cbr.lab.cbr import STANDARDS, compute_cbr
 from taichi_cbr.io.checkpoint import load_checkpoint, save_checkpoint
 from taichi_cbr.lab.gradation import SpecimenSpec
 from taichi_cbr.lab.params import MicroParameters
-from taichi_cbr.lab.penetration import PenetrationConfig, binned_curve, force_at_depth, run_penetration
+from taichi_cbr.lab.penetration import PenetrationConfig, curve_table, force_at_depth, run_penetration
+from taichi_cbr.lab.segments import measure_lines
 from taichi_cbr.lab.recording import write_curve_csv
 from taichi_cbr.lab.specimen import FormingProtocol, form_specimen, get_protocol, scaled_spec
 from taichi_cbr.io.files import publish
@@ -55,7 +58,10 @@ class VirtualTestOutcome:
     files: dict
 
 
-def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = "gbt50123") -> None:
+def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = "gbt50123",
+               segments=()) -> None:
+    """The push's force-depth curve with the CBR points and the standard curve; ``segments``:
+    (label, depth_mm, force_kN) of the segments after the push, drawn thinner."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -64,6 +70,8 @@ def plot_curve(path: Path, depth_mm, force_kN, cbr, title: str, standard: str = 
     std = STANDARDS[standard]
     fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
     ax.plot(depth_mm, force_kN, color="#1f4e79", lw=1.4, label="virtual test")
+    for k, (label, d, f) in enumerate(segments, start=1):
+        ax.plot(d, f, lw=0.9, color=f"C{k % 10}", label=f"segment {k}: {label}")
     if cbr.seating_applied:
         ax.plot(cbr.corrected_depth_mm + cbr.seating_offset_mm, cbr.corrected_force_kN, ":", color="#1f4e79",
                 lw=1, label=f"seating-corrected (offset {cbr.seating_offset_mm:.2f} mm)")
@@ -233,7 +241,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                          "replace those of the run that formed it; give another --out")
     config = {"specimen": None if spec is None else asdict(spec), "preset": asdict(protocol),
               "params": params.to_dict(), "params_given": sorted(params_given), "seed": seed,
-              "penetration": asdict(penetration or PenetrationConfig()),
+              "penetration": _penetration_key(penetration or PenetrationConfig()),
               "standard": standard, "arch": arch,
               "specimen_file": None if specimen_file is None else {"path": str(specimen_file),
                                                                    "sha256": file_sha256(specimen_file)}}
@@ -326,7 +334,9 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                                  caption=f"penetration · depth {pen.depth_mm[-1]:.2f} mm · end")
         files["steps_csv"] = str(exporter.write_steps(pen.table))
         files["balls_final_csv"], files["balls_final_npz"] = (str(p) for p in exporter.write_balls(snap_end))
-    depth, force = binned_curve(pen.depth_mm, pen.force_kN, 0.02)
+    curve = curve_table(pen, 0.02)
+    first = curve["segment"] == 0
+    depth, force = curve["depth_mm"][first], curve["force_kN"][first]
     cbr = compute_cbr(depth, force, standard=standard, piston_diameter_mm=pen_cfg.indenter_diameter_m * 1e3)
     notes = claim.notes() + list(cbr.notes)
     if forming.get("resumed_from_layer"):
@@ -353,6 +363,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                      f"{pen.moving_force_kN:.3f} to {pen.held_force_kN:.3f} kN ({pen.static_fraction * 100:.0f} % held): the "
                      "specimen creeps under the indenter, so the curve is its resistance to penetration at this "
                      "speed, not a load it carries at rest")
+    notes.extend(f"segment {seg['segment']} ({seg['label']}): {note}" for seg in pen.segments for note in seg["notes"])
     notes.extend(surcharge_stage_notes(pen.stages))
     notes.extend(surcharge_notes(pen.surcharge_check))
     render_seconds = None
@@ -396,10 +407,16 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                 "preset": protocol.name,
                 "seed": seed, "cbr_percent": f"{cbr.cbr_percent:.2f}", "standard": standard,
                 "made_with": provenance_line()}
-    write_curve_csv(out / "curve.csv", depth, force, header_comments=comments)
+    if pen.segments:
+        comments["segments"] = " ".join([f"0=push:{pen_cfg.max_depth_mm:g}mm"]
+                                        + [f"{seg['segment']}={seg['label']}" for seg in pen.segments])
+    write_curve_csv(out / "curve.csv", curve["depth_mm"], curve["force_kN"], header_comments=comments,
+                    columns={k: v for k, v in curve.items() if k not in ("depth_mm", "force_kN")})
     files["curve_csv"] = str(out / "curve.csv")
     plot_curve(out / "curve.png", depth, force, cbr,
-               f"{spec_info['name']} · preset {protocol.name} · seed {seed} · CBR {cbr.cbr_percent:.1f} %", standard)
+               f"{spec_info['name']} · preset {protocol.name} · seed {seed} · CBR {cbr.cbr_percent:.1f} %", standard,
+               segments=[(seg["label"], curve["depth_mm"][curve["segment"] == seg["segment"]],
+                          curve["force_kN"][curve["segment"] == seg["segment"]]) for seg in pen.segments])
     files["curve_png"] = str(out / "curve.png")
     if exporter is not None:
         for p in exporter.finish({k: result[k] for k in ("specimen", "preset", "seed", "parameters")}):
@@ -408,6 +425,15 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     result["files"] = files
     write_json(out / "result.json", result, indent=2)
     return VirtualTestOutcome(out, result, depth, force, files)
+
+
+def _penetration_key(penetration: PenetrationConfig) -> dict:
+    """The penetration settings in the run's configuration (its key): without ``segments`` when
+    there are none, so that a run without segments keeps the key it had before they existed."""
+    d = asdict(penetration)
+    if not d["segments"]:
+        d.pop("segments")
+    return d
 
 
 def surcharge_stage_notes(stages: list) -> list[str]:
@@ -427,7 +453,8 @@ def surcharge_notes(check: dict) -> list[str]:
     if not check or check.get("held", True):
         return []
     w = check["worst_window"]
-    where = "during the hold" if w.get("hold") else f"over {w['from_mm']:.1f}-{w['to_mm']:.1f} mm"
+    where = (f"during segment {w['segment']} ({w['label']})" if "segment" in w else
+             "during the hold" if w.get("hold") else f"over {w['from_mm']:.1f}-{w['to_mm']:.1f} mm")
     return [f"the surcharge was not held: its mean stress {where} was {w['mean_Pa'] / 1e3:.3f} kPa against "
             f"{check['target_Pa'] / 1e3:.3f} kPa ({check['worst_error']:.0%} off, tolerance {check['tolerance']:.0%}); "
             "the ring is kicked by the specimen (a slower --speed holds it better)"]
@@ -462,6 +489,7 @@ def summary_lines(outcome: VirtualTestOutcome) -> list[str]:
         f"total {t['total_wall_s']:.1f} s" + (f", {t['render_s_per_frame']:.2f} s per frame"
                                                if t.get("render_s_per_frame") else ""),
     ]
+    lines += ["  " + line for line in measure_lines(pen.get("segments") or [])]
     crushed = pen.get("crushing")
     if crushed:
         lines.append(f"  crushing: {crushed['crushed_balls']} balls crushed in {crushed['crushing_events']} of "

@@ -451,6 +451,22 @@ def _hypotheses(rows, profiles, chi_base, env, scorer, at_mm, inflation: float, 
     return out
 
 
+def _segment_notes(paths) -> list[str]:
+    """A line per recording with segments after its first push (a ``segment`` column): the
+    diagnosis compares the monotonic push only."""
+    from taichi_cbr.lab.recording import read_recording
+
+    lines = []
+    for path in paths:
+        if Path(path).is_file():
+            rec = read_recording(path)
+            if rec.segments:
+                lines.append(f"{path}: the monotonic push only (segment {rec.first_label}, {len(rec.depth_mm)} rows); its "
+                             f"{len(rec.segments)} later segment(s) ({', '.join(seg.kind for seg in rec.segments)}) are "
+                             "not compared")
+    return lines
+
+
 def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisConfig | None = None,
              penetration=None, crushing=None, executor=None, out_dir=None, cache_dir=None,
              progress: Callable[[str], None] | bool = True, plot: bool = True) -> DiagnosisResult:
@@ -475,6 +491,8 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         lab = recording
     else:
         lab = load_lab_curve(recording, cfg.depth_range_mm, require_positive=False)
+    for note in _segment_notes(lab.paths):
+        say(f"diagnose: {note}")
     problem = sig.penetration_curve_problem(lab.counted_depths_mm, lab.counted_force_kN)
     if problem:  # before any simulation: no candidate explains what is not a penetration curve
         raise DiagnosisError(f"{', '.join(map(str, lab.paths)) or 'the recording'}: not a CBR penetration curve: {problem}")
