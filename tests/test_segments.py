@@ -65,11 +65,15 @@ def test_the_sequence_is_checked_in_order_after_the_push():
     assert check_sequence([], 8.0) == ()
 
 
-def test_bad_segments_on_the_command_line_are_one_error_line(capsys):
+def test_bad_segments_on_the_command_line_are_one_error_line(capsys, tmp_path):
     line = cli_error_line(capsys, ["run", "--preset", "tiny", "--segment", "hold:2s", "--no-snapshots"])
     assert "--segment 'hold:2s': hold segment: time_s must be in (0, 1] s" in line
     line = cli_error_line(capsys, ["run", "--preset", "tiny", "--segment", "reload", "--no-snapshots"])
     assert "--segment segment 1 (reload): a reload follows an unload" in line
+    # a segment's own speed meets the run's limits before anything runs (tiny: at most 10 x 6 mm/s)
+    line = cli_error_line(capsys, ["run", "--preset", "tiny", "--specimen", "single-9.5", "--porosity", "0.55",
+                                   "--segment", "push:10mm:999mm/s", "--no-snapshots", "--out", str(tmp_path)])
+    assert "--segment push:10mm:999mm/s: 999 mm/s is beyond the fastest piston speed of this run" in line
 
 
 # --------------------------------------------------------------------------- measures (pure)

@@ -54,7 +54,8 @@ class RunRefused(ValueError):
 @dataclass(frozen=True)
 class RunEstimate:
     """``dt_s``: the time step of the penetration (the run's contact model); ``forming_dt_s``: that
-    of the forming (``FormingProtocol.forming_contact_model``'s, else the same)."""
+    of the forming (``FormingProtocol.forming_contact_model``'s, else the same);
+    ``segment_speeds_m_s``: (label, speed [m/s]) of the segments with a speed of their own."""
 
     n_balls: int
     memory_bytes: float
@@ -66,6 +67,7 @@ class RunEstimate:
     speed_m_s: float
     forming_dt_s: float | None = None
     quasi_static_speed_m_s: float | None = None
+    segment_speeds_m_s: tuple = ()
 
     @property
     def steps(self) -> int:
@@ -171,9 +173,9 @@ def estimate_run(spec, protocol, params, penetration) -> RunEstimate:
     if protocol.vibration_cycles:
         layer += 2.0 * protocol.vibration_cycles / protocol.vibration_frequency_hz + protocol.settle_max_time_s
     speed = penetration.speed_for_density(rho)
-    return _cost(n, 3.0 * layer, _penetration_time_s(penetration, speed), dt, speed, float(r.min()), forming_dt,
+    return _with_segment_speeds(penetration, _cost(n, 3.0 * layer, _penetration_time_s(penetration, speed), dt, speed, float(r.min()), forming_dt,
                  MODEL_STEP_COST.get(forming_params.contact_model, 1.0), MODEL_STEP_COST.get(params.contact_model, 1.0),
-                 replace(penetration, speed_m_s=None).speed_for_density(rho))
+                 replace(penetration, speed_m_s=None).speed_for_density(rho)))
 
 
 def estimate_penetration(snapshot: dict, protocol, penetration, params, ball_stiffness_N_per_m=None,
@@ -191,9 +193,16 @@ def estimate_penetration(snapshot: dict, protocol, penetration, params, ball_sti
     dt = cfg.dt_safety * _critical_step(params, mass, snapshot["ball_inertia"], kn, ks, radius, cfg.normal_damping_ratio)
     rho = float(np.mean(mass / (4.0 / 3.0 * math.pi * (radius * radius * radius))))
     speed = penetration.speed_for_density(rho)
-    return _cost(len(radius), 0.0, _penetration_time_s(penetration, speed), dt, speed, float(radius.min()),
-                 penetration_cost=MODEL_STEP_COST.get(params.contact_model, 1.0),
-                 quasi_static_speed=replace(penetration, speed_m_s=None).speed_for_density(rho))
+    return _with_segment_speeds(penetration, _cost(
+        len(radius), 0.0, _penetration_time_s(penetration, speed), dt, speed, float(radius.min()),
+        penetration_cost=MODEL_STEP_COST.get(params.contact_model, 1.0),
+        quasi_static_speed=replace(penetration, speed_m_s=None).speed_for_density(rho)))
+
+
+def _with_segment_speeds(penetration, est: RunEstimate) -> RunEstimate:
+    """``est`` with the speeds of the segments that have their own (checked by :func:`check_run`)."""
+    speeds = tuple((seg.label, seg.speed_mm_s * 1e-3) for seg in penetration.segments if seg.speed_mm_s is not None)
+    return replace(est, segment_speeds_m_s=speeds)
 
 
 def check_run(est: RunEstimate, *, yes: bool = False, memory_bytes: float | None = None) -> None:
@@ -223,6 +232,11 @@ def check_run(est: RunEstimate, *, yes: bool = False, memory_bytes: float | None
                          f"the quasi-static {est.quasi_static_speed_m_s * 1e3:.3g} mm/s of these balls "
                          f"(more than {MAX_SPEED_FACTOR:g} x): the piston's force would be mostly the balls' inertia, "
                          f"not the packing's bearing; {allowed}")
+    for label, speed in est.segment_speeds_m_s:  # the same limits for a segment's own speed
+        if speed * est.dt_s > step_limit or speed > rate_fastest * (1 + 1e-9):
+            raise RunRefused(f"--segment {label}: {speed * 1e3:.4g} mm/s is beyond the fastest piston speed of this "
+                             f"run (a step limit of {MAX_WALL_STEP_FRACTION:.1%} of the smallest ball radius and "
+                             f"{MAX_SPEED_FACTOR:g} x the quasi-static speed): {allowed}")
     big_memory = memory is not None and est.memory_bytes > CONFIRM_MEMORY_FRACTION * memory
     if not yes and (est.wall_time_s > CONFIRM_WALL_TIME_S or big_memory):
         why = []
