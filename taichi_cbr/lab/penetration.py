@@ -12,7 +12,9 @@ every millimetre of penetration and over the hold: each mean must lie within SUR
 of the target (``surcharge_check`` of the result).
 A closed-cylinder indenter (D 50 mm, H 50 mm) is lowered onto the
 centre, and from its first contact with the specimen it is pushed at constant speed to 8 mm
-penetration. The force the balls exert on it is recorded every step.
+penetration. The force the balls exert on it is recorded every step, and with it the balls'
+push on the mould's base and the ring's heave. After the hold, PenetrationConfig.segments go on
+(taichi_cbr.lab.segments: hold, unload, reload, push on at another speed), recorded alike.
 
 With a crushing config (:mod:`taichi_cbr.engine.crushing`) the balls are checked for crushing
 every ``check_interval_steps`` steps of the penetration and of the hold after it (not while the
@@ -223,7 +225,7 @@ class PenetrationResult:
     steps: int
     stages: list = field(default_factory=list)
     # per-step record, one array per column (names with units, see taichi_cbr.io.export.STEP_COLUMNS);
-    # after the curve's rows come the hold's (depth constant at the last depth)
+    # after the curve's rows come the hold's (depth constant at the last depth), then the segments'
     table: dict = field(default_factory=dict)
     # the hold after the last depth (PenetrationConfig.hold_time_s): force over the last 0.1 mm
     # while moving, mean force over the last tenth of the hold, and their ratio [kN, kN, -]
