@@ -250,3 +250,28 @@ def test_diagnose_says_it_compares_the_monotonic_push_only(tmp_path):
     plain = tmp_path / "push.csv"
     write_curve_csv(plain, lab.depth_mm, lab.force_kN)
     assert _segment_notes([plain]) == []
+
+
+def test_a_run_with_segments_writes_them_beside_the_curve(tmp_path):
+    """run_virtual_cbr end to end (tiny, 5 mm at 50 mm/s, a short hold, unload, reload): curve.csv
+    keeps depth_mm,force_kN first and its push is the CBR's curve; result.json and the summary
+    carry the segments; the recording reads back with them."""
+    from taichi_cbr.lab.cbr import compute_cbr
+    from taichi_cbr.lab.gradation import named_specimen
+    from taichi_cbr.lab.virtual_test import run_virtual_cbr, summary_lines
+
+    segments = tuple(parse_segment(t) for t in ("hold:5ms", "unload", "reload"))
+    cfg = PenetrationConfig(speed_m_s=0.05, max_depth_mm=5.0, hold_time_s=0.002, segments=segments)
+    outcome = run_virtual_cbr(named_specimen("single-9.5", porosity=0.55), preset="tiny", seed=1, out_dir=tmp_path / "run",
+                              penetration=cfg, snapshots=False, progress=False)
+    text = (tmp_path / "run" / "curve.csv").read_text()
+    assert "# segments: 0=push:5mm 1=hold:0.005s 2=unload 3=reload" in text
+    rec = read_recording(tmp_path / "run" / "curve.csv")
+    assert [s.kind for s in rec.segments] == ["hold", "unload", "reload"]
+    assert outcome.result["cbr"]["cbr_percent"] == pytest.approx(compute_cbr(rec.depth_mm, rec.force_kN).cbr_percent,
+                                                                  rel=1e-9)
+    assert [s["label"] for s in outcome.result["penetration"]["segments"]] == ["hold:0.005s", "unload", "reload"]
+    lines = "\n".join(summary_lines(outcome))
+    assert "segment 2 unload:" in lines and "elastic rebound" in lines and "reload stiffness" in lines
+    saved = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert saved["penetration"]["segments"][1]["rebound_mm"] > 0
