@@ -3,7 +3,7 @@
 # repository to a working taichi-cbr, then run one job.
 #
 #   bash scripts/bootstrap.sh setup              set up only
-#   bash scripts/bootstrap.sh test [pytest args] set up, then run the test suite
+#   bash scripts/bootstrap.sh test [pytest args] set up, then run the test suite (a worker per core)
 #   bash scripts/bootstrap.sh demo [run args]    set up, then run the demo job
 #
 # Environment:
@@ -21,7 +21,7 @@ usage: bash scripts/bootstrap.sh JOB [args...]
 
 jobs:
   setup              set up the system libraries, venv and package only
-  test [args...]     set up, then run: python -m pytest -q [args...]
+  test [args...]     set up, then run: python -m pytest -q -n auto --dist loadfile [args...]
   demo [args...]     set up, then run: taichi-cbr run --specimen gradation-one
                      --preset fast --seed 1 --out runs/demo [args...]
 
@@ -284,9 +284,11 @@ case "$JOB" in
         exit 0
         ;;
     test)
-        log "running: python -m pytest -q $*"
+        # one pytest worker per CPU core (pytest-xdist), each test file on one worker: the
+        # files' module fixtures (formed specimens, diagnoses) are made once
+        log "running: python -m pytest -q -n auto --dist loadfile $*"
         rc=0
-        "$VENV/bin/python" -m pytest -q "$@" || rc=$?
+        "$VENV/bin/python" -m pytest -q -n auto --dist loadfile "$@" || rc=$?
         if [[ $rc -eq 5 ]]; then
             printf '[bootstrap] ERROR: %s\n' "pytest collected no tests (exit 5); treating this as a failure" >&2
             exit 1
