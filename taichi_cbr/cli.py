@@ -936,6 +936,9 @@ def _add_diagnose_parser(subparsers) -> None:
     p.add_argument("--no-confirm", dest="confirm", action="store_false",
                    help="do not simulate the verdict's explanations at their fitted values (the set then rests on the "
                         "grid's interpolation, and diagnosis.json says so)")
+    p.add_argument("--no-probe", dest="probe", action="store_false",
+                   help="do not append a hold, an unload and a reload to the confirmation runs (no measurement is "
+                        "proposed to separate the explanations; a recording with segments is still compared on them)")
     p.add_argument("--out", default="runs/diagnosis", help="output folder")
     p.add_argument("--cache", metavar="DIR", help="folder of simulations and formed specimens (default OUT/cache)")
     p.add_argument("--threads", type=int, default=1, metavar="N", help="CPU threads per simulation")
@@ -962,7 +965,8 @@ def _cmd_diagnose(args) -> int:
                                  depth_range_mm=tuple(args.depth_range), window_mm=args.window,
                                  noise_fraction=args.noise / 100.0, max_simulated_candidates=args.max_simulated,
                                  null_seeds=tuple(args.null_seeds), held_out_rule=args.held_out_rule,
-                                 recorded_porosity=args.recorded_porosity, confirm=args.confirm)
+                                 recorded_porosity=args.recorded_porosity, confirm=args.confirm,
+                                 probe=args.probe)
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         protocol = _settings_protocol(args)
         executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)

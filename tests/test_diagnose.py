@@ -2,6 +2,7 @@
 curves; then planted effects on tiny specimens (rolling resistance, seating, none)."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -487,8 +488,9 @@ def test_cli_diagnose_forms_the_baseline_to_the_recorded_porosity(planted, tmp_p
     assert data["baseline"]["porosity_per_seed"] != match["probe_porosity_per_seed"]
     assert [c["name"] for c in data["candidates"]] == ["seating"]
     # the probe forms (here: reads) the specimens and penetrates none: the only runs are the new baseline's
-    counts = data["counts"]
-    assert counts["simulations_run"] + counts["simulations_from_disk"] == len(SEEDS)
+    counts, confirming = data["counts"], data["confirmation"]["cost"]
+    assert counts["simulations_run"] + counts["simulations_from_disk"] == len(SEEDS) + (
+        confirming["simulations_run"] + confirming["simulations_from_disk"])
     assert counts["specimens_formed"] == len(SEEDS) and counts["specimens_from_disk"] >= len(SEEDS)
 
 
@@ -773,3 +775,98 @@ def test_a_pair_is_confirmed_with_both_changes_on_the_baselines_specimens():
     assert setup.params.contact["rolling_friction"] == pytest.approx(0.1)
     assert setup.params.wall_friction == pytest.approx(0.8)
     assert setup.penetration == base.penetration and setup.spec == base.spec
+
+
+def _seg_result(kept, rebound, stiffness, ratio):
+    return {"penetration": {"segments": [
+        {"segment": 1, "kind": "hold", "force_kept_percent": kept},
+        {"segment": 2, "kind": "unload", "rebound_mm": rebound},
+        {"segment": 3, "kind": "reload", "stiffness_kN_per_mm": stiffness, "force_ratio": ratio}]}}
+
+
+def test_the_measurement_that_separates_two_explanations_is_proposed():
+    """Pure: two explanations alike on the hold and the reload but apart on the unload's rebound."""
+    from taichi_cbr.studies import deciding
+
+    rolling = deciding.member_measures([_seg_result(97, 1.00, 5.0, 0.8), _seg_result(96, 1.05, 5.2, 0.82),
+                                        _seg_result(98, 0.95, 4.9, 0.79)])
+    wall = deciding.member_measures([_seg_result(97, 0.50, 5.1, 0.8), _seg_result(95, 0.55, 5.0, 0.81),
+                                     _seg_result(98, 0.45, 5.2, 0.8)])
+    assert set(rolling) == {"1:hold:force_kept_percent", "2:unload:rebound_mm", "3:reload:stiffness_kN_per_mm",
+                            "3:reload:force_ratio"}
+    seps = deciding.separations({"rolling": rolling, "wall_friction": wall})
+    assert seps[0]["measure"] == "2:unload:rebound_mm" and seps[0]["min_z"] == pytest.approx(0.5 / math.sqrt(0.005))
+    prop = deciding.proposal(seps, {"rolling": "rolling resistance", "wall_friction": "mould-wall friction"})
+    assert prop["separates"] and "elastic rebound" in prop["text"] and "rolling resistance 1 ± 0.05 mm" in prop["text"]
+    assert deciding.proposal([], {}) is None
+    # a recorded rebound of 0.52 mm: wall friction's; the others keep their evidence relative to it
+    lls = deciding.log_likelihoods({"2:unload:rebound_mm": 0.52}, {"rolling": rolling, "wall_friction": wall})
+    assert lls["wall_friction"]["log_likelihood"] > lls["rolling"]["log_likelihood"] + 10
+    ranked = expl.posterior([{"name": "rolling", "log_evidence": -5.0}, {"name": "wall_friction", "log_evidence": -5.5},
+                             {"name": "discrepancy", "log_evidence": -9.0}])
+    assert expl.explanation_set(ranked)[0]["name"] == "rolling"
+    after = deciding.update_posterior(ranked, lls)
+    assert [h["name"] for h in expl.explanation_set(after)] == ["wall_friction"]
+    assert next(h for h in after if h["name"] == "discrepancy")["segment_log_likelihood"] == 0.0
+
+
+def test_a_recordings_hold_lasts_as_far_as_the_piston_would_travel_in_the_virtual_test():
+    from taichi_cbr.lab.recording import RecordedSegment
+    from taichi_cbr.studies import deciding
+
+    hold = RecordedSegment("1", "hold", np.full(3, 8.0), np.array([10.0, 9.8, 9.7]), np.array([0.0, 2.5, 5.0]))
+    unload = RecordedSegment("2", "unload", np.array([8.0, 7.5, 7.0]), np.array([9.0, 3.0, 0.0]))
+    segs, notes = deciding.virtual_segments((hold, unload), 1.0, 0.019)
+    # 5 s at 1 mm/min is 0.083 mm of travel: 4.4 ms at 19 mm/s
+    assert segs[0].kind == "hold" and segs[0].time_s == pytest.approx(5.0 * (1.0 / 60.0) / 19.0)
+    assert segs[1].kind == "unload" and "4.39 ms" in notes[0]
+
+
+def test_confirmation_runs_carry_the_probe_segments_where_two_simulated_members_share_the_set():
+    """The confirmation of a set of two simulated members with the baseline: every run (the
+    baseline's too) goes on after the push with the probe's segments, and each member's measures
+    are read per seed. A fake store answers the runs."""
+    from taichi_cbr.lab.specimen import get_protocol
+    from taichi_cbr.studies import deciding
+    from taichi_cbr.studies.diagnosis import _confirm_members, _Scorer
+
+    at = np.arange(0.5, 8.001, 0.5)
+    base = BaseSetup(SPEC, get_protocol("tiny"), BASELINE, TEST_PENETRATION)
+    env = sig.seed_envelope(at, np.stack([at, 1.1 * at]))
+    y = 0.8 * at
+    scorer = _Scorer(y, env, 0.02 * y)
+    asked = []
+
+    class FakeRuns:
+        def run(self, jobs):
+            asked.extend(jobs)
+            out = {}
+            for label, setup, seed in jobs:
+                kept = 90.0 if "rolling" in label else 97.0
+                out[(label, seed)] = {"depth_mm": np.linspace(0, 8, 81).tolist(),
+                                      "force_kN": (0.8 * np.linspace(0, 8, 81)).tolist(),
+                                      **_seg_result(kept + seed, 0.5, 5.0, 0.8)}
+            return out
+
+    hyps = [{"name": "rolling", "k": 2, "chi2": 5.0, "bic": 10.0, "log_evidence": -5.0, "model_kN": list(y),
+             "fitted": {"rolling_friction": 0.1, "force_factor": 1.0}},
+            {"name": "wall_friction", "k": 2, "chi2": 5.5, "bic": 10.5, "log_evidence": -5.25, "model_kN": list(y),
+             "fitted": {"wall_friction": 0.6, "force_factor": 1.0}},
+            {"name": "baseline", "k": 0, "chi2": 6.0, "bic": 6.0, "log_evidence": -5.5, "model_kN": list(y),
+             "fitted": {}}]
+    ranked = expl.posterior(hyps)
+    members = expl.explanation_set(ranked)
+    assert len(members) == 3
+    cands = list(get_candidates(["rolling", "wall_friction"]))
+    _r, _m, confirmations, measures = _confirm_members(
+        ranked, members, cands, base, (1, 2), FakeRuns(), scorer, at, 0.5, 20.0, 30.0, 1.0, lambda _m: None,
+        deciding.probe_segments())
+    labels = {label for label, _s, _seed in asked}
+    assert labels == {"confirm:baseline", "confirm:rolling=0.1", "confirm:wall_friction=0.6"}
+    assert all([seg.kind for seg in setup.penetration.segments] == ["hold", "unload", "reload"]
+               for _l, setup, _seed in asked)
+    assert set(confirmations) == {"rolling", "wall_friction"}
+    assert measures["rolling"]["1:hold:force_kept_percent"] == [91.0, 92.0]
+    assert measures["baseline"]["1:hold:force_kept_percent"] == [98.0, 99.0]
+    seps = deciding.separations({n: measures[n] for n in ("rolling", "wall_friction")})
+    assert seps[0]["measure"] == "1:hold:force_kept_percent"

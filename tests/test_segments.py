@@ -237,7 +237,7 @@ def test_the_curve_csv_keeps_its_columns_and_adds_the_segments(cycled, tmp_path)
     assert m[1]["rebound_mm"] == pytest.approx(pen.segments[1]["rebound_mm"], abs=0.01)
 
 
-def test_diagnose_says_it_compares_the_monotonic_push_only(tmp_path):
+def test_diagnose_says_it_fits_the_monotonic_push_only(tmp_path):
     from taichi_cbr.studies.calibration import load_lab_curve
     from taichi_cbr.studies.diagnosis import _segment_notes
 
@@ -246,7 +246,7 @@ def test_diagnose_says_it_compares_the_monotonic_push_only(tmp_path):
     lab = load_lab_curve(path, (0.5, 8.0), require_positive=False)
     assert lab.depth_mm[-1] == 8.0 and np.all(np.diff(lab.depth_mm) > 0)  # the push, not the cycle
     (note,) = _segment_notes([path])
-    assert "the monotonic push only (segment 0, 17 rows)" in note and "(hold, unload, reload) are not compared" in note
+    assert "the monotonic push only (segment 0, 17 rows)" in note and "(hold, unload, reload) are not fitted" in note
     plain = tmp_path / "push.csv"
     write_curve_csv(plain, lab.depth_mm, lab.force_kN)
     assert _segment_notes([plain]) == []

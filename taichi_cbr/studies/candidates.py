@@ -194,7 +194,7 @@ def _speed(value, base):
                     base.crushing, True)
 
 
-def _speed_of(base):
+def baseline_speed(base):
     """The baseline's indenter speed [m/s] (the preset's quasi-static speed when none is set)."""
     return base.penetration.speed_for_density(base.params.density_kg_m3 * base.protocol.density_scaling)
 
@@ -205,7 +205,7 @@ def _speed_grid(base):
         return (max(v / 4, 0.002), min(v * 4, 0.5))
     # a quasi-static baseline: a slower test gives the same curve (a third of the speed moves the CBR
     # by 2-4 %, lab.penetration), so the nodes lie above it, where a rate effect can come from
-    v0 = _speed_of(base)
+    v0 = baseline_speed(base)
     return tuple(sorted({min(3 * v0, 0.5), min(10 * v0, 0.5)}))
 
 
@@ -242,7 +242,7 @@ CANDIDATES: tuple[Candidate, ...] = (
               {"load_drops": 1, "log_level": 1}, True, True,
               "indenter speed 3 and 10 x the preset's quasi-static speed (a quasi-static baseline), or 1/4 and 4 x "
               "the baseline's speed, on the baseline's specimens + force factor", grid_for=_speed_grid, setup=_speed,
-              baseline_of=_speed_of),
+              baseline_of=baseline_speed),
     # the lab effects fit a force factor too: the recorded specimen's own level differs from the
     # seeds' mean by the seed scatter (CV about 0.2 with `fast`), and a shift of the depth alone
     # cannot follow it (the nested test against the force factor alone keeps the factor honest)

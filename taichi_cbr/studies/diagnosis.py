@@ -55,6 +55,7 @@ import numpy as np
 
 from taichi_cbr.lab.lab_facts import combined_porosity, read_lab_facts
 from taichi_cbr.studies import confirmation as conf
+from taichi_cbr.studies import deciding
 from taichi_cbr.studies import explanations as expl
 from taichi_cbr.studies import pairs
 from taichi_cbr.studies import signatures as sig
@@ -64,7 +65,7 @@ from taichi_cbr.studies.calibration import (
     load_lab_curve,
     sample_curve,
 )
-from taichi_cbr.studies.candidates import BaseSetup, Candidate, RunSetup, get_candidates
+from taichi_cbr.studies.candidates import BaseSetup, Candidate, RunSetup, baseline_speed, get_candidates
 from taichi_cbr.studies.diagnosis_report import diagnosis_record as _record
 from taichi_cbr.studies.diagnosis_report import fmt_fitted as _fmt_value
 from taichi_cbr.studies.diagnosis_report import plot_confirmations
@@ -115,7 +116,11 @@ class DiagnosisConfig:
     0.01 between seeds), and the density candidate fits that;
     confirm: run every simulated member of the verdict's set at its fitted value on the seeds and
     read its evidence from those runs (:mod:`~taichi_cbr.studies.confirmation`; False: the grid's
-    interpolation stands, and diagnosis.json says the set is unconfirmed).
+    interpolation stands, and diagnosis.json says the set is unconfirmed);
+    probe: append a hold, an unload and a reload (:data:`~taichi_cbr.studies.deciding.PROBE_SEGMENTS`)
+    to those runs and, when the set holds more than one explanation, say which measurement would
+    separate them (:mod:`~taichi_cbr.studies.deciding`); a recording with segments is compared on
+    its own segments whatever this says.
     """
 
     seeds: tuple = (1, 2, 3)
@@ -130,6 +135,7 @@ class DiagnosisConfig:
     null_seeds: tuple = ()
     recorded_porosity: float | None = None
     confirm: bool = True
+    probe: bool = True
 
     def __post_init__(self):
         seeds = tuple(int(s) for s in self.seeds)
@@ -458,15 +464,37 @@ def _hypotheses(rows, profiles, chi_base, env, scorer, at_mm, inflation: float, 
     return out
 
 
+def _with_segments(setup: RunSetup, segments) -> RunSetup:
+    return setup if not segments else replace(setup, penetration=replace(setup.penetration, segments=tuple(segments)))
+
+
 def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, window_mm, chi_base, rmse_base,
-                     inflation, say) -> tuple:
+                     inflation, say, segments=(), always_segments: bool = False) -> tuple:
     """Confirm the set's members by simulation (:mod:`~taichi_cbr.studies.confirmation`), up to
-    ``MAX_ROUNDS`` rounds; returns the revised ``(ranked, members, confirmations)``."""
+    ``MAX_ROUNDS`` rounds, the runs with ``segments`` appended after the push where the set holds
+    two or more simulated members (or ``always_segments``, a recording's own), the baseline too when it
+    shares the set (for its measures only; a member confirmed without them runs again with them).
+    Returns the revised ``(ranked, members, confirmations, measures)``, ``measures``: name -> the
+    segments' measures per seed (:func:`~taichi_cbr.studies.deciding.member_measures`)."""
     by_name = {c.name: c for c in cands}
     confirmations: dict = {}
+    measures: dict = {}
     for _round in range(conf.MAX_ROUNDS):
+        names = [h["name"] for h in members]
+        # the segments go on where they can tell members apart: two or more that are simulated
+        measurable = [h for h in members if h["name"] == "baseline" or conf.plan(h, by_name, base) is not None]
+        segs = segments if (always_segments or len(measurable) > 1) else ()
         todo = [h for h in members if h["name"] not in confirmations and h["name"] not in ("baseline", "discrepancy")]
         plans = {}
+        if segs and "baseline" in names and "baseline" not in measures:
+            plans["baseline"] = (conf.LABEL_PREFIX + "baseline", RunSetup(base.spec, base.protocol, base.params,
+                                                                          base.penetration, base.crushing, True),
+                                 False, {})
+        for h in members:  # confirmed in an earlier round without the segments: their measures only
+            if segs and h["name"] in confirmations and h["name"] not in measures:
+                p = conf.plan(h, by_name, base)
+                if p is not None:
+                    plans[h["name"]] = p
         for h in todo:
             p = conf.plan(h, by_name, base)
             if p is not None:
@@ -476,10 +504,14 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
                                                                    chi_base)
         if not plans:
             break
-        jobs = [(p[0], p[1], int(s)) for p in plans.values() for s in seeds]
+        jobs = [(p[0], _with_segments(p[1], segs), int(s)) for p in plans.values() for s in seeds]
         say(f"diagnose: confirming {len(plans)} explanation(s) by simulation at the fitted values: "
             f"{', '.join(p[0][len(conf.LABEL_PREFIX):] for p in plans.values())} x {len(seeds)} seeds")
         res = runs.run(jobs)
+        for name, (label, _setup, _free, _values) in plans.items():
+            got = [res.get((label, int(s))) for s in seeds]
+            if segs and all(isinstance(r, dict) for r in got):
+                measures[name] = deciding.member_measures(got)
         for h in todo:
             if h["name"] not in plans:
                 continue
@@ -498,7 +530,7 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
                 f"{rec['outside_depths']} of {len(at_mm)} depths")
         ranked = conf.revise(ranked, confirmations)
         members = expl.explanation_set(ranked)
-    return ranked, members, confirmations
+    return ranked, members, confirmations, measures
 
 
 def _describe_confirmations(confirmations: dict, labels: dict) -> str:
@@ -518,8 +550,9 @@ def _describe_confirmations(confirmations: dict, labels: dict) -> str:
 
 
 def _segment_notes(paths) -> list[str]:
-    """A line per recording with segments after its first push (a ``segment`` column): the
-    diagnosis compares the monotonic push only."""
+    """A line per recording with segments after its first push (a ``segment`` column): the fit
+    reads the monotonic push only; the segments are compared through the explanations'
+    confirmation runs (:mod:`~taichi_cbr.studies.deciding`)."""
     from taichi_cbr.lab.recording import read_recording
 
     lines = []
@@ -529,8 +562,28 @@ def _segment_notes(paths) -> list[str]:
             if rec.segments:
                 lines.append(f"{path}: the monotonic push only (segment {rec.first_label}, {len(rec.depth_mm)} rows); its "
                              f"{len(rec.segments)} later segment(s) ({', '.join(seg.kind for seg in rec.segments)}) are "
-                             "not compared")
+                             "not fitted: they are compared on the explanations' confirmation runs")
     return lines
+
+
+def _recorded_segments(lab: LabCurve, facts, base: BaseSetup) -> tuple:
+    """The segments of the first recording that has any, as the virtual test runs them, with notes,
+    and the recordings' measures of them (averaged over the recordings that have them):
+    ``(segments, notes, measures)`` (empty without segments)."""
+    from taichi_cbr.lab.recording import read_recording
+
+    recs = [read_recording(p) for p in lab.paths if Path(p).is_file()]
+    with_segments = [r for r in recs if r.segments]
+    if not with_segments:
+        return (), [], {}
+    rate = next((f.get("rate_mm_per_min") for f in facts if f.get("rate_mm_per_min") is not None),
+                deciding.LAB_RATE_MM_PER_MIN)
+    v_sim = baseline_speed(base)
+    segs, notes = deciding.virtual_segments(with_segments[0].segments, float(rate), float(v_sim))
+    per = [deciding.recorded_measures(r) for r in with_segments]
+    keys = set.intersection(*(set(p) for p in per))
+    measures = {k: float(np.mean([p[k] for p in per])) for k in sorted(keys)}
+    return segs, notes, measures
 
 
 def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisConfig | None = None,
@@ -803,14 +856,35 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     ranked_h = expl.posterior(hypotheses)
     members = expl.explanation_set(ranked_h)
     verdict_interpolated = expl.verdict_of(members)
-    confirmations = {}
+    confirmations, measures = {}, {}
+    # segments after the push: the recording's own (compared), or the probe (to propose a measurement)
+    recorded_segments, segment_notes, recorded_meas = _recorded_segments(lab, facts, base)
+    segments = recorded_segments or (deciding.probe_segments() if cfg.probe else ())
     try:
         if cfg.confirm:  # 5. the set's members simulated at their fitted values (studies/confirmation.py)
-            ranked_h, members, confirmations = _confirm_members(ranked_h, members, cands, base, seeds, runs, scorer,
-                                                                at, cfg.window_mm, chi_base, rmse_base, inflation, say)
+            ranked_h, members, confirmations, measures = _confirm_members(
+                ranked_h, members, cands, base, seeds, runs, scorer, at, cfg.window_mm, chi_base, rmse_base,
+                inflation, say, segments, bool(recorded_segments))
     finally:
         if own:
             executor.close()
+    labels = {r["name"]: r["effect"] for r in rows} | {"baseline": "the baseline"}
+    deciding_record = {"segments": [seg.label for seg in segments], "recorded": bool(recorded_segments),
+                       "notes": segment_notes, "measures": {n: m for n, m in measures.items()}}
+    if recorded_meas and measures:  # the recording's segments against each explanation's
+        lls = deciding.log_likelihoods(recorded_meas, measures)
+        before = [h["name"] for h in members]
+        ranked_h = deciding.update_posterior(ranked_h, lls)
+        members = expl.explanation_set(ranked_h)
+        deciding_record.update(recorded_measures=recorded_meas, log_likelihoods=lls, set_before=before)
+        say(f"diagnose: the recording's segments ({', '.join(sorted(recorded_meas))}) against the explanations': "
+            f"the set {' or '.join(before)} -> {' or '.join(h['name'] for h in members)}")
+    elif len(members) > 1 and measures:
+        seps = deciding.separations({h["name"]: measures[h["name"]] for h in members if h["name"] in measures})
+        prop = deciding.proposal(seps, labels)
+        deciding_record.update(separations=seps, proposal=prop)
+        if prop is not None:
+            say(f"diagnose: the measurement that would decide: {prop['text']}")
     verdict = expl.verdict_of(members)
     named = [h for h in members if h["name"] not in ("baseline", "discrepancy")]
     by_name = {r["name"]: r for r in fitted_rows}
@@ -858,6 +932,11 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         message += f"; {said_confirmed}"
     if confirmations and verdict != verdict_interpolated:
         message += f" (before the confirmations: {verdict_interpolated})"
+    if deciding_record.get("proposal"):
+        message += f"; to decide, measure {deciding_record['proposal']['text']}"
+    if deciding_record.get("set_before"):
+        message += (f"; the recording's segments moved the set from {' or '.join(deciding_record['set_before'])} "
+                    f"to {' or '.join(h['name'] for h in members)}")
     drawn = next((h for h in members if h["name"] != "baseline"), None)  # the curve the figure draws
     say(f"diagnose: {verdict}: {message}")
     wall = time.perf_counter() - t0
@@ -885,6 +964,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                     "probability, fitted (interval)"],
         "rows": [[h["name"], h["label"], round(h["probability"], 4), any(h is g for g in members), h["k"],
                   round(h["bic"], 2), expl.describe_member(h)] for h in ranked_h]})
+    data["deciding_measurement"] = deciding_record
     data["pairs"] = {**asked, "tried": [] if pair is None else pair["pairs"],
                      "meaning": "two simulated penetration candidates together, f_ab = f_a f_b / f_base per seed on "
                                 "their grids; tried only when no single hypothesis fits within the scatter "
