@@ -95,3 +95,29 @@ def test_reliability_bins():
 def test_diagnosis_of_a_recording_not_in_the_key_is_refused():
     with pytest.raises(ValueError, match="does not have"):
         sc.score_diagnoses(sc.read_answer_key({"a": "none"}), {"b": diagnosis([("baseline", 1.0)])})
+
+
+def test_outside_scorer_reads_folders_and_counts_a_missing_diagnosis(tmp_path, capsys):
+    """benchmarks/score_diagnoses.py: diagnosis.json files matched by folder name (else by the
+    recording's stem), the key's recording without a diagnosis counted as a miss."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    import score_diagnoses
+
+    (tmp_path / "OUT" / "X").mkdir(parents=True)
+    (tmp_path / "OUT" / "elsewhere").mkdir()
+    (tmp_path / "OUT" / "X" / "diagnosis.json").write_text(json.dumps(diagnosis([("rolling", 0.93)])))
+    by_stem = {**diagnosis([("baseline", 0.6), ("density", 0.35)]), "recording": {"paths": ["/lab/Y.csv"]}}
+    (tmp_path / "OUT" / "elsewhere" / "diagnosis.json").write_text(json.dumps(by_stem))
+    key = tmp_path / "key.json"
+    key.write_text(json.dumps({"X.csv": "rolling", "Y": "none", "Z": "outside"}))
+    assert score_diagnoses.main(["--key", str(key), str(tmp_path / "OUT"), "--json", str(tmp_path / "s.json")]) == 0
+    scores = json.loads((tmp_path / "s.json").read_text())
+    assert scores["coverage"] == {"count": 2, "of": 3, "fraction": 2 / 3}
+    assert not scores["recordings"]["Z"]["diagnosed"]
+    assert "coverage of the 90 % set: 2/3" in capsys.readouterr().out
+    key.write_text(json.dumps({"X": "rolling"}))  # a diagnosis of a recording the key lacks
+    assert score_diagnoses.main(["--key", str(key), str(tmp_path / "OUT")]) == 2
