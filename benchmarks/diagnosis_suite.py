@@ -59,7 +59,9 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-# the project's internals the suite uses, all here (the run cache and the lab curve may move)
+# the project's internals the suite uses, all here (the run cache and the lab curve may move): Runs runs every
+# planted curve and its twin as one batch and gives each specimen's formed porosity, which the public
+# taichi_cbr.studies.diagnosis.simulated_curves (one setup at a time, curves only) does not
 from taichi_cbr.studies import signatures as _sig  # noqa: E402
 from taichi_cbr.studies.calibration import lab_like_recording as _lab_like_recording  # noqa: E402
 from taichi_cbr.studies.calibration import sample_curve as _sample_curve  # noqa: E402
@@ -503,7 +505,7 @@ def main(argv=None) -> int:
                 print(f"suite: {name}: {key[name]['error']}; it counts as a miss", flush=True)
                 continue
             diagnoses[name] = res.data
-            change = planted_change(res, *planted[name], 0.5)
+            change = planted_change(res, *planted[name], DiagnosisConfig().window_mm)
             key[name]["beyond_scatter"] = change["beyond_scatter"] if key[name]["truth"] != "none" else None
             c = res.data["counts"]
             rows.append({"recording": name, "case": key[name]["case"], "truth": key[name]["truth"],
