@@ -7,6 +7,11 @@ models' parameters, the forming and penetration options) declares its fields wit
 the parameter registry (:mod:`taichi_cbr.lab.registry`) lists them for the CLI (``--set``),
 calibration, sweeps and the diagnosis.
 
+A declaration may also say how calibration searches the parameter (``scale``: ``"log"`` or
+``"linear"``, ``coarse``: the values of the coarse sweep, ``step``: the step of the ``steps``
+refinement) and the other names it is known by (``aliases``: older or shorter names, and CLI
+flags, which are read as the parameter and say its name on stderr when used).
+
 Stages: ``"forming"`` (acts while the specimen is made), ``"penetration"`` (surcharge and
 indenter), ``"both"``, ``"post-processing"`` (applied to the force-depth curve, no simulation).
 """
@@ -32,11 +37,20 @@ class Declaration:
     high_open: bool = False
     choices: tuple | None = None
     optional: bool = False  # None is allowed (meaning given in ``doc``)
+    scale: str | None = None  # "log" or "linear": how calibration searches it (None: not calibrated)
+    coarse: tuple = ()  # calibration's coarse sweep
+    step: float | None = None  # calibration's step (the ``steps`` refinement)
+    aliases: tuple = ()  # other names it is known by (the one it begins with: its name without the unit)
+
+    @property
+    def options(self) -> tuple | None:
+        """The allowed choices (a callable ``choices`` is asked each time: a catalogue that grows)."""
+        return tuple(self.choices()) if callable(self.choices) else self.choices
 
     def allowed(self) -> str:
         """The allowed values as text, e.g. ``[0, 1]``, ``(0, 1e12] Pa`` or ``one of linear, rolling``."""
-        if self.choices is not None:
-            text = "one of " + ", ".join(str(c) for c in self.choices)
+        if self.options is not None:
+            text = "one of " + ", ".join(str(c) for c in self.options)
         else:
             lo = "-inf" if self.low is None else f"{self.low:g}"
             hi = "inf" if self.high is None else f"{self.high:g}"
@@ -50,7 +64,7 @@ class Declaration:
         if value is None and self.optional:
             return None
         if self.choices is not None:
-            if value not in self.choices:
+            if value not in self.options:
                 raise ValueError(f"{name} must be {self.allowed()}, got {value!r}")
             return value
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
@@ -64,18 +78,32 @@ class Declaration:
 
 
 def declared(default, *, unit: str, stage: str, doc: str, low=None, high=None, low_open=False, high_open=False,
-             choices=None, optional=False):
-    """A dataclass field with its :class:`Declaration` in the field's metadata."""
+             choices=None, optional=False, scale=None, coarse=(), step=None, aliases=()):
+    """A dataclass field with its :class:`Declaration` in the field's metadata (``choices``: a
+    sequence, or a zero-argument callable returning one)."""
     if stage not in STAGES:
         raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
-    decl = Declaration(unit, stage, doc, low, high, low_open, high_open,
-                       tuple(choices) if choices is not None else None, optional)
+    if scale not in (None, "log", "linear"):
+        raise ValueError(f"scale must be 'log', 'linear' or None, got {scale!r}")
+    if choices is not None and not callable(choices):
+        choices = tuple(choices)
+    decl = Declaration(unit, stage, doc, low, high, low_open, high_open, choices, optional, scale,
+                       tuple(float(v) for v in coarse), step, tuple(aliases))
     return dataclasses.field(default=default, metadata={"declaration": decl})
 
 
 def declarations(cls_or_obj) -> dict[str, Declaration]:
     """Field name -> :class:`Declaration` of the declared fields of a dataclass (class or instance)."""
     return {f.name: f.metadata["declaration"] for f in dataclasses.fields(cls_or_obj) if "declaration" in f.metadata}
+
+
+def short_name(name: str, decl: Declaration) -> str:
+    """The name of parameter ``name`` without its unit: its alias that ``name`` begins with
+    (``ball_stiffness`` for ``ball_stiffness_N_per_m``), else ``name`` (calibration's and sweeps' name)."""
+    for alias in decl.aliases:
+        if name.startswith(alias + "_"):
+            return alias
+    return name
 
 
 def check_declared(obj) -> None:
