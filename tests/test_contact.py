@@ -238,3 +238,84 @@ def test_rolling_snapshot_restores_bit_for_bit():
     a, b = sim.snapshot(), twin.snapshot()
     for key in ("ball_position", "ball_angular_velocity", "wall_contact_history", "contact_history"):
         np.testing.assert_array_equal(a[key], b[key])
+
+
+# --------------------------------------------------------------------------- a new law: one file + one catalogue line
+@pytest.fixture
+def toy_law():
+    """The toy normal law of tests/toy_contact_law.py in the catalogue while the test runs."""
+    from taichi_cbr.core import catalogue
+    import toy_contact_law
+
+    catalogue.register(toy_contact_law.LAW)
+    yield toy_contact_law
+    catalogue.unregister("toy")
+
+
+def test_a_law_defined_in_the_tests_alone_is_a_contact_model_everywhere(toy_law):
+    from taichi_cbr.core import catalogue
+    from taichi_cbr.lab import registry
+    from taichi_cbr.lab.estimate import model_step_cost
+    from taichi_cbr.lab.params import MicroParameters
+
+    assert "toy" in catalogue.contact_models() and "toy+rolling" in catalogue.contact_models()
+    assert registry.entry("toy_softening").group == "contact:toy"
+    params = registry.micro_parameters(registry.parse_settings(["contact_model=toy+rolling", "toy_softening=0.25",
+                                                                "rolling_friction=0.3"]))
+    assert params.contact == {"toy_softening": 0.25, "rolling_friction": 0.3, "rolling_stiffness_factor": 1.0,
+                              "twisting_friction": 0.0}
+    assert model_step_cost("toy+rolling") == pytest.approx(1.3)
+    with pytest.raises(ValueError, match=r"toy_softening must be a number in \(0, 1\]"):
+        MicroParameters(contact_model="toy", contact={"toy_softening": 2.0})
+    with pytest.raises(ValueError, match="toy_softening is a parameter of contact model 'toy'"):
+        registry.micro_parameters(registry.parse_settings(["contact_model=hertz", "toy_softening=0.25"]))
+
+
+def test_a_law_defined_in_the_tests_alone_runs_a_simulation(toy_law):
+    """Its force through the kernel, then a ball dropped on the floor for a few steps: the toy's
+    springs are half as stiff, so the ball sinks deeper than on the linear law's."""
+    Simulation(ball_capacity=1)  # Taichi initialised
+    model = make_model("toy", toy_law.ToyParameters(0.5))
+    f, couple, fn, k, h = eval_model_contact(model, overlap=1e-5, normal=[0, 0, 1], r_eff=5e-3, kn=1e7, ks=1e7)
+    assert fn == pytest.approx(0.5 * 1e7 * 1e-5, rel=1e-12) and f[2] == pytest.approx(-fn) and k == 0.5e7
+    depths = {}
+    for name in ("linear", "toy"):
+        cfg = EngineConfig(gravity_m_s2=(0.0, 0.0, -9.81), local_damping=0.7, contact_model=name)
+        sim = Simulation(cfg, ball_capacity=1)
+        sim.add_wall_body("floor", walls.flat_base(0.05, 0.0), kn=1e10, ks=1e10, friction=0.5)
+        sim.add_balls([[0.0, 0.0, 5e-3]], 5e-3, kn=1e5, ks=1e5, friction=0.5)
+        sim.run(2000)
+        depths[name] = 5e-3 - sim.positions()[0, 2]
+    assert depths["toy"] > depths["linear"] > 0.0
+
+
+def test_hertz_with_rolling_resistance_is_hertz_plus_the_rolling_law():
+    """hertz+rolling: the Hertz-Mindlin force and shear bit for bit, plus the type C rolling moment
+    on the Mindlin tangential stiffness, k_r = f k_t R^2 (k_t = 8 G* sqrt(R* delta))."""
+    from taichi_cbr.contact import critical_timestep, parameters_class
+
+    Simulation(ball_capacity=1)  # Taichi initialised
+    both_params = parameters_class("hertz+rolling")(shear_modulus_Pa=1e9, rolling_friction=0.3)
+    both = make_model("hertz+rolling", both_params)
+    hertz = make_model("hertz", HertzParameters(shear_modulus_Pa=1e9))
+    args = dict(overlap=1e-5, normal=[0.0, 0.0, 1.0], vrel=[1e-3, 0.0, 0.0], wrel=[0.0, 2.0, 0.0], r_eff=5e-3,
+                mu=0.5, dt=1e-6)
+    f2, c2, fn2, k2, h2 = eval_model_contact(both, **args)
+    f1, c1, fn1, k1, h1 = eval_model_contact(hertz, **args)
+    assert both.history_size == 7 and both.has_couple and not hertz.has_couple
+    assert np.array_equal(f1, f2) and fn1 == fn2 and k1 == k2 and np.array_equal(h1, h2[:3])
+    _, g_bb = HertzParameters(shear_modulus_Pa=1e9).effective_moduli(False)
+    k_t = 8.0 * g_bb * math.sqrt(5e-3 * 1e-5)
+    assert c2[1] == pytest.approx(-k_t * 5e-3**2 * 2.0 * 1e-6, rel=1e-12) and h2[4] == c2[1]
+    # the rolling springs stiffen the rotation: a shorter stable step than Hertz alone
+    arrays = ([1e-3], [1e-8], [1e7], [1e7], [5e-3])
+    assert critical_timestep("hertz+rolling", both_params, *arrays, 0.0) < \
+        critical_timestep("hertz", HertzParameters(shear_modulus_Pa=1e9), *arrays, 0.0)
+    # and it steps: a ball resting on the floor
+    cfg = EngineConfig(gravity_m_s2=(0.0, 0.0, -9.81), contact_model="hertz+rolling", contact_parameters=both_params)
+    sim = Simulation(cfg, ball_capacity=1)
+    sim.add_wall_body("floor", walls.flat_base(0.05, 0.0), kn=1e10, ks=1e10, friction=0.5)
+    sim.add_balls([[0.0, 0.0, 5e-3]], 5e-3, friction=0.5, angular_velocities_rad_s=[[0.0, 5.0, 0.0]])
+    sim.run(300)
+    assert sim.contact_model.name == "hertz+rolling" and np.isfinite(sim.positions()).all()
+    assert sim.config.to_dict()["contact_parameters"]["rolling_friction"] == 0.3

@@ -39,7 +39,7 @@ def test_settings_are_parsed_checked_and_routed_to_the_run_parameters():
     (["rolling_frict=0.3"], r"unknown parameter 'rolling_frict'; did you mean rolling_friction"),
     (["rolling_friction=2"], r"rolling_friction must be a number in \[0, 1\], got 2.0"),
     (["ball_friction=abc"], r"ball_friction must be a number in \[0, 10\], got 'abc'"),
-    (["contact_model=jkr"], r"contact_model must be one of linear, rolling, hertz, got 'jkr'"),
+    (["contact_model=jkr"], r"contact_model must be one of linear, rolling, hertz, hertz\+rolling, got 'jkr'"),
     (["ball_friction=0.2", "ball_friction=0.3"], "ball_friction is set twice"),
     (["ball_friction"], "--set takes NAME=VALUE"),
     (["poisson_ratio=0.2"], r"poisson_ratio is a parameter of contact model 'hertz', but the run's contact_model is "

@@ -1,13 +1,15 @@
-"""Linear contact with Coulomb slip: the paper's model (Hu et al. 2023, eq. 1-4, 8-10; PFC linear).
+"""The linear normal law: the paper's model (Hu et al. 2023, eq. 1-4, 8-10; PFC linear).
 
-Normal force Fn = kn delta (+ an optional dashpot), incremental shear force Fs += ks Vs dt
-limited by |Fs| <= mu Fn. Pair stiffnesses are the balls' in series (eq. 8-9), the pair
-friction the smaller of the two. History: the shear force [N].
+Normal force Fn = kn delta (+ an optional dashpot 2 beta sqrt(m* kn)), tangential stiffness ks:
+with the shared shear spring (incremental shear force Fs += ks Vs dt limited by |Fs| <= mu Fn,
+:class:`~taichi_cbr.contact.base.ContactModel`) it is the ``linear`` contact model. Pair
+stiffnesses are the balls' in series (eq. 8-9), the pair friction the smaller of the two.
+No parameters of its own: the balls' and walls' kn, ks and friction.
 """
 
 import taichi as ti
 
-from taichi_cbr.contact.base import ContactModel, vec3
+from taichi_cbr.contact.base import NormalLaw, vec3
 from taichi_cbr.contact.common import coulomb_limit, incremental_shear_force, viscous_damping_coefficient
 
 
@@ -47,31 +49,17 @@ def linear_slip_contact(
 
 
 @ti.data_oriented
-class LinearModel(ContactModel):
-    """The paper's linear model: no parameters beyond the balls' and walls' kn, ks and friction."""
+class LinearNormal(NormalLaw):
+    """Linear springs: Fn = kn delta - c vn, k_t = ks (no parameters beyond the balls' and walls')."""
 
     name = "linear"
 
     @ti.func
-    def contact(self, overlap, normal, vrel, wrel, r_eff, m_eff, kn, ks, mu, damping_ratio, history, dt,
-                wall: ti.template()):
-        """One contact, the same signature for every model.
-
-        Arguments: overlap [m] (> 0), unit ``normal`` from ball i towards the other body,
-        ``vrel`` velocity of the other body's contact point minus ball i's [m/s], ``wrel``
-        angular velocity of ball i minus the other body's [rad/s], effective radius ``r_eff``
-        [m] (r_i r_j / (r_i + r_j); r_i for a wall), effective mass ``m_eff`` [kg] (0 when no
-        dashpot is asked for), the pair's (or ball-wall) series stiffnesses ``kn``, ``ks``
-        [N/m] and friction ``mu`` [-], the dashpot's ``damping_ratio`` [-], the contact's
-        ``history`` (``history_size`` values), the step ``dt`` [s]; ``wall`` (compile-time)
-        whether the other body is a wall.
-
-        Returns ``(force_on_i [N], couple_on_i [N m], normal_force [N], new_history,
-        normal_stiffness [N/m])``; the couple acts on ball i and its opposite on the other body
-        (zero here); the normal stiffness is what the wall servo's gain sums.
-        """
+    def normal_force(self, model: ti.template(), overlap, vn, r_eff, m_eff, kn, ks, damping_ratio,
+                     wall: ti.template()):
+        """``(fn [N], k_n [N/m], k_t [N/m])``: :func:`linear_normal_force` with the dashpot of
+        ``damping_ratio``, the pair's kn and ks (see :class:`~taichi_cbr.contact.base.NormalLaw`)."""
         c = 0.0
         if damping_ratio > 0.0:
             c = viscous_damping_coefficient(damping_ratio, m_eff, kn)
-        fc, shear, fn = linear_slip_contact(overlap, normal, vrel, kn, ks, mu, c, history, dt)
-        return fc, vec3(0.0), fn, shear, kn
+        return linear_normal_force(kn, overlap, c, vn), kn, ks

@@ -1,7 +1,7 @@
-"""Linear contact with elastic-plastic rolling resistance (type C of Ai et al. 2011; PFC ``rrlinear``).
+"""The type C rolling law: elastic-plastic rolling resistance (Ai et al. 2011; PFC ``rrlinear``).
 
-Forces as the linear model (:mod:`taichi_cbr.contact.linear`). Besides them each contact
-carries a rolling moment, a spring on the relative rolling rotation limited by a plastic
+Added to a normal law (the ``rolling`` model: the linear law + this; ``hertz+rolling``), each
+contact carries, besides the forces of the normal law, a rolling moment, a spring on the relative rolling rotation limited by a plastic
 moment (Ai, Chen, Rotter & Ooi 2011, Powder Technol. 206:269, model type C; Iwashita & Oda
 1998), and optionally a twisting moment about the normal of the same form:
 
@@ -11,10 +11,12 @@ moment (Ai, Chen, Rotter & Ooi 2011, Powder Technol. 206:269, model type C; Iwas
 
 with omega_r and omega_t the rolling (tangential) and twisting (normal) parts of the relative
 angular velocity omega_i - omega_j, R the effective radius r_i r_j / (r_i + r_j) (r_i against
-a wall), ks the contact's shear stiffness, f the rolling stiffness factor (1 as PFC), mu_r the
+a wall), ks the contact's tangential stiffness (the normal law's k_t: the pair's ks for the linear
+law, 8 G* sqrt(R* delta) for Hertz-Mindlin), f the rolling stiffness factor (1 as PFC), mu_r the
 rolling friction and mu_t the twisting friction (0: no twisting resistance). The couple acts
 on ball i and its opposite on the other body. No rolling dashpot is needed with local damping
-(Wensrich & Katterfeld 2012). History: shear force (3), rolling moment (3), twisting moment (1).
+(Wensrich & Katterfeld 2012). History (after the shear force's 3): rolling moment (3), twisting
+moment (1).
 """
 
 
@@ -22,21 +24,21 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from taichi_cbr.contact.base import ContactModel, vec3
-from taichi_cbr.contact.common import coulomb_limit, viscous_damping_coefficient
-from taichi_cbr.contact.linear import linear_slip_contact
+from taichi_cbr.contact.base import RollingLaw, vec3
+from taichi_cbr.contact.common import coulomb_limit
 from taichi_cbr.core.declarations import check_declared, declared
 
 
 @dataclass(frozen=True)
 class RollingParameters:
-    """Parameters of the rolling model (each field declared with unit, range and stage)."""
+    """Parameters of the rolling law (each field declared with unit, range and stage)."""
 
     # 0.15: the crushed-stone default, chosen in docs/validation.md ("A virtual crushed stone")
     rolling_friction: float = declared(0.15, unit="-", stage="both", low=0.0, high=1.0,
-                                       doc="rolling friction mu_r: the limiting rolling moment is mu_r R Fn")
+                                       doc="rolling friction mu_r: the limiting rolling moment is mu_r R Fn",
+                                       scale="log", coarse=(0.05, 0.1, 0.2, 0.4))
     rolling_stiffness_factor: float = declared(1.0, unit="-", stage="both", low=0.0, high=10.0, low_open=True,
-                                               doc="f in the rolling stiffness k_r = f ks R^2 (1 as PFC rrlinear)")
+                                               doc="f in the rolling stiffness k_r = f k_t R^2, k_t the normal law's tangential stiffness (ks for linear; 1 as PFC rrlinear)")
     twisting_friction: float = declared(0.0, unit="-", stage="both", low=0.0, high=1.0,
                                         doc="twisting friction mu_t: limiting twisting moment mu_t R Fn (0: off)")
 
@@ -67,38 +69,32 @@ def twisting_moment(moment_old: ti.f64, twist_rate: ti.f64, stiffness: ti.f64, l
 
 
 @ti.data_oriented
-class RollingModel(ContactModel):
-    """Linear contact + type C rolling (and optional twisting) resistance."""
+class TypeCRolling(RollingLaw):
+    """Type C rolling (and optional twisting) resistance."""
 
     name = "rolling"
     Parameters = RollingParameters
-    history_size = 7
-    has_couple = True
-    history_names = ("shear_x", "shear_y", "shear_z", "rolling_moment_x", "rolling_moment_y",
-                     "rolling_moment_z", "twisting_moment")
+    kernel_names = ("rolling_friction", "rolling_stiffness_factor", "twisting_friction")
+    history_names = ("rolling_moment_x", "rolling_moment_y", "rolling_moment_z", "twisting_moment")
 
-    def kernel_values(self, p: RollingParameters) -> list[float]:
-        return [p.rolling_friction, p.rolling_stiffness_factor, p.twisting_friction]
+    def kernel_values(self, p: RollingParameters) -> dict[str, float]:
+        return {n: getattr(p, n) for n in self.kernel_names}
 
-    def rotational_stiffness_factor(self) -> float:
-        return self.parameters.rolling_stiffness_factor
+    @staticmethod
+    def rotational_stiffness_factor(p: RollingParameters) -> float:
+        return p.rolling_stiffness_factor
 
     @ti.func
-    def contact(self, overlap, normal, vrel, wrel, r_eff, m_eff, kn, ks, mu, damping_ratio, history, dt,
-                wall: ti.template()):
-        """See :meth:`taichi_cbr.contact.linear.LinearModel.contact`; the couple is M_r + M_t n."""
-        c = 0.0
-        if damping_ratio > 0.0:
-            c = viscous_damping_coefficient(damping_ratio, m_eff, kn)
-        shear_old = vec3(history[0], history[1], history[2])
-        fc, shear, fn = linear_slip_contact(overlap, normal, vrel, kn, ks, mu, c, shear_old, dt)
-        k_roll = self.values[1] * ks * r_eff * r_eff
+    def moment(self, model: ti.template(), history, base: ti.template(), normal, wrel, r_eff, k_t, fn, dt):
+        """``(M_r + M_t n [N m], (M_r, M_t) to keep)`` after one step (module docstring); the stored
+        moments are ``history[base:base + 4]``."""
+        k_roll = model.value("rolling_stiffness_factor") * k_t * r_eff * r_eff
         w_twist = wrel.dot(normal)
         w_roll = wrel - w_twist * normal
-        roll = elastic_plastic_moment(vec3(history[3], history[4], history[5]), normal, w_roll, k_roll,
-                                      self.values[0] * r_eff * fn, dt)
+        roll = elastic_plastic_moment(vec3(history[base], history[base + 1], history[base + 2]), normal, w_roll,
+                                      k_roll, model.value("rolling_friction") * r_eff * fn, dt)
         twist = 0.0
-        if self.values[2] > 0.0:  # the same branch for every contact: twisting resistance on or off
-            twist = twisting_moment(history[6], w_twist, k_roll, self.values[2] * r_eff * fn, dt)
-        new_history = ti.Vector([shear[0], shear[1], shear[2], roll[0], roll[1], roll[2], twist], dt=ti.f64)
-        return fc, roll + twist * normal, fn, new_history, kn
+        if model.value("twisting_friction") > 0.0:  # the same branch for every contact: twisting on or off
+            twist = twisting_moment(history[base + 3], w_twist, k_roll, model.value("twisting_friction") * r_eff * fn,
+                                    dt)
+        return roll + twist * normal, ti.Vector([roll[0], roll[1], roll[2], twist], dt=ti.f64)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-CONTACT_MODELS = ("linear", "rolling", "hertz")  # taichi_cbr.contact.MODELS
+from taichi_cbr.core import catalogue
 
 
 def _require(condition: bool, message: str) -> None:
@@ -43,10 +43,12 @@ class EngineConfig:
     grow_buffers: grow full buffers (True) or raise :class:`~taichi_cbr.engine.simulation.BufferOverflowError`.
     max_grid_cells: upper bound on the neighbour-search grid size (cells are enlarged above it).
     contact_model: the contact model of every ball-ball and ball-wall contact, chosen once per
-        simulation (:mod:`taichi_cbr.contact`): ``"linear"`` (the paper's, eq. 1-4, 8-10),
-        ``"rolling"`` (linear + type C rolling resistance), ``"hertz"`` (Hertz-Mindlin).
+        simulation: one of :func:`taichi_cbr.core.catalogue.contact_models`, a normal law and an
+        optional rolling law, ``"linear"`` (the paper's, eq. 1-4, 8-10), ``"rolling"`` (linear +
+        type C rolling resistance), ``"hertz"`` (Hertz-Mindlin), ``"hertz+rolling"``, ...
     contact_parameters: the model's own parameters, an instance of its ``Parameters`` class
-        (:class:`~taichi_cbr.contact.RollingParameters`, :class:`~taichi_cbr.contact.HertzParameters`);
+        (:func:`taichi_cbr.contact.parameters_class`: :class:`~taichi_cbr.contact.RollingParameters`,
+        :class:`~taichi_cbr.contact.HertzParameters`, their composition for ``hertz+rolling``);
         ``None`` = the model's defaults.
     parallel_threshold: models with fewer balls step on one thread; larger ones on a team of
         all the CPU threads (measured on 2 cores: the team is 1.6x faster from 250 balls up).
@@ -91,12 +93,11 @@ class EngineConfig:
                  f"list_life_steps must be None or >= 10, got {self.list_life_steps}")
         _require(int(self.neighbours_per_ball) >= 1, f"neighbours_per_ball must be >= 1, got {self.neighbours_per_ball}")
         _require(int(self.max_grid_cells) >= 1000, f"max_grid_cells must be >= 1000, got {self.max_grid_cells}")
-        _require(self.contact_model in CONTACT_MODELS,
-                 f"contact_model must be one of {CONTACT_MODELS}, got {self.contact_model!r}")
+        catalogue.check_contact_model(self.contact_model)
         if self.contact_parameters is not None:
-            from taichi_cbr.contact import model_class
+            from taichi_cbr.contact import parameters_class
 
-            wanted = model_class(self.contact_model).Parameters
+            wanted = parameters_class(self.contact_model)
             _require(isinstance(self.contact_parameters, wanted),
                      f"contact_parameters of contact_model {self.contact_model!r} must be a {wanted.__name__}, "
                      f"got {type(self.contact_parameters).__name__}")

@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from taichi_cbr.core import catalogue
 from taichi_cbr.lab.penetration import MAX_WALL_STEP_FRACTION
 
 STEP_OVERHEAD_S = 1.2e-4
@@ -42,9 +43,14 @@ CONFIRM_MEMORY_FRACTION = 0.5
 #: 225 % at 3000 mm/s, inertial number 0.15; docs/validation.md, "Penetration speed")
 MAX_SPEED_FACTOR = 10.0
 MAX_BALLS = 2**31 - 1  # the engine indexes balls with 32-bit integers
-#: cost of a step of each contact model relative to the linear one (CPU time, docs/performance.md,
-#: "What the physics options cost": rolling 1.28-1.30, hertz 1.07-1.16)
-MODEL_STEP_COST = {"linear": 1.0, "rolling": 1.3, "hertz": 1.1}
+#: cost of a step of each contact model relative to the linear one, from the catalogue's laws
+#: (taichi_cbr.core.catalogue.model_cost; docs/performance.md, "What the physics options cost")
+MODEL_STEP_COST = {name: catalogue.model_cost(name) for name in catalogue.contact_models()}
+
+
+def model_step_cost(name: str) -> float:
+    """Cost of a step of contact model ``name`` relative to the linear one (the catalogue's)."""
+    return catalogue.model_cost(name)
 
 
 class RunRefused(ValueError):
@@ -114,13 +120,10 @@ def machine_memory_bytes() -> float | None:
 def _critical_step(params, mass, inertia, kn, ks, radius, damping_ratio: float) -> float:
     """The engine's critical step (Simulation.critical_timestep: the contact model's rule) for
     balls with these arrays, without allocating the model's Taichi fields (no ti.init here)."""
-    from taichi_cbr.contact import model_class
+    from taichi_cbr.contact import critical_timestep
 
-    cls = model_class(params.contact_model)
-    model = cls.__new__(cls)  # the host-side rule only needs the parameters
-    model.parameters = params.contact_parameters()
-    arrays = (np.asarray(a, dtype=float) for a in (mass, inertia, kn, ks, radius))
-    return float(cls.critical_timestep(model, *arrays, damping_ratio))
+    return critical_timestep(params.contact_model, params.contact_parameters(), mass, inertia, kn, ks, radius,
+                             damping_ratio)
 
 
 def _cost(n: int, forming_s: float, penetration_s: float, dt: float, speed: float, r_min: float,
@@ -162,7 +165,7 @@ def estimate_run(spec, protocol, params, penetration) -> RunEstimate:
         layer += 2.0 * protocol.vibration_cycles / protocol.vibration_frequency_hz + protocol.settle_max_time_s
     speed = penetration.speed_for_density(rho)
     return _cost(n, 3.0 * layer, _penetration_time_s(penetration, speed), dt, speed, float(r.min()), forming_dt,
-                 MODEL_STEP_COST.get(forming_params.contact_model, 1.0), MODEL_STEP_COST.get(params.contact_model, 1.0),
+                 model_step_cost(forming_params.contact_model), model_step_cost(params.contact_model),
                  replace(penetration, speed_m_s=None).speed_for_density(rho))
 
 
@@ -182,7 +185,7 @@ def estimate_penetration(snapshot: dict, protocol, penetration, params, ball_sti
     rho = float(np.mean(mass / (4.0 / 3.0 * math.pi * (radius * radius * radius))))
     speed = penetration.speed_for_density(rho)
     return _cost(len(radius), 0.0, _penetration_time_s(penetration, speed), dt, speed, float(radius.min()),
-                 penetration_cost=MODEL_STEP_COST.get(params.contact_model, 1.0),
+                 penetration_cost=model_step_cost(params.contact_model),
                  quasi_static_speed=replace(penetration, speed_m_s=None).speed_for_density(rho))
 
 

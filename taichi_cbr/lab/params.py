@@ -6,13 +6,16 @@ import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 
+from taichi_cbr.core import catalogue
 from taichi_cbr.core.declarations import check_declared, declared
 
 #: gravity of the virtual test [m/s^2] (Hu et al., Materials 2023, 16(1), 363, section 3.2.2): the
 #: balls fall and settle under it (the surcharge's load blocks weigh 9.81 m/s^2 x their mass,
 #: lab.penetration.G)
 GRAVITY_M_S2 = 9.8
-CONTACT_MODEL_NAMES = ("linear", "rolling", "hertz")  # taichi_cbr.contact.MODELS
+#: the contact models a run can choose (the catalogue's compositions, asked each time: a law
+#: registered later is a choice too)
+CONTACT_MODEL_NAMES = catalogue.contact_models
 #: the contact model of a run unless told otherwise: linear spheres with rolling resistance, the
 #: crushed-stone default (docs/validation.md, "A virtual crushed stone"); the paper's model is "linear"
 DEFAULT_CONTACT_MODEL = "rolling"
@@ -45,17 +48,21 @@ class MicroParameters:
 
     ball_stiffness_N_per_m: float | Mapping | None = declared(
         None, unit="N/m", stage="both", low=0.0, low_open=True, optional=True,
-        doc="ball kn = ks; None: the paper's Table 3 value per size class")
+        doc="ball kn = ks; None: the paper's Table 3 value per size class",
+        scale="log", coarse=(2e5, 2e6, 2e7, 2e8), step=0.05e7, aliases=("ball_stiffness", "stiffness"))
     ball_shear_ratio: float = declared(1.0, unit="-", stage="both", low=0.0, low_open=True, doc="ball ks / kn")
-    ball_friction: float = declared(0.5, unit="-", stage="both", low=0.0, high=10.0, doc="ball friction coefficient")
+    ball_friction: float = declared(0.5, unit="-", stage="both", low=0.0, high=10.0, doc="ball friction coefficient",
+                                    scale="linear", coarse=(0.1, 0.3, 0.5, 0.7, 0.9), step=0.05, aliases=("friction",))
     wall_stiffness_N_per_m: float = declared(1e10, unit="N/m", stage="both", low=0.0, low_open=True,
-                                             doc="wall kn = ks")
-    wall_friction: float = declared(0.7, unit="-", stage="both", low=0.0, high=10.0, doc="wall friction coefficient")
+                                             doc="wall kn = ks", scale="log", coarse=(1e8, 1e9, 1e10, 1e11),
+                                             aliases=("wall_stiffness",))
+    wall_friction: float = declared(0.7, unit="-", stage="both", low=0.0, high=10.0, doc="wall friction coefficient",
+                                    scale="linear", coarse=(0.1, 0.3, 0.5, 0.7, 0.9), step=0.05)
     density_kg_m3: float = declared(2700.0, unit="kg/m^3", stage="both", low=0.0, low_open=True,
-                                    doc="particle density")
+                                    doc="particle density", aliases=("density",))
     contact_model: str = declared(DEFAULT_CONTACT_MODEL, unit="", stage="both", choices=CONTACT_MODEL_NAMES,
                                   doc="contact model: rolling (linear + rolling resistance, the default), linear "
-                                      "(the paper's), hertz")
+                                      "(the paper's), hertz, or NORMAL+ROLLING (e.g. hertz+rolling)")
     contact: Mapping = field(default_factory=dict)
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -82,10 +89,10 @@ class MicroParameters:
 
     def contact_parameters(self):
         """The contact model's parameter object (its defaults where :attr:`contact` is silent)."""
-        from taichi_cbr.contact import model_class
+        from taichi_cbr.contact import parameters_class
         from taichi_cbr.core.declarations import declarations
 
-        cls = model_class(self.contact_model).Parameters
+        cls = parameters_class(self.contact_model)
         known = declarations(cls)
         unknown = [name for name in self.contact if name not in known]
         if unknown:

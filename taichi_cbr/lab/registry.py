@@ -5,8 +5,9 @@ the run's parameter objects, with its unit, allowed values, default and the stag
 
 * ``micro``: :class:`~taichi_cbr.lab.params.MicroParameters` (ball and wall stiffness and
   friction, density, the contact model);
-* ``contact:<model>``: the parameters of one contact model (``rolling_friction``, ...), used
-  when the run's ``contact_model`` is that model;
+* ``contact:<law>``: the parameters of one contact law of the catalogue
+  (:mod:`taichi_cbr.core.catalogue`; ``rolling_friction``, ...), used when the run's
+  ``contact_model`` is made of that law (``rolling``, ``hertz+rolling``, ...);
 * ``forming``: the declared options of :class:`~taichi_cbr.lab.specimen.FormingProtocol`
   (``forming_friction``, ``compaction``);
 * ``crushing``: :class:`~taichi_cbr.engine.crushing.CrushingConfig` (``sigma0_Pa``, ...): any of
@@ -14,15 +15,19 @@ the run's parameter objects, with its unit, allowed values, default and the stag
 * further groups registered by the modules that own them (:func:`register_group`).
 
 The CLI's ``--set NAME=VALUE``, calibration, sweeps and the diagnosis read names from here;
-``result.json`` records the whole set (:func:`parameter_table`).
+``result.json`` records the whole set (:func:`parameter_table`). A parameter has one name; the
+other names of its declaration (``aliases``: ``ball_stiffness`` and the flag ``--stiffness`` for
+``ball_stiffness_N_per_m``) are read as it, and say so on stderr (:func:`canonical`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import sys
 from collections.abc import Iterable, Mapping
 
+from taichi_cbr.core import catalogue
 from taichi_cbr.core.declarations import Declaration, declarations
 
 
@@ -38,7 +43,12 @@ class Entry:
 
     def describe(self) -> str:
         d = self.declaration
-        return f"{self.name} = {self.default!r} ({d.allowed()}; {d.stage}): {d.doc}"
+        text = f"{self.name} = {self.default!r} ({d.allowed()}; {d.stage}): {d.doc}"
+        if d.aliases:
+            text += f" [also: {', '.join(d.aliases)}]"
+        if d.scale is not None:
+            text += f" [calibration: {d.scale} scale, coarse {', '.join(f'{v:g}' for v in d.coarse)}]"
+        return text
 
 
 _GROUPS: dict[str, object] = {}  # group name -> dataclass (or a callable returning it)
@@ -50,17 +60,24 @@ def register_group(group: str, cls) -> None:
     _GROUPS[group] = cls
 
 
-def _group_class(group: str):
-    cls = _GROUPS[group]
-    return cls if dataclasses.is_dataclass(cls) else cls()
+def _contact_law_parameters(name: str):
+    from taichi_cbr.contact import law_class
+
+    return law_class(name).Parameters
 
 
-def _contact_parameters(name: str):
-    def load():
-        from taichi_cbr.contact import model_class
-
-        return model_class(name).Parameters
-    return load
+def _groups() -> dict:
+    """The registered groups, with a ``contact:<law>`` group for every law of the catalogue that
+    has parameters (asked each time: a law registered later is found too)."""
+    out = {}
+    for group, cls in _GROUPS.items():
+        out[group] = cls
+        if group == "micro":
+            for name in catalogue.laws():
+                params = _contact_law_parameters(name)
+                if dataclasses.fields(params):
+                    out[f"contact:{name}"] = params
+    return out
 
 
 def _micro():
@@ -76,8 +93,8 @@ def _forming():
 
 
 register_group("micro", _micro)
-register_group("contact:rolling", _contact_parameters("rolling"))
-register_group("contact:hertz", _contact_parameters("hertz"))
+
+
 def _crushing():
     from taichi_cbr.engine.crushing import CrushingConfig
 
@@ -91,8 +108,8 @@ register_group("crushing", _crushing)
 def entries() -> dict[str, Entry]:
     """Every registered parameter by name."""
     out: dict[str, Entry] = {}
-    for group in _GROUPS:
-        cls = _group_class(group)
+    for group, cls in _groups().items():
+        cls = cls if dataclasses.is_dataclass(cls) else cls()
         defaults = {f.name: f.default for f in dataclasses.fields(cls)}
         for name, decl in declarations(cls).items():
             if name in out:
@@ -101,9 +118,42 @@ def entries() -> dict[str, Entry]:
     return out
 
 
+def aliases() -> dict[str, str]:
+    """Every other name of a registered parameter -> its name (its declaration's ``aliases``)."""
+    out = {}
+    for name, e in entries().items():
+        for alias in e.declaration.aliases:
+            out[alias] = name
+    return out
+
+
+_SAID: set = set()
+
+
+def say_alias(alias: str, name: str) -> None:
+    """Tell the user (stderr, once per process) that ``alias`` is read as the parameter ``name``."""
+    if (alias, name) not in _SAID:
+        _SAID.add((alias, name))
+        print(f"taichi-cbr: {alias} is the parameter {name}", file=sys.stderr)
+
+
+def canonical(name: str, quiet: bool = False) -> str:
+    """The name of the parameter ``name`` stands for: itself, or the parameter an alias names
+    (said on stderr unless ``quiet``); unknown names are returned as they are."""
+    if name in entries():
+        return name
+    target = aliases().get(name)
+    if target is None:
+        return name
+    if not quiet:
+        say_alias(name, target)
+    return target
+
+
 def entry(name: str) -> Entry:
-    """The entry ``name``; ValueError naming the closest known names otherwise."""
+    """The entry ``name`` (or an alias of it, quietly); ValueError naming the closest known names otherwise."""
     known = entries()
+    name = canonical(name, quiet=True)
     if name not in known:
         close = difflib.get_close_matches(name, known, n=3)
         hint = f"; did you mean {', '.join(close)}?" if close else f"; known: {', '.join(sorted(known))}"
@@ -134,6 +184,7 @@ def parse_settings(pairs: Iterable[str]) -> dict:
         name = name.strip()
         if not sep or not name:
             raise ValueError(f"--set takes NAME=VALUE, got {pair!r}")
+        name = canonical(name)
         if name in out:
             raise ValueError(f"parameter {name} is set twice")
         out[name] = parse_value(name, value)
@@ -164,11 +215,11 @@ def micro_parameters(settings: Mapping, base=None):
     for group, values in groups.items():
         if not group.startswith("contact:"):
             continue
-        model = group.split(":", 1)[1]
-        if model != params.contact_model:
+        law = group.split(":", 1)[1]
+        if law not in catalogue.model_laws(params.contact_model):
             name = next(iter(values))
-            raise ValueError(f"{name} is a parameter of contact model {model!r}, but the run's contact_model is "
-                             f"{params.contact_model!r} (set contact_model={model})")
+            raise ValueError(f"{name} is a parameter of contact model {law!r}, but the run's contact_model is "
+                             f"{params.contact_model!r} (set contact_model={law})")
         contact.update(values)
     return params.with_values(contact) if contact else params
 
@@ -205,8 +256,9 @@ def parameter_table(params, extra: Mapping | None = None, sources: Mapping | Non
     """
     table = {}
     values = {**params.to_dict(), **params.to_dict()["contact_parameters"], **(extra or {})}
+    laws = catalogue.model_laws(params.contact_model)
     for name, e in entries().items():
-        if e.group.startswith("contact:") and e.group != f"contact:{params.contact_model}":
+        if e.group.startswith("contact:") and e.group.split(":", 1)[1] not in laws:
             continue
         if name not in values:
             continue
