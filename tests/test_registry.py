@@ -165,3 +165,32 @@ def test_default_physics_is_the_crushed_stone_default_and_old_files_read_as_line
         assert get_protocol(preset).forming_friction == 0.0
         assert get_protocol(preset).forming_contact_model == "linear"
     assert get_protocol("tiny").forming_friction is None
+
+
+def test_an_alias_is_read_as_its_parameter_and_says_its_name(capsys):
+    from taichi_cbr.studies.calibration import _parameter
+
+    assert registry.parse_settings(["ball_stiffness=2e7", "shear_modulus=1e9"]) == {
+        "ball_stiffness_N_per_m": 2e7, "shear_modulus_Pa": 1e9}
+    assert registry.entry("stiffness").name == "ball_stiffness_N_per_m"
+    assert _parameter("ball_stiffness_N_per_m").name == "ball_stiffness"  # calibration's name, unit dropped
+    registry.say_aliases()
+    err = capsys.readouterr().err
+    assert "ball_stiffness is the parameter ball_stiffness_N_per_m" in err
+    assert "shear_modulus is the parameter shear_modulus_Pa" in err
+
+
+def test_the_cli_says_the_name_of_an_alias_flag_when_the_command_is_done(capsys, tmp_path):
+    import argparse
+
+    from taichi_cbr import cli
+
+    args = argparse.Namespace(stiffness=2e7, friction=None, wall_stiffness=None, wall_friction=0.5, density=None)
+    assert cli._micro_flags(args) == {"ball_stiffness_N_per_m": 2e7, "wall_friction": 0.5}
+    cli._say_aliases(0)
+    assert capsys.readouterr().err == "taichi-cbr: --stiffness is the parameter ball_stiffness_N_per_m\n"
+    # a refused command: its one error line, no note
+    assert main(["calibrate", "--recording", str(tmp_path / "missing.csv"), "--preset", "tiny", "--stiffness", "2e7",
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("taichi-cbr: error:")

@@ -127,19 +127,27 @@ def aliases() -> dict[str, str]:
     return out
 
 
-_SAID: set = set()
+_ALIASES_USED: dict = {}  # alias -> parameter, not said yet
 
 
 def say_alias(alias: str, name: str) -> None:
-    """Tell the user (stderr, once per process) that ``alias`` is read as the parameter ``name``."""
-    if (alias, name) not in _SAID:
-        _SAID.add((alias, name))
-        print(f"taichi-cbr: {alias} is the parameter {name}", file=sys.stderr)
+    """Note that ``alias`` was read as the parameter ``name`` (:func:`say_aliases` tells the user)."""
+    _ALIASES_USED.setdefault(alias, name)
+
+
+def say_aliases(quiet: bool = False) -> None:
+    """Tell the user (stderr) the name of each alias read since the last call, and forget them
+    (``quiet``: forget only). The CLI calls it when a command is done; after a refused one quietly,
+    its one error line naming the parameter itself."""
+    if not quiet:
+        for alias, name in _ALIASES_USED.items():
+            print(f"taichi-cbr: {alias} is the parameter {name}", file=sys.stderr)
+    _ALIASES_USED.clear()
 
 
 def canonical(name: str, quiet: bool = False) -> str:
     """The name of the parameter ``name`` stands for: itself, or the parameter an alias names
-    (said on stderr unless ``quiet``); unknown names are returned as they are."""
+    (noted for :func:`say_aliases` unless ``quiet``); unknown names are returned as they are."""
     if name in entries():
         return name
     target = aliases().get(name)
