@@ -15,7 +15,19 @@ import re
 import sys
 
 from . import __version__
-from .lab.params import DEFAULT_CONTACT_MODEL
+from .core import catalogue
+from .core.declarations import declarations
+from .lab.params import DEFAULT_CONTACT_MODEL, MicroParameters
+
+#: the micro-parameters' declarations and defaults (the help texts' defaults come from here; read
+#: from the fields: an instance would load the contact laws, and Taichi)
+MICRO = declarations(MicroParameters)
+MICRO_DEFAULT = {name: field.default for name, field in MicroParameters.__dataclass_fields__.items()}
+
+
+def _g(value: float) -> str:
+    """A number as help texts write it: 0.5, 2700, 1e10."""
+    return f"{value:g}".replace("e+", "e")
 
 PROG = "taichi-cbr"
 
@@ -39,7 +51,7 @@ a simulation and a recording differ and names the physics left out; 'sweep' runs
 virtual tests on a process pool or a Dask cluster; 'render' draws a saved specimen and
 'export' writes it for ParaView and pandas; 'parameters' lists every parameter that
 --set NAME=VALUE accepts (the contact model is chosen with --contact-model: linear, the
-paper's, rolling or hertz). Every command that writes results into --out also writes
+paper's, rolling, hertz or a composition such as hertz+rolling). Every command that writes results into --out also writes
 report.html there, one self-contained page; 'report' rebuilds it. 'taichi-cbr COMMAND --help'
 describes each command; the repository's README and docs/ describe presets, limits and
 validation."""
@@ -197,9 +209,10 @@ def _threads(text: str):
 
 def _add_physics_args(p) -> None:
     """--contact-model and --set NAME=VALUE (the parameter registry, ``taichi-cbr parameters``)."""
-    p.add_argument("--contact-model", choices=("linear", "rolling", "hertz"), default=None,
+    p.add_argument("--contact-model", choices=catalogue.contact_models(), default=None,
                    help="contact model: rolling (linear + rolling resistance, mu_r 0.15: the crushed-stone "
-                        "default), linear (the paper's), hertz (Hertz-Mindlin); default rolling")
+                        "default), linear (the paper's), hertz (Hertz-Mindlin), or a normal law + the rolling law "
+                        f"(hertz+rolling); default {DEFAULT_CONTACT_MODEL}")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="settings",
                    help="set any registered parameter, e.g. --set rolling_friction=0.2 (repeatable; "
                         "'taichi-cbr parameters' lists names, units and ranges)")
@@ -290,13 +303,13 @@ def _add_run_parser(subparsers) -> None:
     # micro-parameters default to None so that a value the user gives is known as given, even when it
     # equals the default (with --specimen-file the specimen's own values are the defaults)
     p.add_argument("--friction", type=float, default=None,
-                   help="ball friction coefficient (default: 0.5, or the specimen file's)")
+                   help=f"ball friction coefficient (default: {_g(MICRO_DEFAULT['ball_friction'])}, or the specimen file's)")
     p.add_argument("--wall-stiffness", type=float, default=None, metavar="N_PER_M",
-                   help="wall kn = ks (default: 1e10, or the specimen file's)")
+                   help=f"wall kn = ks (default: {_g(MICRO_DEFAULT['wall_stiffness_N_per_m'])}, or the specimen file's)")
     p.add_argument("--wall-friction", type=float, default=None,
-                   help="wall friction coefficient (default: 0.7, or the specimen file's)")
+                   help=f"wall friction coefficient (default: {_g(MICRO_DEFAULT['wall_friction'])}, or the specimen file's)")
     p.add_argument("--density", type=float, default=None, metavar="KG_PER_M3",
-                   help="particle density (default: 2700; a specimen file keeps its own)")
+                   help=f"particle density (default: {_g(MICRO_DEFAULT['density_kg_m3'])}; a specimen file keeps its own)")
     p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
                    help="indenter penetration speed in mm/s (default: quasi-static, 60 mm/s x sqrt(2700 / "
                         "particle density): 60 mm/s with the paper preset, 19 mm/s with fast's mass scaling x10, 6 mm/s "
@@ -424,10 +437,26 @@ def _check_run_ranges(args) -> None:
         raise _CLIError(f"--frame-size must be between 16x16 and 8192x8192 pixels, got {args.frame_size}")
 
 
-# run flag -> MicroParameters field
-RUN_MICRO_FLAGS = (("--stiffness", "stiffness", "ball_stiffness_N_per_m"), ("--friction", "friction", "ball_friction"),
-                   ("--wall-stiffness", "wall_stiffness", "wall_stiffness_N_per_m"),
-                   ("--wall-friction", "wall_friction", "wall_friction"), ("--density", "density", "density_kg_m3"))
+# the micro-parameters with a flag of their own: (flag, attribute, MicroParameters field); a flag
+# that is not the field's name is one of its declared aliases, and says the field's name when used
+RUN_MICRO_FLAGS = tuple((f"--{alias.replace('_', '-')}", alias, field) for alias, field in (
+    ("stiffness", "ball_stiffness_N_per_m"), ("friction", "ball_friction"),
+    ("wall_stiffness", "wall_stiffness_N_per_m"), ("wall_friction", "wall_friction"), ("density", "density_kg_m3")))
+assert all(attr == field or attr in MICRO[field].aliases for _, attr, field in RUN_MICRO_FLAGS)
+
+
+def _micro_flags(args) -> dict:
+    """The micro-parameters given with their flags, by field (each flag that is an alias is noted:
+    :func:`main` says the field's name on stderr when the command is done)."""
+    from taichi_cbr.lab import registry
+
+    given = {}
+    for flag, attr, field in RUN_MICRO_FLAGS:
+        if getattr(args, attr, None) is not None:
+            if attr != field:
+                registry.say_alias(flag, field)
+            given[field] = getattr(args, attr)
+    return given
 
 
 def _cmd_run(args) -> int:
@@ -448,7 +477,7 @@ def _cmd_run(args) -> int:
                                 f"{attr} is in the file); drop {flag}, or form a new specimen with --specimen")
     args.preset = args.preset or "fast"
     args.seed = 1 if args.seed is None else args.seed
-    given = {field: getattr(args, attr) for _, attr, field in RUN_MICRO_FLAGS if getattr(args, attr) is not None}
+    given = _micro_flags(args)
     try:
         if args.specimen_file:
             spec = None
@@ -705,9 +734,17 @@ def _spec_from_args(args):
     return named_specimen(args.specimen, porosity=porosity)
 
 
-def _add_calibrate_parser(subparsers) -> None:
-    from taichi_cbr.studies.calibration import PARAMETERS
+def _calibration_parameter(text: str) -> str:
+    """``--parameter``: a parameter with a calibration scale (its calibration name; an alias says it)."""
+    from taichi_cbr.studies.calibration import CalibrationError, _parameter
 
+    try:
+        return _parameter(text.strip()).name
+    except CalibrationError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _add_calibrate_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "calibrate",
         help="calibrate a micro-parameter (ball stiffness by default) against a lab penetration curve",
@@ -728,9 +765,11 @@ def _add_calibrate_parser(subparsers) -> None:
     p.add_argument("--out", default="runs/calibration", help="output folder")
     p.add_argument("--cache", metavar="DIR",
                    help="folder of simulations and formed specimens shared between calibrations (default: --out)")
-    p.add_argument("--parameter", action="append", choices=tuple(PARAMETERS), default=None,
-                   help="parameter to calibrate (default ball_stiffness); repeat to calibrate several jointly "
-                        "(cyclic coordinate search)")
+    p.add_argument("--parameter", action="append", type=_calibration_parameter, default=None, metavar="NAME",
+                   help="parameter to calibrate (default ball_stiffness): any that 'taichi-cbr parameters' lists with "
+                        "a calibration scale (ball_stiffness, ball_friction, wall_stiffness, wall_friction, and the "
+                        "contact laws' such as rolling_friction and shear_modulus); repeat to calibrate several "
+                        "jointly (cyclic coordinate search)")
     p.add_argument("--values", type=float, nargs="+", help="coarse sweep values of the (first) parameter")
     p.add_argument("--range", type=float, nargs=2, metavar=("FROM", "TO"), help="search range of the (first) parameter")
     p.add_argument("--method", choices=("auto", "bisection", "steps"), default="auto",
@@ -749,10 +788,12 @@ def _add_calibrate_parser(subparsers) -> None:
     p.add_argument("--cycles", type=int, default=2, help="coordinate-search cycles for several parameters")
     p.add_argument("--stiffness", type=float, metavar="N_PER_M", help="ball stiffness while it is not calibrated")
     p.add_argument("--friction", type=float, default=None,
-                   help="ball friction while it is not calibrated (default: the parameter's, 0.5)")
+                   help=f"ball friction while it is not calibrated (default: the parameter's, "
+                        f"{_g(MICRO_DEFAULT['ball_friction'])})")
     p.add_argument("--wall-stiffness", type=float, default=None, metavar="N_PER_M",
-                   help="wall kn = ks (default: the parameter's, 1e10)")
-    p.add_argument("--wall-friction", type=float, default=None, help="wall friction (default: the parameter's, 0.7)")
+                   help=f"wall kn = ks (default: the parameter's, {_g(MICRO_DEFAULT['wall_stiffness_N_per_m'])})")
+    p.add_argument("--wall-friction", type=float, default=None,
+                   help=f"wall friction (default: the parameter's, {_g(MICRO_DEFAULT['wall_friction'])})")
     _add_physics_args(p)
     _add_executor_args(p)
     p.set_defaults(handler=_cmd_calibrate)
@@ -766,8 +807,7 @@ def _cmd_calibrate(args) -> int:
 
     try:
         spec = _spec_from_args(args)
-        base = MicroParameters(**{field: getattr(args, attr) for _, attr, field in RUN_MICRO_FLAGS
-                                  if getattr(args, attr, None) is not None})
+        base = MicroParameters(**_micro_flags(args))
         base = _physics(args, base)
         pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
         executor = get_executor(args.scheduler, args.workers)
@@ -967,19 +1007,20 @@ def _add_sweep_parser(subparsers) -> None:
     p.add_argument("--specimen", nargs="+", choices=NAMED_SPECIMENS, metavar="SPECIMEN",
                    default=["single-4.75", "single-9.5", "single-13.2", "single-16", "single-19"],
                    help="built-in specimens (names as in 'run')")
-    p.add_argument("--stiffness", type=float, nargs="+", default=[2e5, 2e6, 2e7, 2e8], metavar="N_PER_M",
-                   help="ball kn = ks values")
-    p.add_argument("--friction", type=float, nargs="+", default=[0.5], help="ball friction values")
-    p.add_argument("--wall-stiffness", type=float, nargs="+", default=[1e10], metavar="N_PER_M",
-                   help="wall kn = ks values")
-    p.add_argument("--wall-friction", type=float, nargs="+", default=[0.7], help="wall friction values")
+    p.add_argument("--stiffness", type=float, nargs="+", default=list(MICRO["ball_stiffness_N_per_m"].coarse),
+                   metavar="N_PER_M", help="ball kn = ks values")
+    p.add_argument("--friction", type=float, nargs="+", default=[MICRO_DEFAULT["ball_friction"]], help="ball friction values")
+    p.add_argument("--wall-stiffness", type=float, nargs="+", default=[MICRO_DEFAULT["wall_stiffness_N_per_m"]],
+                   metavar="N_PER_M", help="wall kn = ks values")
+    p.add_argument("--wall-friction", type=float, nargs="+", default=[MICRO_DEFAULT["wall_friction"]],
+                   help="wall friction values")
     p.add_argument("--seeds", type=int, nargs="+", default=[1], help="seeds of the virtual specimens")
     p.add_argument("--porosity", type=float, nargs="+", help="target porosities (default: each specimen's own)")
     p.add_argument("--preset", default="fast", choices=("paper", "fast", "tiny"), help="forming protocol")
     p.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
                    help="indenter penetration speed (default: quasi-static for the preset, see 'run --help')")
     p.add_argument("--recording", action="append", metavar="CSV", help="rank the tests by their error against it")
-    p.add_argument("--contact-model", nargs="+", choices=("linear", "rolling", "hertz"), default=None,
+    p.add_argument("--contact-model", nargs="+", choices=catalogue.contact_models(), default=None,
                    help=f"contact models to sweep (default {DEFAULT_CONTACT_MODEL}; the paper's is linear)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=V1[,V2...]", dest="settings",
                    help="sweep any registered parameter over the given values, e.g. --set rolling_friction=0.1,0.2 "
@@ -1143,14 +1184,26 @@ def main(argv=None) -> int:
         with warnings.catch_warnings():
             warnings.showwarning = show
             warnings.simplefilter("ignore", DeprecationWarning)  # libraries' notes to developers, not to a lab
-            return handler(args)
+            rc = handler(args)
+        _say_aliases(rc)
+        return rc
     except _CLIError as exc:
+        _say_aliases(2)
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         interrupts.delivered()
         print(f"{PROG}: interrupted (Ctrl-C). {_what_is_kept(args)}", file=sys.stderr)
         return 130
+
+
+def _say_aliases(rc: int) -> None:
+    """After a command that did its work (exit status 0 or 1), say on stderr the parameter each
+    alias the user gave stands for (``--stiffness is the parameter ball_stiffness_N_per_m``); a
+    refused command's one error line names the parameter itself."""
+    registry = sys.modules.get("taichi_cbr.lab.registry")  # only where a command read parameters
+    if registry is not None:
+        registry.say_aliases(quiet=rc not in (0, 1))
 
 
 def _what_is_kept(args) -> str:

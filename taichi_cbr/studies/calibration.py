@@ -65,6 +65,7 @@ simulation with its parameters and error, the stopping reason) and ``calibration
 
 from __future__ import annotations
 
+import collections.abc as _abc
 import hashlib
 import json
 import math
@@ -83,6 +84,9 @@ from taichi_cbr.io.files import json_default as _json_default
 from taichi_cbr.io.files import publish
 from taichi_cbr.io.files import write_json as _write_json
 from taichi_cbr.io.provenance import provenance
+from taichi_cbr.core.declarations import declarations as _declarations
+from taichi_cbr.core.declarations import short_name
+from taichi_cbr.lab.params import MicroParameters as _MicroParameters
 
 __all__ = [
     "TOLERANCE_PERCENT",
@@ -109,8 +113,9 @@ __all__ = [
 TOLERANCE_PERCENT = 5.0
 DEPTH_RANGE_MM = (1.0, 8.0)
 WINDOW_MM = 0.5
-COARSE_STIFFNESS_N_PER_M = (2e5, 2e6, 2e7, 2e8)
-PAPER_STEP_N_PER_M = 0.05e7
+#: the paper's coarse sweep and refinement step of the ball stiffness (its declaration's)
+COARSE_STIFFNESS_N_PER_M = _declarations(_MicroParameters)["ball_stiffness_N_per_m"].coarse
+PAPER_STEP_N_PER_M = _declarations(_MicroParameters)["ball_stiffness_N_per_m"].step
 STEP_CLASSES_MM = (16.0, 19.0)  # the paper refined these classes by fixed steps
 VALIDATION_TOLERANCE_PERCENT = {"gradation-one": 5.0, "gradation-two": 15.0, "gradation-three": 10.0}
 CALIBRATION_FORMAT = "taichi_cbr.calibration/1"
@@ -142,7 +147,7 @@ class ParameterInfo:
     def check(self, value: float, what: str = "value") -> float:
         v = float(value)
         if not math.isfinite(v) or (self.scale == "log" and v <= 0) or v < self.minimum:
-            bound = "> 0" if self.scale == "log" else f">= {self.minimum:g}"
+            bound = "> 0" if self.scale == "log" and self.minimum <= 0 else f">= {self.minimum:g}"
             raise CalibrationError(f"{self.name}: {what} {value!r} is out of bounds (must be {bound}"
                                    f"{' ' + self.unit if self.unit != '-' else ''})")
         return v
@@ -151,26 +156,66 @@ class ParameterInfo:
         return f"{v:.4g} {self.unit}" if self.unit != "-" else f"{v:.4g}"
 
 
-PARAMETERS = {
-    "ball_stiffness": ParameterInfo("ball_stiffness", "ball_stiffness_N_per_m", "N/m", "log",
-                                    COARSE_STIFFNESS_N_PER_M, 0.0, True, PAPER_STEP_N_PER_M),
-    "ball_friction": ParameterInfo("ball_friction", "ball_friction", "-", "linear", (0.1, 0.3, 0.5, 0.7, 0.9),
-                                   0.0, False, 0.05),
-    "wall_stiffness": ParameterInfo("wall_stiffness", "wall_stiffness_N_per_m", "N/m", "log",
-                                    (1e8, 1e9, 1e10, 1e11), 0.0, False, None),
-    "wall_friction": ParameterInfo("wall_friction", "wall_friction", "-", "linear", (0.1, 0.3, 0.5, 0.7, 0.9),
-                                   0.0, False, 0.05),
-    # contact-model parameters (the run's contact_model must be their model); they act in
-    # forming too, so every trial forms its own specimens
-    "rolling_friction": ParameterInfo("rolling_friction", "rolling_friction", "-", "log", (0.05, 0.1, 0.2, 0.4),
-                                      0.0, False, None),
-    "shear_modulus": ParameterInfo("shear_modulus", "shear_modulus_Pa", "Pa", "log", (1e8, 1e9, 1e10, 1e11),
-                                   0.0, False, None),
-}
+#: the parameters calibration may set on a formed specimen, without forming it again
+REUSABLE_FIELDS = ("ball_stiffness_N_per_m",)
+
+
+class _CalibrationParameters(_abc.Mapping):
+    """Every registered parameter whose declaration has a calibration ``scale``, by its name without
+    the unit (:func:`~taichi_cbr.core.declarations.short_name`): built from the parameter registry on first use (which loads
+    the contact laws, and so Taichi; the CLI's parser only lists it for help or a bad name)."""
+
+    def __init__(self):
+        self._table = None
+
+    def _load(self) -> dict:
+        if self._table is None:
+            from taichi_cbr.lab import registry
+
+            quiet = "taichi" not in sys.modules and "ENABLE_TAICHI_HEADER_PRINT" not in os.environ
+            if quiet:  # listing names for the CLI's help: no Taichi banner
+                os.environ["ENABLE_TAICHI_HEADER_PRINT"] = "0"
+            try:
+                found = registry.entries()
+            finally:
+                if quiet:
+                    del os.environ["ENABLE_TAICHI_HEADER_PRINT"]
+            table = {}
+            for field_name, e in found.items():
+                d = e.declaration
+                if d.scale is None:
+                    continue
+                name = short_name(field_name, d)
+                table[name] = ParameterInfo(name, field_name, d.unit, d.scale, d.coarse,
+                                            0.0 if d.low is None else float(d.low), field_name in REUSABLE_FIELDS,
+                                            d.step)
+            self._table = table
+        return self._table
+
+    def __getitem__(self, name):
+        return self._load()[name]
+
+    def __iter__(self):
+        return iter(self._load())
+
+    def __len__(self):
+        return len(self._load())
+
+    def __repr__(self):
+        return f"PARAMETERS({', '.join(self._load())})"
+
+
+PARAMETERS = _CalibrationParameters()
 
 
 def _parameter(name: str) -> ParameterInfo:
     if name not in PARAMETERS:
+        from taichi_cbr.lab import registry
+
+        field_name = registry.canonical(name)  # a parameter's full name, or one of its aliases (said)
+        for info in PARAMETERS.values():
+            if info.field == field_name:
+                return info
         raise CalibrationError(f"unknown parameter {name!r}; choose from {', '.join(PARAMETERS)}")
     return PARAMETERS[name]
 

@@ -49,7 +49,8 @@ import numpy as np
 
 from taichi_cbr import __version__
 from taichi_cbr.io.files import publish, write_atomically
-from taichi_cbr.lab.params import DEFAULT_CONTACT_MODEL
+from taichi_cbr.core.declarations import declarations, short_name
+from taichi_cbr.lab.params import DEFAULT_CONTACT_MODEL, MicroParameters
 from taichi_cbr.io.files import write_json as write_json_atomic
 from taichi_cbr.io.provenance import provenance_line
 from taichi_cbr.studies.tasks import (  # noqa: F401  (re-exported)
@@ -74,6 +75,8 @@ __all__ = [
     "checkpoint_from_bytes",
 ]
 
+_MICRO = declarations(MicroParameters)
+
 #: Parameters a sweep task takes (name -> default). ``porosity`` None = the specimen's default
 #: for the preset; ``ball_stiffness`` None = paper Table 3 per class.
 SWEEP_AXES = {
@@ -81,10 +84,9 @@ SWEEP_AXES = {
     "preset": "fast",
     "porosity": None,
     "seed": 1,
-    "ball_stiffness": None,
-    "ball_friction": 0.5,
-    "wall_stiffness": 1e10,
-    "wall_friction": 0.7,
+    # the micro-parameters' defaults, by their names without the unit (their declarations')
+    **{short_name(name, _MICRO[name]): MicroParameters.__dataclass_fields__[name].default
+       for name in ("ball_stiffness_N_per_m", "ball_friction", "wall_stiffness_N_per_m", "wall_friction")},
     "speed_mm_s": None,  # None = the quasi-static default (PenetrationConfig.speed_m_s)
     "contact_model": DEFAULT_CONTACT_MODEL,
 }
