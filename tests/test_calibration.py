@@ -97,8 +97,8 @@ def test_bad_search_settings_give_clear_errors(tmp_path):
         calibrate(rec, SPEC, values=(1e5, 1e9), value_range=(1e4, 1e8), **run)
     with pytest.raises(CalibrationError, match="at least two coarse values"):
         calibrate(rec, SPEC, values=(1e5,), **run)
-    with pytest.raises(CalibrationError, match="unknown parameter 'stiffness'"):
-        calibrate(rec, SPEC, parameters=["stiffness"], **run)
+    with pytest.raises(CalibrationError, match="unknown parameter 'stifness'"):
+        calibrate(rec, SPEC, parameters=["stifness"], **run)  # ("stiffness" is ball_stiffness's alias)
     with pytest.raises(CalibrationError, match="distinct"):
         calibrate(rec, SPEC, seeds=(1, 1), **run)
 
