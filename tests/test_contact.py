@@ -265,6 +265,10 @@ def test_a_law_defined_in_the_tests_alone_is_a_contact_model_everywhere(toy_law)
     assert params.contact == {"toy_softening": 0.25, "rolling_friction": 0.3, "rolling_stiffness_factor": 1.0,
                               "twisting_friction": 0.0}
     assert model_step_cost("toy+rolling") == pytest.approx(1.3)
+    from taichi_cbr.cli import build_parser
+
+    assert build_parser().parse_args(["run", "--contact-model", "toy+rolling"]).contact_model == "toy+rolling"
+    assert build_parser().parse_args(["sweep", "--contact-model", "toy", "rolling"]).contact_model == ["toy", "rolling"]
     with pytest.raises(ValueError, match=r"toy_softening must be a number in \(0, 1\]"):
         MicroParameters(contact_model="toy", contact={"toy_softening": 2.0})
     with pytest.raises(ValueError, match="toy_softening is a parameter of contact model 'toy'"):
