@@ -222,7 +222,7 @@ def main(argv=None) -> int:
         tasks = [t for t in tasks if t["specimen"] in args.specimens
                  and (args.stiffnesses is None or t["ball_stiffness"] in args.stiffnesses)]
         with get_executor(args.scheduler, args.workers) as executor:
-            result = run_sweep(tasks, out / args.stage, executor, specimens_dir=out / "specimens")
+            result = run_sweep(tasks, out / args.stage, executor, store_dir=out / "store")
         print(json.dumps({"stage": args.stage, "tasks": len(tasks), "run": result.executed,
                           "from_disk": result.from_disk, "failed": result.failed, "wall_s": round(result.wall_s, 1)}))
     if args.table or not args.stage:

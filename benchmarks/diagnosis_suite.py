@@ -4,7 +4,7 @@
 
 Each recording is made with the tool itself on a specimen seed the diagnosis does not use
 (``--recording-seed`` + i): one effect at a magnitude drawn from a lab-plausible range (or none),
-then read like a lab (every 0.5 mm, studies/calibration.py lab_like_recording), with a small
+then read like a lab (every 0.5 mm, studies/lab_curve.py lab_like_recording), with a small
 seating offset of every lab test (shift 0-0.15 mm: a well seated piston; a seating that large is
 not an effect here) and 2 % multiplicative noise. The answer key is written apart
 (``answer_key.json``; the recordings under ``recordings/`` carry no hint). Every recording is then
@@ -104,10 +104,10 @@ def _plant_all(planned, base, cache, executor, progress):
 
 def _read_like_a_lab(curve, shift_mm: float, rng):
     """A simulated curve read as a lab reads it: seated ``shift_mm`` late, sampled every 0.5 mm
-    (studies/calibration.py lab_like_recording), with NOISE_FRACTION multiplicative noise drawn
+    (studies/lab_curve.py lab_like_recording), with NOISE_FRACTION multiplicative noise drawn
     from ``rng``. Returns ``(depth_mm, force_kN)``."""
     from taichi_cbr.lab.transforms import Seating
-    from taichi_cbr.studies.calibration import lab_like_recording
+    from taichi_cbr.studies.lab_curve import lab_like_recording
 
     d, f = Seating(shift_mm, 0.0).apply(np.maximum(curve[0], 0.0), curve[1])
     d, f = np.concatenate([[0.0], d]), np.concatenate([[0.0], f])
@@ -152,7 +152,7 @@ def planted_change(result, planted, twin, window_mm: float) -> dict:
     replicate specimen. ``beyond_scatter``: P < 0.01, the level at which the diagnosis itself calls
     a misfit more than the scatter. The issue's targets count the recordings beyond the scatter."""
     from taichi_cbr.studies import signatures as sig
-    from taichi_cbr.studies.calibration import sample_curve
+    from taichi_cbr.studies.lab_curve import sample_curve
 
     at = np.asarray(result.data["recording"]["counted_depths_mm"], float)
     env = sig.seed_envelope(at, np.asarray(result.data["baseline"]["per_seed_kN"], float))
@@ -287,7 +287,7 @@ def main(argv=None) -> int:
                                seeds=tuple(args.seeds), held_out_rule=args.held_out_rule, null_seeds=tuple(args.null_seeds),
                                recorded_porosity=k["planted_specimen_porosity"] if args.with_porosity else None),
                            penetration=pen, executor=executor, out_dir=os.path.join(out, f"diagnoses{variant}", name),
-                           cache_dir=cache,
+                           store_dir=cache,
                            progress=lambda m: None)
             called = res.best["name"] if res.verdict == "explained" else (
                 "none" if res.verdict == "within" else res.verdict)  # unexplained or ambiguous

@@ -26,7 +26,8 @@ import json
 import time
 from pathlib import Path
 
-from taichi_cbr.studies.calibration import NoFitInRange, calibrate, lab_like_recording
+from taichi_cbr.studies.calibration import NoFitInRange, calibrate
+from taichi_cbr.studies.lab_curve import lab_like_recording
 from taichi_cbr.studies.executor import get_executor
 from taichi_cbr.lab.gradation import named_specimen, table3_stiffness
 from taichi_cbr.lab.params import MicroParameters

@@ -77,7 +77,7 @@ def main(argv=None) -> int:
         result = diagnose(recording, spec, preset=args.preset,
                           config=DiagnosisConfig(seeds=tuple(args.seeds), max_simulated_candidates=args.max_simulated,
                                                  held_out_rule=args.held_out_rule, null_seeds=tuple(args.null_seeds)),
-                          executor=executor, out_dir=out / diagnosis_dir, cache_dir=out / "diagnosis" / "cache")
+                          executor=executor, out_dir=out / diagnosis_dir, store_dir=out / "diagnosis" / "store")
     finally:
         executor.close()
     print("\n".join(summary_lines(result)))

@@ -674,6 +674,13 @@ def _add_specimen_args(p, default: str | None) -> None:
     p.add_argument("--porosity", type=float, help="target porosity (default: the specimen's own for the preset)")
 
 
+def _add_store_arg(p) -> None:
+    p.add_argument("--store", "--cache", metavar="DIR", dest="store",
+                   help="the run store: formed specimens and simulations, keyed by every input and kept so that "
+                        "a rerun resumes; commands pointed at the same store share what they have in common "
+                        "(default OUT/store)")
+
+
 def _add_lab_args(p) -> None:
     p.add_argument("--recording", action="append", required=True, metavar="CSV",
                    help="lab recording (depth_mm, force_kN; typically every 0.5 mm); repeat for replicates, "
@@ -718,16 +725,15 @@ def _add_calibrate_parser(subparsers) -> None:
             "within the tolerance. Error: relative force difference at every recorded depth in [1, 8] mm, the "
             "virtual force at a depth is that of a least-squares line through the simulated force over depth +- 0.25 mm; "
             "a fit has max error <= 5 %. Writes calibration.json "
-            "and calibration.png into --out; simulations and formed specimens are kept under --out so an "
-            "interrupted calibration resumes. Exit status: 0 fit, 1 no fit (the best found is reported), 2 bad input."
+            "and calibration.png into --out; simulations and formed specimens are kept in the run store (--store, "
+            "default OUT/store) so an interrupted calibration resumes. Exit status: 0 fit, 1 no fit (the best found is reported), 2 bad input."
         ),
         formatter_class=_HelpFormatter,
     )
     _add_lab_args(p)
     _add_specimen_args(p, "single-9.5")
     p.add_argument("--out", default="runs/calibration", help="output folder")
-    p.add_argument("--cache", metavar="DIR",
-                   help="folder of simulations and formed specimens shared between calibrations (default: --out)")
+    _add_store_arg(p)
     p.add_argument("--parameter", action="append", choices=tuple(PARAMETERS), default=None,
                    help="parameter to calibrate (default ball_stiffness); repeat to calibrate several jointly "
                         "(cyclic coordinate search)")
@@ -782,7 +788,7 @@ def _cmd_calibrate(args) -> int:
                            depth_range_mm=tuple(args.depth_range), objective=args.objective,
                            reuse_specimens=not args.reform, forming_stiffness=args.forming_stiffness,
                            confirm=not args.no_confirm, cycles=args.cycles, penetration=pen, executor=executor,
-                           out_dir=args.out, cache_dir=args.cache, progress=not args.quiet)
+                           out_dir=args.out, store_dir=args.store, progress=not args.quiet)
     except NoFitInRange as exc:
         print(f"{PROG}: no fit: {exc}\n  outputs in {args.out}/", file=sys.stderr)
         _write_report(args.out)
@@ -820,6 +826,7 @@ def _add_validate_parser(subparsers) -> None:
                    help="calibration.json files (one per size class) or a parameters JSON")
     p.add_argument("--tolerance", type=float, metavar="PERCENT", help="max relative error (default: the paper's)")
     p.add_argument("--out", default="runs/validation", help="output folder")
+    _add_store_arg(p)
     _add_physics_args(p)
     _add_executor_args(p)
     p.set_defaults(handler=_cmd_validate)
@@ -842,7 +849,7 @@ def _cmd_validate(args) -> int:
         data = validate(args.recording, spec, params, preset=_settings_protocol(args), seeds=args.seeds,
                         tolerance_percent=args.tolerance, window_mm=args.window,
                         depth_range_mm=tuple(args.depth_range), penetration=pen, executor=executor, out_dir=args.out,
-                        progress=not args.quiet)
+                        store_dir=args.store, progress=not args.quiet)
     except ValueError as exc:
         raise _CLIError(str(exc)) from None
     finally:
@@ -874,8 +881,8 @@ def _add_diagnose_parser(subparsers) -> None:
             "recording against the others, with 3 or more seeds; with --null-seeds, every null seed's specimen against all "
             "the seeds), a force factor alone by 2, and the baseline on "
             "most seeds (paired). Writes "
-            "diagnosis.json, diagnosis.png and report.html into --out; every simulation is kept under --cache "
-            "(default OUT/cache), so a rerun resumes. Exit status: 0 explained or within the scatter, 1 unexplained, "
+            "diagnosis.json, diagnosis.png and report.html into --out; every simulation is kept in the run store "
+            "(--store, default OUT/store), so a rerun resumes. Exit status: 0 explained or within the scatter, 1 unexplained, "
             "2 bad input." % ", ".join(c.name for c in CANDIDATES)),
         formatter_class=_HelpFormatter,
     )
@@ -905,7 +912,7 @@ def _add_diagnose_parser(subparsers) -> None:
                         "is formed to it and density is no candidate (the default baseline's specimens are formed first, or "
                         "read from disk, to see where forming lands)")
     p.add_argument("--out", default="runs/diagnosis", help="output folder")
-    p.add_argument("--cache", metavar="DIR", help="folder of simulations and formed specimens (default OUT/cache)")
+    _add_store_arg(p)
     p.add_argument("--threads", type=int, default=1, metavar="N", help="CPU threads per simulation")
     _add_physics_args(p)
     _add_executor_args(p)
@@ -939,13 +946,14 @@ def _cmd_diagnose(args) -> int:
         raise _CLIError(str(exc)) from None
     try:
         result = diagnose(args.recording, spec, preset=protocol, params=params, config=config, penetration=pen,
-                          executor=executor, out_dir=args.out, cache_dir=args.cache, progress=not args.quiet)
+                          executor=executor, out_dir=args.out, store_dir=args.store, progress=not args.quiet)
     except ValueError as exc:  # DiagnosisError, CalibrationError, RecordingError
         raise _CLIError(str(exc)) from None
     finally:
         executor.close()
     print("\n".join(summary_lines(result)))
-    print(f"  outputs in {args.out}/ (diagnosis.json, diagnosis.png, report.html)")
+    print(f"  outputs in {args.out}/ (diagnosis.json, diagnosis.png)")
+    _write_report(args.out)
     return 1 if result.verdict == "unexplained" else 0
 
 
@@ -959,7 +967,8 @@ def _add_sweep_parser(subparsers) -> None:
             "Run every combination of the given values as independent virtual CBR tests on a local process pool or "
             "a Dask cluster (--scheduler), and write sweep.csv (one row per test: parameters, CBR, forces at 2.5 / "
             "5 / 8 mm, errors against --recording if given). Each finished test is a file in OUT/tasks/: a sweep "
-            "run again into the same folder skips the finished ones. Default: the paper's sweep, ball stiffness "
+            "run again into the same folder skips the finished ones; the simulations are kept in the run store "
+            "(--store, default OUT/store), shared with every command pointed at it. Default: the paper's sweep, ball stiffness "
             "2e5, 2e6, 2e7, 2e8 N/m for the five single sizes."
         ),
         formatter_class=_HelpFormatter,
@@ -985,6 +994,7 @@ def _add_sweep_parser(subparsers) -> None:
                    help="sweep any registered parameter over the given values, e.g. --set rolling_friction=0.1,0.2 "
                         "(repeatable; 'taichi-cbr parameters' lists them)")
     p.add_argument("--out", default="runs/sweep", help="output folder")
+    _add_store_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     _add_executor_args(p)
     p.set_defaults(handler=_cmd_sweep)
@@ -1011,7 +1021,8 @@ def _cmd_sweep(args) -> int:
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
     try:
-        result = run_sweep(tasks, args.out, executor, recording=args.recording, progress=not args.quiet)
+        result = run_sweep(tasks, args.out, executor, recording=args.recording, progress=not args.quiet,
+                           store_dir=args.store)
     except ValueError as exc:
         raise _CLIError(str(exc)) from None
     finally:

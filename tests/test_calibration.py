@@ -5,8 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from taichi_cbr.studies.calibration import (CalibrationError, LabCurve, NoFitInRange, calibrate, curve_error,
-                                    lab_like_recording, load_calibrated_params, load_lab_curve, sample_curve, validate)
+from taichi_cbr.studies.calibration import CalibrationError, NoFitInRange, calibrate, load_calibrated_params, validate
+from taichi_cbr.studies.lab_curve import (LabCurveError, curve_error, lab_like_recording, load_lab_curve,
+                                          sample_curve)
 from taichi_cbr.cli import main
 from taichi_cbr.studies.executor import SerialExecutor
 from taichi_cbr.lab.gradation import named_specimen
@@ -46,7 +47,7 @@ def test_error_counts_every_recorded_depth_from_1_to_8_mm(tmp_path):
     # the virtual force at a depth is smoothed over the window (a jagged record)
     jag = 2.0 * d + np.where(np.arange(d.size) % 2, 0.3, -0.3)
     assert sample_curve(d, jag, [4.0], 0.5)[0] == pytest.approx(8.0, abs=0.03)
-    with pytest.raises(CalibrationError, match="ends at 5.00 mm"):
+    with pytest.raises(LabCurveError, match="ends at 5.00 mm"):
         curve_error(lab, d[d <= 5], 2 * d[d <= 5])
 
 
@@ -75,14 +76,14 @@ def test_bad_recordings_give_clear_errors(tmp_path):
     with pytest.raises(RecordingError, match="no header row"):
         calibrate(str(tmp_path / "nohdr.csv"), SPEC, **run)
     short = write(tmp_path / "short.csv", [0, 0.25, 0.5, 0.75], [0, 0.1, 0.2, 0.3])
-    with pytest.raises(CalibrationError, match=r"0 recorded depth\(s\) between 1 and 8 mm .*needs at least 3"):
+    with pytest.raises(LabCurveError, match=r"0 recorded depth\(s\) between 1 and 8 mm .*needs at least 3"):
         calibrate(short, SPEC, **run)
     zero = write(tmp_path / "zero.csv", np.arange(0, 8.01, 0.5), [0, 0, 0, 0.1] + [0.2] * 13)
-    with pytest.raises(CalibrationError, match="force is 0 kN at 1 mm, so the relative error is undefined"):
+    with pytest.raises(LabCurveError, match="force is 0 kN at 1 mm, so the relative error is undefined"):
         calibrate(zero, SPEC, **run)
     late = write(tmp_path / "late.csv", [9, 10, 11], [1, 2, 3])
     early = write(tmp_path / "early.csv", [0, 1, 2, 3, 4], [0, 1, 2, 3, 4])
-    with pytest.raises(CalibrationError, match="replicate recordings .*no common depth range"):
+    with pytest.raises(LabCurveError, match="replicate recordings .*no common depth range"):
         calibrate([early, late], SPEC, **run)
 
 
@@ -157,7 +158,7 @@ def planted_calibration(planted):
     root, paths = planted
     lines = []
     result = calibrate(paths, SPEC, preset="tiny", seeds=(1, 2, 3), values=COARSE_VALUES, max_trials=8,
-                       penetration=TEST_PENETRATION, executor=SerialExecutor(), out_dir=root / "cal", cache_dir=root / "cache", progress=lines.append)
+                       penetration=TEST_PENETRATION, executor=SerialExecutor(), out_dir=root / "cal", store_dir=root / "cache", progress=lines.append)
     return result, lines
 
 
@@ -203,7 +204,7 @@ def test_out_of_range_search_says_so_with_the_best_and_resumes_from_disk(planted
     strong = write(tmp_path / "strong.csv", lab.depth_mm, lab.force_kN * 20)
     args = dict(preset="tiny", seeds=(1, 2, 3), values=(1e4, 1e5), penetration=TEST_PENETRATION,
                 executor=SerialExecutor(), out_dir=tmp_path / "cal",
-                cache_dir=root / "cache", progress=False)
+                store_dir=root / "cache", progress=False)
     with pytest.raises(NoFitInRange, match=r"no value of ball_stiffness in 1e\+04 N/m - 1e\+05 N/m fits: every value "
                                            r"gives less force than the recording .* the best found is 1e\+05 N/m") as exc:
         calibrate(strong, SPEC, **args)
@@ -236,7 +237,7 @@ def test_validate_reports_the_error_against_its_tolerance(planted, tmp_path):
     params_file = tmp_path / "params.json"
     params_file.write_text(json.dumps({"ball_stiffness_N_per_m": {"9.5": 9.8e6}}))
     data = validate(paths, SPEC, load_calibrated_params(params_file), preset="tiny", seeds=(1,),
-                    penetration=TEST_PENETRATION, executor=SerialExecutor(), out_dir=tmp_path / "val", cache_dir=root / "cache", progress=False)
+                    penetration=TEST_PENETRATION, executor=SerialExecutor(), out_dir=tmp_path / "val", store_dir=root / "cache", progress=False)
     assert data["tolerance_percent"] == 5.0
     assert data["within_tolerance"] == (data["curve_error"]["max_error_percent"] <= 5.0)
     assert "single-9.5: max error" in data["message"] and "the tolerance 5 %" in data["message"]

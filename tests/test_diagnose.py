@@ -12,7 +12,7 @@ from taichi_cbr.lab.penetration import PenetrationConfig
 from taichi_cbr.lab.recording import RecordingError, write_curve_csv
 from taichi_cbr.lab.transforms import Seating
 from taichi_cbr.studies import signatures as sig
-from taichi_cbr.studies.calibration import CalibrationError, lab_like_recording
+from taichi_cbr.studies.lab_curve import LabCurveError, lab_like_recording
 from taichi_cbr.studies.candidates import CANDIDATES, BaseSetup, get_candidates
 from taichi_cbr.studies.diagnosis import (
     DiagnosisConfig,
@@ -241,10 +241,10 @@ def test_bad_settings_and_recordings_give_clear_errors(tmp_path):
     with pytest.raises(RecordingError, match="missing.csv: file not found"):
         diagnose(str(tmp_path / "missing.csv"), spec, **run)
     short = write(tmp_path / "short.csv", [0, 0.1, 0.2, 0.3], [0, 0.1, 0.2, 0.3])
-    with pytest.raises(CalibrationError, match=r"0 recorded depth\(s\) between 0.5 and 8 mm"):
+    with pytest.raises(LabCurveError, match=r"0 recorded depth\(s\) between 0.5 and 8 mm"):
         diagnose(short, spec, **run)
     zero = write(tmp_path / "zero.csv", DEPTHS, np.zeros(DEPTHS.size))
-    with pytest.raises(CalibrationError, match="<= 0 kN at every counted depth"):
+    with pytest.raises(LabCurveError, match="<= 0 kN at every counted depth"):
         diagnose(zero, spec, **run)
 
 
@@ -297,10 +297,10 @@ def planted(tmp_path_factory):
     protocol, params, pen = get_protocol("tiny"), BASELINE, TEST_PENETRATION
     base = BaseSetup(SPEC, protocol, params, pen)
     baseline = RunSetup(SPEC, protocol, params, pen, None, True)
-    other = simulated_curves(SPEC, baseline, [RECORDING_SEED], executor=ex, cache_dir=cache)
-    own = simulated_curves(SPEC, baseline, SEEDS, executor=ex, cache_dir=cache)
+    other = simulated_curves(SPEC, baseline, [RECORDING_SEED], executor=ex, store_dir=cache)
+    own = simulated_curves(SPEC, baseline, SEEDS, executor=ex, store_dir=cache)
     rolled = simulated_curves(SPEC, get_candidates(["rolling"])[0].setup(PLANTED_MU_R, base), SEEDS,
-                              executor=ex, cache_dir=cache)
+                              executor=ex, store_dir=cache)
     recs = {"none": _recording(root / "none.csv", other, rng),
             "rolling": _recording(root / "rolling.csv", rolled, rng),
             "seating": _recording(root / "seating.csv", own, rng, Seating(*PLANTED_SEATING))}
@@ -312,7 +312,7 @@ def _diagnose(planted, what):
     lines = []
     res = diagnose(recs[what], SPEC, preset="tiny", params=BASELINE,
                    config=DiagnosisConfig(seeds=SEEDS, candidates=CANDIDATES_TESTED),
-                   penetration=TEST_PENETRATION, executor=ex, out_dir=root / what, cache_dir=cache, progress=lines.append)
+                   penetration=TEST_PENETRATION, executor=ex, out_dir=root / what, store_dir=cache, progress=lines.append)
     return res, lines
 
 
@@ -404,7 +404,7 @@ def test_replicate_recordings_are_diagnosed_as_their_mean(planted, tmp_path):
                    np.maximum(np.asarray(rec.force_kN) * (1 + rng.normal(0, 0.02, len(rec.force_kN))), 0.0))
     res = diagnose([recs["seating"], second], SPEC, preset="tiny", params=BASELINE,
                    config=DiagnosisConfig(seeds=SEEDS, candidates=CANDIDATES_TESTED), penetration=TEST_PENETRATION,
-                   executor=ex, out_dir=tmp_path / "out", cache_dir=cache, progress=False, plot=False)
+                   executor=ex, out_dir=tmp_path / "out", store_dir=cache, progress=False, plot=False)
     assert res.data["recording"]["noise"]["method"] == "replicate recordings"
     assert res.data["recording"]["paths"] == [recs["seating"], second]
     assert res.data["counts"]["simulations_run"] == 0

@@ -207,7 +207,7 @@ def test_sweep_forms_a_shared_specimen_once_and_penetrates_it_with_each_contact_
     lines = []
     res = run_sweep(tasks, tmp_path, SerialExecutor(), progress=lines.append)
     assert res.failed == 0 and res.executed == 2
-    assert len(list((tmp_path / "specimens").glob("*.npz"))) == 1
+    assert len(list((tmp_path / "store" / "specimens").glob("*.npz"))) == 1
     assert any("1 shared specimens (0 on disk, 1 to form)" in line for line in lines)
     linear, rolling = res.rows
     assert linear["porosity_formed"] == rolling["porosity_formed"] and linear["n_balls"] == rolling["n_balls"]

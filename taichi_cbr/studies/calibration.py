@@ -7,8 +7,8 @@ for the others) until the virtual curve is "within 5 %" of the lab curve. This m
 that, for the ball stiffness or (one at a time, or jointly by cyclic coordinate search) for
 the ball friction, the wall stiffness and the wall friction.
 
-Error measure (what "within 5 %" means here)
---------------------------------------------
+Error measure (what "within 5 %" means here; :mod:`taichi_cbr.studies.lab_curve` computes it)
+-----------------------------------------------------------------------------------------
 * The lab curve is the recording (or the mean of replicate recordings, on the first one's
   depths; their spread is reported).
 * **Depths that count: every recorded depth d with 1.0 mm <= d <= 8.0 mm** (``depth_range_mm``;
@@ -47,7 +47,7 @@ Search
 
 One formed specimen per seed is reused for every trial stiffness (``reuse_specimens=True``):
 the specimen is formed once per seed at the forming stiffness (the starting parameters: the
-paper's Table 3 value of the class unless given) and saved under ``specimens/``; each trial
+paper's Table 3 value of the class unless given) and kept in the run store; each trial
 restores it, sets the ball kn = ks, and runs surcharge and penetration. Parameters that act
 during forming (friction, wall parameters) re-form the specimen for every trial. Because the
 forming does depend on the stiffness (measured on the tiny preset: a specimen formed at 1e7 N/m
@@ -55,9 +55,11 @@ and softened to 2e5 N/m carries about twice the force of one formed at 2e5 N/m),
 value is then **confirmed** on specimens formed at that value, and the verdict uses the
 confirmation (``confirm=True``); ``reuse_specimens=False`` forms for every trial.
 
-Resume: every simulation's result is a file under ``trials/`` and every formed specimen one
-under ``specimens/``; a calibration run again into the same folder reads them instead of
-running them again (the search is deterministic, so it replays the same path).
+Resume: every simulation's result and every formed specimen is a file of the run store
+(:mod:`taichi_cbr.studies.run_store`, ``store_dir``, default ``out_dir/store``); a calibration
+run again with the same store reads them instead of running them again (the search is
+deterministic, so it replays the same path), and so does a calibration, a diagnosis or a sweep
+that needs the same specimen or simulation.
 
 Outputs: ``calibration.json`` (calibrated value, the error at each counted depth, every
 simulation with its parameters and error, the stopping reason) and ``calibration.png``.
@@ -65,7 +67,6 @@ simulation with its parameters and error, the stopping reason) and ``calibration
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -79,10 +80,22 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from taichi_cbr import __version__
-from taichi_cbr.io.files import json_default as _json_default
 from taichi_cbr.io.files import publish
 from taichi_cbr.io.files import write_json as _write_json
 from taichi_cbr.io.provenance import provenance
+from taichi_cbr.studies.errors import StudyError
+from taichi_cbr.studies.lab_curve import (
+    DEPTH_RANGE_MM,
+    WINDOW_MM,
+    CurveError,
+    LabCurve,
+    curve_error,
+    error_from_samples,
+    load_lab_curve,
+)
+from taichi_cbr.studies.run_store import Forming, Run, RunStore
+from taichi_cbr.studies.run_store import params_record as _params_dict
+from taichi_cbr.studies.run_store import spec_record as _spec_dict
 
 __all__ = [
     "TOLERANCE_PERCENT",
@@ -94,12 +107,6 @@ __all__ = [
     "PARAMETERS",
     "CalibrationError",
     "NoFitInRange",
-    "LabCurve",
-    "CurveError",
-    "load_lab_curve",
-    "sample_curve",
-    "curve_error",
-    "lab_like_recording",
     "calibrate",
     "refinement_method",
     "validate",
@@ -107,8 +114,6 @@ __all__ = [
 ]
 
 TOLERANCE_PERCENT = 5.0
-DEPTH_RANGE_MM = (1.0, 8.0)
-WINDOW_MM = 0.5
 COARSE_STIFFNESS_N_PER_M = (2e5, 2e6, 2e7, 2e8)
 PAPER_STEP_N_PER_M = 0.05e7
 STEP_CLASSES_MM = (16.0, 19.0)  # the paper refined these classes by fixed steps
@@ -116,8 +121,8 @@ VALIDATION_TOLERANCE_PERCENT = {"gradation-one": 5.0, "gradation-two": 15.0, "gr
 CALIBRATION_FORMAT = "taichi_cbr.calibration/1"
 
 
-class CalibrationError(ValueError):
-    """Bad input to a calibration: recording, range, values, settings."""
+class CalibrationError(StudyError):
+    """Bad input to a calibration: range, values, settings; a simulation it cannot do without."""
 
 
 class NoFitInRange(RuntimeError):
@@ -175,191 +180,12 @@ def _parameter(name: str) -> ParameterInfo:
     return PARAMETERS[name]
 
 
-# ----------------------------------------------------------------------------- the lab curve
-@dataclass(frozen=True, eq=False)
-class LabCurve:
-    """The lab curve to fit: the recording (or the mean of replicates) at its recorded depths.
-
-    depth_mm, force_kN: all recorded depths (mm) and the (mean) force (kN); std_kN: the sample
-    standard deviation over replicate recordings (zeros for one); counted: mask of the depths
-    that count (``depth_range_mm``); paths: the files.
-    """
-
-    depth_mm: np.ndarray
-    force_kN: np.ndarray
-    std_kN: np.ndarray
-    counted: np.ndarray
-    paths: tuple
-    depth_range_mm: tuple = DEPTH_RANGE_MM
-
-    @property
-    def counted_depths_mm(self) -> np.ndarray:
-        return self.depth_mm[self.counted]
-
-    @property
-    def counted_force_kN(self) -> np.ndarray:
-        return self.force_kN[self.counted]
-
-    @property
-    def spread_percent(self) -> float | None:
-        """Mean relative spread (std / mean) of replicate recordings at the counted depths (%)."""
-        if len(self.paths) < 2:
-            return None
-        return float(np.mean(self.std_kN[self.counted] / self.force_kN[self.counted]) * 100.0)
-
-    def describe_depths(self) -> str:
-        d = self.counted_depths_mm
-        return f"the {len(d)} recorded depths from {d[0]:g} to {d[-1]:g} mm"
-
-
-def load_lab_curve(paths, depth_range_mm: tuple = DEPTH_RANGE_MM, min_points: int = 3,
-                   require_positive: bool = True) -> LabCurve:
-    """Read one or several replicate recordings (CSV, depth mm / force kN) as a :class:`LabCurve`.
-
-    Raises :class:`~taichi_cbr.lab.recording.RecordingError` for an unreadable file and
-    :class:`CalibrationError` when the recordings cannot be compared: no common depth range,
-    fewer than ``min_points`` recorded depths in ``depth_range_mm``, a zero force at a counted depth
-    (unless ``require_positive`` is False: measures in force, not relative force, allow zeros; a
-    recording with no positive force at a counted depth is still an error).
-    """
-    from taichi_cbr.lab.recording import average_recordings, read_recording
-
-    if isinstance(paths, (str, os.PathLike)):
-        paths = [paths]
-    paths = [str(p) for p in paths]
-    if not paths:
-        raise CalibrationError("give at least one recording")
-    lo, hi = (float(x) for x in depth_range_mm)
-    if not (0 <= lo < hi):
-        raise CalibrationError(f"depth range must be 0 <= from < to (mm), got {lo:g}-{hi:g}")
-    recs = [read_recording(p) for p in paths]
-    if len(recs) > 1:
-        try:
-            depth, force, std = average_recordings(recs)
-        except ValueError as exc:
-            raise CalibrationError(f"replicate recordings {', '.join(paths)}: {exc}") from None
-    else:
-        depth, force, std = np.array(recs[0].depth_mm), np.array(recs[0].force_kN), np.zeros(len(recs[0].depth_mm))
-    counted = (depth >= lo - 1e-9) & (depth <= hi + 1e-9)
-    name = paths[0] if len(paths) == 1 else f"{paths[0]} (+{len(paths) - 1} replicates)"
-    if counted.sum() < min_points:
-        raise CalibrationError(
-            f"{name}: {int(counted.sum())} recorded depth(s) between {lo:g} and {hi:g} mm (recorded from "
-            f"{depth[0]:g} to {depth[-1]:g} mm); the error is measured at every recorded depth in "
-            f"[{lo:g}, {hi:g}] mm and needs at least {min_points}")
-    zero = np.nonzero(counted & (force <= 0))[0]
-    if not require_positive and zero.size < counted.sum():
-        zero = zero[:0]
-    if zero.size and not require_positive:
-        raise CalibrationError(f"{name}: the force is <= 0 kN at every counted depth from {lo:g} to {hi:g} mm")
-    if zero.size:
-        raise CalibrationError(
-            f"{name}: the force is {force[zero[0]]:g} kN at {depth[zero[0]]:g} mm, so the relative error is "
-            f"undefined there; start the counted depths above it (depth range from {depth[zero[-1]] + 0.5:g} mm)")
-    for arr in (depth, force, std):
-        arr.setflags(write=False)
-    return LabCurve(depth, force, std, counted, tuple(paths), (lo, hi))
-
-
-def sample_curve(depth_mm, force_kN, at_mm, window_mm: float = WINDOW_MM) -> np.ndarray:
-    """The force of a (simulated) curve at each depth, smoothed over ``at +- window/2`` [kN].
-
-    The value at d is that at d of the straight line fitted by least squares to the curve's points
-    in the window (clipped to the curve's depth range): it averages the jumps of a DEM force record
-    and, unlike a plain mean, stays unbiased on a rising curve where the window is one-sided (at
-    8 mm). With fewer than 3 points in the window (or ``window_mm=0``) the curve is interpolated.
-    """
-    d = np.asarray(depth_mm, dtype=float)
-    f = np.asarray(force_kN, dtype=float)
-    out = []
-    top = float(d.max())
-    for g in np.atleast_1d(np.asarray(at_mm, dtype=float)):
-        a, b = max(g - window_mm / 2, 0.0), min(g + window_mm / 2, top)
-        sel = (d >= a) & (d <= b)
-        if window_mm > 0 and np.count_nonzero(sel) >= 3 and np.ptp(d[sel]) > 0:
-            slope, icept = np.polyfit(d[sel], f[sel], 1)
-            out.append(float(slope * g + icept))
-        else:
-            out.append(float(np.interp(g, d, f)))
-    return np.asarray(out)
-
-
-@dataclass
-class CurveError:
-    """Relative error of a virtual curve at the counted recorded depths (see the module docstring)."""
-
-    depths_mm: np.ndarray
-    lab_kN: np.ndarray
-    sim_kN: np.ndarray
-    relative: np.ndarray  # signed, fraction
-    max_percent: float
-    mean_percent: float
-    bias_percent: float
-    worst_depth_mm: float
-
-    def objective(self, kind: str) -> float:
-        return self.max_percent if kind == "max" else self.mean_percent
-
-    def to_dict(self) -> dict:
-        return {"max_error_percent": self.max_percent, "mean_error_percent": self.mean_percent,
-                "bias_percent": self.bias_percent, "worst_depth_mm": self.worst_depth_mm,
-                "depths_mm": self.depths_mm.tolist(), "lab_force_kN": self.lab_kN.tolist(),
-                "virtual_force_kN": self.sim_kN.tolist(),
-                "relative_error_percent": (self.relative * 100.0).tolist()}
-
-
-def _error_from_samples(depths, lab, sim) -> CurveError:
-    rel = (sim - lab) / lab
-    a = np.abs(rel)
-    k = int(np.argmax(a))
-    return CurveError(depths, lab, sim, rel, float(a.max() * 100.0), float(a.mean() * 100.0),
-                      float((sim.sum() / lab.sum() - 1.0) * 100.0), float(depths[k]))
-
-
-def curve_error(lab: LabCurve, depth_mm, force_kN, window_mm: float = WINDOW_MM) -> CurveError:
-    """Error of a virtual curve (e.g. binned every 0.02 mm) against ``lab`` at its counted depths."""
-    d = np.asarray(depth_mm, dtype=float)
-    need = float(lab.counted_depths_mm[-1])
-    if d.size == 0 or d.max() < need - 0.05:
-        raise CalibrationError(f"the virtual curve ends at {0 if d.size == 0 else d.max():.2f} mm, before the last "
-                               f"counted recorded depth {need:g} mm")
-    sim = sample_curve(d, force_kN, lab.counted_depths_mm, window_mm)
-    return _error_from_samples(lab.counted_depths_mm, lab.counted_force_kN, sim)
-
-
-def lab_like_recording(depth_mm, force_kN, step_mm: float = 0.5, max_depth_mm: float = 8.0,
-                       window_mm: float | None = None):
-    """A lab-like recording from a simulated curve: readings every ``step_mm`` from 0 to 8 mm.
-
-    Each reading (depth > 0) is :func:`sample_curve` over a window of one step; the reading at
-    0 mm is 0 kN. Returns ``(depth_mm, force_kN)`` for :func:`~taichi_cbr.lab.recording.write_curve_csv`.
-    """
-    n = int(round(max_depth_mm / step_mm))
-    depth = np.round(np.arange(n + 1) * step_mm, 9)
-    force = np.zeros(n + 1)
-    force[1:] = np.maximum(sample_curve(depth_mm, force_kN, depth[1:], step_mm if window_mm is None else window_mm),
-                           0.0)
-    return depth, force
-
-
 # ----------------------------------------------------------------------------- helpers
-def _hash(obj) -> str:
-    text = json.dumps(obj, sort_keys=True, default=_json_default)
-    return hashlib.sha1(text.encode()).hexdigest()[:16]
-
-
-def _params_dict(p) -> dict:
-    d = p.to_dict()
-    k = d["ball_stiffness_N_per_m"]
-    if isinstance(k, dict):
-        d["ball_stiffness_N_per_m"] = {f"{float(s):g}": v for s, v in sorted(k.items(), key=lambda kv: float(kv[0]))}
-    return d
-
-
-def _spec_dict(spec) -> dict:
-    return {"name": spec.name, "sieve_mm": list(spec.gradation.sieve_mm),
-            "passing_percent": list(spec.gradation.passing_percent), "porosity": spec.porosity,
-            "diameter_m": spec.diameter_m, "height_m": spec.height_m, "density_kg_m3": spec.density_kg_m3}
+def _store_dir(store_dir, out: Path | None) -> Path | None:
+    """The run store's folder: ``store_dir``, else ``out/store`` (None without either)."""
+    if store_dir is not None:
+        return Path(store_dir)
+    return None if out is None else out / "store"
 
 
 def _say_default(message: str) -> None:
@@ -398,126 +224,66 @@ class Trial:
 
 
 class _Runner:
-    """Runs trial values on every seed through the executor, with specimens and results on disk."""
+    """Runs trial values on every seed through the run store (:mod:`taichi_cbr.studies.run_store`)
+    in ``store_dir`` (None: nothing kept on disk)."""
 
     GRID = np.round(np.arange(0.0, 8.0001, 0.05), 6)
 
-    def __init__(self, lab, spec, protocol, base_params, seeds, executor, out_dir, penetration, window_mm,
+    def __init__(self, lab, spec, protocol, base_params, seeds, executor, store_dir, penetration, window_mm,
                  objective, forming_stiffness, say):
         from taichi_cbr.lab.penetration import PenetrationConfig
 
         self.lab, self.spec, self.protocol = lab, spec, protocol
         self.base = base_params
         self.seeds = list(seeds)
-        self.executor = executor
-        self.out = Path(out_dir) if out_dir is not None else None
+        self.store = RunStore(store_dir, executor, say, "calibrate")
         self.penetration = penetration or PenetrationConfig()
         self.window = window_mm
         self.objective = objective
         self.forming_stiffness = forming_stiffness
         self.say = say
         self.trials: list[Trial] = []
-        self.counts = {"simulations_run": 0, "simulations_from_disk": 0, "specimens_formed": 0,
-                       "specimens_from_disk": 0}
-        self._specimens: dict[str, bytes] = {}
-        self._common = {"spec": _spec_dict(spec), "protocol": asdict(protocol),
-                        "penetration": asdict(replace(self.penetration, scale=protocol.diameter_scale))}
+
+    @property
+    def counts(self) -> dict:
+        """Simulations run and read from disk, specimens formed and read from disk, so far."""
+        c = self.store.counts
+        return {k: c[k] for k in ("simulations_run", "simulations_from_disk", "specimens_formed",
+                                  "specimens_from_disk")}
 
     def params_for(self, values: dict):
         return self.base.with_values({PARAMETERS[n].field: v for n, v in values.items()})
 
-    # -- disk
-    def _specimen_path(self, key):
-        return self.out / "specimens" / f"{key}.npz" if self.out else None
-
-    def _sim_path(self, key):
-        return self.out / "trials" / f"{key}.json" if self.out else None
-
-    def _load_sim(self, key):
-        path = self._sim_path(key)
-        if path is None or not path.exists():
-            return None
-        try:
-            data = json.loads(path.read_text())
-            return data["result"]
-        except (OSError, ValueError, KeyError):
-            return None
-
-    def _load_specimen(self, key):
-        if key in self._specimens:
-            return self._specimens[key]
-        path = self._specimen_path(key)
-        if path is not None and path.exists():
-            data = path.read_bytes()
-            self._specimens[key] = data
-            self.counts["specimens_from_disk"] += 1
-            return data
-        return None
+    def run_of(self, params, seed: int, reuse: bool) -> Run:
+        """The store's run of ``params`` on ``seed``: on the specimen formed at the forming stiffness
+        (``reuse``), else formed with ``params`` in the same task."""
+        if reuse:
+            fparams = replace(params, ball_stiffness_N_per_m=self.forming_stiffness)
+            return Run(Forming(self.spec, self.protocol, fparams, seed), params, self.penetration)
+        return Run(Forming(self.spec, self.protocol, params, seed), params, self.penetration, in_one_task=True)
 
     # -- running
     def evaluate(self, values_list: list[dict], phase: str, parameter: str, reuse: bool) -> list[Trial]:
-        from taichi_cbr.studies.tasks import form_specimen_task, penetrate_task, virtual_test_task
-
         jobs = []  # per (trial, seed): dict
         for i, values in enumerate(values_list):
             params = self.params_for(values)
-            fparams = replace(params, ball_stiffness_N_per_m=self.forming_stiffness) if reuse else params
+            label = f"{phase} " + ", ".join(f"{n}={v:.6g}" for n, v in values.items())
             for seed in self.seeds:
-                fkey = _hash({**self._common, "forming_params": _params_dict(fparams), "seed": seed}) if reuse else None
-                key = _hash({**self._common, "params": _params_dict(params), "seed": seed, "reuse": reuse,
-                             "forming_key": fkey})
-                job = {"trial": i, "seed": seed, "key": key, "fkey": fkey, "params": params, "fparams": fparams,
-                       "result": self._load_sim(key), "from_disk": False}
-                if job["result"] is not None:
-                    job["from_disk"] = True
-                    self.counts["simulations_from_disk"] += 1
-                jobs.append(job)
-        todo = [j for j in jobs if j["result"] is None]
-        # specimens to form (reuse mode)
-        need = {}
-        for j in todo:
-            if j["fkey"] is not None and j["fkey"] not in need and self._load_specimen(j["fkey"]) is None:
-                need[j["fkey"]] = j
-        if need:
-            futures = {self.executor.submit(form_specimen_task, self.spec, self.protocol, j["fparams"], j["seed"]): k
-                       for k, j in need.items()}
-            for fut in self.executor.as_completed(list(futures)):
-                k = futures[fut]
-                try:
-                    res = fut.result()
-                except Exception as exc:
-                    raise CalibrationError(f"forming the specimen (seed {need[k]['seed']}) failed: {exc}") from exc
-                self._specimens[k] = res["checkpoint"]
-                self.counts["specimens_formed"] += 1
-                path = self._specimen_path(k)
-                if path is not None:
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = path.with_suffix(".tmp")
-                    tmp.write_bytes(res["checkpoint"])
-                    publish(tmp, path)
-        futures = {}
-        for j in todo:
-            if j["fkey"] is not None:
-                fut = self.executor.submit(penetrate_task, self._specimens[j["fkey"]], self.spec, self.protocol,
-                                           j["params"], self.penetration)
-            else:
-                fut = self.executor.submit(virtual_test_task, self.spec, self.protocol, j["params"], j["seed"],
-                                           self.penetration)
-            futures[fut] = j
-        for fut in self.executor.as_completed(list(futures)):
-            j = futures[fut]
-            try:
-                res = fut.result()
-            except Exception as exc:
+                jobs.append({"trial": i, "seed": seed, "label": label, "run": self.run_of(params, seed, reuse)})
+        if reuse:  # every specimen first: one that cannot be formed stops the calibration
+            formed = self.store.form((j["label"], j["run"].forming) for j in jobs)
+            for j in jobs:
+                if isinstance(formed[j["run"].forming.key], Exception):
+                    exc = formed[j["run"].forming.key]
+                    raise CalibrationError(f"forming the specimen (seed {j['seed']}) failed: {exc}") from exc
+        on_disk = {j["run"].key for j in jobs if self.store.run_path(j["run"]) is not None
+                   and self.store.run_path(j["run"]).exists()}
+        results = self.store.run([(j["label"], j["run"]) for j in jobs])
+        for j, res in zip(jobs, results):
+            if isinstance(res, Exception):
                 raise CalibrationError(f"the simulation of {values_list[j['trial']]} (seed {j['seed']}) failed: "
-                                       f"{type(exc).__name__}: {exc}") from exc
-            j["result"] = res
-            self.counts["simulations_run"] += 1
-            path = self._sim_path(j["key"])
-            if path is not None:
-                _write_json(path, {"values": values_list[j["trial"]], "seed": j["seed"],
-                                   "params": _params_dict(j["params"]), "reused_specimen": j["fkey"],
-                                   "package_version": __version__, "result": res})
+                                       f"{type(res).__name__}: {res}") from res
+            j.update(result=res, from_disk=j["run"].key in on_disk, run_key=j["run"].key)
         trials = []
         for i, values in enumerate(values_list):
             mine = [j for j in jobs if j["trial"] == i]
@@ -533,12 +299,12 @@ class _Runner:
             err = curve_error(lab, d, f, self.window)
             samples.append(err.sim_kN)
             curves.append(np.interp(self.GRID, d, f))
-            per_seed.append({"seed": j["seed"], "max_error_percent": err.max_percent,
+            per_seed.append({"seed": j["seed"], "run_key": j.get("run_key"), "max_error_percent": err.max_percent,
                              "mean_error_percent": err.mean_percent, "bias_percent": err.bias_percent,
                              "from_disk": j["from_disk"], "penetration_wall_s": r["penetration"]["wall_time_s"],
                              "forming_wall_s": r["forming"]["wall_time_s"], "n_balls": r["forming"]["n_balls"],
                              "porosity": r["forming"]["porosity"], "cbr_percent": (r.get("cbr") or {}).get("cbr_percent")})
-        mean = _error_from_samples(lab.counted_depths_mm, lab.counted_force_kN, np.mean(samples, axis=0))
+        mean = error_from_samples(lab.counted_depths_mm, lab.counted_force_kN, np.mean(samples, axis=0))
         key = "max_error_percent" if self.objective == "max" else "mean_error_percent"
         objs = [p[key] for p in per_seed]
         band = float(np.std(objs, ddof=1)) if len(objs) > 1 else None
@@ -754,7 +520,7 @@ def calibrate(recording, spec, *, preset="fast", parameters: Sequence[str] = ("b
               max_trials: int | None = None, window_mm: float = WINDOW_MM,
               depth_range_mm: tuple = DEPTH_RANGE_MM, objective: str = "max", reuse_specimens: bool = True,
               forming_stiffness=None, confirm: bool = True, cycles: int = 2, points_per_round: int | None = None,
-              penetration=None, executor=None, out_dir=None, cache_dir=None,
+              penetration=None, executor=None, out_dir=None, store_dir=None,
               progress: Callable[[str], None] | bool = True, plot: bool = True,
               raise_out_of_range: bool = True) -> CalibrationResult:
     """Calibrate ``parameters`` of ``spec`` against ``recording`` (see the module docstring).
@@ -772,9 +538,9 @@ def calibrate(recording, spec, *, preset="fast", parameters: Sequence[str] = ("b
         stiffness, i.e. Table 3) and switch the stiffness per trial; ``confirm`` re-runs the best
         value on specimens formed at it and judges the fit on that.
     executor: an :class:`~taichi_cbr.studies.executor.Executor` (default: local process pool, closed at the end).
-    out_dir: where calibration.json / .png go, and trials/ and specimens/ unless ``cache_dir`` is given
-        (None for both: nothing written, no resume). cache_dir: a folder of simulations and formed
-        specimens shared between calibrations (results are keyed by every input that changes them).
+    out_dir: where calibration.json / .png go (None: not written). store_dir: the run store of
+        simulations and formed specimens (default ``out_dir/store``; None for both: nothing kept,
+        no resume), shared with every study that points at it (keyed by every input).
     Raises :class:`NoFitInRange` (single parameter, no bracket) after writing the outputs, unless
     ``raise_out_of_range`` is False; :class:`CalibrationError` for bad input.
     """
@@ -823,9 +589,10 @@ def calibrate(recording, spec, *, preset="fast", parameters: Sequence[str] = ("b
     classes = spec.size_classes()
     own = executor is None
     executor = executor or get_executor()
-    runner = _Runner(lab, spec, protocol, base, seeds, executor, cache_dir if cache_dir is not None else out_dir,
-                     penetration, window_mm, objective, forming_stiffness, say)
     out = Path(out_dir) if out_dir is not None else None
+    store_dir = _store_dir(store_dir, out)
+    runner = _Runner(lab, spec, protocol, base, seeds, executor, store_dir, penetration, window_mm, objective,
+                     forming_stiffness, say)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     per_round = points_per_round or max(1, min(3, executor.n_workers // len(seeds)))
@@ -955,7 +722,7 @@ def calibrate(recording, spec, *, preset="fast", parameters: Sequence[str] = ("b
                      "reuse_specimens": reuse_specimens, "forming_stiffness_N_per_m": forming_stiffness,
                      "confirm": confirm, "cycles": cycles, "points_per_round": per_round,
                      "penetration": asdict(runner.penetration), "executor": executor.name,
-                     "cache_dir": None if cache_dir is None else str(cache_dir)},
+                     "store_dir": None if store_dir is None else str(store_dir)},
         "trials": [t.to_dict() for t in runner.trials],
         "counts": dict(runner.counts), "wall_s": result.wall_s,
     }
@@ -1072,7 +839,7 @@ def load_calibrated_params(paths, base=None):
 
 def validate(recording, spec, params, *, preset="fast", seeds: Sequence[int] = (1,), tolerance_percent=None,
              window_mm: float = WINDOW_MM, depth_range_mm: tuple = DEPTH_RANGE_MM, penetration=None, executor=None,
-             out_dir=None, cache_dir=None, progress: Callable[[str], None] | bool = True, plot: bool = True) -> dict:
+             out_dir=None, store_dir=None, progress: Callable[[str], None] | bool = True, plot: bool = True) -> dict:
     """Run ``spec`` with ``params`` (e.g. calibrated per-class values) and compare with the recording.
 
     Tolerance default: the paper's for its gradations (one 5 %, two 15 %, three 10 %), else 5 %.
@@ -1090,8 +857,8 @@ def validate(recording, spec, params, *, preset="fast", seeds: Sequence[int] = (
     protocol = get_protocol(preset) if isinstance(preset, str) else preset
     own = executor is None
     executor = executor or get_executor()
-    runner = _Runner(lab, spec, protocol, params, list(seeds), executor, cache_dir if cache_dir is not None else out_dir,
-                     penetration, window_mm, "max", params.ball_stiffness_N_per_m, say)
+    store_dir = _store_dir(store_dir, None if out_dir is None else Path(out_dir))
+    runner = _Runner(lab, spec, protocol, params, list(seeds), executor, store_dir, penetration, window_mm, "max", params.ball_stiffness_N_per_m, say)
     try:
         say(f"validate: {spec.name} · preset {protocol.name} · seeds {', '.join(map(str, seeds))} · on "
             f"{executor.describe()}")
@@ -1109,7 +876,7 @@ def validate(recording, spec, params, *, preset="fast", seeds: Sequence[int] = (
             "tolerance_percent": tol, "within_tolerance": ok, "message": message,
             "seed_band_percent": trial.band, "recordings": list(lab.paths),
             "curve_error": trial.error.to_dict(), "per_seed": trial.per_seed, "counts": dict(runner.counts),
-            "cache_dir": None if cache_dir is None else str(cache_dir),
+            "store_dir": None if store_dir is None else str(store_dir),
             "wall_s": time.perf_counter() - t0}
     if out_dir is not None:
         out = Path(out_dir)

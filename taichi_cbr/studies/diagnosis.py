@@ -38,8 +38,13 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    and its paired per-seed misfit (same seeds, same specimens, each seed's curve with its own
    force factor) is lower than the baseline's, in chi^2 and in RMSE, on more than half of the
    seeds, and its RMSE is lower than the baseline's.
-5. **Report**: ``diagnosis.json`` + ``report.html`` (:func:`taichi_cbr.studies.report.write_diagnosis_report`),
-   ``diagnosis.png``, a summary on the terminal.
+5. **Result**: ``diagnosis.json`` (:func:`write_diagnosis_json`), ``diagnosis.png``, a summary on
+   the terminal; ``taichi-cbr diagnose`` then writes ``report.html`` from them
+   (:mod:`taichi_cbr.studies.report`).
+
+Every simulation and formed specimen goes through the run store (:mod:`taichi_cbr.studies.run_store`)
+in ``store_dir`` (default ``out_dir/store``): a diagnosis finds what a sweep or a calibration
+pointed at the same folder has formed or run with the same inputs.
 """
 
 from __future__ import annotations
@@ -56,19 +61,15 @@ import numpy as np
 from taichi_cbr.lab.lab_facts import combined_porosity, read_lab_facts
 from taichi_cbr.studies import explanations as expl
 from taichi_cbr.studies import signatures as sig
-from taichi_cbr.studies.calibration import (
-    CalibrationError,
-    LabCurve,
-    load_lab_curve,
-    sample_curve,
-)
 from taichi_cbr.studies.candidates import BaseSetup, Candidate, RunSetup, get_candidates
 from taichi_cbr.studies.diagnosis_report import diagnosis_record as _record
 from taichi_cbr.studies.diagnosis_report import fmt_fitted as _fmt_value
 from taichi_cbr.studies.diagnosis_report import plot_diagnosis as _plot
-from taichi_cbr.studies.diagnosis_report import summary_lines
+from taichi_cbr.studies.diagnosis_report import summary_lines, write_diagnosis_json
 from taichi_cbr.studies.diagnosis_runs import Runs as _Runs
 from taichi_cbr.studies.diagnosis_runs import simulated_curves
+from taichi_cbr.studies.errors import StudyError
+from taichi_cbr.studies.lab_curve import LabCurve, load_lab_curve, sample_curve
 
 __all__ = ["DiagnosisError", "DiagnosisConfig", "DiagnosisResult", "diagnose", "rmse_percent", "simulated_curves",
            "summary_lines", "VERDICTS", "THRESHOLD_VERDICTS", "HELD_OUT_RULES"]
@@ -78,7 +79,7 @@ THRESHOLD_VERDICTS = ("explained", "within_scatter", "unexplained")  # the thres
 HELD_OUT_RULES = ("max", "scaled", "median", "median_cut")
 
 
-class DiagnosisError(CalibrationError):
+class DiagnosisError(StudyError):
     """Bad input to a diagnosis, or a baseline that cannot be run."""
 
 
@@ -176,6 +177,21 @@ def rmse_percent(lab_kN, model_kN) -> float:
     lab = np.asarray(lab_kN, dtype=float)
     return float(np.sqrt(np.mean((lab - np.asarray(model_kN, dtype=float)) ** 2)) / max(np.mean(np.abs(lab)), 1e-12)
                  * 100.0)
+
+
+def _passes_threshold_criterion(row: dict, cfg: DiagnosisConfig, n_seeds: int, rmse_base: float) -> bool:
+    """Whether a fitted candidate's ``row`` passes the threshold criterion (module docstring, step 4):
+    better than the baseline on more than half of the seeds (paired, in chi^2 and RMSE); better than
+    a common force factor alone by ``nested_delta_bic`` when it fits one; a lower RMSE than the
+    baseline's; a dBIC against the baseline of at least its threshold and an RMSE cut above its
+    threshold (``threshold_delta_bic`` / ``threshold_misfit_cut``: ``accept_delta_bic`` and 1, raised
+    to what the held-out or null seeds reach)."""
+    d_scale = row["delta_bic_vs_force_factor"]
+    return bool(row["seeds_improved"] * 2 > n_seeds
+                and (d_scale is None or d_scale >= cfg.nested_delta_bic)
+                and row["rmse_percent"] < rmse_base
+                and row["delta_bic_vs_baseline"] >= row["threshold_delta_bic"]
+                and row["misfit_cut"] > row["threshold_misfit_cut"])
 
 
 def _say_default(message: str) -> None:
@@ -452,7 +468,7 @@ def _hypotheses(rows, profiles, chi_base, env, scorer, at_mm, inflation: float, 
 
 
 def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisConfig | None = None,
-             penetration=None, crushing=None, executor=None, out_dir=None, cache_dir=None,
+             penetration=None, crushing=None, executor=None, out_dir=None, store_dir=None,
              progress: Callable[[str], None] | bool = True, plot: bool = True) -> DiagnosisResult:
     """Diagnose the mismatch between ``recording`` and the simulation of ``spec`` (module docstring).
 
@@ -460,8 +476,8 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     :class:`~taichi_cbr.lab.gradation.SpecimenSpec`; preset: preset name or FormingProtocol;
     params: the baseline MicroParameters (default ``MicroParameters()``); penetration: the
     PenetrationConfig (default quasi-static); crushing: the baseline's CrushingConfig (None: off);
-    executor: default a local process pool (closed at the end); out_dir: diagnosis.json,
-    report.html, diagnosis.png; cache_dir: runs and formed specimens (default ``out_dir/cache``).
+    executor: default a local process pool (closed at the end); out_dir: diagnosis.json and
+    diagnosis.png; store_dir: the run store of runs and formed specimens (default ``out_dir/store``).
     """
     from taichi_cbr.lab.params import MicroParameters
     from taichi_cbr.lab.penetration import PenetrationConfig
@@ -491,10 +507,10 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     at = lab.counted_depths_mm
     y = lab.counted_force_kN
     out = Path(out_dir) if out_dir is not None else None
-    cache = Path(cache_dir) if cache_dir is not None else (out / "cache" if out is not None else None)
+    store = Path(store_dir) if store_dir is not None else (out / "store" if out is not None else None)
     own = executor is None
     executor = executor or get_executor()
-    runs = _Runs(base, executor, cache, say)
+    runs = _Runs(base, executor, store, say)
     base_setup = RunSetup(spec, protocol, base.params, base.penetration, crushing, True)
     porosity_match = None
     try:
@@ -622,15 +638,13 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
             d_base = bic_base - bic
             d_scale = bic_scale - bic if c.free_scale else None
             rmse = rmse_percent(y, model_kN)
-            accepted = bool(improved * 2 > len(seeds) and (d_scale is None or d_scale >= cfg.nested_delta_bic)
-                            and rmse < rmse_base)
             cost = {**runs.cost_of(f"{c.name}=" if c.simulated else None), "fit_wall_s": time.perf_counter() - t_c}
             if c.simulated:
                 cost["batch_wall_s"] = batch_wall_s
             rows.append({**row, "status": "fitted", "fitted": fitted, "chi2": chi, "bic": bic,
                          "delta_bic_vs_baseline": d_base, "delta_bic_vs_force_factor": d_scale,
                          "paired_chi2": paired.tolist(), "paired_rmse_percent": paired_rmse.tolist(),
-                         "seeds_improved": improved, "accepted": accepted,
+                         "seeds_improved": improved, "accepted": None,  # _passes_threshold_criterion, below
                          "rmse_percent": rmse, "misfit_cut": rmse_base / max(rmse, 1e-12), "model_kN": model_kN.tolist(),
                          "cost": cost})
             say(f"diagnose: candidate {c.name}: {_fmt_value(c, fitted)}: chi2 {chi:.1f}, BIC {bic:.1f} (baseline "
@@ -664,8 +678,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         cuts_used = [float(np.median(cuts))] if cuts and cfg.held_out_rule in ("median", "median_cut") else list(cuts)
         r["threshold_delta_bic"] = max([cfg.accept_delta_bic] + null_used)
         r["threshold_misfit_cut"] = max([1.0] + cuts_used)
-        r["accepted"] = bool(r["accepted"] and r["delta_bic_vs_baseline"] >= r["threshold_delta_bic"]
-                             and r["misfit_cut"] > r["threshold_misfit_cut"])
+        r["accepted"] = _passes_threshold_criterion(r, cfg, len(seeds), rmse_base)
         say(f"diagnose: candidate {r['name']}: dBIC {r['delta_bic_vs_baseline']:+.1f} against a threshold of "
             f"{r['threshold_delta_bic']:.1f}" + (f" ({trials} {', '.join(f'{x:+.1f}' for x in null)})" if null else "")
             + f", RMSE cut {r['misfit_cut']:.2f}x against {r['threshold_misfit_cut']:.2f}x"
@@ -744,7 +757,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     wall = time.perf_counter() - t0
     data = _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base,
                    located, bands, rows, ranked, scale_row, verdict, message, best, rmse_after, runs.counts, wall,
-                   cache)
+                   store)
     data["nearly_as_good"] = [r["name"] for r in runner_up]
     data["explanations"] = [_public(h) for h in members]
     data["posterior"] = [_public(h) for h in ranked_h]
@@ -784,8 +797,6 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                    "reaches on it (a candidate must beat the largest, and accept_delta_bic, to be accepted)"}
     files = {}
     if out is not None:
-        from taichi_cbr.studies.report import write_diagnosis_report
-
         if plot:
             shown = None if drawn is None else {
                 "effect": f"{drawn['label'] if drawn['name'] != 'discrepancy' else 'smooth discrepancy'} "
@@ -797,6 +808,5 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                                                                      "the seeds), the most probable explanation other than the baseline; "
                                                                      "residuals before and after"}]
             files["diagnosis_png"] = str(out / "diagnosis.png")
-        files["report_html"] = str(write_diagnosis_report(out, data))
-        files["diagnosis_json"] = str(out / "diagnosis.json")
+        files["diagnosis_json"] = str(write_diagnosis_json(out, data))
     return DiagnosisResult(verdict, message, best, rows, data, files)

@@ -8,9 +8,14 @@
   animations, the forming record, notes, wall times and every parameter;
 * ``calibration.json`` (``calibrate``) and ``validation.json`` (``validate``): the verdict, the
   fit at every counted depth, the recording(s), the simulation envelope (the spread of the
-  seeds' curves, from the simulation files under ``trials/``), the trials and the settings;
+  seeds' curves, from the simulation files of the run store the result names), the trials and
+  the settings;
 * ``sweep.csv`` (``sweep``): the table and the curves of the task files (``tasks/``) overlaid;
-* ``diagnosis.json``: the page of :func:`write_diagnosis_report`, for a diagnosis command.
+* ``diagnosis.json`` (``diagnose``, :func:`taichi_cbr.studies.diagnosis_report.write_diagnosis_json`):
+  its summary, findings, tables, figures and parameters.
+
+Each command writes its own result file; the page only reads them (``taichi-cbr`` writes it
+after every command that has an ``--out`` folder).
 
 The page is built from the files alone, so ``taichi-cbr report DIR`` rebuilds it for a
 finished or resumed folder. It has no script and loads nothing: stills and matplotlib figures
@@ -500,7 +505,7 @@ def _files_section(folder: Path) -> dict:
 # ----------------------------------------------------------------------------- calibration and validation
 def _lab_rows(paths) -> tuple[list, object]:
     """(rows of a table, LabCurve or None) of the recordings, when they can still be read."""
-    from taichi_cbr.studies.calibration import load_lab_curve
+    from taichi_cbr.studies.lab_curve import load_lab_curve
 
     try:
         lab = load_lab_curve(paths)
@@ -511,25 +516,29 @@ def _lab_rows(paths) -> tuple[list, object]:
     return rows, lab
 
 
-def _seed_curves(folders, per_seed: list) -> list[tuple[int, np.ndarray, np.ndarray]]:
-    """The curves (seed, depth, force) of the simulations a trial's per-seed entries name.
+def _seed_curves(store, per_seed: list) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """The curves (seed, depth, force) of the simulations a trial's per-seed entries name: the run
+    store's ``runs/<run_key>.json`` (:mod:`taichi_cbr.studies.run_store`) of each entry's ``run_key``;
+    an entry whose run is not there (the store was moved or cleared) is left out."""
+    found = []
+    for p in per_seed:
+        if store is None or not p.get("run_key"):
+            continue
+        try:
+            data = json.loads((Path(store) / "runs" / f"{p['run_key']}.json").read_text())
+            res = data["result"]
+            found.append((int(data["seed"]), np.asarray(res["depth_mm"], float), np.asarray(res["force_kN"], float)))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return sorted(found, key=lambda s: s[0])
 
-    A simulation file under ``trials/`` belongs to the entry with the same seed, penetration wall
-    time and formed porosity (the numbers the calibration copied from it).
-    """
-    wanted = {(p["seed"], p.get("penetration_wall_s"), p.get("porosity")) for p in per_seed}
-    found = {}
-    for folder in folders:
-        for path in sorted((folder / "trials").glob("*.json")) if (folder / "trials").is_dir() else []:
-            try:
-                data = json.loads(path.read_text())
-                res = data["result"]
-                key = (data["seed"], res["penetration"]["wall_time_s"], res["forming"]["porosity"])
-            except (OSError, ValueError, KeyError, TypeError):
-                continue
-            if key in wanted and key not in found:
-                found[key] = (data["seed"], np.asarray(res["depth_mm"], float), np.asarray(res["force_kN"], float))
-    return sorted(found.values(), key=lambda s: s[0])
+
+def _store_of(folder: Path, store_dir) -> Path | None:
+    """The run store a result file names (relative: to the working directory it was run in, else to the folder)."""
+    if not store_dir:
+        return None
+    p = Path(store_dir)
+    return p if p.is_absolute() or p.exists() else folder / p.name
 
 
 def _envelope_plot(lab, counted_error: dict, curves, title: str, trial_label: str) -> dict:
@@ -625,8 +634,7 @@ def _calibration_page(folder: Path) -> dict:
              ("simulations", _text(data.get("counts", {}))), ("wall time", _fmt(data.get("wall_s"), ".1f", "s"))]),
         _notes(data.get("notes") or [], "warning"), anchor="verdict")
     recordings, lab = _recordings_section(data.get("recordings", []))
-    cache = (data.get("settings") or {}).get("cache_dir")
-    curves = _seed_curves([folder] + ([Path(cache)] if cache else []), final.get("per_seed", []))
+    curves = _seed_curves(_store_of(folder, (data.get("settings") or {}).get("store_dir")), final.get("per_seed", []))
     calibrated = _kv([(k, v) for k, v in (data.get("calibrated") or {}).items()]
                      + [("per-class ball stiffness (N/m)", data.get("per_class_ball_stiffness_N_per_m"))])
     fit = _section(
@@ -692,8 +700,7 @@ def _validation_page(folder: Path) -> dict:
              ("simulations", _text(data.get("counts", {}))), ("wall time", _fmt(data.get("wall_s"), ".1f", "s"))]),
         anchor="verdict")
     recordings, lab = _recordings_section(data.get("recordings", []))
-    cache = data.get("cache_dir")
-    curves = _seed_curves([folder] + ([Path(cache)] if cache else []), data["per_seed"])
+    curves = _seed_curves(_store_of(folder, data.get("store_dir")), data["per_seed"])
     fit = _section(
         "Fit",
         _row([_envelope_plot(lab, data["curve_error"], curves,
@@ -825,60 +832,31 @@ def _sweep_page(folder: Path) -> dict:
 
 
 # ----------------------------------------------------------------------------- diagnosis
-DIAGNOSIS_NAME = "diagnosis.json"
+from taichi_cbr.studies.diagnosis_report import DIAGNOSIS_NAME  # noqa: E402
 
 
 def write_diagnosis_report(out_dir, data: dict) -> Path:
-    """Write ``diagnosis.json`` and ``report.html`` for a diagnosis into ``out_dir``.
+    """Write ``diagnosis.json`` (:func:`taichi_cbr.studies.diagnosis_report.write_diagnosis_json`, which
+    says what ``data`` holds) and ``report.html`` for a diagnosis into ``out_dir``; returns the path of
+    the page. A field of the wrong type raises :class:`ReportError` naming it."""
+    from taichi_cbr.studies.diagnosis_report import DiagnosisRecordError, write_diagnosis_json
 
-    ``data`` (plain JSON values; only ``title`` is required)::
-
-        {"title": "Why does gradation one creep?",          # page title
-         "subject": {"run": "runs/g1", "specimen": "gradation-one"},  # what was diagnosed
-         "summary": {"static fraction": 0.41, ...},         # key figures, label -> value
-         "findings": ["the force falls by 59 % when ...", ...],  # conclusions, in order
-         "warnings": ["one seed only", ...],
-         "tables": [{"caption": "...", "columns": [...], "rows": [[...], ...]}],
-         "figures": [{"file": "creep.png", "caption": "..."}],  # PNG/GIF files in out_dir
-         "parameters": {...}}                               # every input of the diagnosis
-
-    The package version and the date are added to ``diagnosis.json``; ``taichi-cbr report
-    out_dir`` rebuilds the page from it. Returns the path of the page. A field of the wrong
-    type raises :class:`ReportError` naming it.
-    """
-    out = Path(out_dir)
-    if not isinstance(data, dict):
-        raise ReportError("diagnosis data: expected a dict")
-    record = {"format": "taichi_cbr.diagnosis/1", "package_version": __version__,
-              "date": _dt.datetime.now().isoformat(timespec="seconds"), **data}
-    _check_diagnosis(record, "diagnosis data")
-    out.mkdir(parents=True, exist_ok=True)
-    from taichi_cbr.io.files import write_json
-
-    write_json(out / DIAGNOSIS_NAME, record, indent=2)
-    return write_report(out)
-
-
-def _check_diagnosis(d: dict, where) -> None:
-    kinds = {"title": str, "subject": dict, "summary": dict, "findings": list, "warnings": list, "tables": list,
-             "figures": list, "parameters": dict}
-    if "title" not in d:
-        raise ReportError(f"{where}: missing field 'title'")
-    for name, kind in kinds.items():
-        if name in d and not isinstance(d[name], kind):
-            raise ReportError(f"{where}: field {name!r} must be a {kind.__name__}, got {type(d[name]).__name__}")
-    for k, t in enumerate(d.get("tables", [])):
-        if not isinstance(t, dict) or not isinstance(t.get("columns"), list) or not isinstance(t.get("rows"), list):
-            raise ReportError(f"{where}: field 'tables[{k}]' must have a list 'columns' and a list 'rows'")
-    for k, f in enumerate(d.get("figures", [])):
-        if not isinstance(f, dict) or not isinstance(f.get("file"), str):
-            raise ReportError(f"{where}: field 'figures[{k}]' must have a 'file' (a file name in the folder)")
+    try:
+        write_diagnosis_json(out_dir, data)
+    except DiagnosisRecordError as exc:
+        raise ReportError(str(exc)) from None
+    return write_report(out_dir)
 
 
 def _diagnosis_page(folder: Path) -> dict:
+    from taichi_cbr.studies.diagnosis_report import DiagnosisRecordError, check_diagnosis_record
+
     path = folder / DIAGNOSIS_NAME
     d = _read_json(path)
-    _check_diagnosis(d, path)
+    try:
+        check_diagnosis_record(d, path)
+    except DiagnosisRecordError as exc:
+        raise ReportError(str(exc)) from None
     notices: list[str] = []
     header = _header(d["title"], _text(d.get("subject", {})),
                      [("subject", d.get("subject", {})), ("package version", f"taichi_cbr {d.get('package_version')}"),
@@ -912,7 +890,7 @@ def build_report(out_dir) -> str:
         raise ReportError(f"{folder}: no such folder")
     kind = next((name for name in KINDS if (folder / name).is_file()), None)
     if kind is None:
-        if any((folder / name).exists() for name in ("manifest.json", "tasks", "trials", "specimens",
+        if any((folder / name).exists() for name in ("manifest.json", "tasks", "store", "trials", "specimens",
                                                       "forming_layer1.npz")):
             raise ReportError(f"{folder}: the command that writes into it has not finished (no {', '.join(KINDS)}): "
                               "run it again into the same folder to resume; it writes report.html at the end")

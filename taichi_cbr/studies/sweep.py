@@ -14,11 +14,16 @@ Outputs in ``out_dir``:
   2.5 / 5 / 8 mm, and the error against a recording when one is given), rewritten from the
   task files at the end.
 
+The simulations go through the run store (:mod:`taichi_cbr.studies.run_store`, ``store_dir``,
+default ``out_dir/store``): a task whose simulation is there (run by this sweep, another sweep, a
+calibration or a diagnosis with the same inputs and store) is read, not run.
+
 Shared specimens: a task with a ``form_with`` entry (a dict of task values, e.g.
 ``{"contact_model": "linear"}``) forms its specimen with those micro-parameters instead of its
 own and penetrates it with its own (:func:`forming_task_of`). Tasks whose forming parts are the
-same share one formed specimen, ``specimens/<key>.npz``: a sweep over penetration parameters
-(contact model, rolling friction, ball stiffness, speed) forms each specimen once.
+same share one formed specimen of the store: a sweep over penetration parameters (contact
+model, rolling friction, ball stiffness, speed) forms each specimen once, and a diagnosis or
+calibration pointed at the same store finds it.
 
 Resume: a sweep that is killed (or interrupted) keeps every task file written so far; run
 the same sweep again into the same folder and the finished tasks are read back instead of
@@ -48,10 +53,11 @@ from typing import Callable
 import numpy as np
 
 from taichi_cbr import __version__
-from taichi_cbr.io.files import publish, write_atomically
+from taichi_cbr.io.files import publish
 from taichi_cbr.lab.params import DEFAULT_CONTACT_MODEL
 from taichi_cbr.io.files import write_json as write_json_atomic
 from taichi_cbr.io.provenance import provenance_line
+from taichi_cbr.studies.run_store import Forming, Run, RunStore
 from taichi_cbr.studies.tasks import (  # noqa: F401  (re-exported)
     checkpoint_from_bytes,
     checkpoint_to_bytes,
@@ -146,18 +152,6 @@ def forming_task_of(task: dict) -> dict | None:
     kept = {k: v for k, v in task.items()
             if k in FORMING_AXES or (k in known and known[k].group == "forming")}
     return {**SWEEP_AXES, **kept, **over}
-
-
-def form_task(task: dict) -> dict:
-    """Form the specimen of a forming task (:func:`forming_task_of`): checkpoint bytes and forming summary."""
-    spec, protocol, params, seed, _pen, _crushing = task_inputs(task)
-    return form_specimen_task(spec, protocol, params, seed)
-
-
-def shared_specimen_task(task: dict, checkpoint: bytes) -> dict:
-    """Penetrate a specimen formed by :func:`form_task` with the task's own micro-parameters."""
-    spec, protocol, params, _seed, pen, crushing = task_inputs({k: v for k, v in task.items() if k != FORM_WITH})
-    return penetrate_task(checkpoint, spec, protocol, params, pen, crushing)
 
 
 def linearity_r2(depth_mm, force_kN, from_mm: float = 1.0, to_mm: float = 8.0) -> float | None:
@@ -268,7 +262,7 @@ def _row(task: dict, record: dict | None, lab=None, window_mm: float = 0.5) -> d
                forming_wall_s=r["forming"]["wall_time_s"], penetration_wall_s=r["penetration"]["wall_time_s"],
                error=cbr.get("error"))
     if lab is not None:
-        from taichi_cbr.studies.calibration import curve_error
+        from taichi_cbr.studies.lab_curve import curve_error
 
         err = curve_error(lab, np.asarray(r["depth_mm"]), np.asarray(r["force_kN"]), window_mm)
         row.update(max_error_percent=err.max_percent, mean_error_percent=err.mean_percent,
@@ -298,16 +292,17 @@ def _default_progress(message: str) -> None:
 
 def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, window_mm: float = 0.5,
               progress: Callable[[str], None] | bool | None = True, task_fn: Callable = sweep_task,
-              specimens_dir=None) -> SweepResult:
+              store_dir=None) -> SweepResult:
     """Run every task not already finished in ``out_dir/tasks`` and write ``out_dir/sweep.csv``.
 
     ``executor``: an :class:`~taichi_cbr.studies.executor.Executor` (default: a local process pool,
-    closed at the end). ``recording``: a :class:`~taichi_cbr.studies.calibration.LabCurve` (or a
+    closed at the end). ``recording``: a :class:`~taichi_cbr.studies.lab_curve.LabCurve` (or a
     recording path / list of paths) to rank the results by their error against it (columns
     max/mean/bias error; progress shows the best so far). ``progress``: True (lines on stderr),
-    False, or a callable taking one line. ``task_fn``: the function run per task (tests).
-    ``specimens_dir``: where the shared specimens of ``form_with`` tasks are kept (default
-    ``out_dir/specimens``; sweeps that share it share their specimens).
+    False, or a callable taking one line. ``task_fn``: the function run per task instead of the
+    store's simulation (tests; ``form_with`` tasks always go through the store).
+    ``store_dir``: the run store (default ``out_dir/store``; studies that share it share their
+    specimens and simulations).
     A task that raises is recorded as failed (and rerun next time); an interruption
     (KeyboardInterrupt, a killed process) leaves the finished task files in place.
     """
@@ -319,7 +314,7 @@ def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, wind
     say = _default_progress if progress is True else (progress or (lambda _m: None))
     lab = None
     if recording is not None:
-        from taichi_cbr.studies.calibration import LabCurve, load_lab_curve
+        from taichi_cbr.studies.lab_curve import LabCurve, load_lab_curve
 
         lab = recording if isinstance(recording, LabCurve) else load_lab_curve(recording)
     keys = [task_key(t) for t in tasks]
@@ -355,37 +350,47 @@ def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, wind
     if pending:
         own = executor is None
         executor = executor or get_executor()
+        done = from_disk
+
+        def finished(key, task, result, found):  # write the task's file as it ends
+            nonlocal executed, failed, done, from_disk
+            if isinstance(result, BaseException):
+                rec = {"task": task, "key": key, "status": "failed", "error": f"{type(result).__name__}: {result}",
+                       "package_version": __version__}
+                failed += 1
+            else:
+                rec = {"task": task, "key": key, "status": "ok", "result": result, "package_version": __version__}
+            write_json_atomic(out / "tasks" / f"{key}.json", rec)
+            records[key] = rec
+            if found:
+                from_disk += 1
+            else:
+                executed += 1
+            done += 1
+            consider(task, rec)
+            report(done)
+
         try:
             say(f"sweep: {len(pending)} of {total} tasks to run on {executor.describe()}")
-            specimens = _form_shared_specimens([t for _k, t in pending], Path(specimens_dir or out / "specimens"),
-                                               executor, say)
-            futures = {}
-            for key, task in pending:
-                forming = forming_task_of(task)
-                if forming is None:
-                    futures[executor.submit(task_fn, task)] = (key, task)
-                elif isinstance(specimens[task_key(forming)], str):  # its forming failed
-                    futures[executor.submit(_failed, specimens[task_key(forming)])] = (key, task)
-                else:
-                    futures[executor.submit(shared_specimen_task, task, specimens[task_key(forming)])] = (key, task)
+            store = RunStore(store_dir if store_dir is not None else out / "store", executor, say, "sweep")
+            in_store = [(k, t) for k, t in pending if task_fn is sweep_task or forming_task_of(t) is not None]
+            own_fn = [(k, t) for k, t in pending if (k, t) not in in_store]
+            futures = {executor.submit(task_fn, task): (key, task) for key, task in own_fn}
+            shared = {run.forming.key: run.forming for run in (store_run(t) for _k, t in in_store) if not run.in_one_task}
+            if shared:
+                on_disk = sum(1 for f in shared.values() if store.has_specimen(f))
+                say(f"sweep: {len(shared)} shared specimens ({on_disk} on disk, {len(shared) - on_disk} to form)")
             report(from_disk)
-            done = from_disk
+            if in_store:
+                store.run([(_describe(t), store_run(t)) for _k, t in in_store],
+                          done=lambda i, result, found: finished(*in_store[i], result, found))
             for fut in executor.as_completed(list(futures)):
                 key, task = futures[fut]
                 try:
                     result = fut.result()
-                    rec = {"task": task, "key": key, "status": "ok", "result": result,
-                           "package_version": __version__}
                 except Exception as exc:  # the task failed: record it, go on with the others
-                    rec = {"task": task, "key": key, "status": "failed", "error": f"{type(exc).__name__}: {exc}",
-                           "package_version": __version__}
-                    failed += 1
-                write_json_atomic(out / "tasks" / f"{key}.json", rec)
-                records[key] = rec
-                executed += 1
-                done += 1
-                consider(task, rec)
-                report(done)
+                    result = exc
+                finished(key, task, result, False)
         finally:
             if own:
                 executor.close()
@@ -396,42 +401,15 @@ def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, wind
                        [records.get(k) for k in keys])
 
 
-def _failed(message: str):
-    raise RuntimeError(message)
-
-
-def _form_shared_specimens(tasks: list[dict], folder: Path, executor, say) -> dict:
-    """Form (or read from ``folder``) every specimen the ``form_with`` tasks share:
-    forming key -> checkpoint bytes, or the error text of a forming that failed."""
-    wanted = {}
-    for task in tasks:
-        forming = forming_task_of(task)
-        if forming is not None:
-            wanted.setdefault(task_key(forming), forming)
-    if not wanted:
-        return {}
-    folder.mkdir(parents=True, exist_ok=True)
-    found = {}
-    for key in wanted:
-        path = folder / f"{key}.npz"
-        if path.exists():
-            found[key] = path.read_bytes()
-    todo = {key: t for key, t in wanted.items() if key not in found}
-    say(f"sweep: {len(wanted)} shared specimens ({len(found)} on disk, {len(todo)} to form)")
-    futures = {executor.submit(form_task, t): key for key, t in todo.items()}
-    for fut in executor.as_completed(list(futures)):
-        key = futures[fut]
-        try:
-            formed = fut.result()
-        except Exception as exc:
-            found[key] = f"forming failed: {type(exc).__name__}: {exc}"
-            say(f"sweep: specimen {_describe(todo[key])}: {found[key]}")
-            continue
-        write_atomically(folder / f"{key}.npz", lambda tmp: Path(tmp).write_bytes(formed["checkpoint"]))
-        found[key] = formed["checkpoint"]
-        say(f"sweep: formed {_describe(todo[key])} in {formed['wall_s']:.0f} s "
-            f"(porosity {formed['forming']['porosity']:.3f})")
-    return found
+def store_run(task: dict) -> Run:
+    """The run store's simulation of a sweep task: formed and penetrated in one task, or, with a
+    ``form_with`` entry, penetrating the shared specimen of its forming task (:func:`forming_task_of`)."""
+    forming = forming_task_of(task)
+    spec, protocol, params, seed, pen, crushing = task_inputs({k: v for k, v in task.items() if k != FORM_WITH})
+    if forming is None:
+        return Run(Forming(spec, protocol, params, seed), params, pen, crushing, in_one_task=True)
+    fspec, fprotocol, fparams, fseed, _pen, _crushing = task_inputs(forming)
+    return Run(Forming(fspec, fprotocol, fparams, fseed), params, pen, crushing, spec, protocol)
 
 
 def _describe(task: dict) -> str:

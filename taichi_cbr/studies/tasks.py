@@ -2,9 +2,8 @@
 run a whole virtual test; and checkpoints as bytes to ship between processes.
 
 Module-level functions of plain arguments that return plain Python data (lists, dicts,
-bytes), so that a local process pool or a Dask cluster can run them. Sweeps
-(:mod:`taichi_cbr.studies.sweep`) and calibration (:mod:`taichi_cbr.studies.calibration`)
-both use them.
+bytes), so that a local process pool or a Dask cluster can run them. The run store
+(:mod:`taichi_cbr.studies.run_store`) submits them for every study.
 """
 
 from __future__ import annotations
@@ -62,16 +61,22 @@ def form_specimen_task(spec, preset, params, seed: int) -> dict:
             "wall_s": time.perf_counter() - t0}
 
 
-def _penetrate(sim, spec, protocol, params, mould_radius_m: float, penetration, set_balls: bool,
-               crushing=None) -> dict:
+def put_ball_parameters(sim, spec, params) -> None:
+    """Give every ball of a formed specimen the kn, ks and friction of ``params``: kn per size class
+    of ``spec`` (a stiffness mapping, or Table 3), ks = kn x ``ball_shear_ratio``, the ball friction."""
+    classes = spec.size_classes(stiffness=params.ball_stiffness_N_per_m, friction=params.ball_friction)
+    cls = np.asarray(sim.snapshot()["ball_class"], dtype=int)
+    kn = np.array([c.kn_N_per_m for c in classes])[cls]
+    sim.set_ball_parameters(kn=kn, ks=kn * params.ball_shear_ratio, friction=params.ball_friction)
+
+
+def _penetrate(sim, spec, protocol, params, mould_radius_m: float, penetration, crushing=None) -> dict:
+    """Surcharge and penetration of the formed specimen ``sim``, its balls given ``params`` first
+    (:func:`put_ball_parameters`: a no-op on a specimen just formed with them)."""
     from taichi_cbr.lab.penetration import PenetrationConfig, binned_curve, force_at_depth, run_penetration
 
     t0 = time.perf_counter()
-    if set_balls:
-        classes = spec.size_classes(stiffness=params.ball_stiffness_N_per_m, friction=params.ball_friction)
-        cls = np.asarray(sim.snapshot()["ball_class"], dtype=int)
-        kn = np.array([c.kn_N_per_m for c in classes])[cls]
-        sim.set_ball_parameters(kn=kn, ks=kn * params.ball_shear_ratio, friction=params.ball_friction)
+    put_ball_parameters(sim, spec, params)
     cfg = replace(penetration or PenetrationConfig(), scale=protocol.diameter_scale)
     wall = dict(kn=params.wall_stiffness_N_per_m, ks=params.wall_stiffness_N_per_m, friction=params.wall_friction)
     pen = run_penetration(sim, cfg, mould_radius_m=mould_radius_m, wall_params=wall, progress=False,
@@ -101,7 +106,7 @@ def penetrate_task(checkpoint: bytes, spec, preset, params, penetration=None, cr
     snap, meta = checkpoint_from_bytes(checkpoint)
     protocol = _protocol(preset)
     sim = Simulation.from_snapshot(snap, protocol.engine_config(params), facet_capacity=len(snap["facet_body"]) + 600)
-    out = _penetrate(sim, spec, protocol, params, meta["forming"]["mould_radius_m"], penetration, True, crushing)
+    out = _penetrate(sim, spec, protocol, params, meta["forming"]["mould_radius_m"], penetration, crushing)
     out["forming"] = {k: meta["forming"][k] for k in ("n_balls", "porosity", "coordination_number", "wall_time_s")}
     return out
 
@@ -113,7 +118,7 @@ def virtual_test_task(spec, preset, params, seed: int, penetration=None, crushin
 
     protocol = _protocol(preset)
     sim, result = form_specimen(spec, protocol, params, seed, progress=False)
-    out = _penetrate(sim, spec, protocol, params, result.mould_radius_m, penetration, False, crushing)
+    out = _penetrate(sim, spec, protocol, params, result.mould_radius_m, penetration, crushing)
     out["forming"] = {"n_balls": result.n_balls, "porosity": result.porosity,
                       "coordination_number": result.coordination_number, "wall_time_s": result.wall_time_s}
     return out
