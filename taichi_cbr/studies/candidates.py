@@ -27,6 +27,8 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
+import numpy as np
+
 __all__ = ["Candidate", "BaseSetup", "RunSetup", "CANDIDATES", "candidate_table", "get_candidates"]
 
 
@@ -63,7 +65,10 @@ class Candidate:
     scale; stage: "penetration", "forming" or "post-processing"; signature: feature -> +1/-1
     (how the recording differs from the baseline when the effect is there); two_sided: the effect
     may act either way from the baseline; free_scale: a common force factor is fitted too;
-    grid: the simulated values (None: from ``grid_for``); fitting: how it is fitted, in words.
+    grid: the simulated values (None: from ``grid_for``); fitting: how it is fitted, in words;
+    setup: the RunSetup of a simulated candidate at a value; transforms_for: the grid of a
+    post-processing candidate, a function of the baseline's seed curves ``[(depth_mm, force_kN)]``
+    that returns ``[(values dict, transform)]`` (a :mod:`taichi_cbr.lab.transforms` transform).
     """
 
     name: str
@@ -83,6 +88,7 @@ class Candidate:
     grid_for: Callable | None = field(default=None, repr=False, compare=False)
     extra_parameters: tuple = ()
     fitted_as: str | None = None  # the key of the fitted value in the results (default: parameter)
+    transforms_for: Callable | None = field(default=None, repr=False, compare=False)
 
     @property
     def fitted_name(self) -> str:
@@ -100,6 +106,8 @@ class Candidate:
                 raise ValueError(f"{self.name}: signature direction of {name} must be +1 or -1, got {d!r}")
         if self.stage != "post-processing" and self.setup is None:
             raise ValueError(f"{self.name}: a simulated candidate needs a setup")
+        if self.stage == "post-processing" and self.transforms_for is None:
+            raise ValueError(f"{self.name}: a post-processing candidate needs transforms_for")
 
     @property
     def k(self) -> int:
@@ -209,6 +217,20 @@ def _speed_grid(base):
     return tuple(sorted({min(3 * v0, 0.5), min(10 * v0, 0.5)}))
 
 
+def _seating_grid(curves) -> list:
+    from taichi_cbr.lab.transforms import Seating
+
+    return [({"shift_mm": float(s), "toe_mm": float(t)}, Seating(float(s), float(t)))
+            for s in np.round(np.arange(0.0, 2.0001, 0.1), 3) for t in (0.0, 0.5, 1.0, 2.0)]
+
+
+def _frame_compliance_grid(curves) -> list:
+    from taichi_cbr.lab.transforms import FrameCompliance
+
+    fmax = max(float(np.max([np.max(f) for _, f in curves])), 1e-9)
+    return [({"compliance_mm_per_kN": float(v)}, FrameCompliance(float(v))) for v in np.linspace(0.0, 2.0 / fmax, 41)]
+
+
 CANDIDATES: tuple[Candidate, ...] = (
     Candidate("ball_stiffness", "ball stiffness (re-fit)", "ball_stiffness_N_per_m (x factor on the baseline's "
               "per-class values)", "-", 0.1, 10.0, True, "penetration",
@@ -249,11 +271,13 @@ CANDIDATES: tuple[Candidate, ...] = (
     Candidate("seating", "seating offset", "shift_mm", "mm", 0.0, 2.0, False, "post-processing",
               {"zero_offset_mm": 1, "initial_curvature": 1}, False, True,
               "lab.transforms.Seating(shift_mm 0-2 mm, toe_mm 0-2 mm) applied to the baseline's seed curves "
-              "+ force factor; grid search; no simulation", extra_parameters=("toe_mm",)),
+              "+ force factor; grid search; no simulation", extra_parameters=("toe_mm",),
+              transforms_for=_seating_grid),
     Candidate("frame_compliance", "frame compliance", "compliance_mm_per_kN", "mm/kN", 0.0, 1.0, False,
               "post-processing", {"zero_offset_mm": 1, "initial_slope_kN_per_mm": -1, "late_curvature": -1}, False,
               True, "lab.transforms.FrameCompliance(C) applied to the baseline's seed curves, C from 0 to "
-                    "2 mm / (the baseline's largest force), + force factor; grid search; no simulation"),
+                    "2 mm / (the baseline's largest force), + force factor; grid search; no simulation",
+              transforms_for=_frame_compliance_grid),
 )
 
 

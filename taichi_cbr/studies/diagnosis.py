@@ -281,18 +281,8 @@ def _transform_model(model: _Model, transform, at_mm, window_mm) -> np.ndarray:
 
 def _post_grid(c: Candidate, base_model: _Model, at_mm, window_mm) -> list:
     """The transformed seed curves of a post-processing candidate at every grid point:
-    ``[(values, per_seed (S, n), transform dict)]``."""
-    from taichi_cbr.lab.transforms import FrameCompliance, Seating
-
-    if c.name == "seating":
-        grid = [({"shift_mm": float(s), "toe_mm": float(t)}, Seating(float(s), float(t)))
-                for s in np.round(np.arange(0.0, 2.0001, 0.1), 3) for t in (0.0, 0.5, 1.0, 2.0)]
-    elif c.name == "frame_compliance":
-        fmax = max(float(np.max([np.max(f) for _, f in base_model.curves])), 1e-9)
-        grid = [({"compliance_mm_per_kN": float(v)}, FrameCompliance(float(v)))
-                for v in np.linspace(0.0, 2.0 / fmax, 41)]
-    else:  # pragma: no cover - the table holds only these two
-        raise DiagnosisError(f"no post-processing fit for {c.name}")
+    ``[(values, per_seed (S, n), transform dict)]`` (the grid is the candidate's ``transforms_for``)."""
+    grid = c.transforms_for(base_model.curves)
     return [(values, _transform_model(base_model, tr, at_mm, window_mm), tr.to_dict()) for values, tr in grid]
 
 
