@@ -14,6 +14,7 @@ import pytest
 from taichi_cbr import __version__
 from taichi_cbr.studies import report
 from taichi_cbr.studies.calibration import calibrate, validate
+from taichi_cbr.studies.diagnosis_report import DiagnosisRecordError, write_diagnosis_json
 from taichi_cbr.lab.cbr import compute_cbr
 from taichi_cbr.cli import main
 from taichi_cbr.studies.executor import SerialExecutor, TaskFuture, _LazyFuture
@@ -331,7 +332,8 @@ def test_a_diagnosis_writes_its_data_and_a_page_that_report_rebuilds(tmp_path, c
             "tables": [{"caption": "Force during the hold", "columns": ["t (ms)", "F (kN)"], "rows": [[0, 0.104],
                                                                                                       [10, 0.042]]}],
             "figures": [{"file": "creep.png", "caption": "force during the hold"}], "parameters": {"hold_ms": 10}}
-    path = report.write_diagnosis_report(tmp_path, data)
+    write_diagnosis_json(tmp_path, data)  # the diagnosis writes its file, the page is built from it
+    path = report.write_report(tmp_path)
     stored = json.loads((tmp_path / "diagnosis.json").read_text())
     assert stored["package_version"] == __version__ and stored["findings"] == data["findings"]
     (tmp_path / "report.html").unlink()
@@ -342,10 +344,13 @@ def test_a_diagnosis_writes_its_data_and_a_page_that_report_rebuilds(tmp_path, c
     assert page.table("Force during the hold")[2] == ["10", "0.042"]
     assert "the force falls by 59 %" in page.text and "one seed only" in page.text
     assert page.row("hold_ms")[1] == "10"
+    with pytest.raises(DiagnosisRecordError, match="field 'findings' must be a list"):
+        write_diagnosis_json(tmp_path, {"title": "t", "findings": "no list"})
+    with pytest.raises(DiagnosisRecordError, match="missing field 'title'"):
+        write_diagnosis_json(tmp_path, {})
+    (tmp_path / "diagnosis.json").write_text(json.dumps({"title": "t", "findings": "no list"}))
     with pytest.raises(report.ReportError, match="field 'findings' must be a list"):
-        report.write_diagnosis_report(tmp_path, {"title": "t", "findings": "no list"})
-    with pytest.raises(report.ReportError, match="missing field 'title'"):
-        report.write_diagnosis_report(tmp_path, {})
+        report.write_report(tmp_path)
 
 
 # --------------------------------------------------------------------------- bad input

@@ -62,7 +62,8 @@ def test_runs_are_files_read_back_and_every_step_is_in_the_ledger(tmp_path, monk
     jobs = [("a", Run(a_forming(seed=s), MicroParameters(), PEN)) for s in (1, 2)]
     res = RunStore(tmp_path, SerialExecutor(), quiet, "test").run(jobs, longest_first=False)
     assert [r["force_kN"][-1] for r in res] == [1.0, 2.0]
-    assert sorted(p.name for p in (tmp_path / "specimens").iterdir()) == sorted(f"{r.forming.key}.npz" for _l, r in jobs)
+    specimens = sorted(p.name for p in (tmp_path / "specimens").iterdir())
+    assert specimens == sorted(f"{r.forming.key}.npz" for _l, r in jobs)
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == sorted(f"{r.key}.json" for _l, r in jobs)
     again = RunStore(tmp_path, SerialExecutor(), quiet, "test")
     assert again.run(jobs, longest_first=False) == res
@@ -74,7 +75,9 @@ def test_runs_are_files_read_back_and_every_step_is_in_the_ledger(tmp_path, monk
     from taichi_cbr import __version__
 
     assert all(e["study"] == "test" and e["label"] == "a" and e["failure"] is None
-               and e["package_version"] == __version__ for e in ledger)
+               and e["package_version"] == __version__ and "CPU" in e["made_with"] for e in ledger)
+    run = json.loads(next((tmp_path / "runs").iterdir()).read_text())
+    assert run["inputs"]["results_version"] == RESULTS_VERSION and "CPU" in run["made_with"]
     # every file whole: no temporary file left beside them
     assert not [p for p in tmp_path.rglob("*") if p.name.startswith(".") or p.suffix == ".tmp"]
 

@@ -844,7 +844,7 @@ def validate(recording, spec, params, *, preset="fast", seeds: Sequence[int] = (
 
     Tolerance default: the paper's for its gradations (one 5 %, two 15 %, three 10 %), else 5 %.
     Returns (and writes to ``out_dir/validation.json``) the error, the tolerance and the verdict
-    ``within_tolerance``.
+    ``within_tolerance``. store_dir: the run store (default ``out_dir/store``, as :func:`calibrate`).
     """
     from taichi_cbr.studies.executor import get_executor
     from taichi_cbr.lab.specimen import get_protocol

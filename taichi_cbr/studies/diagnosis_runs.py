@@ -52,11 +52,6 @@ class Runs:
         return Run(self.forming(setup, seed), setup.params, setup.penetration, setup.crushing, setup.spec,
                    setup.protocol)
 
-    def keys(self, setup: RunSetup, seed: int) -> tuple[str, str]:
-        """(forming key, run key) of ``setup`` on ``seed``."""
-        run = self.as_run(setup, seed)
-        return run.forming.key, run.key
-
     def form(self, label: str, setup: RunSetup, seeds) -> dict:
         """The specimens of ``setup`` on ``seeds`` formed (or read from disk), not penetrated; returns
         ``{seed: the forming record (FormingResult.to_dict) or Exception}``."""
@@ -64,8 +59,8 @@ class Runs:
 
         formings = {int(seed): self.forming(setup, seed) for seed in seeds}
         got = self.store.form((label, f) for f in formings.values())
-        return {seed: got[f.key] if isinstance(got[f.key], Exception) else checkpoint_from_bytes(got[f.key])[1]["forming"]
-                for seed, f in formings.items()}
+        return {seed: got[f.key] if isinstance(got[f.key], Exception)
+                else checkpoint_from_bytes(got[f.key])[1]["forming"] for seed, f in formings.items()}
 
     def run(self, jobs: list[tuple[str, RunSetup, int]]) -> dict:
         """Run ``[(label, setup, seed), ...]``; returns ``{(label, seed): result or Exception}``."""

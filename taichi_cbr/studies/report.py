@@ -11,8 +11,9 @@
   seeds' curves, from the simulation files of the run store the result names), the trials and
   the settings;
 * ``sweep.csv`` (``sweep``): the table and the curves of the task files (``tasks/``) overlaid;
-* ``diagnosis.json`` (``diagnose``, :func:`taichi_cbr.studies.diagnosis_report.write_diagnosis_json`):
-  its summary, findings, tables, figures and parameters.
+* ``diagnosis.json`` (``diagnose``, or any study that writes its record with
+  :func:`taichi_cbr.studies.diagnosis_report.write_diagnosis_json`): its summary, findings,
+  tables, figures and parameters.
 
 Each command writes its own result file; the page only reads them (``taichi-cbr`` writes it
 after every command that has an ``--out`` folder).
@@ -40,7 +41,7 @@ import numpy as np
 from taichi_cbr import __version__
 from taichi_cbr.io.files import write_atomically
 
-__all__ = ["MAX_EMBED_BYTES", "REPORT_NAME", "ReportError", "write_report", "write_diagnosis_report",
+__all__ = ["MAX_EMBED_BYTES", "REPORT_NAME", "ReportError", "write_report",
            "build_report"]
 
 REPORT_NAME = "report.html"
@@ -833,19 +834,6 @@ def _sweep_page(folder: Path) -> dict:
 
 # ----------------------------------------------------------------------------- diagnosis
 from taichi_cbr.studies.diagnosis_report import DIAGNOSIS_NAME  # noqa: E402
-
-
-def write_diagnosis_report(out_dir, data: dict) -> Path:
-    """Write ``diagnosis.json`` (:func:`taichi_cbr.studies.diagnosis_report.write_diagnosis_json`, which
-    says what ``data`` holds) and ``report.html`` for a diagnosis into ``out_dir``; returns the path of
-    the page. A field of the wrong type raises :class:`ReportError` naming it."""
-    from taichi_cbr.studies.diagnosis_report import DiagnosisRecordError, write_diagnosis_json
-
-    try:
-        write_diagnosis_json(out_dir, data)
-    except DiagnosisRecordError as exc:
-        raise ReportError(str(exc)) from None
-    return write_report(out_dir)
 
 
 def _diagnosis_page(folder: Path) -> dict:

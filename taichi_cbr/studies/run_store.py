@@ -18,7 +18,11 @@ The folder::
     runs/<key>.json              a simulation's result (curve, forces, CBR, times), its inputs
     ledger.jsonl                 one line per forming and simulation asked for: study, label,
                                  kind (run / forming), key, read from disk or not, worker
-                                 seconds, the failure if any, package version, time
+                                 seconds, the failure if any, package version, time, and
+                                 ``made_with`` (package and dependency versions, CPU level)
+
+``made_with`` (:func:`taichi_cbr.io.provenance.provenance_line`) is that of the process that runs
+the study and writes the store; on a Dask cluster a worker's may differ.
 
 Every file is written to a temporary name and renamed into place (:func:`taichi_cbr.io.files.write_json`,
 :func:`~taichi_cbr.io.files.write_atomically`), so a killed study leaves whole files only; the
@@ -45,6 +49,7 @@ from typing import Callable
 
 from taichi_cbr import __version__
 from taichi_cbr.io.files import json_default
+from taichi_cbr.io.provenance import provenance_line
 
 __all__ = ["RESULTS_VERSION", "DETERMINISTIC_FORMING_FAILURES", "Forming", "Run", "RunStore", "input_key",
            "params_record", "spec_record"]
@@ -186,7 +191,7 @@ class RunStore:
               failure: str | None = None) -> None:
         entry = {"study": self.study, "label": label, "kind": kind, "key": key, "from_disk": bool(from_disk),
                  "worker_s": float(worker_s), "failure": failure, "package_version": __version__,
-                 "time": _dt.datetime.now().isoformat(timespec="seconds")}
+                 "made_with": provenance_line(), "time": _dt.datetime.now().isoformat(timespec="seconds")}
         self.ledger.append(entry)
         if self.folder is not None:
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -259,7 +264,8 @@ class RunStore:
         path = self._path("specimens", forming.key, "failed.json")
         if path is not None and type(exc).__name__ in DETERMINISTIC_FORMING_FAILURES:
             write_json(path, {"label": label, "seed": forming.seed, "error": type(exc).__name__, "message": str(exc),
-                              "inputs": forming.inputs(), "package_version": __version__})
+                              "inputs": forming.inputs(), "package_version": __version__,
+                              "made_with": provenance_line()})
 
     def _to_form(self, jobs, failed: dict) -> dict:
         """The formings of ``[(label, Forming), ...]`` neither in memory nor on disk:
@@ -303,7 +309,8 @@ class RunStore:
                 continue
             self._specimens[key] = res["checkpoint"]
             self._note(label, "forming", key, False, float(res.get("wall_s", 0.0)))
-            self.say(f"{self.study}: formed a specimen ({label}, seed {forming.seed}) in {float(res.get('wall_s', 0.0)):.1f} s")
+            self.say(f"{self.study}: formed a specimen ({label}, seed {forming.seed}) in "
+                     f"{float(res.get('wall_s', 0.0)):.1f} s")
             path = self._path("specimens", key, "npz")
             if path is not None:
                 write_atomically(path, lambda tmp, data=res["checkpoint"]: Path(tmp).write_bytes(data))
@@ -412,9 +419,11 @@ class RunStore:
             path = self.run_path(r)
             if path is not None:
                 write_json(path, {"label": label, "seed": r.seed, "params": params_record(r.params),
-                                  "inputs": r.inputs(), "package_version": __version__, "result": res})
+                                  "inputs": r.inputs(), "package_version": __version__,
+                                  "made_with": provenance_line(), "result": res})
             counts = self.counts
-            self.say(f"{self.study}: run {n_done}/{n_total} {label} seed {r.seed}: {float(res.get('wall_s', 0.0)):.1f} s "
+            wall = float(res.get("wall_s", 0.0))
+            self.say(f"{self.study}: run {n_done}/{n_total} {label} seed {r.seed}: {wall:.1f} s "
                      f"({counts['simulations_run']} run, {counts['simulations_from_disk']} from disk)")
             finish(i, res)
         return out

@@ -376,13 +376,14 @@ def run_sweep(tasks: list[dict], out_dir, executor=None, *, recording=None, wind
             in_store = [(k, t) for k, t in pending if task_fn is sweep_task or forming_task_of(t) is not None]
             own_fn = [(k, t) for k, t in pending if (k, t) not in in_store]
             futures = {executor.submit(task_fn, task): (key, task) for key, task in own_fn}
-            shared = {run.forming.key: run.forming for run in (store_run(t) for _k, t in in_store) if not run.in_one_task}
+            runs = [store_run(t) for _k, t in in_store]
+            shared = {run.forming.key: run.forming for run in runs if not run.in_one_task}
             if shared:
                 on_disk = sum(1 for f in shared.values() if store.has_specimen(f))
                 say(f"sweep: {len(shared)} shared specimens ({on_disk} on disk, {len(shared) - on_disk} to form)")
             report(from_disk)
             if in_store:
-                store.run([(_describe(t), store_run(t)) for _k, t in in_store],
+                store.run([(_describe(t), run) for (_k, t), run in zip(in_store, runs)],
                           done=lambda i, result, found: finished(*in_store[i], result, found))
             for fut in executor.as_completed(list(futures)):
                 key, task = futures[fut]
