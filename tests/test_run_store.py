@@ -154,3 +154,11 @@ def test_a_specimen_formed_by_a_sweep_is_found_by_a_diagnosis_and_a_calibration(
     assert runner.counts["simulations_run"] == 1 and len(list((store / "specimens").glob("*.npz"))) == 1
     studies = {json.loads(line)["study"] for line in (store / "ledger.jsonl").read_text().splitlines()}
     assert studies == {"sweep", "diagnose", "calibrate"}
+
+
+def test_bad_inputs_name_the_field():
+    with pytest.raises(ValueError, match="Forming: seed must be an integer, got 1.5"):
+        a_forming(seed=1.5)
+    with pytest.raises(ValueError, match="Run: forming must be a Forming"):
+        Run("specimen", MicroParameters(), PEN)
+    assert a_forming(seed=np.int64(3)).seed == 3 and type(a_forming(seed=np.int64(3)).seed) is int

@@ -98,6 +98,15 @@ class Forming:
     params: object
     seed: int
 
+    def __post_init__(self):
+        try:
+            seed = int(self.seed)
+        except (TypeError, ValueError):
+            seed = None
+        if seed is None or seed != self.seed:
+            raise ValueError(f"Forming: seed must be an integer, got {self.seed!r}")
+        object.__setattr__(self, "seed", seed)
+
     def inputs(self) -> dict:
         return {"spec": spec_record(self.spec), "protocol": asdict(self.protocol), "params": params_record(self.params),
                 "seed": int(self.seed), "results_version": RESULTS_VERSION}
@@ -125,6 +134,10 @@ class Run:
     in_one_task: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.forming, Forming):
+            raise ValueError(f"Run: forming must be a Forming, got {type(self.forming).__name__}")
+        if self.penetration is None:
+            raise ValueError("Run: penetration must be a PenetrationConfig, got None")
         if self.spec is None:
             object.__setattr__(self, "spec", self.forming.spec)
         if self.protocol is None:
