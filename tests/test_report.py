@@ -14,7 +14,8 @@ import pytest
 from taichi_cbr import __version__
 from taichi_cbr.studies import report
 from taichi_cbr.studies.calibration import calibrate, validate
-from taichi_cbr.studies.diagnosis_report import DiagnosisRecordError, write_diagnosis_json
+from taichi_cbr.studies.diagnosis_report import write_diagnosis_json
+from taichi_cbr.studies.study_record import RecordError, write_record
 from taichi_cbr.lab.cbr import compute_cbr
 from taichi_cbr.cli import main
 from taichi_cbr.studies.executor import SerialExecutor, TaskFuture, _LazyFuture
@@ -344,9 +345,9 @@ def test_a_diagnosis_writes_its_data_and_a_page_that_report_rebuilds(tmp_path, c
     assert page.table("Force during the hold")[2] == ["10", "0.042"]
     assert "the force falls by 59 %" in page.text and "one seed only" in page.text
     assert page.row("hold_ms")[1] == "10"
-    with pytest.raises(DiagnosisRecordError, match="field 'findings' must be a list"):
+    with pytest.raises(RecordError, match="field 'findings' must be a list"):
         write_diagnosis_json(tmp_path, {"title": "t", "findings": "no list"})
-    with pytest.raises(DiagnosisRecordError, match="missing field 'title'"):
+    with pytest.raises(RecordError, match="missing field 'title'"):
         write_diagnosis_json(tmp_path, {})
     (tmp_path / "diagnosis.json").write_text(json.dumps({"title": "t", "findings": "no list"}))
     with pytest.raises(report.ReportError, match="field 'findings' must be a list"):
@@ -442,3 +443,19 @@ def test_headless_chromium_screenshot_of_the_report_is_not_blank(tiny_run, tmp_p
     assert gray.std() > 20  # text, tables and figures; a blank page has none
     # the figures are in it: many colours, not only the text's greys
     assert len(np.unique(image.reshape(-1, 3)[::7], axis=0)) > 500
+
+
+def test_any_study_record_gets_a_page_without_a_page_of_its_own(tmp_path):
+    """A new study writes its result with study_record.write_record; the report shows it as it shows a diagnosis."""
+    path = write_record(tmp_path, "creep_study.json", {
+        "title": "Creep of gradation one", "summary": {"specimens": 2}, "findings": ["the force relaxes by 12 %"],
+        "tables": [{"caption": "Hold", "columns": ["t (ms)", "F (kN)"], "rows": [[0, 0.1], [10, 0.088]]}],
+        "parameters": {"hold_ms": 10}})
+    stored = json.loads(path.read_text())
+    assert stored["format"] == "taichi_cbr.study-record/1" and stored["package_version"] == __version__
+    assert "cpu" in stored["made_with"]
+    assert main(["report", str(tmp_path)]) == 0
+    page = read_page(tmp_path)
+    assert "script" not in page.tags and not page.images  # no figure given: none shown
+    assert "Creep of gradation one" in page.text and "the force relaxes by 12 %" in page.text
+    assert page.table("Hold")[2] == ["10", "0.088"] and page.row("hold_ms")[1] == "10"

@@ -6,7 +6,6 @@ The diagnosis writes its own result file (:func:`write_diagnosis_json`); the rep
 
 from __future__ import annotations
 
-import datetime as _dt
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -16,69 +15,21 @@ import numpy as np
 from taichi_cbr import __version__
 from taichi_cbr.io.provenance import provenance
 from taichi_cbr.studies import signatures as sig
-from taichi_cbr.studies.errors import StudyError
+from taichi_cbr.studies.study_record import write_record
 from taichi_cbr.studies.lab_curve import LabCurve
 from taichi_cbr.studies.run_store import params_record as _params_dict
 from taichi_cbr.studies.run_store import spec_record as _spec_dict
 
-__all__ = ["DIAGNOSIS_NAME", "DIAGNOSIS_FORMAT", "DiagnosisRecordError", "check_diagnosis_record", "write_diagnosis_json",
-           "fmt_fitted", "diagnosis_record", "plot_diagnosis", "summary_lines"]
+__all__ = ["DIAGNOSIS_NAME", "DIAGNOSIS_FORMAT", "write_diagnosis_json", "fmt_fitted", "diagnosis_record", "plot_diagnosis", "summary_lines"]
 
 DIAGNOSIS_NAME = "diagnosis.json"
 DIAGNOSIS_FORMAT = "taichi_cbr.diagnosis-result/1"
 
 
-class DiagnosisRecordError(StudyError):
-    """A diagnosis record (diagnosis.json) with a missing field or a field of the wrong type."""
-
-
-def check_diagnosis_record(d: dict, where) -> None:
-    """Raise :class:`DiagnosisRecordError` naming the field of ``d`` that is missing or of the wrong type."""
-    kinds = {"title": str, "subject": dict, "summary": dict, "findings": list, "warnings": list, "tables": list,
-             "figures": list, "parameters": dict}
-    if not isinstance(d, dict):
-        raise DiagnosisRecordError(f"{where}: expected a dict")
-    if "title" not in d:
-        raise DiagnosisRecordError(f"{where}: missing field 'title'")
-    for name, kind in kinds.items():
-        if name in d and not isinstance(d[name], kind):
-            raise DiagnosisRecordError(f"{where}: field {name!r} must be a {kind.__name__}, got {type(d[name]).__name__}")
-    for k, t in enumerate(d.get("tables", [])):
-        if not isinstance(t, dict) or not isinstance(t.get("columns"), list) or not isinstance(t.get("rows"), list):
-            raise DiagnosisRecordError(f"{where}: field 'tables[{k}]' must have a list 'columns' and a list 'rows'")
-    for k, f in enumerate(d.get("figures", [])):
-        if not isinstance(f, dict) or not isinstance(f.get("file"), str):
-            raise DiagnosisRecordError(f"{where}: field 'figures[{k}]' must have a 'file' (a file name in the folder)")
-
-
 def write_diagnosis_json(out_dir, data: dict) -> Path:
-    """Write ``out_dir/diagnosis.json`` (atomically) and return its path.
-
-    ``data`` (plain JSON values; only ``title`` is required)::
-
-        {"title": "Why does gradation one creep?",          # page title
-         "subject": {"run": "runs/g1", "specimen": "gradation-one"},  # what was diagnosed
-         "summary": {"static fraction": 0.41, ...},         # key figures, label -> value
-         "findings": ["the force falls by 59 % when ...", ...],  # conclusions, in order
-         "warnings": ["one seed only", ...],
-         "tables": [{"caption": "...", "columns": [...], "rows": [[...], ...]}],
-         "figures": [{"file": "creep.png", "caption": "..."}],  # PNG/GIF files in out_dir
-         "parameters": {...}}                               # every input of the diagnosis
-
-    The format, the package version and the date are added; ``taichi-cbr report out_dir`` builds
-    the page from it. A field of the wrong type raises :class:`DiagnosisRecordError` naming it.
-    """
-    from taichi_cbr.io.files import write_json
-
-    out = Path(out_dir)
-    if not isinstance(data, dict):
-        raise DiagnosisRecordError("diagnosis data: expected a dict")
-    record = {"format": "taichi_cbr.diagnosis/1", "package_version": __version__,
-              "date": _dt.datetime.now().isoformat(timespec="seconds"), **data}
-    check_diagnosis_record(record, "diagnosis data")
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / DIAGNOSIS_NAME, record, indent=2)
-    return out / DIAGNOSIS_NAME
+    """Write ``out_dir/diagnosis.json``, the diagnosis' study record (:func:`taichi_cbr.studies.study_record.write_record`:
+    what ``data`` holds; a field of the wrong type raises its RecordError), and return its path."""
+    return write_record(out_dir, DIAGNOSIS_NAME, data, "taichi_cbr.diagnosis/1")
 
 
 def fmt_fitted(c, fitted: dict) -> str:

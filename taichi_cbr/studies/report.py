@@ -11,9 +11,9 @@
   seeds' curves, from the simulation files of the run store the result names), the trials and
   the settings;
 * ``sweep.csv`` (``sweep``): the table and the curves of the task files (``tasks/``) overlaid;
-* ``diagnosis.json`` (``diagnose``, or any study that writes its record with
-  :func:`taichi_cbr.studies.diagnosis_report.write_diagnosis_json`): its summary, findings,
-  tables, figures and parameters.
+* ``diagnosis.json`` (``diagnose``) or any other study record
+  (:func:`taichi_cbr.studies.study_record.write_record`): its summary, findings, tables, figures
+  and parameters.
 
 Each command writes its own result file; the page only reads them (``taichi-cbr`` writes it
 after every command that has an ``--out`` folder).
@@ -833,17 +833,15 @@ def _sweep_page(folder: Path) -> dict:
 
 
 # ----------------------------------------------------------------------------- diagnosis
-from taichi_cbr.studies.diagnosis_report import DIAGNOSIS_NAME  # noqa: E402
+def _record_page(folder: Path, path: Path | None = None) -> dict:
+    """The page of a study record (:mod:`taichi_cbr.studies.study_record`; default ``diagnosis.json``)."""
+    from taichi_cbr.studies.study_record import RecordError, check_record
 
-
-def _diagnosis_page(folder: Path) -> dict:
-    from taichi_cbr.studies.diagnosis_report import DiagnosisRecordError, check_diagnosis_record
-
-    path = folder / DIAGNOSIS_NAME
+    path = path or folder / "diagnosis.json"
     d = _read_json(path)
     try:
-        check_diagnosis_record(d, path)
-    except DiagnosisRecordError as exc:
+        check_record(d, path)
+    except RecordError as exc:
         raise ReportError(str(exc)) from None
     notices: list[str] = []
     header = _header(d["title"], _text(d.get("subject", {})),
@@ -865,7 +863,7 @@ def _diagnosis_page(folder: Path) -> dict:
 
 
 # ----------------------------------------------------------------------------- the page
-PAGES = {"diagnosis.json": _diagnosis_page, "calibration.json": _calibration_page,
+PAGES = {"diagnosis.json": _record_page, "calibration.json": _calibration_page,
          "validation.json": _validation_page, "sweep.csv": _sweep_page, "result.json": _run_page}
 
 
@@ -877,16 +875,21 @@ def build_report(out_dir) -> str:
     if not folder.is_dir():
         raise ReportError(f"{folder}: no such folder")
     kind = next((name for name in KINDS if (folder / name).is_file()), None)
+    record = None
     if kind is None:
+        from taichi_cbr.studies.study_record import find_record
+
+        record = find_record(folder)
+    if kind is None and record is None:
         if any((folder / name).exists() for name in ("manifest.json", "tasks", "store", "trials", "specimens",
                                                       "forming_layer1.npz")):
             raise ReportError(f"{folder}: the command that writes into it has not finished (no {', '.join(KINDS)}): "
                               "run it again into the same folder to resume; it writes report.html at the end")
         raise ReportError(f"{folder}: no {', '.join(KINDS)} in it: not an output folder of taichi-cbr")
-    page = PAGES[kind](folder)
+    page = PAGES[kind](folder) if kind is not None else _record_page(folder, record)
     env = jinja2.Environment(loader=jinja2.PackageLoader("taichi_cbr", "templates"),
                              autoescape=jinja2.select_autoescape(["html", "j2"]), undefined=jinja2.StrictUndefined)
-    return env.get_template("report.html.j2").render(page=page, source=kind, version=__version__)
+    return env.get_template("report.html.j2").render(page=page, source=kind or record.name, version=__version__)
 
 
 def write_report(out_dir) -> Path:
