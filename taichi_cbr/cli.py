@@ -793,7 +793,7 @@ def _cmd_calibrate(args) -> int:
         print(f"{PROG}: no fit: {exc}\n  outputs in {args.out}/", file=sys.stderr)
         _write_report(args.out)
         return 1
-    except ValueError as exc:  # CalibrationError, RecordingError
+    except ValueError as exc:  # StudyError (CalibrationError, LabCurveError), RecordingError
         raise _CLIError(str(exc)) from None
     finally:
         executor.close()
@@ -947,7 +947,7 @@ def _cmd_diagnose(args) -> int:
     try:
         result = diagnose(args.recording, spec, preset=protocol, params=params, config=config, penetration=pen,
                           executor=executor, out_dir=args.out, store_dir=args.store, progress=not args.quiet)
-    except ValueError as exc:  # DiagnosisError, CalibrationError, RecordingError
+    except ValueError as exc:  # StudyError (DiagnosisError, LabCurveError), RecordingError
         raise _CLIError(str(exc)) from None
     finally:
         executor.close()
