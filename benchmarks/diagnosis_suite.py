@@ -63,8 +63,8 @@ sys.path.insert(0, REPO)
 # planted curve and its twin as one batch and gives each specimen's formed porosity, which the public
 # taichi_cbr.studies.diagnosis.simulated_curves (one setup at a time, curves only) does not
 from taichi_cbr.studies import signatures as _sig  # noqa: E402
-from taichi_cbr.studies.calibration import lab_like_recording as _lab_like_recording  # noqa: E402
-from taichi_cbr.studies.calibration import sample_curve as _sample_curve  # noqa: E402
+from taichi_cbr.studies.lab_curve import lab_like_recording as _lab_like_recording  # noqa: E402
+from taichi_cbr.studies.lab_curve import sample_curve as _sample_curve  # noqa: E402
 from taichi_cbr.studies.diagnosis_runs import Runs as _Runs  # noqa: E402
 
 from taichi_cbr.studies import scoring  # noqa: E402
@@ -498,7 +498,7 @@ def main(argv=None) -> int:
                 res = diagnose(paths, spec, preset=args.preset, penetration=pen, executor=executor,
                                config=DiagnosisConfig(**config, recorded_porosity=key[name]["planted_specimen_porosity"]
                                                       if args.with_porosity else None),
-                               out_dir=os.path.join(out, f"diagnoses{variant}", name), cache_dir=cache,
+                               out_dir=os.path.join(out, f"diagnoses{variant}", name), store_dir=cache,
                                progress=lambda m: None)
             except Exception as exc:  # a diagnosis that fails is a miss, not dropped
                 key[name]["error"] = f"diagnosis failed: {type(exc).__name__}: {exc}"

@@ -1,4 +1,8 @@
-"""diagnosis.json, diagnosis.png and the terminal summary of a diagnosis (:mod:`taichi_cbr.studies.diagnosis`)."""
+"""diagnosis.json, diagnosis.png and the terminal summary of a diagnosis (:mod:`taichi_cbr.studies.diagnosis`).
+
+The diagnosis writes its own result file (:func:`write_diagnosis_json`); the report page
+(:mod:`taichi_cbr.studies.report`) reads it.
+"""
 
 from __future__ import annotations
 
@@ -11,11 +15,21 @@ import numpy as np
 from taichi_cbr import __version__
 from taichi_cbr.io.provenance import provenance
 from taichi_cbr.studies import signatures as sig
-from taichi_cbr.studies.calibration import LabCurve, _params_dict, _spec_dict
+from taichi_cbr.studies.study_record import write_record
+from taichi_cbr.studies.lab_curve import LabCurve
+from taichi_cbr.studies.run_store import params_record as _params_dict
+from taichi_cbr.studies.run_store import spec_record as _spec_dict
 
-__all__ = ["DIAGNOSIS_FORMAT", "fmt_fitted", "diagnosis_record", "plot_diagnosis", "summary_lines"]
+__all__ = ["DIAGNOSIS_NAME", "DIAGNOSIS_FORMAT", "write_diagnosis_json", "fmt_fitted", "diagnosis_record", "plot_diagnosis", "summary_lines"]
 
+DIAGNOSIS_NAME = "diagnosis.json"
 DIAGNOSIS_FORMAT = "taichi_cbr.diagnosis-result/1"
+
+
+def write_diagnosis_json(out_dir, data: dict) -> Path:
+    """Write ``out_dir/diagnosis.json``, the diagnosis' study record (:func:`taichi_cbr.studies.study_record.write_record`:
+    what ``data`` holds; a field of the wrong type raises its RecordError), and return its path."""
+    return write_record(out_dir, DIAGNOSIS_NAME, data, "taichi_cbr.diagnosis/1")
 
 
 def fmt_fitted(c, fitted: dict) -> str:
@@ -31,7 +45,7 @@ def fmt_fitted(c, fitted: dict) -> str:
 
 
 def diagnosis_record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base, located,
-            bands, rows, ranked, scale_row, verdict, message, best, rmse_after, counts, wall, cache) -> dict:
+            bands, rows, ranked, scale_row, verdict, message, best, rmse_after, counts, wall, store) -> dict:
     import taichi
 
     n = int(lab.counted.sum())
@@ -74,7 +88,7 @@ def diagnosis_record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_in
                        "base_params": _params_dict(base.params), "protocol": asdict(protocol),
                        "penetration": asdict(base.penetration),
                        "crushing": None if base.crushing is None else asdict(base.crushing),
-                       "specimen": _spec_dict(spec), "cache_dir": None if cache is None else str(cache)},
+                       "specimen": _spec_dict(spec), "store_dir": None if store is None else str(store)},
         "verdict": verdict, "message": message, "rmse_before_percent": rmse_base, "rmse_after_percent": rmse_after,
         "best": None if best is None else {k: v for k, v in best.items() if k != "model_kN"},
         "seeds": seeds,
