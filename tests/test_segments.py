@@ -238,7 +238,7 @@ def test_the_curve_csv_keeps_its_columns_and_adds_the_segments(cycled, tmp_path)
 
 
 def test_diagnose_says_it_fits_the_monotonic_push_only(tmp_path):
-    from taichi_cbr.studies.calibration import load_lab_curve
+    from taichi_cbr.studies.lab_curve import load_lab_curve
     from taichi_cbr.studies.diagnosis import _segment_notes
 
     path = tmp_path / "lab.csv"

@@ -193,6 +193,15 @@ class PenetrationConfig:
                 raise ValueError(f"{name} must be >= 1")
         check_sequence(self.segments, self.max_depth_mm)
 
+    def key_record(self) -> dict:
+        """The settings as the keys of runs record them (a run folder's configuration, the run
+        store's inputs): every field, without ``segments`` when there are none, so that a run
+        without segments keeps the key it had before segments existed."""
+        d = asdict(self)
+        if not d["segments"]:
+            d.pop("segments")
+        return d
+
     def speed_for_density(self, particle_density_kg_m3: float) -> float:
         """Penetration speed [m/s] for balls of this (possibly mass-scaled) density."""
         if self.speed_m_s is not None:

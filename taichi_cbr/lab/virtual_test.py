@@ -241,7 +241,7 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
                          "replace those of the run that formed it; give another --out")
     config = {"specimen": None if spec is None else asdict(spec), "preset": asdict(protocol),
               "params": params.to_dict(), "params_given": sorted(params_given), "seed": seed,
-              "penetration": _penetration_key(penetration or PenetrationConfig()),
+              "penetration": (penetration or PenetrationConfig()).key_record(),
               "standard": standard, "arch": arch,
               "specimen_file": None if specimen_file is None else {"path": str(specimen_file),
                                                                    "sha256": file_sha256(specimen_file)}}
@@ -425,15 +425,6 @@ def run_virtual_cbr(spec: SpecimenSpec | None, *, preset: str | FormingProtocol 
     result["files"] = files
     write_json(out / "result.json", result, indent=2)
     return VirtualTestOutcome(out, result, depth, force, files)
-
-
-def _penetration_key(penetration: PenetrationConfig) -> dict:
-    """The penetration settings in the run's configuration (its key): without ``segments`` when
-    there are none, so that a run without segments keeps the key it had before they existed."""
-    d = asdict(penetration)
-    if not d["segments"]:
-        d.pop("segments")
-    return d
 
 
 def surcharge_stage_notes(stages: list) -> list[str]:

@@ -146,7 +146,7 @@ class Run:
     def inputs(self) -> dict:
         return {"forming": self.forming.key, "spec": spec_record(self.spec), "protocol": asdict(self.protocol),
                 "params": params_record(self.params),
-                "penetration": asdict(replace(self.penetration, scale=self.protocol.diameter_scale)),
+                "penetration": replace(self.penetration, scale=self.protocol.diameter_scale).key_record(),
                 "crushing": None if self.crushing is None else asdict(self.crushing),
                 "in_one_task": bool(self.in_one_task), "results_version": RESULTS_VERSION}
 
