@@ -523,6 +523,7 @@ def test_team_that_cannot_start_together_changes_nothing():
     notices it before touching the state and reports -1 (the engine then steps on one thread)."""
     import os
 
+    from taichi_cbr.engine.constants import RECORD_SLOTS
     from taichi_cbr.engine.runtime import runtime_info
 
     rng = np.random.default_rng(5)
@@ -534,8 +535,8 @@ def test_team_that_cannot_start_together_changes_nothing():
     before = sim.snapshot()
     threads = runtime_info().threads or os.cpu_count()
     s = sim.s
-    done = s.step_team(sim.lb, sim.n, sim._nf, 0, threads + 1, 100, sim.skin_m, 0.0, 0.0, sim._n_wall, [-1, -1],
-                       np.zeros((1, 2, 5)), 0)
+    done = s.step_team(sim.lb, sim.n, sim._nf, 0, threads + 1, 100, sim.skin_m, 0.0, 0.0, sim._n_wall,
+                       [-1] * RECORD_SLOTS, np.zeros((1, RECORD_SLOTS, 5)), 0)
     assert done == -1
     assert np.array_equal(sim.positions(), before["ball_position"])
     assert np.array_equal(sim.velocities(), before["ball_velocity"])

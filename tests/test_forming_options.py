@@ -180,5 +180,5 @@ def test_forming_contact_model_forms_with_it_and_hands_over_the_runs_model():
     # the base carries the part of the weight the mould wall does not; compaction locks in a radial stress
     assert 0.0 < packing["base_stress_Pa"] < 1.05 * packing["weight_stress_Pa"]
     assert packing["mould_radial_stress_Pa"] > 0.0
-    with pytest.raises(ValueError, match="forming_contact_model must be one of linear, rolling, hertz or None"):
+    with pytest.raises(ValueError, match=r"forming_contact_model must be one of linear, rolling, hertz, hertz\+rolling or None"):
         FormingProtocol(forming_contact_model="spheres")
