@@ -71,9 +71,12 @@ from taichi_cbr.studies.diagnosis_report import plot_confirmations
 from taichi_cbr.studies.diagnosis_report import plot_diagnosis as _plot
 from taichi_cbr.studies.diagnosis_report import summary_lines, write_diagnosis_json
 from taichi_cbr.studies.diagnosis_runs import Runs as _Runs
+from taichi_cbr.studies.diagnosis_runs import baseline_jobs, candidate_grids, candidate_jobs, grid_label
 from taichi_cbr.studies.diagnosis_runs import simulated_curves
 from taichi_cbr.studies.errors import StudyError
 from taichi_cbr.studies.lab_curve import LabCurve, load_lab_curve, sample_curve
+from taichi_cbr.studies.library import Library, LibraryError, LibraryRuns, library_settings
+from taichi_cbr.studies.library import open_library as _open_library
 
 __all__ = ["DiagnosisError", "DiagnosisConfig", "DiagnosisResult", "diagnose", "rmse_percent", "simulated_curves",
            "summary_lines", "VERDICTS", "THRESHOLD_VERDICTS", "HELD_OUT_RULES"]
@@ -593,7 +596,7 @@ def _recorded_segments(lab: LabCurve, facts, base: BaseSetup) -> tuple:
 
 
 def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisConfig | None = None,
-             penetration=None, crushing=None, executor=None, out_dir=None, store_dir=None,
+             penetration=None, crushing=None, executor=None, out_dir=None, store_dir=None, library=None,
              progress: Callable[[str], None] | bool = True, plot: bool = True) -> DiagnosisResult:
     """Diagnose the mismatch between ``recording`` and the simulation of ``spec`` (module docstring).
 
@@ -602,12 +605,16 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     params: the baseline MicroParameters (default ``MicroParameters()``); penetration: the
     PenetrationConfig (default quasi-static); crushing: the baseline's CrushingConfig (None: off);
     executor: default a local process pool (closed at the end); out_dir: diagnosis.json and
-    diagnosis.png; store_dir: the run store of runs and formed specimens (default ``out_dir/store``).
+    diagnosis.png; store_dir: the run store of runs and formed specimens (default ``out_dir/store``);
+    library: a library of runs (:mod:`~taichi_cbr.studies.library`: a path or a Library) that every run
+    before the fit is read from, none simulated: a library built with other settings, or lacking a
+    run, is a DiagnosisError naming it; the confirmations (``config.confirm``) then run through the
+    store, on the library's specimens where it has them.
     """
     from taichi_cbr.lab.params import MicroParameters
     from taichi_cbr.lab.penetration import PenetrationConfig
     from taichi_cbr.lab.specimen import get_protocol
-    from taichi_cbr.studies.executor import get_executor
+    from taichi_cbr.studies.executor import SerialExecutor, get_executor
 
     t0 = time.perf_counter()
     cfg = config or DiagnosisConfig()
@@ -628,6 +635,10 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         cfg = replace(cfg, recorded_porosity=stated)
         say(f"diagnose: the recording states porosity {stated:.3f}: the baseline is formed to it (density is no "
             "candidate)")
+    if library is not None and cfg.recorded_porosity is not None:
+        raise DiagnosisError(f"a recorded porosity ({cfg.recorded_porosity:g}) forms the baseline to it, and a library "
+                             "holds runs of the specimen's own target: diagnose without --library (or build a "
+                             "library of a specimen at that porosity, --porosity)")
     protocol = get_protocol(preset) if isinstance(preset, str) else preset
     base = BaseSetup(spec, protocol, params or MicroParameters(), penetration or PenetrationConfig(), crushing)
     seeds = list(cfg.seeds)
@@ -636,8 +647,25 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     out = Path(out_dir) if out_dir is not None else None
     store = Path(store_dir) if store_dir is not None else (out / "store" if out is not None else None)
     own = executor is None
-    executor = executor or get_executor()
-    runs = _Runs(base, executor, store, say)
+    if library is not None:
+        lib = library if isinstance(library, Library) else _open_library(library)
+        try:
+            lib.check(library_settings(base, seeds, cfg.null_seeds), get_candidates(cfg.candidates))
+        except LibraryError as exc:
+            raise DiagnosisError(str(exc)) from None
+        # no simulation without confirmations: no pool to start
+        executor = executor or (get_executor() if cfg.confirm else SerialExecutor())
+        runs = LibraryRuns(lib, base, _Runs(base, executor, store, say) if cfg.confirm else None,
+                           lambda label: label.startswith(conf.LABEL_PREFIX))
+        say(f"diagnose: every run before the fit from the library {lib.path} ({lib.form}, "
+            f"{len(lib.manifest['runs'])} runs): no simulation"
+            + ("; the explanations are confirmed by simulation at their fitted values (--confirm)" if cfg.confirm else
+               "; no confirmation at the fitted values (--confirm asks for them): the set rests on the grid's "
+               "interpolation"))
+    else:
+        lib = None
+        executor = executor or get_executor()
+        runs = _Runs(base, executor, store, say)
     base_setup = RunSetup(spec, protocol, base.params, base.penetration, crushing, True)
     porosity_match = None
     try:
@@ -647,10 +675,12 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
             spec, porosity_match = _match_recorded_porosity(runs, base_setup, seeds, float(cfg.recorded_porosity), say)
             base = BaseSetup(spec, protocol, base.params, base.penetration, crushing)
             runs.base = base  # the same runs on disk and in memory, counted once
-            base_setup = RunSetup(spec, protocol, base.params, base.penetration, crushing, True)
         # 1. baseline and its scatter
         null_seeds = list(cfg.null_seeds)
-        res = runs.run([("baseline", base_setup, s) for s in seeds] + [("null", base_setup, s) for s in null_seeds])
+        try:
+            res = runs.run(baseline_jobs(base, seeds, null_seeds))
+        except LibraryError as exc:
+            raise DiagnosisError(str(exc)) from None
         base_model = _model_from_results(res, "baseline", seeds, at, cfg.window_mm)
         if isinstance(base_model, Exception):
             raise DiagnosisError(f"the baseline cannot be run: {base_model}") from base_model
@@ -711,15 +741,17 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         profiles = {}  # name -> (candidate, best fit with its profile): the intervals of the explanations
         # every simulated candidate's grid in one batch: the pool stays busy across candidates (the
         # grids are fixed, so no run waits for another candidate's fit)
-        grids = {c.name: list(c.values(base)) for c in simulated if c.name not in skipped}
-        for c in simulated:
-            if c.name in grids:
-                say(f"diagnose: candidate {c.name} ({c.effect}): {c.parameter} at "
-                    f"{', '.join(f'{v:.3g}' for v in grids[c.name])} x {len(seeds)} seeds")
-        jobs = [(f"{c.name}={v:.6g}", c.setup(v, base), s) for c in simulated if c.name in grids
-                for v in grids[c.name] for s in seeds]
+        to_run = [c for c in simulated if c.name not in skipped]
+        grids = candidate_grids(base, to_run)
+        for c in to_run:
+            say(f"diagnose: candidate {c.name} ({c.effect}): {c.parameter} at "
+                f"{', '.join(f'{v:.3g}' for v in grids[c.name])} x {len(seeds)} seeds")
+        jobs = candidate_jobs(base, seeds, to_run)
         t_batch = time.perf_counter()
-        res = runs.run(jobs)
+        try:
+            res = runs.run(jobs)
+        except LibraryError as exc:
+            raise DiagnosisError(str(exc)) from None
         batch_wall_s = time.perf_counter() - t_batch
         for c in cands:
             row = {"name": c.name, "effect": c.effect, "parameter": c.parameter, "stage": c.stage, "k": c.k,
@@ -732,7 +764,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                 vals = grids[c.name]
                 nodes, failure = [], None
                 for v in vals:
-                    m = _model_from_results(res, f"{c.name}={v:.6g}", seeds, at, cfg.window_mm)
+                    m = _model_from_results(res, grid_label(c, v), seeds, at, cfg.window_mm)
                     if isinstance(m, Exception):
                         failure = f"{c.parameter} = {v:.3g}: {type(m).__name__}: {m}"
                         break
@@ -981,6 +1013,18 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                    "interpolation; 'improved': chi2 and RMSE below the baseline's"}
     if confirmations:
         data["tables"].insert(1, conf.confirmation_table(confirmations, {r["name"]: r["effect"] for r in rows}))
+    if lib is not None:
+        data["library"] = {"path": str(lib.path), "form": lib.form, "runs_in_library": len(lib.manifest["runs"]),
+                           "runs_read": runs.counts["simulations_from_library"],
+                           "simulations_run": runs.counts["simulations_run"], "confirm": bool(cfg.confirm),
+                           "package_version": lib.manifest["package_version"],
+                           "built": lib.manifest.get("built", {}).get("date"),
+                           "meaning": "every run before the fit read from the library, none simulated; "
+                                      + ("the explanations confirmed by simulation at their fitted values" if cfg.confirm
+                                         else "no confirmation at the fitted values (asked for with --confirm): the "
+                                              "set rests on the grid's interpolation")}
+        if not cfg.confirm:
+            data["confirmation"]["why_not"] = "a diagnosis from a library simulates nothing unless --confirm asks"
     data["threshold_verdict"] = t_verdict
     data["threshold_message"] = t_message
     data["threshold_best"] = None if t_best is None else t_best["name"]

@@ -12,10 +12,48 @@ import numpy as np
 from taichi_cbr.studies.candidates import BaseSetup, RunSetup
 from taichi_cbr.studies.run_store import Forming, Run, RunStore
 
-__all__ = ["Runs", "simulated_curves"]
+__all__ = ["Runs", "baseline_jobs", "baseline_setup", "candidate_grids", "candidate_jobs", "diagnosis_jobs", "grid_label",
+           "simulated_curves"]
 
 def _say_default(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------------------- the jobs of a diagnosis
+# Every run a diagnosis submits before its fit depends only on the baseline (specimen, preset,
+# parameters, penetration, crushing), the seeds and the candidates, never on the recording: these
+# functions list them, for the diagnosis and for a library of runs (studies/library.py) alike.
+def baseline_setup(base: BaseSetup) -> RunSetup:
+    """The baseline's own run: its specimen, formed and penetrated with its settings."""
+    return RunSetup(base.spec, base.protocol, base.params, base.penetration, base.crushing, True)
+
+
+def grid_label(candidate, value: float) -> str:
+    """The label of a candidate's grid value in the run store and the library (``rolling=0.08``)."""
+    return f"{candidate.name}={value:.6g}"
+
+
+def candidate_grids(base: BaseSetup, candidates) -> dict:
+    """``{name: grid values}`` of the simulated ``candidates`` for ``base`` (post-processing ones run nothing)."""
+    return {c.name: list(c.values(base)) for c in candidates if c.simulated}
+
+
+def baseline_jobs(base: BaseSetup, seeds, null_seeds=()) -> list[tuple[str, RunSetup, int]]:
+    """``[(label, setup, seed)]`` of the baseline on ``seeds`` (label ``baseline``) and ``null_seeds`` (``null``)."""
+    setup = baseline_setup(base)
+    return [("baseline", setup, int(s)) for s in seeds] + [("null", setup, int(s)) for s in null_seeds]
+
+
+def candidate_jobs(base: BaseSetup, seeds, candidates) -> list[tuple[str, RunSetup, int]]:
+    """``[(label, setup, seed)]`` of every simulated candidate's grid on every seed."""
+    return [(grid_label(c, v), c.setup(v, base), int(s)) for c in candidates if c.simulated
+            for v in c.values(base) for s in seeds]
+
+
+def diagnosis_jobs(base: BaseSetup, seeds, candidates, null_seeds=()) -> list[tuple[str, RunSetup, int]]:
+    """Every run a diagnosis of ``base`` on ``seeds`` with ``candidates`` submits before its fit
+    (the confirmations at fitted values come after it and depend on the recording)."""
+    return baseline_jobs(base, seeds, null_seeds) + candidate_jobs(base, seeds, candidates)
 
 
 # ----------------------------------------------------------------------------- simulations on disk
@@ -25,11 +63,12 @@ class Runs:
 
     A setup with ``reuse`` penetrates the specimen formed with the baseline's specimen, protocol and
     parameters (:attr:`base`, which a recorded porosity may replace); the others form their own.
+    study: the name of the progress lines and the ledger.
     """
 
-    def __init__(self, base: BaseSetup, executor, store_dir, say):
+    def __init__(self, base: BaseSetup, executor, store_dir, say, study: str = "diagnose"):
         self.base, self.say = base, say
-        self.store = RunStore(store_dir, executor, say, "diagnose")
+        self.store = RunStore(store_dir, executor, say, study)
 
     @property
     def counts(self) -> dict:

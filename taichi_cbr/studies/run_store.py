@@ -251,6 +251,11 @@ class RunStore:
             return self._specimens[key]
         return None
 
+    def keep_specimen(self, forming: Forming, checkpoint: bytes) -> None:
+        """Hold ``forming``'s specimen (checkpoint bytes read elsewhere, e.g. from a library) in memory:
+        its runs penetrate it without forming it again; nothing is written."""
+        self._specimens[forming.key] = checkpoint
+
     def has_specimen(self, forming: Forming) -> bool:
         """Whether ``forming``'s specimen is in memory or on disk (nothing read, nothing noted)."""
         path = self.specimen_path(forming)
