@@ -956,8 +956,10 @@ def _add_diagnose_parser(subparsers) -> None:
         formatter_class=_HelpFormatter,
     )
     _add_lab_args(p)
-    p.set_defaults(seeds=[1, 2, 3], depth_range=(0.5, 8.0))  # the misfit is in force: 0.5 mm counts
+    # the misfit is in force: 0.5 mm counts; seeds and preset: 1 2 3 and fast, or the library's (_library_defaults)
+    p.set_defaults(seeds=None, depth_range=(0.5, 8.0))
     _add_specimen_args(p, None)
+    p.set_defaults(preset=None)
     p.add_argument("--params", nargs="+", metavar="JSON",
                    help="baseline parameters: calibration.json files of 'calibrate' or a JSON of MicroParameters fields "
                         "(default MicroParameters())")
@@ -980,12 +982,21 @@ def _add_diagnose_parser(subparsers) -> None:
                    help="porosity measured on the recorded specimen (1 - dry density / grain density): the baseline "
                         "is formed to it and density is no candidate (the default baseline's specimens are formed first, or "
                         "read from disk, to see where forming lands)")
-    p.add_argument("--no-confirm", dest="confirm", action="store_false",
-                   help="do not simulate the verdict's explanations at their fitted values (the set then rests on the "
-                        "grid's interpolation, and diagnosis.json says so)")
+    confirm = p.add_mutually_exclusive_group()
+    confirm.add_argument("--no-confirm", dest="confirm", action="store_false", default=None,
+                         help="do not simulate the verdict's explanations at their fitted values (the set then rests "
+                              "on the grid's interpolation, and diagnosis.json says so; the default with --library)")
+    confirm.add_argument("--confirm", dest="confirm", action="store_true", default=None,
+                         help="simulate the verdict's explanations at their fitted values (the default, except with "
+                              "--library)")
     p.add_argument("--no-probe", dest="probe", action="store_false",
                    help="do not append a hold, an unload and a reload to the confirmation runs (no measurement is "
                         "proposed to separate the explanations; a recording with segments is still compared on them)")
+    p.add_argument("--library", metavar="DIR_OR_FILE",
+                   help="read every run before the fit from a library of runs ('taichi-cbr library build': a folder, "
+                        "or its curves-only .json.gz file) and simulate nothing; the specimen, porosity, preset, "
+                        "seeds, candidates, speed and contact model default to the library's, and a library built "
+                        "with other settings is refused")
     p.add_argument("--out", default="runs/diagnosis", help="output folder")
     _add_store_arg(p)
     p.add_argument("--threads", type=int, default=1, metavar="N", help="CPU threads per simulation")
@@ -994,43 +1005,221 @@ def _add_diagnose_parser(subparsers) -> None:
     p.set_defaults(handler=_cmd_diagnose)
 
 
-def _cmd_diagnose(args) -> int:
+def _diagnosis_baseline(args):
+    """The baseline of a diagnosis or a library: ``(spec, protocol, params, penetration)`` from
+    --specimen / --gradation-file, --preset, --porosity, --params, --contact-model, --set and --speed."""
+    from taichi_cbr.lab.params import MicroParameters
     from taichi_cbr.lab.penetration import PenetrationConfig
     from taichi_cbr.studies.calibration import load_calibrated_params
+
+    spec = _spec_from_args(args)
+    params = load_calibrated_params(args.params) if args.params else None
+    params = _physics(args, params or MicroParameters())
+    return spec, _settings_protocol(args), params, PenetrationConfig(speed_m_s=_speed_m_s(args))
+
+
+def _library_defaults(args) -> None:
+    """With --library: the specimen, its porosity, the preset, the seeds, the candidates, the speed
+    and the contact model not given are the library's, and confirmations are off unless --confirm
+    (without it: preset fast, seeds 1 2 3, confirmations on)."""
+    from taichi_cbr.lab.gradation import NAMED_SPECIMENS
+    from taichi_cbr.studies.library import open_library
+
+    if args.library is None:
+        args.preset = args.preset or "fast"
+        args.seeds = args.seeds or [1, 2, 3]
+        return
+    lib = open_library(args.library)
+    m = lib.manifest
+    if args.specimen is None and args.gradation_file is None and m.get("specimen_name") in NAMED_SPECIMENS:
+        args.specimen = m["specimen_name"]
+    args.preset = args.preset or m.get("preset_name") or "fast"
+    args.seeds = args.seeds or list(m["settings"]["seeds"])
+    if args.porosity is None and args.specimen == m.get("specimen_name"):
+        args.porosity = m["settings"]["specimen"]["porosity"]
+    if args.candidate is None:
+        args.candidate = list(m.get("candidate_names") or m["candidates"])
+    if args.speed is None and m["settings"]["penetration"].get("speed_m_s") is not None:
+        args.speed = m["settings"]["penetration"]["speed_m_s"] * 1e3
+    sets_model = any(t.partition("=")[0].strip() == "contact_model" for t in args.settings)
+    if args.contact_model is None and not args.params and not sets_model:
+        args.contact_model = m["settings"]["params"].get("contact_model")
+    if args.confirm is None:
+        args.confirm = False
+    args.library_manifest = lib
+
+
+def _cmd_diagnose(args) -> int:
+    import time
+
     from taichi_cbr.studies.diagnosis import DiagnosisConfig, diagnose, summary_lines
-    from taichi_cbr.studies.executor import ExecutorError, get_executor
+    from taichi_cbr.studies.executor import ExecutorError, SerialExecutor, get_executor
 
+    t0 = time.perf_counter()
     try:
-        spec = _spec_from_args(args)
-        params = load_calibrated_params(args.params) if args.params else None
-        from taichi_cbr.lab.params import MicroParameters
-
-        params = _physics(args, params or MicroParameters())
+        _library_defaults(args)
+        spec, protocol, params, pen = _diagnosis_baseline(args)
         if args.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {args.threads}")
+        confirm = True if args.confirm is None else args.confirm
         config = DiagnosisConfig(seeds=tuple(args.seeds), candidates=tuple(args.candidate) if args.candidate else None,
                                  depth_range_mm=tuple(args.depth_range), window_mm=args.window,
                                  noise_fraction=args.noise / 100.0, max_simulated_candidates=args.max_simulated,
                                  null_seeds=tuple(args.null_seeds), held_out_rule=args.held_out_rule,
-                                 recorded_porosity=args.recorded_porosity, confirm=args.confirm,
+                                 recorded_porosity=args.recorded_porosity, confirm=confirm,
                                  probe=args.probe)
-        pen = PenetrationConfig(speed_m_s=_speed_m_s(args))
-        protocol = _settings_protocol(args)
-        executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)
+        if args.library is not None and not confirm:
+            executor = SerialExecutor()  # nothing is simulated: no pool to start
+        else:
+            executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)
         _check_out_dir(args.out)
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
     try:
         result = diagnose(args.recording, spec, preset=protocol, params=params, config=config, penetration=pen,
-                          executor=executor, out_dir=args.out, store_dir=args.store, progress=not args.quiet)
-    except ValueError as exc:  # StudyError (DiagnosisError, LabCurveError), RecordingError
+                          executor=executor, out_dir=args.out, store_dir=args.store, progress=not args.quiet,
+                          library=getattr(args, "library_manifest", None))
+    except ValueError as exc:  # StudyError (DiagnosisError, LabCurveError, LibraryError), RecordingError
         raise _CLIError(str(exc)) from None
     finally:
         executor.close()
     print("\n".join(summary_lines(result)))
-    print(f"  outputs in {args.out}/ (diagnosis.json, diagnosis.png)")
+    lib = result.data.get("library")
+    if lib is not None:
+        print(f"  from the library {lib['path']} ({lib['form']}): {lib['runs_read']} runs read, "
+              f"{lib['simulations_run']} simulated; "
+              + ("explanations confirmed at their fitted values (--confirm)" if lib["confirm"] else
+                 "no confirmation at the fitted values (--confirm asks for them)"))
+    print(f"  outputs in {args.out}/ (diagnosis.json, diagnosis.png); {time.perf_counter() - t0:.1f} s wall time")
     _write_report(args.out)
     return 1 if result.verdict == "unexplained" else 0
+
+
+# ---------------------------------------------------------------------------
+# library (taichi_cbr.studies.library)
+# ---------------------------------------------------------------------------
+
+
+def _add_library_parser(subparsers) -> None:
+    from taichi_cbr.studies.candidates import CANDIDATES
+
+    p = subparsers.add_parser(
+        "library", help="build, pack and list libraries of runs per specimen for 'diagnose --library'",
+        description=(
+            "A library holds every run a diagnosis of one specimen submits before its fit (the baseline on its seeds "
+            "and every candidate's grid on the same seeds), which depend on the specimen, preset, baseline "
+            "parameters, penetration settings and seeds, never on the recording. 'diagnose --library' reads them "
+            "and simulates nothing. 'build' runs them (resumable: the library folder is a run store), 'pack' writes "
+            "the curves-only form (one .json.gz file, no specimens), 'list' and 'info' say what libraries hold."))
+    sub = p.add_subparsers(dest="library_command", metavar="ACTION")
+    b = sub.add_parser("build", help="run a diagnosis' runs once into a library folder", formatter_class=_HelpFormatter,
+                       description="Run the baseline on every --seeds and every candidate's grid on the same seeds, "
+                                   "exactly the runs 'diagnose' would submit with the same settings, into the library "
+                                   "folder --out (a run store: a build stopped part way resumes), with a cost estimate "
+                                   "first, and write its manifest library.json.")
+    _add_specimen_args(b, None)
+    b.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="replicate seeds of the virtual specimen")
+    b.add_argument("--null-seeds", type=int, nargs="*", default=[], metavar="SEED",
+                   help="seeds of effect-free baseline specimens (diagnose --null-seeds)")
+    b.add_argument("--params", nargs="+", metavar="JSON",
+                   help="baseline parameters: calibration.json files or a JSON of MicroParameters fields")
+    b.add_argument("--candidate", action="append", choices=tuple(c.name for c in CANDIDATES), default=None,
+                   help="candidate whose grid to run (repeatable; default all)")
+    b.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
+                   help="indenter penetration speed (default: quasi-static for the preset)")
+    b.add_argument("--out", required=True, metavar="DIR", help="the library folder")
+    b.add_argument("--curves-only", action="store_true",
+                   help="also write the curves-only form, DIR.json.gz (see 'library pack')")
+    b.add_argument("--threads", type=int, default=1, metavar="N", help="CPU threads per simulation")
+    b.add_argument("--quiet", action="store_true", help="no progress lines")
+    _add_physics_args(b)
+    _add_executor_args(b)
+    b.set_defaults(handler=_cmd_library_build)
+    k = sub.add_parser("pack", help="write a library folder's curves-only form (one .json.gz file)",
+                       description="Write every run's force-depth curve and the manifest of the library folder DIR "
+                                   "into one gzip-compressed JSON file, without specimens; 'diagnose --library FILE' "
+                                   "reads it as it reads the folder (confirmations then form their specimens again).")
+    k.add_argument("folder", metavar="DIR", help="a library folder")
+    k.add_argument("--out", required=True, metavar="FILE", help="the file to write (.json.gz)")
+    k.set_defaults(handler=_cmd_library_pack)
+    ls = sub.add_parser("list", help="one line per library: specimen, preset, seeds, candidates, runs, size")
+    ls.add_argument("libraries", nargs="+", metavar="DIR_OR_FILE")
+    ls.set_defaults(handler=_cmd_library_list)
+    i = sub.add_parser("info", help="what a library holds: settings, candidates and grids, runs, versions, machine")
+    i.add_argument("library", metavar="DIR_OR_FILE")
+    i.set_defaults(handler=_cmd_library_info)
+    p.set_defaults(handler=lambda args: (p.print_help(sys.stderr), 2)[1])
+
+
+def _cmd_library_build(args) -> int:
+    from taichi_cbr.studies.candidates import BaseSetup, get_candidates
+    from taichi_cbr.studies.executor import ExecutorError, get_executor
+    from taichi_cbr.studies.library import build_library, pack_library
+
+    try:
+        spec, protocol, params, pen = _diagnosis_baseline(args)
+        if len(args.seeds) < 2 or len(set(args.seeds)) != len(args.seeds):
+            raise ValueError(f"--seeds: a diagnosis needs at least 2 distinct seeds, got {args.seeds}")
+        if set(args.null_seeds) & set(args.seeds):
+            raise ValueError(f"--null-seeds must not be among the seeds {args.seeds}")
+        if args.threads < 1:
+            raise ValueError(f"--threads must be >= 1, got {args.threads}")
+        candidates = get_candidates(args.candidate)
+        executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)
+    except (ValueError, ExecutorError) as exc:
+        raise _CLIError(str(exc)) from None
+    say = (lambda _m: None) if args.quiet else None
+    try:
+        lib = build_library(BaseSetup(spec, protocol, params, pen), args.seeds, candidates, args.out, executor,
+                            null_seeds=args.null_seeds, say=say)
+    except ValueError as exc:
+        raise _CLIError(str(exc)) from None
+    finally:
+        executor.close()
+    print("\n".join(lib.describe()))
+    if args.curves_only:
+        from pathlib import Path
+
+        path = pack_library(args.out, Path(str(Path(args.out)).rstrip("/") + ".json.gz"))
+        print(f"  curves only: {path} ({path.stat().st_size / 1e3:.0f} kB)")
+    return 0 if not any(r.get("failure") for r in lib.manifest["runs"]) else 1
+
+
+def _cmd_library_pack(args) -> int:
+    from taichi_cbr.studies.library import pack_library
+
+    try:
+        path = pack_library(args.folder, args.out)
+    except ValueError as exc:
+        raise _CLIError(str(exc)) from None
+    print(f"{path} ({path.stat().st_size / 1e3:.0f} kB)")
+    return 0
+
+
+def _cmd_library_list(args) -> int:
+    from taichi_cbr.studies.library import open_library
+
+    for path in args.libraries:
+        try:
+            lib = open_library(path)
+        except ValueError as exc:
+            raise _CLIError(str(exc)) from None
+        m, s = lib.manifest, lib.manifest["settings"]
+        print(f"{path}: {s['specimen']['name']} · preset {s['preset']['name']} · seeds {' '.join(map(str, s['seeds']))}"
+              f" · candidates {', '.join(m['candidates']) or 'none'} · {len(m['runs'])} runs · "
+              f"{lib.size_bytes() / 1e6:.2f} MB · {lib.form} · taichi_cbr {m['package_version']}")
+    return 0
+
+
+def _cmd_library_info(args) -> int:
+    from taichi_cbr.studies.library import open_library
+
+    try:
+        lib = open_library(args.library)
+    except ValueError as exc:
+        raise _CLIError(str(exc)) from None
+    print("\n".join(lib.describe()))
+    return 0
 
 
 def _add_sweep_parser(subparsers) -> None:
@@ -1169,6 +1358,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_validate_parser(subparsers)
     _add_diagnose_parser(subparsers)
     _add_sweep_parser(subparsers)
+    _add_library_parser(subparsers)
     p = subparsers.add_parser("parameters", help="list every parameter --set accepts (unit, range, stage, default)",
                               description="List the parameter registry: every micro-parameter and switch of a run, "
                                           "with its default, allowed values, the stage it acts in and its meaning.")
