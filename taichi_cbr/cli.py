@@ -1165,6 +1165,7 @@ def _cmd_library_build(args) -> int:
         if args.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {args.threads}")
         candidates = get_candidates(args.candidate)
+        _check_out_dir(args.out)
         executor = get_executor(args.scheduler, args.workers, threads_per_task=args.threads)
     except (ValueError, ExecutorError) as exc:
         raise _CLIError(str(exc)) from None
@@ -1206,7 +1207,7 @@ def _cmd_library_list(args) -> int:
             raise _CLIError(str(exc)) from None
         m, s = lib.manifest, lib.manifest["settings"]
         print(f"{path}: {s['specimen']['name']} · preset {s['preset']['name']} · seeds {' '.join(map(str, s['seeds']))}"
-              f" · candidates {', '.join(m['candidates']) or 'none'} · {len(m['runs'])} runs · "
+              f" · candidates {', '.join(m.get('candidate_names') or m['candidates']) or 'none'} · {len(m['runs'])} runs · "
               f"{lib.size_bytes() / 1e6:.2f} MB · {lib.form} · taichi_cbr {m['package_version']}")
     return 0
 

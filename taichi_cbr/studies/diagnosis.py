@@ -44,7 +44,10 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
 
 Every simulation and formed specimen goes through the run store (:mod:`taichi_cbr.studies.run_store`)
 in ``store_dir`` (default ``out_dir/store``): a diagnosis finds what a sweep or a calibration
-pointed at the same folder has formed or run with the same inputs.
+pointed at the same folder has formed or run with the same inputs. The runs before the fit are
+listed by :func:`~taichi_cbr.studies.diagnosis_runs.diagnosis_jobs` and depend on no recording: with
+``library`` (:mod:`taichi_cbr.studies.library`) they are read from a library built once per
+specimen, and nothing is simulated unless the confirmations are asked for.
 """
 
 from __future__ import annotations
@@ -658,7 +661,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         runs = LibraryRuns(lib, base, _Runs(base, executor, store, say) if cfg.confirm else None,
                            lambda label: label.startswith(conf.LABEL_PREFIX))
         say(f"diagnose: every run before the fit from the library {lib.path} ({lib.form}, "
-            f"{len(lib.manifest['runs'])} runs): no simulation"
+            f"{len(lib.manifest['runs'])} runs), none simulated"
             + ("; the explanations are confirmed by simulation at their fitted values (--confirm)" if cfg.confirm else
                "; no confirmation at the fitted values (--confirm asks for them): the set rests on the grid's "
                "interpolation"))

@@ -212,8 +212,11 @@ def open_library(path) -> Library:
             manifest, curves = data["manifest"], data["curves"]
         else:
             raise LibraryError(f"{path}: no such library (a folder or a .json.gz file)")
+    except LibraryError:
+        raise
     except (OSError, ValueError, KeyError) as exc:
-        raise LibraryError(f"{path}: the library cannot be read ({exc})") from None
+        raise LibraryError(f"{path}: not a library folder, nor a curves-only library file that can be read "
+                           f"({exc})") from None
     if manifest.get("format") != LIBRARY_FORMAT:
         raise LibraryError(f"{path}: not a library manifest (format {LIBRARY_FORMAT}, got {manifest.get('format')!r})")
     return Library(path, manifest, curves)
@@ -268,7 +271,17 @@ def build_library(base: BaseSetup, seeds, candidates, out_dir, executor, *, null
     """
     say = say or _say_default
     out = Path(out_dir)
+    if out.is_file():
+        raise LibraryError(f"--out {out}: a file, not a library folder")
     jobs = diagnosis_jobs(base, seeds, candidates, null_seeds)
+    if (out / MANIFEST).exists():
+        try:
+            before = json.loads((out / MANIFEST).read_text()).get("settings")
+        except (OSError, ValueError):
+            before = None
+        if before != _plain(library_settings(base, seeds, null_seeds)):
+            say(f"library: {out} held a library of other settings: its manifest is replaced (the runs it listed stay "
+                f"in the folder's store)")
     runs = Runs(base, executor, out, say, study="library")
     keys = {(label, seed): runs.as_run(setup, seed).key for label, setup, seed in jobs}
     done = {k for k in keys.values() if (out / "runs" / f"{k}.json").exists()}
