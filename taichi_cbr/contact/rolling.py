@@ -26,7 +26,7 @@ import taichi as ti
 
 from taichi_cbr.contact.base import RollingLaw, vec3
 from taichi_cbr.contact.common import coulomb_limit
-from taichi_cbr.core.declarations import check_declared, declared
+from taichi_cbr.core.declarations import Candidacy, check_declared, declared
 
 
 @dataclass(frozen=True)
@@ -36,11 +36,15 @@ class RollingParameters:
     # 0.15: the crushed-stone default, chosen in docs/validation.md ("A virtual crushed stone")
     rolling_friction: float = declared(0.15, unit="-", stage="both", low=0.0, high=1.0,
                                        doc="rolling friction mu_r: the limiting rolling moment is mu_r R Fn",
-                                       scale="log", coarse=(0.05, 0.1, 0.2, 0.4))
+                                       scale="log", coarse=(0.05, 0.1, 0.2, 0.4), off=0.0)
     rolling_stiffness_factor: float = declared(1.0, unit="-", stage="both", low=0.0, high=10.0, low_open=True,
                                                doc="f in the rolling stiffness k_r = f k_t R^2, k_t the normal law's tangential stiffness (ks for linear; 1 as PFC rrlinear)")
+    # twisting resists the balls' spin about the contact normal: the rolling candidate's signature
     twisting_friction: float = declared(0.0, unit="-", stage="both", low=0.0, high=1.0,
-                                        doc="twisting friction mu_t: limiting twisting moment mu_t R Fn (0: off)")
+                                        doc="twisting friction mu_t: limiting twisting moment mu_t R Fn (0: off)",
+                                        off=0.0, candidate=Candidacy("twisting_friction", "twisting resistance",
+                                                                     (0.1, 0.3), 0.0, 0.3, "penetration",
+                                                                     signature={"ratio_5_2.5": 1, "log_level": 1}))
 
     def __post_init__(self):
         check_declared(self)

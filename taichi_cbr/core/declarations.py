@@ -9,8 +9,11 @@ calibration, sweeps and the diagnosis.
 
 A declaration may also say how calibration searches the parameter (``scale``: ``"log"`` or
 ``"linear"``, ``coarse``: the values of the coarse sweep, ``step``: the step of the ``steps``
-refinement) and the other names it is known by (``aliases``: older or shorter names, and CLI
-flags, which are read as the parameter and say its name on stderr when used).
+refinement), the other names it is known by (``aliases``: older or shorter names, and CLI
+flags, which are read as the parameter and say its name on stderr when used), the value at which
+its effect is absent (``off``: a rolling or twisting friction of 0) and, for a property a real
+stone can differ in, how the diagnosis tries it as a candidate (``candidate``: a
+:class:`Candidacy`; :mod:`taichi_cbr.studies.candidates` makes the candidate of it).
 
 Stages: ``"forming"`` (acts while the specimen is made), ``"penetration"`` (surcharge and
 indenter), ``"both"``, ``"post-processing"`` (applied to the force-depth curve, no simulation).
@@ -22,6 +25,49 @@ import dataclasses
 import math
 
 STAGES = ("forming", "penetration", "both", "post-processing")
+#: the stages a candidate of the diagnosis acts in: ``penetration`` penetrates the baseline's formed
+#: specimens with the changed value, ``forming`` forms new specimens with it (the same seeds)
+CANDIDATE_STAGES = ("penetration", "forming")
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidacy:
+    """How the diagnosis tries a parameter as a candidate (docs/diagnosis.md, section 3).
+
+    name: the candidate's name (``--candidate NAME``); effect: what it is, in words; grid: the
+    simulated values (2-3; the baseline's own value is a node too where it lies in the range);
+    low, high: the range the fit searches; stage: ``penetration`` or ``forming``
+    (:data:`CANDIDATE_STAGES`); signature: feature -> +1 / -1, how the recording departs from the
+    baseline when the effect is there (a two-sided one: when the value is higher;
+    :data:`taichi_cbr.studies.signatures.FEATURES`; empty where nothing is known: the candidate
+    is then ranked as matching 0); log: the range is searched
+    in log scale; two_sided: the stone may differ either way from the baseline; free_scale: a
+    common force factor is fitted with it (the re-fitted stiffness it trades off with); default:
+    in the default set of a diagnosis (else tried only when named).
+    """
+
+    name: str
+    effect: str
+    grid: tuple
+    low: float
+    high: float
+    stage: str
+    signature: tuple = ()  # (feature, direction) pairs; a mapping is accepted
+    log: bool = False
+    two_sided: bool = True
+    free_scale: bool = True
+    default: bool = False
+
+    def __post_init__(self):
+        if self.stage not in CANDIDATE_STAGES:
+            raise ValueError(f"candidate {self.name}: stage must be one of {CANDIDATE_STAGES}, got {self.stage!r}")
+        grid = tuple(float(v) for v in self.grid)
+        if not 1 <= len(grid) <= 3 or not all(self.low <= v <= self.high for v in grid):
+            raise ValueError(f"candidate {self.name}: the grid must be 1-3 values in {self.low:g}-{self.high:g}, "
+                             f"got {self.grid!r}")
+        signature = self.signature.items() if hasattr(self.signature, "items") else self.signature
+        object.__setattr__(self, "grid", grid)
+        object.__setattr__(self, "signature", tuple((str(k), int(d)) for k, d in signature))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +87,8 @@ class Declaration:
     coarse: tuple = ()  # calibration's coarse sweep
     step: float | None = None  # calibration's step (the ``steps`` refinement)
     aliases: tuple = ()  # other names it is known by (the one it begins with: its name without the unit)
+    off: float | None = None  # the value at which its effect is absent (None: it has none)
+    candidate: Candidacy | None = None  # how the diagnosis tries it (None: it is no candidate)
 
     @property
     def options(self) -> tuple | None:
@@ -78,17 +126,20 @@ class Declaration:
 
 
 def declared(default, *, unit: str, stage: str, doc: str, low=None, high=None, low_open=False, high_open=False,
-             choices=None, optional=False, scale=None, coarse=(), step=None, aliases=()):
+             choices=None, optional=False, scale=None, coarse=(), step=None, aliases=(), off=None, candidate=None):
     """A dataclass field with its :class:`Declaration` in the field's metadata (``choices``: a
-    sequence, or a zero-argument callable returning one)."""
+    sequence, or a zero-argument callable returning one; ``candidate``: a :class:`Candidacy`)."""
     if stage not in STAGES:
         raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
     if scale not in (None, "log", "linear"):
         raise ValueError(f"scale must be 'log', 'linear' or None, got {scale!r}")
+    if candidate is not None and not isinstance(candidate, Candidacy):
+        raise ValueError(f"candidate must be a Candidacy, got {candidate!r}")
     if choices is not None and not callable(choices):
         choices = tuple(choices)
     decl = Declaration(unit, stage, doc, low, high, low_open, high_open, choices, optional, scale,
-                       tuple(float(v) for v in coarse), step, tuple(aliases))
+                       tuple(float(v) for v in coarse), step, tuple(aliases),
+                       None if off is None else float(off), candidate)
     return dataclasses.field(default=default, metadata={"declaration": decl})
 
 

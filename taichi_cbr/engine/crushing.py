@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from taichi_cbr.core.declarations import check_declared, declarations, declared
+from taichi_cbr.core.declarations import Candidacy, check_declared, declarations, declared
 from taichi_cbr.engine import portable_math
 
 
@@ -79,10 +79,18 @@ class CrushingConfig:
     """
 
     sigma0_Pa: float = declared(20e6, unit="Pa", stage="penetration", low=0.0, low_open=True, high=1e10,
-                                doc="characteristic strength of balls of the reference diameter (37 % survive it)")
+                                doc="characteristic strength of balls of the reference diameter (37 % survive it)",
+                                candidate=Candidacy("crushing", "particle crushing", (1e6, 3e6, 1e7), 5e5, 2e7,
+                                                    "penetration", log=True, two_sided=False, default=True,
+                                                    signature={"late_curvature": -1, "load_drops": 1,
+                                                               "ratio_5_2.5": -1}))
     weibull_modulus: float = declared(3.0, unit="-", stage="penetration", low=0.5, high=50.0,
                                       doc="Weibull modulus m: the smaller, the wider the scatter of the strengths "
-                                          "and the stronger the size effect sigma_c ~ d^(-3/m)")
+                                          "and the stronger the size effect sigma_c ~ d^(-3/m)",
+                                      # which way more crushing goes depends on the stresses against sigma0: two-sided
+                                      candidate=Candidacy("crushing_m", "scatter of the grain strengths (Weibull m)",
+                                                          (1.5, 6.0), 1.0, 12.0, "penetration", log=True,
+                                                          signature={"load_drops": 1, "late_curvature": -1}))
     reference_diameter_m: float = declared(0.01, unit="m", stage="penetration", low=0.0, low_open=True, high=1.0,
                                            doc="diameter d0 that sigma0 refers to")
     check_interval_steps: int = declared(500, unit="steps", stage="penetration", low=1, high=1e7,

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 
 from taichi_cbr.core import catalogue
-from taichi_cbr.core.declarations import check_declared, declared
+from taichi_cbr.core.declarations import Candidacy, check_declared, declared
 
 #: gravity of the virtual test [m/s^2] (Hu et al., Materials 2023, 16(1), 363, section 3.2.2): the
 #: balls fall and settle under it (the surcharge's load blocks weigh 9.81 m/s^2 x their mass,
@@ -50,16 +50,30 @@ class MicroParameters:
         None, unit="N/m", stage="both", low=0.0, low_open=True, optional=True,
         doc="ball kn = ks; None: the paper's Table 3 value per size class",
         scale="log", coarse=(2e5, 2e6, 2e7, 2e8), step=0.05e7, aliases=("ball_stiffness", "stiffness"))
-    ball_shear_ratio: float = declared(1.0, unit="-", stage="both", low=0.0, low_open=True, doc="ball ks / kn")
+    # a higher ks / kn stiffens the elastic start of the curve and the level with it
+    ball_shear_ratio: float = declared(1.0, unit="-", stage="both", low=0.0, low_open=True, doc="ball ks / kn",
+                                       candidate=Candidacy("shear_ratio", "ball shear stiffness ratio ks / kn",
+                                                           (0.25, 0.5), 0.1, 1.0, "penetration", log=True,
+                                                           signature={"initial_slope_kN_per_mm": 1, "log_level": 1}))
+    # more friction: a stronger packing whose force keeps rising (as wall friction, on every contact)
     ball_friction: float = declared(0.5, unit="-", stage="both", low=0.0, high=10.0, doc="ball friction coefficient",
-                                    scale="linear", coarse=(0.1, 0.3, 0.5, 0.7, 0.9), step=0.05, aliases=("friction",))
+                                    scale="linear", coarse=(0.1, 0.3, 0.5, 0.7, 0.9), step=0.05, aliases=("friction",),
+                                    candidate=Candidacy("ball_friction", "ball friction", (0.25, 0.9), 0.1, 1.0,
+                                                        "penetration", signature={"log_level": 1, "ratio_5_2.5": 1}))
     wall_stiffness_N_per_m: float = declared(1e10, unit="N/m", stage="both", low=0.0, low_open=True,
                                              doc="wall kn = ks", scale="log", coarse=(1e8, 1e9, 1e10, 1e11),
                                              aliases=("wall_stiffness",))
     wall_friction: float = declared(0.7, unit="-", stage="both", low=0.0, high=10.0, doc="wall friction coefficient",
-                                    scale="linear", coarse=(0.1, 0.3, 0.5, 0.7, 0.9), step=0.05)
+                                    scale="linear", coarse=(0.1, 0.3, 0.5, 0.7, 0.9), step=0.05,
+                                    candidate=Candidacy("wall_friction", "mould-wall friction", (0.1, 1.0), 0.1, 1.0,
+                                                        "penetration", signature={"late_curvature": 1, "log_level": 1},
+                                                        default=True))
+    # the balls' mass is the formed specimen's: another density forms its own; in a quasi-static test
+    # it acts through the self-weight alone, no signature is known
     density_kg_m3: float = declared(2700.0, unit="kg/m^3", stage="both", low=0.0, low_open=True,
-                                    doc="particle density", aliases=("density",))
+                                    doc="particle density", aliases=("density",),
+                                    candidate=Candidacy("particle_density", "particle density", (2300.0, 3100.0),
+                                                        2000.0, 3200.0, "forming"))
     contact_model: str = declared(DEFAULT_CONTACT_MODEL, unit="", stage="both", choices=CONTACT_MODEL_NAMES,
                                   doc="contact model: rolling (linear + rolling resistance, the default), linear "
                                       "(the paper's), hertz, or NORMAL+ROLLING (e.g. hertz+rolling)")

@@ -48,6 +48,10 @@ class Entry:
             text += f" [also: {', '.join(d.aliases)}]"
         if d.scale is not None:
             text += f" [calibration: {d.scale} scale, coarse {', '.join(f'{v:g}' for v in d.coarse)}]"
+        if d.candidate is not None:
+            c = d.candidate
+            text += (f" [diagnosis candidate {c.name}: {c.low:g}-{c.high:g}, grid {', '.join(f'{v:g}' for v in c.grid)}, "
+                     f"{c.stage}{', default' if c.default else ''}]")
         return text
 
 
