@@ -930,7 +930,7 @@ def _cmd_validate(args) -> int:
 
 
 def _add_diagnose_parser(subparsers) -> None:
-    from taichi_cbr.studies.candidates import CANDIDATES
+    from taichi_cbr.studies.candidates import candidate_names, get_candidates
     from taichi_cbr.studies.diagnosis import HELD_OUT_RULES
 
     p = subparsers.add_parser(
@@ -942,7 +942,7 @@ def _add_diagnose_parser(subparsers) -> None:
             "simulation's envelope and scatter, the recording's noise comes from its replicates or its high-frequency "
             "residual (at least 2 %%). (2) The residual is located in depth and described by signature features "
             "(zero offset, initial curvature and slope, level, F(5)/F(2.5), late curvature, load drops), each against "
-            "the seeds' band. (3) Candidates from the parameter registry (%s) are fitted, best-matching signature "
+            "the seeds' band. (3) Candidates (by default %s; --candidate all adds the registry's others) are fitted, best-matching signature "
             "first, by simulation on the baseline's formed specimens (forming candidates re-form them) or by curve "
             "transforms (seating, frame compliance: no simulation). (4) They are ranked by BIC = chi2 + k ln n with "
             "the seed scatter and the recording noise as the covariance; a candidate explains the mismatch when it "
@@ -952,7 +952,7 @@ def _add_diagnose_parser(subparsers) -> None:
             "most seeds (paired). Writes "
             "diagnosis.json, diagnosis.png and report.html into --out; every simulation is kept in the run store "
             "(--store, default OUT/store), so a rerun resumes. Exit status: 0 explained or within the scatter, 1 unexplained, "
-            "2 bad input." % ", ".join(c.name for c in CANDIDATES)),
+            "2 bad input." % ", ".join(c.name for c in get_candidates())),
         formatter_class=_HelpFormatter,
     )
     _add_lab_args(p)
@@ -961,8 +961,9 @@ def _add_diagnose_parser(subparsers) -> None:
     p.add_argument("--params", nargs="+", metavar="JSON",
                    help="baseline parameters: calibration.json files of 'calibrate' or a JSON of MicroParameters fields "
                         "(default MicroParameters())")
-    p.add_argument("--candidate", action="append", choices=tuple(c.name for c in CANDIDATES), default=None,
-                   help="candidate to try (repeatable; default all)")
+    p.add_argument("--candidate", action="append", choices=candidate_names(), default=None,
+                   help="candidate to try (repeatable; all: every candidate; default the default set, "
+                        "docs/diagnosis.md section 3)")
     p.add_argument("--max-simulated", type=int, metavar="N",
                    help="simulate only the N simulated candidates whose signature matches best (default all)")
     p.add_argument("--null-seeds", type=int, nargs="*", default=[], metavar="SEED",

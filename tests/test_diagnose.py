@@ -169,7 +169,9 @@ def test_candidate_table_declares_parameter_range_stage_signature_and_fit():
     assert {"ball_stiffness", "rolling", "hertz", "crushing", "wall_friction", "density", "speed", "seating",
             "frame_compliance"} <= set(names)
     for c in CANDIDATES:
-        assert c.stage in ("penetration", "forming", "post-processing") and c.signature and c.fitting
+        # a registry candidate may declare no signature where none is known (it ranks as matching 0)
+        assert c.stage in ("penetration", "forming", "post-processing") and c.fitting
+        assert c.signature or not c.default
         if c.simulated:
             vals = c.values(base)
             assert all(c.low <= v <= c.high for v in vals) and len(vals) >= 2

@@ -1,5 +1,19 @@
 """The candidate table of the diagnosis: physics (or lab effects) the baseline model may leave out.
 
+Two sources:
+
+* the **registry** (:mod:`taichi_cbr.lab.registry`): every parameter a real stone can differ in
+  carries a :class:`~taichi_cbr.core.declarations.Candidacy` in its declaration (its candidate's
+  name, grid, range, stage, signature), and :func:`registry_candidates` makes the candidate of it:
+  one :func:`with_parameter` sets it by name (a contact law's parameter on a baseline without
+  that law adds the law to the composition), :func:`parameter_value` reads the baseline's value;
+* **rows** written here for what no single parameter is: a factor on the per-class stiffness,
+  the Hertz model, the specimen's porosity, a grading shifted finer or coarser, the indenter
+  speed, and the lab effects (seating, frame compliance).
+
+:func:`get_candidates` gives the default set of a diagnosis (the candidates whose ``default`` is
+true: the table the benchmark suite scores) or the ones named (``"all"``: every candidate).
+
 Each :class:`Candidate` names its parameter (a registry name, a transform's parameter, or a
 factor on one), the range searched, the stage it acts in, the signature it is expected to
 leave on the recording against the baseline (feature -> direction, see
@@ -23,13 +37,15 @@ parameters (the factor included) for the criterion.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
 
-__all__ = ["Candidate", "BaseSetup", "RunSetup", "CANDIDATES", "candidate_table", "get_candidates"]
+__all__ = ["Candidate", "BaseSetup", "RunSetup", "CANDIDATES", "candidate_names", "candidate_table",
+           "get_candidates", "registry_candidates", "with_parameter", "parameter_value"]
 
 
 @dataclass(frozen=True)
@@ -68,7 +84,8 @@ class Candidate:
     grid: the simulated values (None: from ``grid_for``); fitting: how it is fitted, in words;
     setup: the RunSetup of a simulated candidate at a value; transforms_for: the grid of a
     post-processing candidate, a function of the baseline's seed curves ``[(depth_mm, force_kN)]``
-    that returns ``[(values dict, transform)]`` (a :mod:`taichi_cbr.lab.transforms` transform).
+    that returns ``[(values dict, transform)]`` (a :mod:`taichi_cbr.lab.transforms` transform);
+    default: in the default set of a diagnosis (:func:`get_candidates`).
     """
 
     name: str
@@ -89,6 +106,7 @@ class Candidate:
     extra_parameters: tuple = ()
     fitted_as: str | None = None  # the key of the fitted value in the results (default: parameter)
     transforms_for: Callable | None = field(default=None, repr=False, compare=False)
+    default: bool = True
 
     @property
     def fitted_name(self) -> str:
@@ -134,11 +152,102 @@ class Candidate:
         return {"name": self.name, "effect": self.effect, "parameter": self.parameter, "unit": self.unit,
                 "range": [self.low, self.high], "scale": "log" if self.log else "linear", "stage": self.stage,
                 "signature": dict(self.signature), "two_sided": self.two_sided, "free_force_scale": self.free_scale,
-                "k": self.k, "fitting": self.fitting, "fitted_as": self.fitted_name,
+                "k": self.k, "fitting": self.fitting, "fitted_as": self.fitted_name, "default": self.default,
                 "grid": list(self.values(base)) if base is not None and self.simulated else None}
 
 
-# ----------------------------------------------------------------------------- setups
+# ----------------------------------------------------------------------------- a parameter by name
+def _with_law_parameter(params, law: str, name: str, value):
+    """``params`` with contact law ``law``'s parameter ``name`` at ``value``; a composition
+    without the law gains it (a rolling law on linear: ``rolling``, on hertz: ``hertz+rolling``;
+    a normal law replaces the normal one), the laws it keeps with the baseline's values, the new
+    law's other parameters at their ``off`` value where they declare one (the rolling friction of
+    a twisting candidate: 0), else at their defaults."""
+    from taichi_cbr.core import catalogue
+    from taichi_cbr.lab import registry
+
+    normal, rolling = catalogue.composition(params.contact_model)
+    if law in (normal, rolling):
+        return params.with_values({name: value})
+    model = catalogue.spell(law, rolling) if catalogue.law(law).kind == "normal" else catalogue.spell(normal, law)
+    kept = {n: v for n, v in params.contact.items()
+            if registry.entry(n).group.split(":", 1)[1] in catalogue.model_laws(model)}
+    off = {n: e.declaration.off for n, e in registry.entries().items()
+           if e.group == f"contact:{law}" and e.declaration.off is not None and n != name}
+    return params.with_values({"contact_model": model, **kept, **off, name: value})
+
+
+def with_parameter(base: BaseSetup, name: str, value, reuse: bool) -> RunSetup:
+    """The baseline with the registered parameter ``name`` at ``value``: a MicroParameters field, a
+    contact law's parameter (:func:`_with_law_parameter`), a CrushingConfig field (crushing on,
+    the defaults for the rest, when the baseline has it off) or a FormingProtocol option."""
+    from taichi_cbr.lab import registry
+
+    group = registry.entry(name).group
+    params, protocol, crushing = base.params, base.protocol, base.crushing
+    if group == "micro":
+        params = params.with_values({name: value})
+    elif group.startswith("contact:"):
+        params = _with_law_parameter(params, group.split(":", 1)[1], name, value)
+    elif group == "crushing":
+        from taichi_cbr.engine.crushing import CrushingConfig
+
+        crushing = replace(crushing or CrushingConfig(), **{name: value})
+    elif group == "forming":
+        protocol = replace(protocol, **{name: value})
+    else:
+        raise ValueError(f"{name} is a parameter of group {group!r}, which a candidate cannot set")
+    return RunSetup(base.spec, protocol, params, base.penetration, crushing, reuse)
+
+
+def parameter_value(base: BaseSetup, name: str):
+    """The baseline's value of the registered parameter ``name``, or None where the baseline has
+    none (a contact law its composition lacks, crushing off, a value that is not a number)."""
+    from taichi_cbr.core import catalogue
+    from taichi_cbr.lab import registry
+
+    group = registry.entry(name).group
+    if group == "micro":
+        value = getattr(base.params, name)
+    elif group.startswith("contact:"):
+        in_model = group.split(":", 1)[1] in catalogue.model_laws(base.params.contact_model)
+        value = base.params.contact[name] if in_model else None
+    elif group == "crushing":
+        value = None if base.crushing is None else getattr(base.crushing, name)
+    elif group == "forming":
+        value = getattr(base.protocol, name)
+    else:
+        value = None
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _candidate_of(entry) -> Candidate:
+    """The candidate a registry entry's :class:`~taichi_cbr.core.declarations.Candidacy` declares."""
+    from taichi_cbr.studies.signatures import FEATURES
+
+    c, name = entry.declaration.candidate, entry.name
+    unknown = [f for f, _ in c.signature if f not in FEATURES]
+    if unknown:
+        raise ValueError(f"candidate {c.name} ({name}): unknown signature feature {unknown[0]!r}; the features: "
+                         f"{', '.join(FEATURES)}")
+    reuse = c.stage == "penetration"
+    where = ("on the baseline's specimens" if reuse else "every value re-forms its specimens (same seeds)")
+    fitting = (f"{name} at {', '.join(f'{v:g}' for v in c.grid)} (and the baseline's value where it is in the range), "
+               f"{where}{' + force factor' if c.free_scale else ''}; from the parameter registry")
+    return Candidate(c.name, c.effect, name, entry.declaration.unit, c.low, c.high, c.log, c.stage, dict(c.signature),
+                     c.two_sided, c.free_scale, fitting, grid=c.grid, default=c.default,
+                     setup=lambda value, base: with_parameter(base, name, value, reuse),
+                     baseline_of=lambda base: parameter_value(base, name))
+
+
+def registry_candidates() -> tuple[Candidate, ...]:
+    """A candidate for every registered parameter that declares a candidacy, in the registry's order."""
+    from taichi_cbr.lab import registry
+
+    return tuple(_candidate_of(e) for e in registry.entries().values() if e.declaration.candidate is not None)
+
+
+# ----------------------------------------------------------------------------- setups of the rows
 def _stiffness_mapping(base: BaseSetup, factor: float) -> dict:
     classes = base.spec.size_classes(stiffness=base.params.ball_stiffness_N_per_m)
     return {c.d_min_mm: factor * c.kn_N_per_m for c in classes}
@@ -150,22 +259,18 @@ def _stiffness(value, base):
 
 
 def _rolling(value, base):
-    if base.params.contact_model == "rolling":
-        params = base.params.with_values({"rolling_friction": value})
-    else:
-        params = base.params.with_values({"contact_model": "rolling", "rolling_friction": value})
-    return RunSetup(base.spec, base.protocol, params, base.penetration, base.crushing, True)
-
-
-def _rolling_grid(base):
-    if base.params.contact_model == "rolling":  # re-fit around the baseline's value
-        mu = float(base.params.contact["rolling_friction"])
-        return tuple(sorted({min(max(mu * f, 0.02), 0.5) for f in (1 / 3, 3)} - {mu}))
-    return (0.02, 0.08, 0.2, 0.5)
+    return with_parameter(base, "rolling_friction", value, True)
 
 
 def _rolling_base(base):
-    return float(base.params.contact["rolling_friction"]) if base.params.contact_model == "rolling" else None
+    return parameter_value(base, "rolling_friction")
+
+
+def _rolling_grid(base):
+    mu = _rolling_base(base)
+    if mu is not None:  # re-fit around the baseline's value
+        return tuple(sorted({min(max(mu * f, 0.02), 0.5) for f in (1 / 3, 3)} - {mu}))
+    return (0.02, 0.08, 0.2, 0.5)
 
 
 def _hertz(value, base):
@@ -180,21 +285,22 @@ def _hertz_base(base):
     return float(base.params.contact["shear_modulus_Pa"]) if base.params.contact_model == "hertz" else None
 
 
-def _crushing(value, base):
-    from taichi_cbr.engine.crushing import CrushingConfig
-
-    crushing = replace(base.crushing or CrushingConfig(), sigma0_Pa=value)
-    return RunSetup(base.spec, base.protocol, base.params, base.penetration, crushing, True)
-
-
-def _wall_friction(value, base):
-    return RunSetup(base.spec, base.protocol, base.params.with_values({"wall_friction": value}), base.penetration,
-                    base.crushing, True)
-
-
 def _density(value, base):
     spec = replace(base.spec, porosity=float(base.spec.porosity) + value)
     return RunSetup(spec, base.protocol, base.params, base.penetration, base.crushing, False)
+
+
+def _grading_shift(value, base):
+    """Every sieve of the specimen's grading times ``value`` (> 1 coarser), each class keeping the
+    baseline's ball stiffness (a mapping by the shifted lower sizes); forms its own specimens."""
+    from taichi_cbr.lab.gradation import Gradation
+
+    g = base.spec.gradation
+    shifted = Gradation(f"{g.name} x{value:.4g}", tuple(s * value for s in g.sieve_mm), g.passing_percent)
+    classes = base.spec.size_classes(stiffness=base.params.ball_stiffness_N_per_m)
+    params = base.params.with_values({"ball_stiffness_N_per_m": {c.d_min_mm * value: c.kn_N_per_m for c in classes}})
+    return RunSetup(replace(base.spec, gradation=shifted), base.protocol, params, base.penetration, base.crushing,
+                    False)
 
 
 def _speed(value, base):
@@ -231,7 +337,7 @@ def _frame_compliance_grid(curves) -> list:
     return [({"compliance_mm_per_kN": float(v)}, FrameCompliance(float(v))) for v in np.linspace(0.0, 2.0 / fmax, 41)]
 
 
-CANDIDATES: tuple[Candidate, ...] = (
+_ROWS: tuple[Candidate, ...] = (
     Candidate("ball_stiffness", "ball stiffness (re-fit)", "ball_stiffness_N_per_m (x factor on the baseline's "
               "per-class values)", "-", 0.1, 10.0, True, "penetration",
               {"log_level": 1, "initial_slope_kN_per_mm": 1}, True, False,
@@ -246,16 +352,6 @@ CANDIDATES: tuple[Candidate, ...] = (
               {"initial_curvature": 1, "zero_offset_mm": 1}, False, True,
               "contact model hertz, shear modulus 2e9 and 2e10 Pa on the baseline's specimens + force factor",
               grid=(2e9, 2e10), setup=_hertz, baseline_of=_hertz_base),
-    Candidate("crushing", "particle crushing", "sigma0_Pa", "Pa", 5e5, 2e7, True, "penetration",
-              {"late_curvature": -1, "load_drops": 1, "ratio_5_2.5": -1}, False, True,
-              "CrushingConfig sigma0 1e6, 3e6, 1e7 Pa (Weibull m as the baseline's) on the baseline's specimens "
-              "+ force factor", grid=(1e6, 3e6, 1e7), setup=_crushing,
-              baseline_of=lambda base: None if base.crushing is None else float(base.crushing.sigma0_Pa)),
-    Candidate("wall_friction", "mould-wall friction", "wall_friction", "-", 0.1, 1.0, False, "penetration",
-              {"late_curvature": 1, "log_level": 1}, True, True,
-              "wall friction during surcharge and penetration 0.1, baseline, 1.0 on the baseline's specimens "
-              "+ force factor", grid=(0.1, 1.0), setup=_wall_friction,
-              baseline_of=lambda base: float(base.params.wall_friction)),
     Candidate("density", "specimen density", "porosity (offset from the specimen's)", "-", -0.03, 0.03, False,
               "forming", {"log_level": -1}, True, False,
               "porosity offset -0.03, 0 (baseline), +0.03; every value re-forms its specimens (same seeds)",
@@ -278,22 +374,65 @@ CANDIDATES: tuple[Candidate, ...] = (
               True, "lab.transforms.FrameCompliance(C) applied to the baseline's seed curves, C from 0 to "
                     "2 mm / (the baseline's largest force), + force factor; grid search; no simulation",
               transforms_for=_frame_compliance_grid),
+    # a coarser grading: fewer, larger balls under the piston (the discrete contacts drop more load)
+    Candidate("grading_shift", "a grading finer or coarser than stated", "grading factor (on every sieve size)", "-",
+              0.7, 1.4, True, "forming", {"load_drops": 1}, True, True,
+              "every sieve of the specimen's grading x 0.8, 1 (baseline), 1.25, each class keeping its ball "
+              "stiffness; every value re-forms its specimens (same seeds) + force factor",
+              grid=(0.8, 1.25), setup=_grading_shift, baseline_of=lambda base: 1.0, fitted_as="grading_factor",
+              default=False),
 )
+
+#: the order of the candidates that came first (a tie of the signature match keeps it); the others follow
+FIRST = ("ball_stiffness", "rolling", "hertz", "crushing", "wall_friction", "density", "speed", "seating",
+         "frame_compliance")
+
+
+@functools.cache
+def _table() -> tuple[Candidate, ...]:
+    """Every candidate: the rows and the registry's, in the order :data:`FIRST`, then the rows, then
+    the registry's; a name given twice is an error."""
+    rows, registered = _ROWS, registry_candidates()
+    twice = sorted({c.name for c in rows} & {c.name for c in registered})
+    if twice:
+        raise ValueError(f"candidate {twice[0]!r} is both a row of the table and a registry candidate")
+    order = {n: i for i, n in enumerate(FIRST)}
+    return tuple(sorted(rows + registered, key=lambda c: order.get(c.name, len(FIRST) + (c in registered))))
+
+
+def __getattr__(name):
+    if name == "CANDIDATES":  # every candidate (built on first use: the registry imports the contact laws)
+        return _table()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+
 
 
 def get_candidates(names=None) -> tuple[Candidate, ...]:
-    """The candidates named (all when None); an unknown name is a ValueError listing the known ones."""
+    """The candidates named, in the order named (``"all"``: every candidate; None: the default set,
+    those whose ``default`` is true); an unknown name is a ValueError listing the known ones."""
+    table = _table()
     if names is None:
-        return CANDIDATES
-    known = {c.name: c for c in CANDIDATES}
+        return tuple(c for c in table if c.default)
+    known = {c.name: c for c in table}
     out = []
     for n in names:
+        if n == "all":
+            out.extend(c for c in table if c not in out)
+            continue
         if n not in known:
-            raise ValueError(f"unknown candidate {n!r}; choose from {', '.join(known)}")
-        out.append(known[n])
+            raise ValueError(f"unknown candidate {n!r}; choose from {', '.join(known)} (or all)")
+        if known[n] not in out:
+            out.append(known[n])
     return tuple(out)
+
+
+def candidate_names() -> tuple[str, ...]:
+    """Every candidate's name and ``all`` (the choices of ``--candidate``)."""
+    return (*(c.name for c in _table()), "all")
 
 
 def candidate_table(base: BaseSetup | None = None) -> list[dict]:
     """Every candidate as a plain dict (for diagnosis.json and the docs)."""
-    return [c.row(base) for c in CANDIDATES]
+    return [c.row(base) for c in _table()]
