@@ -330,7 +330,7 @@ def planted_change(result, planted, twin, window_mm: float) -> dict:
 # ----------------------------------------------------------------------------- main
 def _parser():
     from taichi_cbr.lab.gradation import NAMED_SPECIMENS
-    from taichi_cbr.studies.candidates import get_candidates
+    from taichi_cbr.studies.candidates import candidate_names
     from taichi_cbr.studies.diagnosis import HELD_OUT_RULES
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -346,8 +346,9 @@ def _parser():
     ap.add_argument("--n", type=int, default=len(CASES), help="number of recordings (cases drawn in the order of CASES)")
     ap.add_argument("--effects", nargs="+", choices=tuple(CASE_BY_NAME), help="cases to plant (default all)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="the diagnosis' seeds")
-    ap.add_argument("--candidates", nargs="+", choices=tuple(c.name for c in get_candidates()),
-                    help="the diagnosis' candidates (default all; DiagnosisConfig.candidates)")
+    ap.add_argument("--candidates", nargs="+", choices=candidate_names(),
+                    help="the diagnosis' candidates (default: the default set, docs/diagnosis.md section 3; all: every "
+                         "candidate; DiagnosisConfig.candidates)")
     ap.add_argument("--no-confirm", action="store_true",
                     help="do not confirm the set's members by simulation (DiagnosisConfig.confirm = False)")
     ap.add_argument("--recording-seed", type=int, help="specimen seed of the first recording (default: fresh)")
