@@ -157,6 +157,21 @@ def test_the_default_set_all_and_unknown_names():
         get_candidates(["twist"])
 
 
+def test_a_forming_option_cannot_be_a_candidate_of_the_penetration():
+    from dataclasses import replace
+
+    from taichi_cbr.studies.candidates import _candidate_of
+
+    e = registry.entry("forming_friction")
+    bad = replace(e, declaration=replace(e.declaration, candidate=Candidacy("ff", "x", (0.2,), 0.1, 1.0,
+                                                                            "penetration")))
+    with pytest.raises(ValueError, match="its stage must be forming"):
+        _candidate_of(bad)
+    good = replace(e, declaration=replace(e.declaration, candidate=Candidacy("ff", "x", (0.2,), 0.1, 1.0, "forming")))
+    s = _candidate_of(good).setup(0.2, _base())
+    assert s.protocol.forming_friction == 0.2 and not s.reuse
+
+
 def test_a_candidacy_is_checked_where_it_is_declared():
     with pytest.raises(ValueError, match="stage must be one of"):
         Candidacy("x", "x", (1.0, 2.0), 0.5, 3.0, "post-processing")

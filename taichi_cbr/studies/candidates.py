@@ -230,6 +230,8 @@ def _candidate_of(entry) -> Candidate:
     if unknown:
         raise ValueError(f"candidate {c.name} ({name}): unknown signature feature {unknown[0]!r}; the features: "
                          f"{', '.join(FEATURES)}")
+    if entry.declaration.stage == "forming" and c.stage != "forming":
+        raise ValueError(f"candidate {c.name}: {name} acts while the specimen is formed; its stage must be forming")
     reuse = c.stage == "penetration"
     where = ("on the baseline's specimens" if reuse else "every value re-forms its specimens (same seeds)")
     fitting = (f"{name} at {', '.join(f'{v:g}' for v in c.grid)} (and the baseline's value where it is in the range), "
