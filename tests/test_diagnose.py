@@ -777,6 +777,12 @@ def test_a_pair_is_confirmed_with_both_changes_on_the_baselines_specimens():
     assert setup.params.contact["rolling_friction"] == pytest.approx(0.1)
     assert setup.params.wall_friction == pytest.approx(0.8)
     assert setup.penetration == base.penetration and setup.spec == base.spec
+    # Hertz contacts and rolling resistance together: the composed contact model
+    both = {"name": "hertz+rolling", "class": "pair", "members": ["hertz", "rolling"], "free_scale": True,
+            "fitted": {"shear_modulus_Pa": 5e9, "rolling_friction": 0.1, "force_factor": 1.0}}
+    setup = conf.plan(both, cands, base)[1]
+    assert setup.params.contact_model == "hertz+rolling" and setup.reuse
+    assert setup.params.contact["shear_modulus_Pa"] == 5e9 and setup.params.contact["rolling_friction"] == 0.1
 
 
 def _seg_result(kept, rebound, stiffness, ratio):

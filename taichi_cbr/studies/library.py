@@ -169,7 +169,7 @@ class Library:
                  f"{_speed_text(pen.get('speed_m_s'))}, crushing "
                  f"{'off' if s.get('crushing') is None else 'on'}",
                  f"  parameters: {_parameters_text(p)}",
-                 f"  candidates: " + (", ".join(f"{name} ({', '.join(f'{v:.3g}' for v in grid)})"
+                 "  candidates: " + (", ".join(f"{name} ({', '.join(f'{v:.3g}' for v in grid)})"
                                                 for name, grid in m["candidates"].items()) or "none"),
                  f"  {len(m['runs'])} runs" + (f", {len(failed)} failed" if failed else "")
                  + f", {m.get('worker_s', 0.0):.0f} worker seconds",

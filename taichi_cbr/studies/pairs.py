@@ -22,8 +22,8 @@ parameter's worth of Occam factor.
 
 Left out of pairs: candidates of the forming stage (density: its specimens are not the baseline's,
 so the product of relative effects has no common specimen) and the post-processing candidates (a
-transform of interpolated curves); and the pairs in ``CONFLICTS``, whose two candidates set the same
-input (the contact model). The confirmation by simulation (:mod:`~taichi_cbr.studies.confirmation`)
+transform of interpolated curves); and the pairs in ``CONFLICTS``, whose two candidates would set
+the same input (none now: Hertz contacts and rolling resistance compose as ``hertz+rolling``). The confirmation by simulation (:mod:`~taichi_cbr.studies.confirmation`)
 runs the pair's two changes together (:func:`pair_setup`) and replaces the product's evidence by the
 simulated one.
 """
@@ -45,8 +45,9 @@ __all__ = ["N_FINE", "ASK_LEVEL", "CONFLICTS", "pairable", "pair_name", "chi2_qu
 N_FINE = 25
 #: a pair is tried when the best single hypothesis' chi2 / lambda exceeds this quantile of chi2_(n-k)
 ASK_LEVEL = 0.99
-#: candidate pairs that set the same input and cannot act together
-CONFLICTS = (frozenset({"hertz", "rolling"}),)
+#: candidate pairs that set the same input and cannot act together (Hertz and rolling compose as
+#: the contact model hertz+rolling: no conflict)
+CONFLICTS: tuple = ()
 
 
 def chi2_quantile(level: float, dof: int) -> float:
