@@ -780,6 +780,18 @@ def _calibration_parameter(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _candidate_name(text: str) -> str:
+    """``--candidate``: a name of the candidate table, or ``all``; the table is read when the option
+    is given (it loads the contact laws, and so Taichi: not for every command's parser)."""
+    from taichi_cbr.studies.candidates import candidate_names
+
+    name = text.strip()
+    names = candidate_names()
+    if name not in names:
+        raise argparse.ArgumentTypeError(f"unknown candidate {name!r}; choose from {', '.join(names)}")
+    return name
+
+
 def _add_calibrate_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "calibrate",
@@ -930,7 +942,6 @@ def _cmd_validate(args) -> int:
 
 
 def _add_diagnose_parser(subparsers) -> None:
-    from taichi_cbr.studies.candidates import candidate_names, get_candidates
     from taichi_cbr.studies.diagnosis import HELD_OUT_RULES
 
     p = subparsers.add_parser(
@@ -952,7 +963,7 @@ def _add_diagnose_parser(subparsers) -> None:
             "most seeds (paired). Writes "
             "diagnosis.json, diagnosis.png and report.html into --out; every simulation is kept in the run store "
             "(--store, default OUT/store), so a rerun resumes. Exit status: 0 explained or within the scatter, 1 unexplained, "
-            "2 bad input." % ", ".join(c.name for c in get_candidates())),
+            "2 bad input." % "the default set of the candidate table, docs/diagnosis.md section 3"),
         formatter_class=_HelpFormatter,
     )
     _add_lab_args(p)
@@ -963,7 +974,7 @@ def _add_diagnose_parser(subparsers) -> None:
     p.add_argument("--params", nargs="+", metavar="JSON",
                    help="baseline parameters: calibration.json files of 'calibrate' or a JSON of MicroParameters fields "
                         "(default MicroParameters())")
-    p.add_argument("--candidate", action="append", choices=candidate_names(), default=None,
+    p.add_argument("--candidate", action="append", type=_candidate_name, default=None, metavar="NAME",
                    help="candidate to try (repeatable; all: every candidate; default the default set, "
                         "docs/diagnosis.md section 3)")
     p.add_argument("--max-simulated", type=int, metavar="N",
@@ -1102,8 +1113,6 @@ def _cmd_diagnose(args) -> int:
 
 
 def _add_library_parser(subparsers) -> None:
-    from taichi_cbr.studies.candidates import CANDIDATES
-
     p = subparsers.add_parser(
         "library", help="build, pack and list libraries of runs per specimen for 'diagnose --library'",
         description=(
@@ -1124,7 +1133,7 @@ def _add_library_parser(subparsers) -> None:
                    help="seeds of effect-free baseline specimens (diagnose --null-seeds)")
     b.add_argument("--params", nargs="+", metavar="JSON",
                    help="baseline parameters: calibration.json files or a JSON of MicroParameters fields")
-    b.add_argument("--candidate", action="append", choices=tuple(c.name for c in CANDIDATES), default=None,
+    b.add_argument("--candidate", action="append", type=_candidate_name, default=None, metavar="NAME",
                    help="candidate whose grid to run (repeatable; default all)")
     b.add_argument("--speed", type=float, default=None, metavar="MM_PER_S",
                    help="indenter penetration speed (default: quasi-static for the preset)")
