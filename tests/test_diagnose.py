@@ -692,21 +692,21 @@ def test_a_confirmation_that_does_not_improve_the_fit_moves_the_posterior_and_th
     assert failed[0]["probability"] == pytest.approx(ranked[0]["probability"])
 
 
-def test_confirmation_jobs_run_each_simulated_member_at_its_fitted_value_on_every_seed():
+def test_a_confirmation_runs_each_simulated_member_at_its_fitted_value():
     from taichi_cbr.studies import confirmation as conf
     from taichi_cbr.lab.specimen import get_protocol
 
     base = BaseSetup(SPEC, get_protocol("tiny"), BASELINE, TEST_PENETRATION)
     cands = {c.name: c for c in get_candidates()}
-    members = [{"name": "rolling", "fitted": {"rolling_friction": 0.12, "force_factor": 0.9}},
-               {"name": "seating", "fitted": {"shift_mm": 1.0, "toe_mm": 0.5}},
-               {"name": "baseline", "fitted": {}}, {"name": "discrepancy", "fitted": {"terms": 2}}]
-    jobs = conf.confirmation_jobs(members, cands, base, (1, 2))
-    assert [(label, seed) for label, _setup, seed in jobs] == [("confirm:rolling=0.12", 1), ("confirm:rolling=0.12", 2)]
-    setup = jobs[0][1]
+    rolling = {"name": "rolling", "fitted": {"rolling_friction": 0.12, "force_factor": 0.9}}
+    label, setup, free, values = conf.plan(rolling, cands, base)
+    assert label == "confirm:rolling=0.12" and free and values == {"rolling_friction": 0.12}
     assert setup.reuse and setup.params.contact_model == "rolling"
     assert setup.params.contact["rolling_friction"] == pytest.approx(0.12)
-    assert conf.confirmation_jobs(members, cands, base, (1, 2), done={"rolling"}) == []
+    # nothing to simulate: a transform of the baseline's curves, the baseline, the discrepancy
+    for member in ({"name": "seating", "fitted": {"shift_mm": 1.0, "toe_mm": 0.5}}, {"name": "baseline", "fitted": {}},
+                   {"name": "discrepancy", "fitted": {"terms": 2}}):
+        assert conf.plan(member, cands, base) is None
 
 
 def test_two_effects_together_are_found_as_a_pair_where_no_single_one_fits():

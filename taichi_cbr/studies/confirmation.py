@@ -38,7 +38,7 @@ import numpy as np
 
 from taichi_cbr.studies import explanations as expl
 
-__all__ = ["LABEL_PREFIX", "MAX_ROUNDS", "fitted_value", "confirmation_label", "plan", "confirmation_jobs",
+__all__ = ["LABEL_PREFIX", "MAX_ROUNDS", "fitted_value", "confirmation_label", "plan",
            "score_confirmation", "exact_confirmation", "failed_confirmation", "revise", "public",
            "confirmation_table"]
 
@@ -77,20 +77,6 @@ def plan(member: dict, candidates: dict, base):
     if v is None:
         return None
     return confirmation_label(c, v), c.setup(v, base), bool(c.free_scale), {c.fitted_name: v}
-
-
-def confirmation_jobs(members, candidates: dict, base, seeds, done=()) -> list[tuple]:
-    """The runs ``[(label, setup, seed)]`` that confirm every simulated member of ``members`` (their
-    candidates in ``candidates``, name -> :class:`~taichi_cbr.studies.candidates.Candidate`) on
-    ``seeds``, except those whose name is in ``done``."""
-    jobs = []
-    for h in members:
-        if h["name"] in done:
-            continue
-        p = plan(h, candidates, base)
-        if p is not None:
-            jobs += [(p[0], p[1], int(s)) for s in seeds]
-    return jobs
 
 
 def score_confirmation(member: dict, free_scale: bool, values: dict, per_seed, scorer, at_mm, chi_base: float,

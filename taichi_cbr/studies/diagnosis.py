@@ -908,7 +908,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
             executor.close()
     labels = {r["name"]: r["effect"] for r in rows} | {"baseline": "the baseline"}
     deciding_record = {"segments": [seg.label for seg in segments], "recorded": bool(recorded_segments),
-                       "notes": segment_notes, "measures": {n: m for n, m in measures.items()}}
+                       "notes": segment_notes, "measures": dict(measures)}
     if recorded_meas and measures:  # the recording's segments against each explanation's
         lls = deciding.log_likelihoods(recorded_meas, measures)
         before = [h["name"] for h in members]
@@ -965,7 +965,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         rmse_after = confirmations[top_named["name"]]["rmse_percent"]
     else:
         rmse_after = by_name[top_named["name"]]["rmse_percent"]
-    said_confirmed = _describe_confirmations(confirmations, {r["name"]: r["effect"] for r in rows})
+    said_confirmed = _describe_confirmations(confirmations, labels)
     if said_confirmed:
         message += f"; {said_confirmed}"
     if confirmations and verdict != verdict_interpolated:
@@ -1015,7 +1015,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                    "or new formings for a forming candidate); its evidence is the simulated chi2, not the grid's "
                    "interpolation; 'improved': chi2 and RMSE below the baseline's"}
     if confirmations:
-        data["tables"].insert(1, conf.confirmation_table(confirmations, {r["name"]: r["effect"] for r in rows}))
+        data["tables"].insert(1, conf.confirmation_table(confirmations, labels))
     if lib is not None:
         data["library"] = {"path": str(lib.path), "form": lib.form, "runs_in_library": len(lib.manifest["runs"]),
                            "runs_read": runs.counts["simulations_from_library"],
@@ -1059,7 +1059,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
             files["diagnosis_png"] = str(out / "diagnosis.png")
             if any(c.get("simulated") and "failed" not in c for c in confirmations.values()):
                 plot_confirmations(out / "confirmation.png", lab, env, confirmations,
-                                   {r["name"]: r["effect"] for r in rows}, spec.name)
+                                   labels, spec.name)
                 data["figures"].append({"file": "confirmation.png", "caption": "the recording, the baseline envelope "
                                         "and each explanation simulated at its fitted value (mean and 2 sd over the "
                                         "seeds, times its force factor)"})
