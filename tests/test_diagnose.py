@@ -564,22 +564,6 @@ def test_the_verdict_names_the_set():
     assert said == "rolling resistance (0.64, μr 0.21–0.27, force × 0.93) or penetration rate (0.29, v 0.06 m/s)"
 
 
-def test_profile_intervals_of_a_fitted_value():
-    from taichi_cbr.studies import explanations as expl
-
-    v = np.linspace(0.0, 6.0, 601)
-    lo, hi = expl.profile_interval(v, (v - 3.0) ** 2)
-    assert lo == pytest.approx(3.0 - 1.96, abs=0.011) and hi == pytest.approx(3.0 + 1.96, abs=0.011)
-    lo, hi = expl.profile_interval(2 * v, (2 * v - 6.0) ** 2, inflation=4.0)  # a scaled scatter widens it x2
-    assert hi - lo == pytest.approx(4 * 1.96, abs=0.05)
-    # the contiguous run around the least: a second dip far away is not inside
-    lo, hi = expl.profile_interval(v, np.minimum((v - 1.0) ** 2, (v - 5.0) ** 2 + 0.5))
-    assert hi < 3.0
-    keys, prof = expl.profile_of([({"a": 1, "b": 0}, 5.0), ({"a": 1, "b": 1}, 2.0), ({"a": 2, "b": 0}, 3.0)], "a")
-    assert keys == [1.0, 2.0] and prof == [2.0, 3.0]
-    assert expl.chi2_1_quantile(0.95) == pytest.approx(3.841, abs=1e-3)
-
-
 def _synthetic_envelope(rng, d, m, levels=(-0.15, 0.0, 0.18)):
     return np.array([(1 + o) * m * (1 + rng.normal(0, 0.03, d.size)) for o in levels])
 
@@ -587,13 +571,13 @@ def _synthetic_envelope(rng, d, m, levels=(-0.15, 0.0, 0.18)):
 def _synthetic_verdict(lab, base, nodes_of, inflation=1.0, names=("rolling",)):
     """The hypotheses of a diagnosis with synthetic seed curves (no simulation): the baseline, the
     candidates ``names`` fitted on the grid ``nodes_of(name)``, the discrepancy."""
+    from taichi_cbr.studies import evidence as ev
     from taichi_cbr.studies import explanations as expl
     from taichi_cbr.studies.diagnosis import _fit_grid, _hypotheses, _Model, _Scorer
 
     d = DEPTHS[1:]
     env = sig.seed_envelope(d, base)
     scorer = _Scorer(lab, env, 0.02 * lab + 1e-3)
-    chi_base = scorer.misfit(env.mean_kN, False)[0]
     rows, profiles = [], {}
     for name in names:
         c = get_candidates([name])[0]
@@ -604,7 +588,9 @@ def _synthetic_verdict(lab, base, nodes_of, inflation=1.0, names=("rolling",)):
                      "model_kN": (fit["scale"] * fit["per_seed"].mean(axis=0)).tolist()})
         profiles[name] = (c, fit)
     band = expl.band_check(d, lab, env.mean_kN, env.band_kN)
-    ranked = expl.posterior(_hypotheses(rows, profiles, chi_base, env, scorer, d, inflation, band))
+    scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(base.shape[0]),
+                         ev.force_factor_prior_sd(env.level_sd))
+    ranked = expl.posterior(_hypotheses(rows, profiles, env, scorer, d, scatter, band))
     members = expl.explanation_set(ranked)
     return expl.verdict_of(members), members, ranked, band
 
@@ -628,8 +614,10 @@ def test_a_curve_at_half_the_envelope_is_never_within_the_scatter():
         assert verdict != "within" and "baseline" not in [h["name"] for h in members]
         assert next(h for h in ranked if h["name"] == "baseline")["probability"] == 0.0
         assert sum(h["probability"] for h in ranked) == pytest.approx(1.0)
-        lo, hi = next(h for h in ranked if h["name"] == "rolling")["intervals"]["force_factor"]
-        assert sig.FORCE_FACTOR_RANGE[0] <= lo <= hi <= sig.FORCE_FACTOR_RANGE[1]  # bounded as the factor is
+        rolling = next(h for h in ranked if h["name"] == "rolling")
+        lo, hi = rolling["intervals"]["force_factor"]
+        assert 0.0 < lo < rolling["fitted"]["force_factor"] < hi  # the factor's posterior, pulled down by the recording
+        assert rolling["fitted"]["force_factor"] < 1.0
     from taichi_cbr.studies.explanations import describe_band
 
     assert "below from" in describe_band(band) and f"at {band['outside_depths']} of {d.size} counted" in describe_band(band)
@@ -745,7 +733,10 @@ def test_two_effects_together_are_found_as_a_pair_where_no_single_one_fits():
                             "chi2": min(scorer.misfit(m.per_seed.mean(axis=0), c.free_scale)[0] for _v, m in ns)})
     asked = pairs.data_ask_for_pairs(singles, at.size, 1.0)
     assert asked["asked"]
-    pair = pairs.fit_pairs(fits, base, scorer, 1.0)
+    from taichi_cbr.studies import evidence as ev
+
+    scatter = ev.Scatter(scorer.cov, 1.0, ev.degrees_of_freedom(3), ev.force_factor_prior_sd(env.level_sd))
+    pair = pairs.fit_pairs(fits, base, scorer, scatter)
     # density (forming) and seating (post-processing) do not pair; one pair is left
     assert [p["name"] for p in pair["pairs"]] == ["rolling+wall_friction"]
     assert pair["name"] == "rolling+wall_friction" and pair["members"] == ["rolling", "wall_friction"]

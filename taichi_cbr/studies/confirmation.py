@@ -12,11 +12,17 @@ formings where it acts in forming) is simulated, and
 
     chi2_confirmed = min_a (y - a m_c)^T C^-1 (y - a m_c)     (a = 1 without a free force factor),
 
-m_c the mean of the confirmed seed curves, C the diagnosis' covariance; its evidence becomes
-ln E = -(chi2_confirmed / lambda + k ln n) / 2 (the same k: the value was fitted), the posterior
-is renormalised over every hypothesis, and the set and the verdict are read again. A member that
-does not improve on the baseline (chi2 and RMSE both lower) is reported as not confirmed; a member
-the revision brings into the set unconfirmed is confirmed in a second round (``MAX_ROUNDS``).
+m_c the mean of the confirmed seed curves, C the diagnosis' covariance. Its evidence is the
+family's, corrected by how the simulation at the fitted value v differs from the interpolation
+there:
+
+    ln E_confirmed = ln E_family + ln p(y | m_c) - ln p(y | m_interpolated(v))
+
+(:mod:`~taichi_cbr.studies.evidence`: the force factor integrated out where the candidate has one);
+the posterior is renormalised over every hypothesis, and the set and the verdict are read again. A
+member that does not improve on the baseline (chi2 and RMSE both lower) is reported as not
+confirmed; a member the revision brings into the set unconfirmed is confirmed in a second round
+(``MAX_ROUNDS``).
 
 A pair of candidates (:mod:`~taichi_cbr.studies.pairs`) runs with both changes at their fitted
 values. A post-processing member (seating, frame compliance) is a transform of the baseline's own seed
@@ -80,26 +86,29 @@ def plan(member: dict, candidates: dict, base):
 
 
 def score_confirmation(member: dict, free_scale: bool, values: dict, per_seed, scorer, at_mm, chi_base: float,
-                       rmse_base: float, inflation: float, rmse) -> dict:
+                       rmse_base: float, scatter, rmse) -> dict:
     """The confirmed fit of ``member`` (simulated at ``values``) from its seed curves ``per_seed``
     (S, n) at the counted depths ``at_mm``: chi2 (with a force factor re-fitted where ``free_scale``),
-    its log evidence, the RMSE [%] (``rmse(lab, model)``), whether it improves on the baseline, and
-    the recording against the confirmed envelope (:func:`~taichi_cbr.studies.explanations.band_check`)."""
+    its log evidence (module docstring; ``scatter`` the diagnosis'
+    :class:`~taichi_cbr.studies.evidence.Scatter`), the RMSE [%] (``rmse(lab, model)``), whether it
+    improves on the baseline, and the recording against the confirmed envelope
+    (:func:`~taichi_cbr.studies.explanations.band_check`)."""
     ps = np.atleast_2d(np.asarray(per_seed, float))
     mean = ps.mean(axis=0)
     chi, a = scorer.misfit(mean, free_scale)
     model = a * mean
     sd = a * (ps.std(axis=0, ddof=1) if ps.shape[0] > 1 else np.zeros_like(mean))
-    n = scorer.n
-    bic = chi / inflation + member["k"] * math.log(n)
+    at_fit = float(scatter.log_density(scorer.y - mean, mean if free_scale else None))
+    log_evidence = float(member["log_evidence"]) + at_fit - float(member.get("log_density_at_fit", at_fit))
     r = float(rmse(scorer.y, model))
     band = expl.band_check(at_mm, scorer.y, model, sd)
     improved = bool(chi < chi_base and r < rmse_base)
     single = next(iter(values.values())) if len(values) == 1 else None
     return {"name": member["name"], "simulated": True, "value": single, "values": dict(values),
             "force_factor": float(a) if free_scale else None,
-            "chi2_interpolated": float(member["chi2"]), "chi2": float(chi), "bic": float(bic),
-            "log_evidence": -float(bic) / 2.0, "rmse_percent": r, "rmse_baseline_percent": float(rmse_base),
+            "chi2_interpolated": float(member["chi2"]), "chi2": float(chi),
+            "log_density_interpolated": member.get("log_density_at_fit"), "log_density": at_fit,
+            "log_evidence": log_evidence, "rmse_percent": r, "rmse_baseline_percent": float(rmse_base),
             "chi2_baseline": float(chi_base), "improved": improved, "model_kN": model.tolist(),
             "band_kN": sd.tolist(), "outside_fraction": band["outside_fraction"],
             "outside_depths": band["outside_depths"], "inside_band": not band["baseline_excluded"],
@@ -109,7 +118,7 @@ def score_confirmation(member: dict, free_scale: bool, values: dict, per_seed, s
 def exact_confirmation(member: dict, rmse_after: float, rmse_base: float, chi_base: float) -> dict:
     """A post-processing member: its fit is exact (a transform of the baseline's seed curves)."""
     return {"name": member["name"], "simulated": False, "value": None, "force_factor": None,
-            "chi2_interpolated": float(member["chi2"]), "chi2": float(member["chi2"]), "bic": float(member["bic"]),
+            "chi2_interpolated": float(member["chi2"]), "chi2": float(member["chi2"]),
             "log_evidence": float(member["log_evidence"]), "rmse_percent": float(rmse_after),
             "rmse_baseline_percent": float(rmse_base), "chi2_baseline": float(chi_base),
             "improved": bool(member["chi2"] < chi_base and rmse_after < rmse_base),
@@ -131,7 +140,7 @@ def revise(ranked: list[dict], confirmations: dict) -> list[dict]:
         h = {k: v for k, v in h.items() if k != "probability"}
         c = confirmations.get(h["name"])
         if c is not None and "failed" not in c and c.get("simulated"):
-            h.update(chi2=c["chi2"], bic=c["bic"], log_evidence=c["log_evidence"], model_kN=list(c["model_kN"]),
+            h.update(chi2=c["chi2"], log_evidence=c["log_evidence"], model_kN=list(c["model_kN"]),
                      confirmed=True, chi2_interpolated=c["chi2_interpolated"])
             if c.get("force_factor") is not None:
                 h["fitted"] = {**h["fitted"], "force_factor": c["force_factor"]}

@@ -64,6 +64,7 @@ import numpy as np
 from taichi_cbr.lab.lab_facts import combined_porosity, read_lab_facts
 from taichi_cbr.studies import confirmation as conf
 from taichi_cbr.studies import deciding
+from taichi_cbr.studies import evidence as ev
 from taichi_cbr.studies import explanations as expl
 from taichi_cbr.studies import pairs
 from taichi_cbr.studies import signatures as sig
@@ -270,17 +271,20 @@ def _fit_grid(c: Candidate, nodes: list[tuple[float, _Model]], scorer: _Scorer, 
     nodes = sorted(nodes, key=lambda t: t[0])
     us = np.array([_u(c, v) for v, _ in nodes])
     stacks = np.stack([m.per_seed for _, m in nodes])  # (G, S, n)
-    best, profile = None, []
+    best, profile, means = None, [], []
     for u in np.linspace(us[0], us[-1], n_fine):
         j = int(np.clip(np.searchsorted(us, u) - 1, 0, len(us) - 2))
         t = 0.0 if us[j + 1] == us[j] else (u - us[j]) / (us[j + 1] - us[j])
         per_seed = (1 - t) * stacks[j] + t * stacks[j + 1]
-        chi, a = scorer.misfit(per_seed.mean(axis=0), c.free_scale)
+        mean = per_seed.mean(axis=0)
+        chi, a = scorer.misfit(mean, c.free_scale)
         value = float(np.exp(u) if c.log else u)
         profile.append((value, chi))
+        means.append(mean)
         if best is None or chi < best["chi2"]:
             best = {"chi2": chi, "scale": a, "value": value, "per_seed": per_seed}
-    best["profile"] = profile  # [(value, chi2)] on the fine points: the profile the interval is read from
+    best["profile"] = profile  # [(value, chi2)] on the fine points
+    best["means"] = np.asarray(means)  # (n_fine, n) the mean curves there: the family the evidence integrates
     return best
 
 
@@ -307,14 +311,17 @@ def _post_grid(c: Candidate, base_model: _Model, at_mm, window_mm) -> list:
 
 def _fit_post(c: Candidate, grid: list, scorer: _Scorer, keep=None) -> dict:
     """Best grid point of a post-processing candidate (on the seeds ``keep``, default all)."""
-    best, points = None, []
+    best, points, means = None, [], []
     for values, per_seed, tr in grid:
         ps = per_seed if keep is None else per_seed[keep]
-        chi, a = scorer.misfit(ps.mean(axis=0), c.free_scale)
+        mean = ps.mean(axis=0)
+        chi, a = scorer.misfit(mean, c.free_scale)
         points.append((values, chi))
+        means.append(mean)
         if best is None or chi < best["chi2"]:
             best = {"chi2": chi, "scale": a, "values": values, "per_seed": ps, "transform": tr}
-    best["points"] = points  # [(values dict, chi2)] at every grid point: the profiles of the intervals
+    best["points"] = points  # [(values dict, chi2)] at every grid point
+    best["means"] = np.asarray(means)  # (points, n) their mean curves: the family the evidence integrates
     return best
 
 
@@ -339,6 +346,7 @@ def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction:
         trials = [([i for i in range(n_seeds) if i != h], base_model.per_seed[h]) for h in range(n_seeds)]
     else:
         trials = [(list(range(n_seeds)), y) for y in null_model.per_seed]
+    fitted_trials = []
     for keep, y in trials:
         env = sig.seed_envelope(at_mm, base_model.per_seed[keep])
         noise, _ = sig.recording_noise(at_mm, y, None, noise_fraction)
@@ -347,15 +355,47 @@ def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction:
         out["baseline_chi2"].append(chi_base)
         rmse_base = rmse_percent(y, env.mean_kN)
         out["baseline_rmse_percent"].append(rmse_base)
+        trial_fits = {}
         for name, (c, kind, data) in cands_fits.items():
             if kind == "simulated":
                 fit = _fit_grid(c, [(v, _subset(m, keep)) for v, m in data], scorer)
             else:
                 fit = _fit_post(c, data, scorer, keep)
+            trial_fits[name] = (c, fit)
             out["delta_bic"][name].append(chi_base - (fit["chi2"] + c.k * math.log(n)))
             rmse_fit = rmse_percent(y, fit["scale"] * fit["per_seed"].mean(axis=0))
             out["misfit_cut"][name].append(rmse_base / max(rmse_fit, 1e-12))
+        fitted_trials.append((scorer, env, len(keep), trial_fits))
+    out["_fitted"] = fitted_trials  # for effect_free_check; not recorded
     return out
+
+
+def effect_free_check(held_out: dict, at_mm, inflation: float, n_null: int) -> dict:
+    """The posterior each effect-free trial of :func:`_held_out_seeds` gets, as a recording would
+    (the same hypotheses, priors and scatter, the band rule included): the baseline's probability
+    and whether the verdict's set holds it. Effect-free specimens must keep the baseline in the set
+    about as often as the set's mass says (``SET_MASS``); this is the diagnosis' own check of that,
+    on its few trials (a held-out seed meets a band of S - 1 seeds: a harder test than the recording's)."""
+    rows = []
+    for scorer, env, n_seeds, trial_fits in held_out["_fitted"]:
+        band = expl.band_check(at_mm, scorer.y, env.mean_kN, env.band_kN)
+        scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(n_seeds, n_null),
+                             ev.force_factor_prior_sd(env.level_sd))
+        hyps = [{"name": "baseline", "log_evidence": float(scatter.log_density(scorer.y - env.mean_kN)),
+                 "excluded": bool(band["baseline_excluded"])}]
+        for name, (c, fit) in trial_fits.items():
+            _points, means, weights = family_of(c, fit)
+            hyps.append({"name": name, "log_evidence": ev.family_evidence(scatter, scorer.y, means, weights,
+                                                                          c.free_scale)["log_evidence"]})
+        hyps.append({"name": "discrepancy",
+                     "log_evidence": expl.discrepancy_fit(at_mm, scorer.y, env.mean_kN, scatter)["log_evidence"]})
+        ranked = expl.posterior(hyps)
+        members = expl.explanation_set(ranked)
+        p_base = next(h["probability"] for h in ranked if h["name"] == "baseline")
+        rows.append({"baseline_probability": float(p_base), "baseline_in_set": any(h["name"] == "baseline" for h in members),
+                     "set": [h["name"] for h in members], "baseline_ruled_out_by_band": bool(band["baseline_excluded"])})
+    return {"trials": rows, "baseline_in_set": sum(r["baseline_in_set"] for r in rows), "of": len(rows),
+            "mean_baseline_probability": float(np.mean([r["baseline_probability"] for r in rows])) if rows else None}
 
 
 # ----------------------------------------------------------------------------- the diagnosis
@@ -432,15 +472,30 @@ def _public(h: dict) -> dict:
     return out
 
 
-def _hypotheses(rows, profiles, chi_base, env, scorer, at_mm, inflation: float, band: dict) -> list[dict]:
-    """Every hypothesis with its approximate log evidence, fitted values, intervals and model curve
-    (module :mod:`~taichi_cbr.studies.explanations`): the baseline (ruled out when ``band`` says
-    so), each fitted candidate, the smooth discrepancy."""
-    n = scorer.n
-    ln_n = math.log(n)
+def family_of(c: Candidate, fit: dict) -> tuple:
+    """A fitted candidate's family for its evidence: ``(points, means (P, n), prior weights (P,))``,
+    ``points`` the values dict of every point (module :mod:`~taichi_cbr.studies.evidence`: a
+    simulated candidate's interpolated points under the uniform prior on its range, in the log where
+    it is searched in log scale; a post-processing candidate's grid points, equally weighted: its
+    grid spans its range evenly)."""
+    if "profile" in fit:
+        vals = np.array([v for v, _ in fit["profile"]])
+        weights = ev.grid_prior_weights(_u(c, vals), (float(_u(c, c.low)), float(_u(c, c.high))))
+        return [{c.fitted_name: float(v)} for v in vals], fit["means"], weights
+    points = [vals for vals, _ in fit["points"]]
+    return points, fit["means"], np.full(len(points), 1.0 / len(points))
+
+
+def _hypotheses(rows, profiles, env, scorer, at_mm, scatter: ev.Scatter, band: dict) -> list[dict]:
+    """Every hypothesis with its log evidence (module :mod:`~taichi_cbr.studies.evidence`), fitted
+    values, credible intervals and model curve: the baseline (ruled out when ``band`` says so), each
+    fitted candidate (its family integrated over its prior, the force factor too where it has one),
+    the smooth discrepancy (:func:`~taichi_cbr.studies.explanations.discrepancy_fit`)."""
+    y = scorer.y
     q = expl.normal_quantile(0.5 + expl.INTERVAL_LEVEL / 2.0)
-    out = [{"name": "baseline", "label": "the baseline", "k": 0, "chi2": chi_base, "bic": chi_base / inflation,
-            "log_evidence": -chi_base / inflation / 2.0, "fitted": {}, "intervals": {},
+    base_le = float(scatter.log_density(y - env.mean_kN))
+    out = [{"name": "baseline", "label": "the baseline", "k": 0, "chi2": scorer.misfit(env.mean_kN, False)[0],
+            "log_evidence": base_le, "fitted": {}, "intervals": {},
             "excluded": bool(band["baseline_excluded"]), "model_kN": env.mean_kN.tolist()}]
     if band["baseline_excluded"]:
         out[0]["excluded_because"] = expl.describe_band(band)
@@ -448,28 +503,27 @@ def _hypotheses(rows, profiles, chi_base, env, scorer, at_mm, inflation: float, 
         if r["status"] != "fitted":
             continue
         c, fit = profiles[r["name"]]
-        intervals = {}
-        if "profile" in fit:
-            vals, chis = zip(*fit["profile"])
-            intervals[c.fitted_name] = expl.profile_interval(vals, chis, inflation)
-        else:
-            for key in fit["values"]:
-                vals, chis = expl.profile_of(fit["points"], key)
-                intervals[key] = expl.profile_interval(vals, chis, inflation)
-        if c.free_scale:  # GLS standard error of the force factor at the fitted value (conditional on it)
-            f = fit["per_seed"].mean(axis=0)
-            den = float(f @ np.linalg.solve(scorer.cov, f))
-            if den > 0:
-                se = math.sqrt(inflation / den)
-                lo, hi = sig.FORCE_FACTOR_RANGE  # the factor is bounded: so is its interval
-                intervals["force_factor"] = [max(fit["scale"] - q * se, lo), min(fit["scale"] + q * se, hi)]
-        bic = r["chi2"] / inflation + r["k"] * ln_n
-        out.append({"name": r["name"], "label": r["effect"], "k": r["k"], "chi2": r["chi2"], "bic": bic,
-                    "log_evidence": -bic / 2.0, "fitted": dict(r["fitted"]), "intervals": intervals,
-                    "model_kN": list(r["model_kN"]), "passes_threshold_criterion": bool(r["accepted"])})
-    disc = expl.discrepancy_fit(at_mm, scorer.y, env.mean_kN, scorer.cov, inflation)
+        points, means, weights = family_of(c, fit)
+        fam = ev.family_evidence(scatter, y, means, weights, c.free_scale)
+        intervals = {key: ev.credible_interval([p[key] for p in points], fam["posterior"], expl.INTERVAL_LEVEL)
+                     for key in points[0]}
+        # the fitted value: the posterior's mode; the force factor: its posterior mean there
+        at_fit = np.asarray(means[fam["mode"]], float)
+        fitted = dict(points[fam["mode"]])
+        model = at_fit
+        if c.free_scale:
+            a_mean, a_sd = scatter.force_factor_posterior(y, at_fit)
+            fitted["force_factor"] = a_mean
+            intervals["force_factor"] = [a_mean - q * a_sd, a_mean + q * a_sd]
+            model = a_mean * at_fit
+        out.append({"name": r["name"], "label": r["effect"], "k": r["k"],
+                    "chi2": scorer.misfit(model, False)[0], "log_evidence": fam["log_evidence"],
+                    "log_density_at_fit": float(fam["log_density"][fam["mode"]]),
+                    "fitted": fitted, "intervals": intervals,
+                    "model_kN": model.tolist(), "passes_threshold_criterion": bool(r["accepted"])})
+    disc = expl.discrepancy_fit(at_mm, y, env.mean_kN, scatter)
     out.append({"name": "discrepancy", "label": "a smooth discrepancy none of the candidates has", "k": disc["terms"],
-                "chi2": disc["chi2"], "bic": disc["bic"], "log_evidence": disc["log_evidence"],
+                "chi2": disc["chi2"], "log_evidence": disc["log_evidence"],
                 "fitted": {"terms": disc["terms"], "coefficients": disc["coefficients"]},
                 "intervals": {"coefficients": disc["intervals"]}, "orders": disc["orders"], "basis": disc["basis"],
                 "model_kN": disc["model_kN"]})
@@ -481,7 +535,7 @@ def _with_segments(setup: RunSetup, segments) -> RunSetup:
 
 
 def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, window_mm, chi_base, rmse_base,
-                     inflation, say, segments=(), always_segments: bool = False) -> tuple:
+                     scatter, say, segments=(), always_segments: bool = False) -> tuple:
     """Confirm the set's members by simulation (:mod:`~taichi_cbr.studies.confirmation`), up to
     ``MAX_ROUNDS`` rounds, the runs with ``segments`` appended after the push where the set holds
     two or more simulated members (or ``always_segments``, a recording's own), the baseline too when it
@@ -533,7 +587,7 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
                 confirmations[h["name"]] = conf.failed_confirmation(h, m)
                 say(f"diagnose: confirmation of {h['name']} failed: {m}")
                 continue
-            rec = conf.score_confirmation(h, free, values, m.per_seed, scorer, at_mm, chi_base, rmse_base, inflation,
+            rec = conf.score_confirmation(h, free, values, m.per_seed, scorer, at_mm, chi_base, rmse_base, scatter,
                                           rmse_percent)
             confirmations[h["name"]] = rec
             say(f"diagnose: confirmed {label[len(conf.LABEL_PREFIX):]}: chi2 {rec['chi2_interpolated']:.1f} "
@@ -882,10 +936,18 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
 
     # the verdict: the smallest set of hypotheses holding SET_MASS of the posterior (explanations.py)
     band = expl.band_check(at, y, env.mean_kN, env.band_kN)
-    hypotheses = _hypotheses(rows, profiles, chi_base, env, scorer, at, inflation, band)
+    n_null = 0 if null_model is None else int(null_model.per_seed.shape[0])
+    scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(len(seeds), n_null),
+                         ev.force_factor_prior_sd(env.level_sd))
+    hypotheses = _hypotheses(rows, profiles, env, scorer, at, scatter, band)
+    free_check = None if held_out is None else effect_free_check(held_out, at, inflation, n_null)
+    if free_check is not None:
+        say(f"diagnose: the {trials} as effect-free recordings: the baseline in the 90 % set on "
+            f"{free_check['baseline_in_set']} of {free_check['of']} (mean probability "
+            f"{free_check['mean_baseline_probability']:.2f})")
     # two effects together, where no single hypothesis fits within the scatter (studies/pairs.py)
     asked = pairs.data_ask_for_pairs([h for h in hypotheses if h["name"] != "discrepancy"], n, inflation)
-    pair = pairs.fit_pairs(fits, base_model.per_seed, scorer, inflation) if asked["asked"] else None
+    pair = pairs.fit_pairs(fits, base_model.per_seed, scorer, scatter) if asked["asked"] else None
     if pair is not None:
         hypotheses.append(pair)
         say(f"diagnose: no single hypothesis fits within the scatter (best {asked['best_single']}: chi2/lambda "
@@ -902,7 +964,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         if cfg.confirm:  # 5. the set's members simulated at their fitted values (studies/confirmation.py)
             ranked_h, members, confirmations, measures = _confirm_members(
                 ranked_h, members, cands, base, seeds, runs, scorer, at, cfg.window_mm, chi_base, rmse_base,
-                inflation, say, segments, bool(recorded_segments))
+                scatter, say, segments, bool(recorded_segments))
     finally:
         if own:
             executor.close()
@@ -930,7 +992,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         if h.get("class") == "pair":
             c_rmse = confirmations.get(h["name"], {}).get("rmse_percent")
             by_name[h["name"]] = {"name": h["name"], "effect": h["label"], "fitted": h["fitted"], "k": h["k"],
-                                  "chi2": h["chi2"], "bic": h["bic"], "members": h["members"],
+                                  "chi2": h["chi2"], "members": h["members"],
                                   "rmse_percent": c_rmse if c_rmse is not None else rmse_percent(y, h["model_kN"]),
                                   "delta_bic_vs_baseline": chi_base - h["chi2"] - h["k"] * math.log(n),
                                   "seeds_improved": None, "model_kN": h["model_kN"]}
@@ -986,9 +1048,13 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     data["posterior"] = [_public(h) for h in ranked_h]
     data["band_check"] = band
     data["verdict_rule"] = {
-        "evidence": "BIC approximation: ln E = -(chi2 / lambda + k ln n) / 2, lambda = the scatter scaling of the "
-                    "held-out or null seeds (1 without them); equal prior mass per hypothesis class (the discrepancy's "
-                    f"orders 1-{expl.DISCREPANCY_MAX_TERMS} share its mass)",
+        "evidence": "marginal likelihood: each candidate's interpolated family integrated over the uniform prior "
+                    "on its range (log-uniform where searched in log scale), the force factor over N(1, s_a^2), s_a "
+                    "the seeds' level scatter; the recording's residual a multivariate Student t with scale "
+                    "lambda C, lambda the scatter scaling of the held-out or null seeds (1 without them); equal prior "
+                    f"mass per hypothesis class (the discrepancy's orders 1-{expl.DISCREPANCY_MAX_TERMS} and the pairs "
+                    "share theirs)",
+        "scatter": scatter.describe(),
         "set_mass": expl.SET_MASS, "interval_level": expl.INTERVAL_LEVEL,
         "verdicts": "explained: one candidate holds >= set_mass; within: the baseline is in the set; unexplained: the "
                     "discrepancy is the most probable; ambiguous: otherwise",
@@ -996,12 +1062,13 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                      "at half of the counted depths or more"}
     data["summary"]["explanations"] = said
     data["tables"].insert(0, {
-        "caption": f"explanations: posterior probability of every hypothesis (BIC evidence; the verdict's set holds "
-                   f">= {expl.SET_MASS:.0%}); intervals: {expl.INTERVAL_LEVEL:.0%} profile of chi2 over the candidate's grid",
-        "columns": ["name", "what", "probability", "in the set", "k", "BIC (scaled scatter)",
+        "caption": f"explanations: posterior probability of every hypothesis (its evidence integrated over its "
+                   f"prior; the verdict's set holds >= {expl.SET_MASS:.0%}); intervals: {expl.INTERVAL_LEVEL:.0%} "
+                   f"central credible intervals",
+        "columns": ["name", "what", "probability", "in the set", "k", "ln evidence",
                     "probability, fitted (interval)"],
         "rows": [[h["name"], h["label"], round(h["probability"], 4), any(h is g for g in members), h["k"],
-                  round(h["bic"], 2), expl.describe_member(h)] for h in ranked_h]})
+                  round(h["log_evidence"], 2), expl.describe_member(h)] for h in ranked_h]})
     data["deciding_measurement"] = deciding_record
     data["pairs"] = {**asked, "tried": [] if pair is None else pair["pairs"],
                      "meaning": "two simulated penetration candidates together, f_ab = f_a f_b / f_base per seed on "
@@ -1038,7 +1105,8 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     if null_model is not None:
         data["baseline"]["null_seed_porosity"] = null_model.porosity
     data["held_out_seeds"] = None if held_out is None else {
-        **held_out, "scatter_inflation": inflation,
+        **{k: v for k, v in held_out.items() if not k.startswith("_")}, "scatter_inflation": inflation,
+        "effect_free_check": free_check,
         "meaning": ("each null seed's baseline curve as an effect-free recording against all the seeds"
                     if null_model is not None else
                     "each seed's baseline curve as an effect-free recording against the other seeds") + ": its baseline "

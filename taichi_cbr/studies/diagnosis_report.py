@@ -218,17 +218,18 @@ def summary_lines(result) -> list[str]:
     for r in d["located"]:
         lines.append(f"  located: {r['side']} the envelope {r['from_mm']:g}-{r['to_mm']:g} mm "
                      f"({r['mean_relative_percent']:+.0f} %)")
-    lines.append("  candidates (BIC, lower is better; baseline %.1f):" % d["baseline"]["chi2"])
-    prob = {h["name"]: h["probability"] for h in d.get("posterior") or []}
-    for r in sorted([r for r in d["candidates"] if r["status"] == "fitted"], key=lambda r: r["bic"]):
-        lines.append(f"    {r['name']:<17} {r['bic']:8.1f}  dBIC {r['delta_bic_vs_baseline']:+7.1f}  "
-                     f"{r['seeds_improved']}/{len(d['seeds'])} seeds  P {prob.get(r['name'], 0.0):.2f}  "
-                     f"{fmt_fitted(None, r['fitted'])}{'  <- passes the threshold criterion' if r['accepted'] else ''}")
-    if "discrepancy" in prob:
-        disc = next(h for h in d["posterior"] if h["name"] == "discrepancy")
-        lines.append(f"    {'discrepancy':<17} {disc['bic']:8.1f}  (BIC with the scaled scatter; "
-                     f"{disc['fitted']['terms']} smooth term{'s' if disc['fitted']['terms'] != 1 else ''})  "
-                     f"P {prob['discrepancy']:.2f}")
+    lines.append("  hypotheses (ln E: log evidence, higher is better; P: posterior; BIC and dBIC: the threshold "
+                 "criterion's):")
+    rows = {r["name"]: r for r in d["candidates"] if r["status"] == "fitted"}
+    for h in d.get("posterior") or []:
+        r = rows.get(h["name"])
+        extra = "" if r is None else (f"  BIC {r['bic']:7.1f}  dBIC {r['delta_bic_vs_baseline']:+7.1f}  "
+                                      f"{r['seeds_improved']}/{len(d['seeds'])} seeds"
+                                      f"{'  <- passes the threshold criterion' if r['accepted'] else ''}")
+        what = (f"{h['fitted']['terms']} smooth term{'s' if h['fitted']['terms'] != 1 else ''}"
+                if h["name"] == "discrepancy" else fmt_fitted(None, h.get("fitted") or {}))
+        lines.append(f"    {h['name']:<17} ln E {h['log_evidence']:8.1f}  P {h['probability']:.2f}  {what}{extra}"
+                     + ("  (ruled out by the band)" if h.get("excluded") else ""))
     if d.get("threshold_verdict"):
         lines.append(f"  threshold criterion (held-out dBIC and RMSE cut): {d['threshold_verdict']}"
                      + (f" ({d['threshold_best']})" if d.get("threshold_best") else ""))

@@ -136,26 +136,18 @@ def describe_band(check: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- the discrepancy
-def _whiten(cov):
-    return np.linalg.cholesky(np.asarray(cov, float))
-
-
-def discrepancy_fit(depth_mm, lab_kN, mean_kN, cov, inflation: float = 1.0,
-                    max_terms: int = DISCREPANCY_MAX_TERMS, prior_sd: float = DISCREPANCY_PRIOR_SD,
-                    level: float = INTERVAL_LEVEL) -> dict:
+def discrepancy_fit(depth_mm, lab_kN, mean_kN, scatter, max_terms: int = DISCREPANCY_MAX_TERMS,
+                    prior_sd: float = DISCREPANCY_PRIOR_SD, level: float = INTERVAL_LEVEL) -> dict:
     """The baseline plus a smooth relative correction (module docstring), every order K = 1 ..
-    ``max_terms``, under ``cov`` scaled by ``inflation``, each coefficient with a normal prior of sd
-    ``prior_sd``: a linear-Gaussian model, so its evidence against the baseline's is exact,
+    ``max_terms``, each coefficient with a normal prior of sd ``prior_sd``: linear in beta, so it
+    integrates out exactly, y - m ~ t_nu(0, Sigma + s^2 Phi Phi^T) under the diagnosis' ``scatter``
+    (:class:`~taichi_cbr.studies.evidence.Scatter`), Phi_ij = m_i P_j(x_i).
 
-        ln E_K - ln E_base = 1/2 b^T A (A^T A + I / s^2)^-1 A^T b - 1/2 ln det(I + s^2 A^T A),
-
-    A = L^-1 Phi and b = L^-1 (F_lab - m) whitened by L L^T = lambda C, Phi_ij = m_i P_j(x_i).
-
-    Returns the class's ``log_evidence`` on the scale of the others (-chi2_base / (2 lambda) plus
-    the log mean over the orders of exp(ln E_K - ln E_base)), ``bic`` = -2 of it, the most probable
-    order's ``terms``, ``coefficients`` (posterior means) with ``intervals`` (+- the ``level`` normal
-    quantile of their posterior sd), ``chi2`` (unscaled, at the posterior mean), ``model_kN``, and
-    every order's ``log_evidence`` (``orders``).
+    Returns the class's ``log_evidence`` (the log mean over the orders of their evidences), the most
+    probable order's ``terms``, ``coefficients`` (their posterior means at the scale Sigma) with
+    ``intervals`` (+- the ``level`` normal quantile of their posterior sd), ``chi2`` (under the
+    unscaled covariance, at the posterior mean), ``model_kN``, and every order's ``log_evidence``
+    (``orders``).
     """
     d = np.asarray(depth_mm, float)
     y = np.asarray(lab_kN, float)
@@ -163,30 +155,27 @@ def discrepancy_fit(depth_mm, lab_kN, mean_kN, cov, inflation: float = 1.0,
     n = y.size
     lo, hi = float(d.min()), float(d.max())
     x = 2.0 * (d - lo) / (hi - lo) - 1.0 if hi > lo else np.zeros_like(d)
-    chol = _whiten(np.asarray(cov, float) * inflation)
+    chol = scatter.chol
     b = np.linalg.solve(chol, y - m)
-    base_le = -float(b @ b) / 2.0  # the baseline's -chi2 / (2 lambda)
     q = normal_quantile(0.5 + level / 2.0)
     orders = []
     for k in range(1, max(1, min(int(max_terms), n - 1)) + 1):
         phi = m[:, None] * legendre.legvander(x, k - 1)
         a = np.linalg.solve(chol, phi)
-        ata = a.T @ a
-        post_cov = np.linalg.inv(ata + np.eye(k) / prior_sd ** 2)
+        post_cov = np.linalg.inv(a.T @ a + np.eye(k) / prior_sd ** 2)
         beta = post_cov @ (a.T @ b)
-        _, logdet = np.linalg.slogdet(np.eye(k) + prior_sd ** 2 * ata)
-        gain = 0.5 * float((a.T @ b) @ beta) - 0.5 * logdet
+        le = scatter.log_density_full(y - m, prior_sd ** 2 * phi @ phi.T)
         se = np.sqrt(np.diag(post_cov))
         model = m + phi @ beta
         r = np.linalg.solve(chol, y - model)
-        orders.append({"terms": k, "log_evidence": base_le + gain, "chi2": float(r @ r) * inflation,
+        orders.append({"terms": k, "log_evidence": le, "chi2": float(r @ r) * scatter.inflation,
                        "coefficients": beta.tolist(),
                        "intervals": [[float(c - q * e), float(c + q * e)] for c, e in zip(beta, se)],
                        "model_kN": model.tolist()})
     les = np.array([o["log_evidence"] for o in orders])
     best = orders[int(np.argmax(les))]
     le = logsumexp(les) - math.log(len(orders))
-    return {**best, "log_evidence": float(le), "bic": -2.0 * float(le),
+    return {**best, "log_evidence": float(le),
             "orders": [{k: o[k] for k in ("terms", "chi2", "log_evidence")} for o in orders],
             "prior_sd": float(prior_sd),
             "basis": "m(d) P_j(x), Legendre P_j, x = the counted depths scaled to [-1, 1]"}

@@ -10,8 +10,8 @@ seed, by multiplying their relative effects on the baseline,
 
 with each candidate's curves interpolated between its grid nodes as for a single fit; the pair is
 fitted over both values on a grid of ``N_FINE`` x ``N_FINE`` points (and a common force factor where
-either candidate has one). Its k counts both values and the factor, its evidence is the BIC's as
-for a single candidate, and the **pair class** carries the mass of one hypothesis class spread
+either candidate has one). Its evidence integrates that grid under the product of the two
+candidates' priors (the force factor integrated out, :mod:`~taichi_cbr.studies.evidence`), and the **pair class** carries the mass of one hypothesis class spread
 equally over the pairs tried (its evidence is the mean of theirs, as the discrepancy's orders).
 
 Where the data ask for it: the class is tried only when no single hypothesis fits the recording
@@ -36,6 +36,7 @@ from statistics import NormalDist
 
 import numpy as np
 
+from taichi_cbr.studies import evidence as ev
 from taichi_cbr.studies import explanations as expl
 
 __all__ = ["N_FINE", "ASK_LEVEL", "CONFLICTS", "pairable", "pair_name", "chi2_quantile", "data_ask_for_pairs",
@@ -81,8 +82,9 @@ def data_ask_for_pairs(singles: list[dict], n: int, inflation: float, level: flo
 
 def _fine(candidate, nodes, n_fine: int):
     """The candidate's values and interpolated seed curves on ``n_fine`` points: ``(values (m,),
-    per_seed (m, S, n))`` (the interpolation of the single fit, linear in the log where the
-    candidate's range is searched in log scale)."""
+    per_seed (m, S, n), prior weights (m,))`` (the interpolation of the single fit, linear in the
+    log where the candidate's range is searched in log scale; the weights its prior's,
+    :func:`~taichi_cbr.studies.evidence.grid_prior_weights`)."""
     nodes = sorted(nodes, key=lambda t: t[0])
     u = np.array([math.log(v) if candidate.log else float(v) for v, _ in nodes])
     stacks = np.stack([np.asarray(m.per_seed, float) for _, m in nodes])
@@ -93,20 +95,23 @@ def _fine(candidate, nodes, n_fine: int):
         t = 0.0 if u[j + 1] == u[j] else (x - u[j]) / (u[j + 1] - u[j])
         out.append((1 - t) * stacks[j] + t * stacks[j + 1])
     values = np.exp(fine) if candidate.log else fine
-    return values, np.stack(out)
+    span = (math.log(candidate.low), math.log(candidate.high)) if candidate.log else (candidate.low, candidate.high)
+    return values, np.stack(out), ev.grid_prior_weights(fine, span)
 
 
-def fit_pairs(fits: dict, base_per_seed, scorer, inflation: float, n_fine: int = N_FINE) -> dict | None:
+def fit_pairs(fits: dict, base_per_seed, scorer, scatter, n_fine: int = N_FINE) -> dict | None:
     """The pair class from the single candidates' grids ``fits`` (name -> (candidate, "simulated",
     nodes [(value, model with per_seed (S, n))]); others are skipped) and the baseline's seed curves
-    ``base_per_seed`` (S, n). Returns None when fewer than two candidates can pair, else the class as
-    a hypothesis (``name`` the best pair's, ``pairs`` every pair's best fit and log evidence)."""
+    ``base_per_seed`` (S, n), under the diagnosis' ``scatter`` (:class:`~taichi_cbr.studies.evidence.Scatter`).
+    Returns None when fewer than two candidates can pair, else the class as a hypothesis (``name``
+    the best pair's, ``pairs`` every pair's best fit and log evidence)."""
     usable = {name: (c, nodes) for name, (c, kind, nodes) in fits.items() if kind == "simulated" and pairable(c)}
     names = sorted(usable)
-    n = scorer.n
+    y = scorer.y
     base = np.asarray(base_per_seed, float)
     safe = np.where(np.abs(base) > 1e-12, base, 1e-12)
     fine = {name: _fine(usable[name][0], usable[name][1], n_fine) for name in names}
+    q = expl.normal_quantile(0.5 + expl.INTERVAL_LEVEL / 2.0)
     tried = []
     for a, b in itertools.combinations(names, 2):
         if frozenset({a, b}) in CONFLICTS:
@@ -114,38 +119,35 @@ def fit_pairs(fits: dict, base_per_seed, scorer, inflation: float, n_fine: int =
         ca, cb = usable[a][0], usable[b][0]
         free = ca.free_scale or cb.free_scale
         k = ca.k + cb.k - (1 if ca.free_scale and cb.free_scale else 0)
-        va, fa = fine[a]
-        vb, fb = fine[b]
-        grid, best = [], None
-        for i in range(va.size):
-            rel_a = fa[i] / safe
-            for j in range(vb.size):
-                per_seed = rel_a * fb[j]
-                chi, s = scorer.misfit(per_seed.mean(axis=0), free)
-                grid.append((float(va[i]), float(vb[j]), chi))
-                if best is None or chi < best["chi2"]:
-                    best = {"chi2": chi, "scale": s, "i": i, "j": j, "per_seed": per_seed}
-        bic = best["chi2"] / inflation + k * math.log(n)
-        fitted = {ca.fitted_name: float(va[best["i"]]), cb.fitted_name: float(vb[best["j"]])}
-        if free:
-            fitted["force_factor"] = float(best["scale"])
-        intervals = {}
-        for pos, key in ((0, ca.fitted_name), (1, cb.fitted_name)):
-            prof: dict = {}
-            for point in grid:
-                prof[point[pos]] = min(point[2], prof.get(point[pos], math.inf))
-            vals = sorted(prof)
-            intervals[key] = expl.profile_interval(vals, [prof[v] for v in vals], inflation)
-        tried.append({"name": pair_name(a, b), "members": [a, b], "k": k, "chi2": float(best["chi2"]), "bic": bic,
-                      "log_evidence": -bic / 2.0, "fitted": fitted, "intervals": intervals,
-                      "free_scale": bool(free), "model_kN": (best["scale"] * best["per_seed"].mean(axis=0)).tolist(),
+        va, fa, wa = fine[a]
+        vb, fb, wb = fine[b]
+        # every point's mean curve: mean over seeds of f_a f_b / f_base
+        means = np.einsum("isn,jsn->ijn", fa / safe, fb) / base.shape[0]
+        means = means.reshape(va.size * vb.size, -1)
+        weights = np.outer(wa, wb).ravel()
+        fam = ev.family_evidence(scatter, y, means, weights, free)
+        best = fam["mode"]  # the fitted values: the posterior's mode
+        i, j = divmod(best, vb.size)
+        fitted = {ca.fitted_name: float(va[i]), cb.fitted_name: float(vb[j])}
+        intervals = {ca.fitted_name: ev.credible_interval(np.repeat(va, vb.size), fam["posterior"], expl.INTERVAL_LEVEL),
+                     cb.fitted_name: ev.credible_interval(np.tile(vb, va.size), fam["posterior"], expl.INTERVAL_LEVEL)}
+        model = means[best]
+        if free:  # the force factor's posterior mean there
+            a_mean, a_sd = scatter.force_factor_posterior(y, means[best])
+            fitted["force_factor"] = a_mean
+            intervals["force_factor"] = [a_mean - q * a_sd, a_mean + q * a_sd]
+            model = a_mean * means[best]
+        tried.append({"name": pair_name(a, b), "members": [a, b], "k": k, "chi2": float(scorer.misfit(model, False)[0]),
+                      "log_evidence": fam["log_evidence"],
+                      "log_density_at_fit": float(fam["log_density"][best]), "fitted": fitted,
+                      "intervals": intervals, "free_scale": bool(free), "model_kN": model.tolist(),
                       "label": f"{ca.effect} and {cb.effect} together"})
     if not tried:
         return None
     les = np.array([p["log_evidence"] for p in tried])
     top = tried[int(np.argmax(les))]
-    le = expl.logsumexp(les) - math.log(len(tried))
-    return {**top, "log_evidence": float(le), "bic": -2.0 * float(le), "class": "pair",
+    le = ev.logsumexp(les) - math.log(len(tried))
+    return {**top, "log_evidence": float(le), "class": "pair",
             "pairs": [{k: p[k] for k in ("name", "chi2", "k", "log_evidence", "fitted")} for p in tried],
             "approximation": "f_ab = f_a f_b / f_base per seed, each interpolated on its grid"}
 
