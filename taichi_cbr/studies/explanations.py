@@ -3,17 +3,12 @@
 Pure numpy and the standard library (no Taichi, no simulation), used by :mod:`taichi_cbr.studies.diagnosis`.
 
 Every hypothesis h (the baseline and each fitted candidate; the smooth **discrepancy**, "none of
-the candidates", below) gets an approximate log evidence from its fit under the one covariance C
-of the diagnosis (docs/diagnosis.md, section 4):
-
-    BIC_h = chi2_h / lambda + k_h ln n,     ln E_h ~ -BIC_h / 2,
-
-lambda >= 1 the factor the held-out (or null) seeds scale the scatter by (1 without them): scaling
-C by lambda divides every chi2 by it, and its log-determinant term is common to all hypotheses.
-This is the BIC (Schwarz) approximation of the evidence, not an integral over a prior: it is right
-to O(1) in ln E, i.e. a factor of a few in the odds. Every hypothesis **class** carries the same
-prior mass; the discrepancy class spreads its mass equally over its orders, so its evidence is
-the mean of its orders' evidences (each exact for its Gaussian prior, on the same scale). The posterior is
+the candidates", below; the best pair of candidates where the data ask for one) has a log evidence
+ln E_h, its marginal likelihood (:mod:`taichi_cbr.studies.evidence`: each candidate's family
+integrated over the prior on its range and on its force factor, the recording's residual a
+multivariate Student t with scale lambda C). Every hypothesis **class** carries the same prior
+mass; the discrepancy class spreads its mass equally over its orders, so its evidence is the mean
+of its orders' evidences. The posterior is
 
     P(h | recording) = E_h / sum_g E_g,
 
@@ -29,13 +24,11 @@ x = 2 (d - d_lo) / (d_hi - d_lo) - 1:
     f(d) = m(d) (1 + sum_{j < K} beta_j P_j(x)),   K = 1 .. DISCREPANCY_MAX_TERMS,
 
 K = 1 a common force factor, K = 2 a factor that changes linearly with depth, and so on. It is
-linear in beta: with a normal prior on every coefficient (sd ``DISCREPANCY_PRIOR_SD``) its
-evidence under the same scaled covariance is exact (:func:`discrepancy_fit`), where the
-candidates' is the BIC's. The BIC's penalty of (1/2) ln n per parameter stands for a unit-
-information prior (a prior as wide as one depth's worth of data); the discrepancy's prior, wide
-enough for any lab-plausible correction, costs it more per parameter than a candidate whose
-fitted value is as well determined, so a candidate fitting as well as a discrepancy of as many
-parameters is preferred, as physics that names the shape should be.
+linear in beta: with a normal prior on every coefficient (sd ``DISCREPANCY_PRIOR_SD``) it integrates
+out exactly (:func:`discrepancy_fit`). Its prior, wide enough for any lab-plausible correction,
+costs it more than a candidate whose family holds the recording's shape, so a candidate fitting
+as well as a discrepancy of as many parameters is preferred, as physics that names the shape
+should be.
 """
 
 from __future__ import annotations
@@ -46,8 +39,10 @@ from statistics import NormalDist
 import numpy as np
 from numpy.polynomial import legendre
 
-__all__ = ["normal_quantile", "chi2_1_quantile", "SET_MASS", "DISCREPANCY_MAX_TERMS", "DISCREPANCY_PRIOR_SD", "INTERVAL_LEVEL", "VERDICTS", "band_check", "discrepancy_fit",
-           "profile_interval", "posterior", "explanation_set", "verdict_of", "describe_member", "describe_set",
+from taichi_cbr.studies.evidence import logsumexp
+
+__all__ = ["normal_quantile", "SET_MASS", "DISCREPANCY_MAX_TERMS", "DISCREPANCY_PRIOR_SD", "INTERVAL_LEVEL", "VERDICTS", "band_check", "discrepancy_fit",
+           "posterior", "explanation_set", "verdict_of", "describe_member", "describe_set",
            "SYMBOLS"]
 
 #: the verdict's set holds at least this much of the posterior
@@ -57,7 +52,7 @@ DISCREPANCY_MAX_TERMS = 4
 #: prior standard deviation of every coefficient of the discrepancy (a relative correction: P_j <= 1 on
 #: [-1, 1], so one term of 1 sd moves the force by up to 50 %)
 DISCREPANCY_PRIOR_SD = 0.5
-#: the profile intervals of fitted values: chi2 / lambda within chi2_1(INTERVAL_LEVEL) of its least
+#: the credible intervals of fitted values: central, this much of the posterior
 INTERVAL_LEVEL = 0.95
 #: verdicts: one named candidate holds >= SET_MASS; the baseline is in the set; the discrepancy is the
 #: most probable; otherwise
@@ -71,21 +66,11 @@ UNITS = {"shear_modulus_Pa": " Pa", "sigma0_Pa": " Pa", "speed_m_s": " m/s", "sh
 
 
 
-# scipy is no dependency of the package (pyproject.toml): the two quantiles and the log-sum-exp come from
-# the standard library and numpy
+# scipy is no dependency of the package (pyproject.toml): the quantile comes from the standard library
 def normal_quantile(p: float) -> float:
     """The standard normal quantile (``statistics.NormalDist``)."""
     return NormalDist().inv_cdf(p)
 
-
-def chi2_1_quantile(level: float) -> float:
-    """The ``level`` quantile of chi2 with one degree of freedom: the squared normal quantile of (1 + level) / 2."""
-    return normal_quantile(0.5 + level / 2.0) ** 2
-
-
-def logsumexp(a) -> float:
-    """ln sum exp(a), without overflow (``numpy.logaddexp.reduce``)."""
-    return float(np.logaddexp.reduce(np.asarray(a, float)))
 
 
 # ----------------------------------------------------------------------------- the band
@@ -179,40 +164,6 @@ def discrepancy_fit(depth_mm, lab_kN, mean_kN, scatter, max_terms: int = DISCREP
             "orders": [{k: o[k] for k in ("terms", "chi2", "log_evidence")} for o in orders],
             "prior_sd": float(prior_sd),
             "basis": "m(d) P_j(x), Legendre P_j, x = the counted depths scaled to [-1, 1]"}
-
-
-# ----------------------------------------------------------------------------- intervals
-def profile_interval(values, chi2s, inflation: float = 1.0, level: float = INTERVAL_LEVEL):
-    """The values whose chi2 / ``inflation`` lies within chi2_1(``level``) of the least, as the
-    contiguous run of ``values`` (sorted) around the least: ``[low, high]``, or None with fewer than
-    two values. A bound at the end of ``values`` means the interval reaches the searched range's end.
-    Values on a grid of several parameters give the profile of one (the least chi2 over the others
-    at each of its values) when ``values`` repeat: the caller passes that profile."""
-    v = np.asarray(values, float)
-    c = np.asarray(chi2s, float) / inflation
-    if v.size < 2:
-        return None
-    order = np.argsort(v, kind="stable")
-    v, c = v[order], c[order]
-    i = int(np.argmin(c))
-    inside = c <= c[i] + chi2_1_quantile(level)
-    lo = hi = i
-    while lo > 0 and inside[lo - 1]:
-        lo -= 1
-    while hi < v.size - 1 and inside[hi + 1]:
-        hi += 1
-    return [float(v[lo]), float(v[hi])]
-
-
-def profile_of(points: list[tuple[dict, float]], key: str) -> tuple[list, list]:
-    """The profile of parameter ``key`` over grid points ``[(values dict, chi2)]``: at each of its
-    values, the least chi2 over the other parameters."""
-    best: dict[float, float] = {}
-    for vals, chi in points:
-        v = float(vals[key])
-        best[v] = min(chi, best.get(v, math.inf))
-    keys = sorted(best)
-    return keys, [best[k] for k in keys]
 
 
 # ----------------------------------------------------------------------------- the posterior and the set
