@@ -1009,6 +1009,10 @@ def _add_diagnose_parser(subparsers) -> None:
                         "or its curves-only .json.gz file) and simulate nothing; the specimen, porosity, preset, "
                         "seeds, candidates, speed and contact model default to the library's, and a library built "
                         "with other settings is refused")
+    p.add_argument("--no-library", dest="use_shipped", action="store_false",
+                   help="simulate the runs even where a library shipped with the package holds them (by default a "
+                        "diagnosis with the settings of a shipped library, gradation one with the fast preset and "
+                        "seeds 1 2 3, reads its runs and answers in seconds)")
     p.add_argument("--out", default="runs/diagnosis", help="output folder")
     _add_store_arg(p)
     p.add_argument("--threads", type=int, default=1, metavar="N", help="CPU threads per simulation")
@@ -1061,6 +1065,34 @@ def _library_defaults(args) -> None:
     args.library_manifest = lib
 
 
+def _shipped_library(args, spec, protocol, params, pen) -> None:
+    """Without --library: a library shipped with the package that holds every run of this diagnosis
+    (the same settings, seeds and candidates; no recorded porosity, which forms a new baseline) is
+    read instead of simulating, confirmations off unless --confirm; --no-library simulates."""
+    from taichi_cbr.lab.lab_facts import combined_porosity, read_lab_facts
+    from taichi_cbr.studies.candidates import BaseSetup, get_candidates
+    from taichi_cbr.studies.library import library_settings, shipped_library_for
+
+    if args.library is not None or not args.use_shipped or args.recorded_porosity is not None:
+        return
+    try:
+        if combined_porosity([read_lab_facts(r) for r in args.recording]) is not None:
+            return
+    except (OSError, ValueError):
+        return  # the diagnosis reads the recording again and says what is wrong with it
+    settings = library_settings(BaseSetup(spec, protocol, params, pen), args.seeds, args.null_seeds)
+    lib = shipped_library_for(settings, get_candidates(tuple(args.candidate) if args.candidate else None))
+    if lib is None:
+        return
+    args.library = str(lib.path)
+    args.library_manifest = lib
+    if args.confirm is None:
+        args.confirm = False
+    if not args.quiet:
+        print(f"diagnose: the library shipped with the package ({lib.path.name}) holds every run of this diagnosis: "
+              f"nothing is simulated (--no-library simulates them)", file=sys.stderr, flush=True)
+
+
 def _cmd_diagnose(args) -> int:
     import time
 
@@ -1071,6 +1103,7 @@ def _cmd_diagnose(args) -> int:
     try:
         _library_defaults(args)
         spec, protocol, params, pen = _diagnosis_baseline(args)
+        _shipped_library(args, spec, protocol, params, pen)
         if args.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {args.threads}")
         confirm = True if args.confirm is None else args.confirm

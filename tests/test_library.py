@@ -166,3 +166,50 @@ def test_cli_library_info_list_and_diagnose_from_it(built, capsys):
     assert main(["diagnose", "--recording", recording, "--library", str(store), "--set", "ball_friction=0.3",
                  "--out", str(root / "cli2"), "--quiet"]) == 2
     assert "params.ball_friction" in capsys.readouterr().err
+
+
+def test_the_shipped_library_answers_a_gradation_one_diagnosis_without_simulating(tmp_path, capsys):
+    """The package ships gradation one's library with the fast preset (docs/diagnosis.md, "The shipped
+    library"): it opens, holds the default diagnosis' runs (the default set, seeds 1 2 3), and
+    ``diagnose --specimen gradation-one`` reads it instead of simulating. The recording is the
+    library's own baseline seed 1 read like a lab."""
+    from taichi_cbr.cli import main
+    from taichi_cbr.lab.specimen import default_porosity
+    from taichi_cbr.studies.library import library_settings, shipped_libraries, shipped_library_for
+
+    paths = [p for p in shipped_libraries() if p.name == "gradation-one-fast.json.gz"]
+    assert paths, "taichi_cbr/data/libraries/gradation-one-fast.json.gz is missing"
+    lib = open_library(paths[0])
+    spec = named_specimen("gradation-one", porosity=default_porosity("gradation-one", "fast"))
+    settings = library_settings(BaseSetup(spec, get_protocol("fast"), MicroParameters(), PenetrationConfig()), (1, 2, 3))
+    assert shipped_library_for(settings, get_candidates()) is not None
+    # another seed set is not held: no shipped library, the diagnosis would simulate
+    assert shipped_library_for({**settings, "seeds": [1, 2]}, get_candidates()) is None
+    base = next(r for r in lib.manifest["runs"] if r["label"] == "baseline" and r["seed"] == 1)
+    got = lib.result(base["key"])
+    depth, force = lab_like_recording(np.asarray(got["depth_mm"]), np.asarray(got["force_kN"]))
+    recording = tmp_path / "g1.csv"
+    write_curve_csv(recording, depth, force)
+    assert main(["diagnose", "--recording", str(recording), "--specimen", "gradation-one", "--workers", "0",
+                 "--out", str(tmp_path / "diag")]) in (0, 1)
+    err = capsys.readouterr().err
+    assert "the library shipped with the package (gradation-one-fast.json.gz)" in err
+    data = json.loads((tmp_path / "diag" / "diagnosis.json").read_text())
+    assert data["counts"]["simulations_run"] == 0 and data["library"]["form"] == "curves only"
+    assert 0 < data["counts"]["simulations_from_library"] <= len(lib.manifest["runs"])
+
+
+def test_a_diagnosis_with_a_node_left_out_reads_the_rest_from_the_store(built, tmp_path):
+    """``candidate_table`` (benchmarks/grid_nodes.py): the ball stiffness grid without its x5 node
+    keeps x0.2 and the baseline's x1, and every run comes from the store."""
+    from dataclasses import replace
+
+    root, recording, store, _simulating, _library, _ = built
+    stiffness, seating = get_candidates(CANDIDATES)
+    fewer = replace(stiffness, grid=(0.2,), grid_for=None)
+    res = diagnose(recording, SPEC, preset="tiny", params=PARAMS, config=CONFIG, penetration=PENETRATION,
+                   executor=SerialExecutor(), out_dir=tmp_path / "fewer", store_dir=store, progress=False, plot=False,
+                   candidate_table=(fewer, seating))
+    assert res.data["counts"]["simulations_run"] == 0
+    row = next(r for r in res.data["candidates"] if r["name"] == "ball_stiffness")
+    assert [g["value"] for g in row["grid"]] == pytest.approx([0.2, 1.0])

@@ -654,7 +654,8 @@ def _recorded_segments(lab: LabCurve, facts, base: BaseSetup) -> tuple:
 
 def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisConfig | None = None,
              penetration=None, crushing=None, executor=None, out_dir=None, store_dir=None, library=None,
-             progress: Callable[[str], None] | bool = True, plot: bool = True) -> DiagnosisResult:
+             progress: Callable[[str], None] | bool = True, plot: bool = True,
+             candidate_table=None) -> DiagnosisResult:
     """Diagnose the mismatch between ``recording`` and the simulation of ``spec`` (module docstring).
 
     recording: a CSV path, a list of replicate CSV paths or a :class:`LabCurve`; spec: the
@@ -663,7 +664,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     PenetrationConfig (default quasi-static); crushing: the baseline's CrushingConfig (None: off);
     executor: default a local process pool (closed at the end); out_dir: diagnosis.json and
     diagnosis.png; store_dir: the run store of runs and formed specimens (default ``out_dir/store``);
-    library: a library of runs (:mod:`~taichi_cbr.studies.library`: a path or a Library) that every run
+    candidate_table: the candidates as :class:`~taichi_cbr.studies.candidates.Candidate` objects
+    (default ``get_candidates(config.candidates)``; ``benchmarks/grid_nodes.py`` passes grids with a
+    node left out); library: a library of runs (:mod:`~taichi_cbr.studies.library`: a path or a Library) that every run
     before the fit is read from, none simulated: a library built with other settings, or lacking a
     run, is a DiagnosisError naming it; the confirmations (``config.confirm``) then run through the
     store, on the library's specimens where it has them.
@@ -780,7 +783,8 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                 say(f"diagnose: feature {name}: {b['value']:.3g} (seeds {b['band'][0]:.3g} .. {b['band'][1]:.3g}, "
                     f"z {b['z']:+.1f}){'  <- leaves the band' if b['departs'] else ''}")
         # 3. candidates, best-matching signature first
-        cands = [c for c in get_candidates(cfg.candidates) if not (porosity_match and c.name == "density")]
+        table = get_candidates(cfg.candidates) if candidate_table is None else tuple(candidate_table)
+        cands = [c for c in table if not (porosity_match and c.name == "density")]
         match = {c.name: sig.signature_match(bands, c.signature, c.two_sided) for c in cands}
         cands.sort(key=lambda c: -match[c.name])
         simulated = [c for c in cands if c.simulated]

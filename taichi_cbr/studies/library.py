@@ -42,7 +42,7 @@ from taichi_cbr.studies.diagnosis_runs import Runs, candidate_grids, diagnosis_j
 from taichi_cbr.studies.errors import StudyError
 from taichi_cbr.studies.run_store import RESULTS_VERSION, params_record, spec_record
 
-__all__ = ["LIBRARY_FORMAT", "MANIFEST", "CURVE_KEYS", "LibraryError", "Library", "LibraryRuns", "build_library",
+__all__ = ["LIBRARY_FORMAT", "MANIFEST", "SHIPPED_DIR", "shipped_libraries", "shipped_library_for", "CURVE_KEYS", "LibraryError", "Library", "LibraryRuns", "build_library",
            "estimate_library", "library_settings", "open_library", "pack_library"]
 
 LIBRARY_FORMAT = "taichi_cbr.library/1"
@@ -52,6 +52,8 @@ MANIFEST = "library.json"
 CURVE_KEYS = ("depth_mm", "force_kN", "forces_kN", "cbr", "forming", "dt_s", "wall_s")
 #: the settings a library and a diagnosis must share, in the order they are checked
 SETTINGS = ("specimen", "preset", "seeds", "null_seeds", "params", "penetration", "crushing")
+#: the libraries that ship with the package (curves-only files, docs/diagnosis.md "The shipped library")
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "data" / "libraries"
 
 
 class LibraryError(StudyError):
@@ -220,6 +222,24 @@ def open_library(path) -> Library:
     if manifest.get("format") != LIBRARY_FORMAT:
         raise LibraryError(f"{path}: not a library manifest (format {LIBRARY_FORMAT}, got {manifest.get('format')!r})")
     return Library(path, manifest, curves)
+
+
+def shipped_libraries() -> list[Path]:
+    """The curves-only libraries in the package data (``SHIPPED_DIR``), by name."""
+    return sorted(SHIPPED_DIR.glob("*.json.gz")) if SHIPPED_DIR.is_dir() else []
+
+
+def shipped_library_for(settings: dict, candidates) -> Library | None:
+    """The first shipped library that holds every run of a diagnosis with ``settings``
+    (:func:`library_settings`) and ``candidates`` (:meth:`Library.check` passes), else None."""
+    for path in shipped_libraries():
+        try:
+            lib = open_library(path)
+            lib.check(settings, candidates)
+        except LibraryError:
+            continue
+        return lib
+    return None
 
 
 # ----------------------------------------------------------------------------- building one
