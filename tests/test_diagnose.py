@@ -857,8 +857,11 @@ def test_confirmation_runs_carry_the_probe_segments_where_two_simulated_members_
     members = expl.explanation_set(ranked)
     assert len(members) == 3
     cands = list(get_candidates(["rolling", "wall_friction"]))
+    from taichi_cbr.studies import evidence as ev
+
     _r, _m, confirmations, measures = _confirm_members(
-        ranked, members, cands, base, (1, 2), FakeRuns(), scorer, at, 0.5, 20.0, 30.0, 1.0, lambda _m: None,
+        ranked, members, cands, base, (1, 2), FakeRuns(), scorer, at, 0.5, 20.0, 30.0,
+        ev.Scatter(scorer.cov, 1.0, ev.degrees_of_freedom(2), ev.force_factor_prior_sd(env.level_sd)), lambda _m: None,
         deciding.probe_segments())
     labels = {label for label, _s, _seed in asked}
     assert labels == {"confirm:baseline", "confirm:rolling=0.1", "confirm:wall_friction=0.6"}

@@ -1000,7 +1000,10 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                                   "rmse_percent": c_rmse if c_rmse is not None else rmse_percent(y, h["model_kN"]),
                                   "delta_bic_vs_baseline": chi_base - h["chi2"] - h["k"] * math.log(n),
                                   "seeds_improved": None, "model_kN": h["model_kN"]}
-    best = by_name[named[0]["name"]] if verdict == "explained" else None
+    best = None
+    if verdict == "explained":  # the table's row, with the set's fitted values and curve (its posterior)
+        best = {**by_name[named[0]["name"]], "fitted": dict(named[0]["fitted"]), "model_kN": list(named[0]["model_kN"]),
+                "rmse_percent": rmse_percent(y, named[0]["model_kN"])}
     said = expl.describe_set(members)
     scaled = '' if inflation == 1.0 else f' with the scatter scaled x{inflation:.2f} by the {trials}'
     if verdict == "explained":
