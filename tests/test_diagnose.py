@@ -616,8 +616,8 @@ def test_a_curve_at_half_the_envelope_is_never_within_the_scatter():
         assert sum(h["probability"] for h in ranked) == pytest.approx(1.0)
         rolling = next(h for h in ranked if h["name"] == "rolling")
         lo, hi = rolling["intervals"]["force_factor"]
-        assert 0.0 < lo < rolling["fitted"]["force_factor"] < hi  # the factor's posterior, pulled down by the recording
-        assert rolling["fitted"]["force_factor"] < 1.0
+        assert sig.FORCE_FACTOR_RANGE[0] <= lo <= rolling["fitted"]["force_factor"] <= hi <= sig.FORCE_FACTOR_RANGE[1]
+        assert rolling["fitted"]["force_factor"] < 1.0  # the recording lies at half the level
     from taichi_cbr.studies.explanations import describe_band
 
     assert "below from" in describe_band(band) and f"at {band['outside_depths']} of {d.size} counted" in describe_band(band)

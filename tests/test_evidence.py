@@ -53,10 +53,6 @@ def test_the_force_factor_integrated_out_is_the_rank_one_update():
     rows = np.stack([m, 2 * m])
     got = ev.Scatter(cov, force_factor_sd=sd).log_density(y[None, :] - rows, rows)
     assert got.shape == (2,) and got[0] == pytest.approx(float(ev.Scatter(cov, force_factor_sd=sd).log_density(y - m, m)))
-    # the factor's posterior: between the prior's 1 and the least-squares factor
-    a_mean, a_sd = ev.Scatter(cov, force_factor_sd=sd).force_factor_posterior(y, m)
-    ls = float(m @ np.linalg.solve(cov, y) / (m @ np.linalg.solve(cov, m)))
-    assert min(1.0, ls) <= a_mean <= max(1.0, ls) and 0 < a_sd < sd
 
 
 def test_grid_prior_weights_hold_the_range():

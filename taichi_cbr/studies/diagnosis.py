@@ -472,6 +472,18 @@ def _public(h: dict) -> dict:
     return out
 
 
+def _force_factor(scorer, mean, inflation: float, q: float) -> tuple[float, list | None]:
+    """The force factor on ``mean`` that fits the recording (GLS, bounded to ``FORCE_FACTOR_RANGE``) and
+    its interval, +- ``q`` standard errors sqrt(lambda / m' C^-1 m) within the bounds."""
+    _chi, a = scorer.misfit(mean, True)
+    den = float(mean @ np.linalg.solve(scorer.cov, mean))
+    if den <= 0:
+        return float(a), None
+    se = math.sqrt(inflation / den)
+    lo, hi = sig.FORCE_FACTOR_RANGE
+    return float(a), [max(a - q * se, lo), min(a + q * se, hi)]
+
+
 def family_of(c: Candidate, fit: dict) -> tuple:
     """A fitted candidate's family for its evidence: ``(points, means (P, n), prior weights (P,))``,
     ``points`` the values dict of every point (module :mod:`~taichi_cbr.studies.evidence`: a
@@ -507,15 +519,15 @@ def _hypotheses(rows, profiles, env, scorer, at_mm, scatter: ev.Scatter, band: d
         fam = ev.family_evidence(scatter, y, means, weights, c.free_scale)
         intervals = {key: ev.credible_interval([p[key] for p in points], fam["posterior"], expl.INTERVAL_LEVEL)
                      for key in points[0]}
-        # the fitted value: the posterior's mode; the force factor: its posterior mean there
+        # the fitted value: the posterior's mode; the force factor there: the level the recording asks
+        # for, its generalised least-squares value and standard error (the recorded specimen's own level
+        # and the re-fitted stiffness together; the evidence integrates the latter over its prior)
         at_fit = np.asarray(means[fam["mode"]], float)
         fitted = dict(points[fam["mode"]])
         model = at_fit
         if c.free_scale:
-            a_mean, a_sd = scatter.force_factor_posterior(y, at_fit)
-            fitted["force_factor"] = a_mean
-            intervals["force_factor"] = [a_mean - q * a_sd, a_mean + q * a_sd]
-            model = a_mean * at_fit
+            fitted["force_factor"], intervals["force_factor"] = _force_factor(scorer, at_fit, scatter.inflation, q)
+            model = fitted["force_factor"] * at_fit
         out.append({"name": r["name"], "label": r["effect"], "k": r["k"],
                     "chi2": scorer.misfit(model, False)[0], "log_evidence": fam["log_evidence"],
                     "log_density_at_fit": float(fam["log_density"][fam["mode"]]),

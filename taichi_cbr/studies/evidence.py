@@ -126,15 +126,6 @@ class Scatter:
         b = np.linalg.solve(chol, np.asarray(residual, float))
         return float(self._density(float(b @ b), 2.0 * float(np.sum(np.log(np.diag(chol))))))
 
-    def force_factor_posterior(self, y, mean) -> tuple[float, float]:
-        """The force factor's posterior mean and sd given ``y`` and a mean curve (the Gaussian
-        conditional at the scale Sigma): precision 1/s_a^2 + m' Sigma^-1 m."""
-        g = self._whiten(mean)
-        b = self._whiten(y)
-        p0 = 1.0 / max(self.force_factor_sd, MIN_FORCE_FACTOR_SD) ** 2
-        prec = p0 + float(g @ g)
-        return float((p0 + float(g @ b)) / prec), float(prec ** -0.5)
-
 
 def grid_prior_weights(points_u, range_u: tuple[float, float]) -> np.ndarray:
     """The prior mass of each point of a sorted 1-D grid ``points_u`` (the value, or its log) under

@@ -38,6 +38,7 @@ import numpy as np
 
 from taichi_cbr.studies import evidence as ev
 from taichi_cbr.studies import explanations as expl
+from taichi_cbr.studies import signatures as sig
 
 __all__ = ["N_FINE", "ASK_LEVEL", "CONFLICTS", "pairable", "pair_name", "chi2_quantile", "data_ask_for_pairs",
            "fit_pairs", "pair_setup"]
@@ -132,11 +133,15 @@ def fit_pairs(fits: dict, base_per_seed, scorer, scatter, n_fine: int = N_FINE) 
         intervals = {ca.fitted_name: ev.credible_interval(np.repeat(va, vb.size), fam["posterior"], expl.INTERVAL_LEVEL),
                      cb.fitted_name: ev.credible_interval(np.tile(vb, va.size), fam["posterior"], expl.INTERVAL_LEVEL)}
         model = means[best]
-        if free:  # the force factor's posterior mean there
-            a_mean, a_sd = scatter.force_factor_posterior(y, means[best])
-            fitted["force_factor"] = a_mean
-            intervals["force_factor"] = [a_mean - q * a_sd, a_mean + q * a_sd]
-            model = a_mean * means[best]
+        if free:  # the level the recording asks for there (as for a single candidate)
+            _chi, a_fit = scorer.misfit(model, True)
+            den = float(model @ np.linalg.solve(scorer.cov, model))
+            fitted["force_factor"] = float(a_fit)
+            if den > 0:
+                se = math.sqrt(scatter.inflation / den)
+                intervals["force_factor"] = [max(a_fit - q * se, sig.FORCE_FACTOR_RANGE[0]),
+                                              min(a_fit + q * se, sig.FORCE_FACTOR_RANGE[1])]
+            model = a_fit * model
         tried.append({"name": pair_name(a, b), "members": [a, b], "k": k, "chi2": float(scorer.misfit(model, False)[0]),
                       "log_evidence": fam["log_evidence"],
                       "log_density_at_fit": float(fam["log_density"][best]), "fitted": fitted,
