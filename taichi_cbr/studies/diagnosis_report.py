@@ -201,7 +201,8 @@ def plot_confirmations(path: Path, lab: LabCurve, env: sig.SeedEnvelope, confirm
 def summary_lines(result) -> list[str]:
     """The terminal summary of a diagnosis."""
     d = result.data
-    lines = [f"{result.verdict}: {result.message}"]
+    said = result.message  # an ambiguous verdict's message says so itself
+    lines = [said if said.startswith(f"{result.verdict}:") else f"{result.verdict}: {said}"]
     if d.get("explanations"):
         lines.append("  explanations (posterior, smallest set holding 90 %): " + d["summary"]["explanations"])
     band = d.get("band_check")
