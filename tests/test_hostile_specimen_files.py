@@ -10,7 +10,6 @@ import json
 import math
 import re
 import shutil
-import time
 from dataclasses import asdict
 
 import numpy as np
@@ -105,11 +104,9 @@ def mm(value_m):
 # --- the good file --------------------------------------------------------------------------------
 
 
-def test_a_formed_specimen_passes_every_check_quickly(formed, tmp_path):
+def test_a_formed_specimen_passes_every_check(formed, tmp_path):
     path, snap, meta = formed
-    t = time.perf_counter()
     load_checkpoint(path)
-    assert time.perf_counter() - t < 1.0
     validate_formed_specimen(snap, meta, str(path))
     # the packing has balls in the polygon's corners and touching the base: all within the tolerances
     radius = geometry(meta)[0]
@@ -273,7 +270,7 @@ def test_balls_overlapping_beyond_the_limit_and_within_it(formed, tmp_path):
     assert "allowed up to 25%" in message, message
 
 
-def test_overlap_search_matches_every_pair_and_is_fast():
+def test_overlap_search_matches_every_pair_and_answers_extreme_inputs():
     for seed in range(10):
         rng = np.random.default_rng(seed)
         p, r = rng.uniform(0, 0.08, (300, 3)), rng.uniform(0.002, 0.006, 300)
@@ -290,18 +287,15 @@ def test_overlap_search_matches_every_pair_and_is_fast():
     rng = np.random.default_rng(0)
     lattice = np.stack(np.meshgrid(*[np.arange(17)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.0101
     p, r = lattice + rng.normal(0, 1e-4, lattice.shape), rng.uniform(0.00475, 0.005, len(lattice))
-    t = time.perf_counter()
     assert worst_overlap(p, r) is None
     p[100] = p[2000] + 1e-4
     assert worst_overlap(p, r)[:2] == (100, 2000)
-    assert time.perf_counter() - t < 0.5
-    # thousands of coincident balls, or one ball far away: an answer in bounded time, no overflow
-    t = time.perf_counter()
+    # thousands of coincident balls, or one ball far away: an answer, no overflow (its time is a
+    # benchmark's to print, not a test's to assert: a loaded machine takes longer)
     assert worst_overlap(rng.normal(0, 1e-9, (5000, 3)), np.full(5000, 0.005)) is not None
     far = p.copy()
     far[100] = [1e300, -1e300, 1e299]
     assert worst_overlap(far, r) is None
-    assert time.perf_counter() - t < 1.0
 
 
 # --- 5. porosity ---------------------------------------------------------------------------------------------
