@@ -472,18 +472,6 @@ def _public(h: dict) -> dict:
     return out
 
 
-def _force_factor(scorer, mean, inflation: float, q: float) -> tuple[float, list | None]:
-    """The force factor on ``mean`` that fits the recording (GLS, bounded to ``FORCE_FACTOR_RANGE``) and
-    its interval, +- ``q`` standard errors sqrt(lambda / m' C^-1 m) within the bounds."""
-    _chi, a = scorer.misfit(mean, True)
-    den = float(mean @ np.linalg.solve(scorer.cov, mean))
-    if den <= 0:
-        return float(a), None
-    se = math.sqrt(inflation / den)
-    lo, hi = sig.FORCE_FACTOR_RANGE
-    return float(a), [max(a - q * se, lo), min(a + q * se, hi)]
-
-
 def family_of(c: Candidate, fit: dict) -> tuple:
     """A fitted candidate's family for its evidence: ``(points, means (P, n), prior weights (P,))``,
     ``points`` the values dict of every point (module :mod:`~taichi_cbr.studies.evidence`: a
@@ -526,7 +514,8 @@ def _hypotheses(rows, profiles, env, scorer, at_mm, scatter: ev.Scatter, band: d
         fitted = dict(points[fam["mode"]])
         model = at_fit
         if c.free_scale:
-            fitted["force_factor"], intervals["force_factor"] = _force_factor(scorer, at_fit, scatter.inflation, q)
+            fitted["force_factor"], intervals["force_factor"] = sig.force_factor_interval(y, at_fit, scorer.cov,
+                                                                                       scatter.inflation, q)
             model = fitted["force_factor"] * at_fit
         out.append({"name": r["name"], "label": r["effect"], "k": r["k"],
                     "chi2": scorer.misfit(model, False)[0], "log_evidence": fam["log_evidence"],

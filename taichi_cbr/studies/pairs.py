@@ -134,13 +134,8 @@ def fit_pairs(fits: dict, base_per_seed, scorer, scatter, n_fine: int = N_FINE) 
                      cb.fitted_name: ev.credible_interval(np.tile(vb, va.size), fam["posterior"], expl.INTERVAL_LEVEL)}
         model = means[best]
         if free:  # the level the recording asks for there (as for a single candidate)
-            _chi, a_fit = scorer.misfit(model, True)
-            den = float(model @ np.linalg.solve(scorer.cov, model))
-            fitted["force_factor"] = float(a_fit)
-            if den > 0:
-                se = math.sqrt(scatter.inflation / den)
-                intervals["force_factor"] = [max(a_fit - q * se, sig.FORCE_FACTOR_RANGE[0]),
-                                              min(a_fit + q * se, sig.FORCE_FACTOR_RANGE[1])]
+            a_fit, intervals["force_factor"] = sig.force_factor_interval(y, model, scorer.cov, scatter.inflation, q)
+            fitted["force_factor"] = a_fit
             model = a_fit * model
         tried.append({"name": pair_name(a, b), "members": [a, b], "k": k, "chi2": float(scorer.misfit(model, False)[0]),
                       "log_evidence": fam["log_evidence"],

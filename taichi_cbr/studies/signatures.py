@@ -207,6 +207,20 @@ def chi2_with_scale(lab_kN, model_kN, cov, scale_range=FORCE_FACTOR_RANGE) -> tu
     return chi2(y - a * f, cov), a
 
 
+
+def force_factor_interval(lab_kN, model_kN, cov, inflation: float = 1.0, q: float = 1.96):
+    """The force factor on ``model_kN`` that fits the recording (:func:`chi2_with_scale`) and its
+    interval, +- ``q`` standard errors sqrt(``inflation`` / m' C^-1 m), within ``FORCE_FACTOR_RANGE``:
+    ``(a, [low, high] or None)``."""
+    m = np.asarray(model_kN, float)
+    _chi, a = chi2_with_scale(lab_kN, m, cov)
+    den = float(m @ np.linalg.solve(np.asarray(cov, float), m))
+    if den <= 0:
+        return float(a), None
+    se = math.sqrt(inflation / den)
+    lo, hi = FORCE_FACTOR_RANGE
+    return float(a), [max(a - q * se, lo), min(a + q * se, hi)]
+
 def chi2_tail(x: float, dof: int) -> float:
     """P(chi^2_dof >= x) (Wilson-Hilferty normal approximation; exact enough for a verdict)."""
     if dof <= 0:
