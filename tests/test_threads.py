@@ -1,7 +1,14 @@
 """The stepping team size: fixed, or chosen from measured throughput (taichi_cbr.engine.threads)."""
 
-import numpy as np
+import os
+import subprocess
+import sys
+from pathlib import Path
 
+import numpy as np
+import pytest
+
+from taichi_cbr.engine import simulation
 from taichi_cbr.engine import threads as th
 from taichi_cbr.engine.threads import TeamChooser
 
@@ -78,7 +85,9 @@ def test_a_team_slower_than_one_thread_is_left_although_the_cores_look_free(monk
     assert c.retry_s > retry
 
 
-def _settled(chooser, steps=3000, slow_polls=None):
+def _settled(chooser, steps=3000, slow_polls=None, step_team=None):
+    """A 384-ball packing settling on a floor for ``steps`` steps under ``chooser``; its snapshot.
+    ``step_team(real, *args)``: replaces the team kernel (to make its start fail)."""
     from taichi_cbr.engine import EngineConfig, Simulation
     from taichi_cbr.engine.constants import TEAM_SLOW_POLLS
     from taichi_cbr.lab import walls
@@ -92,16 +101,94 @@ def _settled(chooser, steps=3000, slow_polls=None):
     sim.team_chooser = chooser
     if slow_polls is not None:
         sim.s.team_slow_polls[None] = slow_polls
+    real = sim.s.step_team
+    if step_team is not None:
+        sim.s.step_team = lambda *args: step_team(real, *args)
     try:
         sim.run(steps)
     finally:
         sim.s.team_slow_polls[None] = TEAM_SLOW_POLLS  # states are pooled
+        if step_team is not None:
+            del sim.s.step_team
     return sim.snapshot()
 
 
-def test_a_long_wait_at_a_barrier_ends_the_launch_and_changes_nothing(monkeypatch):
+@pytest.fixture(autouse=True)
+def fresh_team_limit(monkeypatch):
+    """Each test starts with the team allowed (a failed start in another test is not carried)."""
+    monkeypatch.setattr(simulation, "_TEAM_LIMIT", [64])
+    monkeypatch.setattr(simulation, "_TEAM_START_FAILURES", [0])
+
+
+CHILD = "TAICHI_CBR_TEAM_TEST_CHILD"
+
+
+def _ran_in_a_fresh_process(request) -> bool:
+    """True when the test was run (and passed) in a fresh process instead: a team of two needs
+    a Taichi with two threads or more, and this process's may have been started with one by an
+    earlier test (``threads=1``; one Taichi configuration per process). Skips on one usable core."""
+    from taichi_cbr.engine.runtime import runtime_info
+
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if usable < 2:
+        pytest.skip(f"{usable} usable core: no team of two threads can run here")
+    info = runtime_info()
+    if info is None or info.threads is None or info.threads >= 2:
+        return False
+    assert not os.environ.get(CHILD), "the fresh process started Taichi with one thread"
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
+                           request.node.nodeid], cwd=root, env={**os.environ, CHILD: "1"},
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
+    return True
+
+
+def _skip_if_the_team_never_started():
+    if simulation._TEAM_LIMIT[0] == 1:
+        pytest.skip(f"Taichi did not start the team's threads together {simulation.TEAM_START_TRIES} launches "
+                    "in a row on this machine: the team's path cannot be exercised here")
+
+
+def test_a_team_start_that_fails_once_steps_that_launch_on_one_thread_and_keeps_the_team(request):
+    if _ran_in_a_fresh_process(request):
+        return
+    calls = []
+
+    def fail_once(real, *args):
+        calls.append(1)
+        return -1 if len(calls) == 1 else real(*args)
+
+    a = _settled(TeamChooser(2, fixed=2), 3000, step_team=fail_once)  # launches end at list rebuilds
+    b = _settled(TeamChooser(2, fixed=1), 3000)
+    _skip_if_the_team_never_started()
+    assert len(calls) > 2 and simulation._TEAM_LIMIT[0] > 1 and simulation._TEAM_START_FAILURES[0] == 0
+    for key in ("ball_position", "ball_velocity", "ball_angular_velocity", "body_force"):
+        np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_a_team_that_never_starts_together_is_given_up_after_its_tries(request):
+    if _ran_in_a_fresh_process(request):
+        return
+    calls = []
+
+    def never(real, *args):
+        calls.append(1)
+        return -1
+
+    with pytest.warns(RuntimeWarning, match="did not start together"):
+        a = _settled(TeamChooser(2, fixed=2), 3000, step_team=never)
+    b = _settled(TeamChooser(2, fixed=1), 3000)
+    assert len(calls) == simulation.TEAM_START_TRIES and simulation._TEAM_LIMIT[0] == 1
+    for key in ("ball_position", "ball_velocity", "ball_angular_velocity", "body_force"):
+        np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_a_long_wait_at_a_barrier_ends_the_launch_and_changes_nothing(monkeypatch, request):
     """Every wait counted as long (threshold 0): each team launch ends after its first step, the
     host is told, and the trajectory is that of one thread."""
+    if _ran_in_a_fresh_process(request):
+        return
     class Quiet:
         def cores(self):
             return 0.0
@@ -110,13 +197,16 @@ def test_a_long_wait_at_a_barrier_ends_the_launch_and_changes_nothing(monkeypatc
     auto = TeamChooser(2)
     a = _settled(auto, 300, slow_polls=0)
     b = _settled(TeamChooser(2, fixed=1), 300)
+    _skip_if_the_team_never_started()
     assert auto.current == 2 and auto.long_waits >= 250  # launches of one step, nearly all on the team
     for key in ("ball_position", "ball_velocity", "ball_angular_velocity", "body_force"):
         np.testing.assert_array_equal(a[key], b[key])
 
 
-def test_results_do_not_depend_on_the_team_choice(monkeypatch):
+def test_results_do_not_depend_on_the_team_choice(monkeypatch, request):
     """Launches that alternate team sizes (a probe every launch) give the trajectory of one thread."""
+    if _ran_in_a_fresh_process(request):
+        return
     monkeypatch.setattr(th, "WINDOW_S", 0.0)  # a decision after every launch
     flips = iter([0.0, 1.0] * 10000)  # the other processes' use of the cores flips every launch
 
@@ -128,6 +218,7 @@ def test_results_do_not_depend_on_the_team_choice(monkeypatch):
     auto = TeamChooser(2)
     a = _settled(auto)
     b = _settled(TeamChooser(2, fixed=1))
+    _skip_if_the_team_never_started()
     assert auto.switches > 3  # both sizes ran
     for key in ("ball_position", "ball_velocity", "ball_angular_velocity", "body_force"):
         np.testing.assert_array_equal(a[key], b[key])

@@ -91,9 +91,13 @@ def _per_ball(value, name: str, n: int, *, positive: bool = False, non_negative:
     return a
 
 
-# largest stepping team this process may use (lowered to 1 if Taichi ever runs the members of
-# a team one after another instead of at once)
+# largest stepping team this process may use: lowered to 1 once the members of a team failed
+# to start together TEAM_START_TRIES launches in a row (Taichi ran them one after another, not
+# at once); a single failure (a member descheduled for the whole start limit on a busy machine)
+# steps that launch on one thread and tries the team again
 _TEAM_LIMIT = [64]
+TEAM_START_TRIES = 3
+_TEAM_START_FAILURES = [0]  # consecutive team launches whose members did not start together
 # adaptive Verlet skin (EngineConfig.adaptive_skin): smallest skin [smallest radii]; share of
 # the wall time a rebuild should take; list lives [steps] before the costs are measured, and
 # the bounds of the measured one
@@ -835,22 +839,28 @@ class Simulation:
                 team, most = 1, None
                 if self.n >= cfg.parallel_threshold and _TEAM_LIMIT[0] > 1:
                     team, most = self.team_chooser.choose()
-                    team = min(team, _TEAM_LIMIT[0])
+                    team = min(team, _TEAM_LIMIT[0], self._team_size)  # never more than Taichi runs
                 stop = next_stop if most is None else min(next_stop, done + most)
                 args = (self.lb, self.n, self._nf, int(moving))
                 bodies, records = record if record is not None else (self._no_record_bodies, self._no_record)
                 tail = (stop - done, skin, self._body_disp_since_build, body_speed * dt, self._n_wall, bodies,
                         records, done if record is not None else 0)
                 k = s.step_team(*args, team, *tail) if team > 1 else s.step_serial(*args, *tail)
-                if k < 0:  # the threads did not start together; nothing was changed
-                    _TEAM_LIMIT[0] = 1
-                    warnings.warn(f"the {team} CPU threads of a stepping team did not start together; "
-                                  f"stepping on one thread from now on", RuntimeWarning, stacklevel=2)
-                    continue
+                start_failed = k < 0
+                if start_failed:  # the threads did not start together; nothing was changed
+                    _TEAM_START_FAILURES[0] += 1
+                    if _TEAM_START_FAILURES[0] >= TEAM_START_TRIES:
+                        _TEAM_LIMIT[0] = 1
+                        warnings.warn(f"the {team} CPU threads of a stepping team did not start together "
+                                      f"{TEAM_START_TRIES} launches in a row; stepping on one thread from now on",
+                                      RuntimeWarning, stacklevel=2)
+                    k = s.step_serial(*args, *tail)  # this launch on one thread
+                elif team > 1:
+                    _TEAM_START_FAILURES[0] = 0
                 self._body_disp_since_build += body_speed * dt * k
                 max_disp = math.sqrt(s.max_disp2[None])
                 if most is not None:  # a team launch that ended after a long wait says the machine is busy
-                    waited = team > 1 and int(s.team_sync[3]) != self._constants.TEAM_NOT_SLOW
+                    waited = start_failed or (team > 1 and int(s.team_sync[3]) != self._constants.TEAM_NOT_SLOW)
                     self.team_chooser.record(team, k, time.perf_counter() - launched, waited=waited)
             self._list_stepping_s += time.perf_counter() - launched
             done += k
