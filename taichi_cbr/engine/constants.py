@@ -9,7 +9,7 @@ MAX_BODIES = 8
 HUGE = 1.0e300
 # team stepping (DemState.step_team): loop items per member, barrier poll limits
 TEAM_BLOCK = 512
-TEAM_START_POLLS = 200_000_000  # about a second: a member that has not started by then never will
+TEAM_START_POLLS = 200_000_000  # a few seconds of polling: a member that has not started by then is late or never will
 TEAM_RUN_POLLS = 1 << 62  # no limit once all members run
 # a member that polled this long at a barrier (a few ms: its partner was descheduled) has the
 # launch end after the next step, so that the host sees the busy machine (engine/threads.py)
