@@ -568,15 +568,16 @@ def _synthetic_envelope(rng, d, m, levels=(-0.15, 0.0, 0.18)):
     return np.array([(1 + o) * m * (1 + rng.normal(0, 0.03, d.size)) for o in levels])
 
 
-def _synthetic_verdict(lab, base, nodes_of, inflation=1.0, names=("rolling",)):
+def _synthetic_verdict(lab, base, nodes_of, inflation=1.0, names=("rolling",), nulls=None):
     """The hypotheses of a diagnosis with synthetic seed curves (no simulation): the baseline, the
-    candidates ``names`` fitted on the grid ``nodes_of(name)``, the discrepancy."""
+    candidates ``names`` fitted on the grid ``nodes_of(name)``, the discrepancy; ``nulls``: null
+    seeds' curves (the band's and the t's degrees of freedom)."""
     from taichi_cbr.studies import evidence as ev
     from taichi_cbr.studies import explanations as expl
     from taichi_cbr.studies.diagnosis import _fit_grid, _hypotheses, _Model, _Scorer
 
     d = DEPTHS[1:]
-    env = sig.seed_envelope(d, base)
+    env = sig.seed_envelope(d, base, null_kN=nulls)
     scorer = _Scorer(lab, env, 0.02 * lab + 1e-3)
     rows, profiles = [], {}
     for name in names:
@@ -587,28 +588,59 @@ def _synthetic_verdict(lab, base, nodes_of, inflation=1.0, names=("rolling",)):
                      "fitted": fitted, "accepted": False,
                      "model_kN": (fit["scale"] * fit["per_seed"].mean(axis=0)).tolist()})
         profiles[name] = (c, fit)
-    band = expl.band_check(d, lab, env.mean_kN, env.band_kN)
-    scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(base.shape[0]),
+    band = expl.band_check(d, lab, env.mean_kN, env.band_half_kN)
+    scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(base.shape[0], 0 if nulls is None else len(nulls)),
                          ev.force_factor_prior_sd(env.level_sd))
     ranked = expl.posterior(_hypotheses(rows, profiles, env, scorer, d, scatter, band))
     members = expl.explanation_set(ranked)
     return expl.verdict_of(members), members, ranked, band
 
 
+def test_the_band_is_the_prediction_interval_of_one_fresh_specimen():
+    d = DEPTHS[1:]
+    m = 4.0 * d ** 0.8
+    rng = np.random.default_rng(5)
+    three = m * (1 + rng.normal(0, 0.1, (3, 1)))
+    sd = three.std(axis=0, ddof=1)
+    # t_{2, 0.975} = 4.303, t_{5, 0.975} = 2.571 (tables); sqrt(1 + 1/3) for the mean of three seeds
+    np.testing.assert_allclose(sig.prediction_half_width(three, 3, min_fraction=0.0), 4.3027 * math.sqrt(4 / 3) * sd, rtol=1e-4)
+    six = np.vstack([three, m * (1 + rng.normal(0, 0.1, (3, 1)))])
+    np.testing.assert_allclose(sig.prediction_half_width(six, 3, min_fraction=0.0), 2.5706 * math.sqrt(4 / 3) * six.std(axis=0, ddof=1),
+                               rtol=1e-4)
+    env = sig.seed_envelope(d, three, null_kN=six[3:])
+    assert env.band_specimens == 6 and np.allclose(env.band_half_kN, sig.prediction_half_width(six, 3))
+    with pytest.raises(ValueError, match="at least 2 effect-free"):
+        sig.prediction_half_width(three[:1], 1)
+    # its coverage: a fresh specimen drawn like the K effect-free ones lies inside at a depth 95 % of
+    # the time (over many draws of the K specimens, level scatter 15 %)
+    inside = []
+    for k in (3, 6):
+        hits = 0
+        for _ in range(4000):
+            levels = 1 + rng.normal(0, 0.15, k + 1)
+            spec = m[None, :] * levels[:k, None]
+            half = sig.prediction_half_width(spec, k, min_fraction=0.0)
+            hits += abs(m[0] * levels[k] - spec[:, 0].mean()) <= half[0]
+        inside.append(hits / 4000)
+    assert inside == pytest.approx([0.95, 0.95], abs=0.015)
+
+
 def test_a_curve_at_half_the_envelope_is_never_within_the_scatter():
     """The CBR 100 % standard curve against the default lies at about half the envelope's level: the
-    baseline is ruled out by the band rule whatever the held-out seeds scale the scatter by."""
+    baseline is ruled out by the band rule (three seeds and three null seeds: the band of one fresh
+    specimen) whatever the null seeds scale the scatter by."""
     rng = np.random.default_rng(21)
     d = DEPTHS[1:]
     m = 4.0 * d ** 0.8
     base = _synthetic_envelope(rng, d, m)
+    nulls = _synthetic_envelope(rng, d, m, levels=(0.1, -0.08, 0.02))
     lab = 0.5 * m * (1 + rng.normal(0, 0.02, d.size))
 
     def stiffening(name):  # a candidate that changes the shape only (its force factor sets the level)
         return [(v, base * (1 + 2 * v * d / 8)) for v in (0.02, 0.1, 0.5)]
 
     for inflation in (1.0, 3.16, 30.0):
-        verdict, members, ranked, band = _synthetic_verdict(lab, base, stiffening, inflation)
+        verdict, members, ranked, band = _synthetic_verdict(lab, base, stiffening, inflation, nulls=nulls)
         assert band["baseline_excluded"] and band["outside_fraction"] > 0.5
         assert band["outside_ranges"][0]["side"] == "below"
         assert verdict != "within" and "baseline" not in [h["name"] for h in members]

@@ -1,4 +1,4 @@
-"""The marginal likelihoods of the diagnosis (taichi_cbr.studies.evidence): pure numpy, no simulation."""
+"""The marginal likelihoods of the diagnosis (taichi_cbr.studies.evidence): no simulation."""
 
 import math
 
@@ -28,6 +28,11 @@ def test_the_t_density_is_the_formula_and_tends_to_the_gaussian():
     one = (math.lgamma((nu + 1) / 2) - math.lgamma(nu / 2) - 0.5 * math.log(nu * math.pi * s2)
            - (nu + 1) / 2 * math.log1p(x * x / (nu * s2)))
     assert float(ev.Scatter([[s2]], dof=nu).log_density(np.array([x]))) == pytest.approx(one, rel=1e-12)
+    # the multivariate t is scipy's
+    from scipy.stats import multivariate_t
+
+    assert float(ev.Scatter(cov, inflation=2.0, dof=3.0).log_density(r)) == pytest.approx(
+        float(multivariate_t(loc=np.zeros(n), shape=2.0 * cov, df=3.0).logpdf(r)), rel=1e-10)
     # the inflation scales the covariance
     assert float(ev.Scatter(cov, inflation=3.0).log_density(r)) == pytest.approx(
         float(ev.Scatter(3.0 * cov).log_density(r)), rel=1e-12)

@@ -30,8 +30,9 @@ curves at its fitted values: its fit ran no interpolation between simulations, a
 as confirmed exactly (no simulation). The baseline is simulated already; the discrepancy names no
 physics to simulate.
 
-Each confirmation also records the recording against the confirmed envelope (mean +- 2 sd over the
-confirmed seeds, times the force factor): ``inside_band`` when it lies outside at fewer than half of
+Each confirmation also records the recording against the confirmed envelope (the 95 % band of one
+fresh specimen from the confirmed seeds' curves, :func:`~taichi_cbr.studies.signatures.prediction_half_width`,
+times the force factor): ``inside_band`` when it lies outside at fewer than half of
 the counted depths (the rule that rules the baseline out, :func:`~taichi_cbr.studies.explanations.band_check`),
 with the depths outside counted.
 """
@@ -43,6 +44,7 @@ import math
 import numpy as np
 
 from taichi_cbr.studies import explanations as expl
+from taichi_cbr.studies import signatures as sig
 
 __all__ = ["LABEL_PREFIX", "MAX_ROUNDS", "fitted_value", "confirmation_label", "plan",
            "score_confirmation", "exact_confirmation", "failed_confirmation", "revise", "public",
@@ -97,11 +99,12 @@ def score_confirmation(member: dict, free_scale: bool, values: dict, per_seed, s
     mean = ps.mean(axis=0)
     chi, a = scorer.misfit(mean, free_scale)
     model = a * mean
-    sd = a * (ps.std(axis=0, ddof=1) if ps.shape[0] > 1 else np.zeros_like(mean))
+    # the band one fresh specimen of the confirmed model falls in (from its S curves alone)
+    half = a * (sig.prediction_half_width(ps, ps.shape[0]) if ps.shape[0] > 1 else np.zeros_like(mean))
     at_fit = float(scatter.log_density(scorer.y - mean, mean if free_scale else None))
     log_evidence = float(member["log_evidence"]) + at_fit - float(member.get("log_density_at_fit", at_fit))
     r = float(rmse(scorer.y, model))
-    band = expl.band_check(at_mm, scorer.y, model, sd)
+    band = expl.band_check(at_mm, scorer.y, model, half)
     improved = bool(chi < chi_base and r < rmse_base)
     single = next(iter(values.values())) if len(values) == 1 else None
     return {"name": member["name"], "simulated": True, "value": single, "values": dict(values),
@@ -110,7 +113,7 @@ def score_confirmation(member: dict, free_scale: bool, values: dict, per_seed, s
             "log_density_interpolated": member.get("log_density_at_fit"), "log_density": at_fit,
             "log_evidence": log_evidence, "rmse_percent": r, "rmse_baseline_percent": float(rmse_base),
             "chi2_baseline": float(chi_base), "improved": improved, "model_kN": model.tolist(),
-            "band_kN": sd.tolist(), "outside_fraction": band["outside_fraction"],
+            "band_half_kN": half.tolist(), "outside_fraction": band["outside_fraction"],
             "outside_depths": band["outside_depths"], "inside_band": not band["baseline_excluded"],
             "seeds": int(ps.shape[0])}
 
@@ -153,7 +156,7 @@ def revise(ranked: list[dict], confirmations: dict) -> list[dict]:
 def public(confirmation: dict) -> dict:
     """A confirmation as diagnosis.json records it (its curves rounded)."""
     out = dict(confirmation)
-    for key in ("model_kN", "band_kN"):
+    for key in ("model_kN", "band_half_kN"):
         if key in out:
             out[key] = [round(float(x), 6) for x in out[key]]
     return out
@@ -174,6 +177,6 @@ def confirmation_table(confirmations: dict, labels: dict) -> dict:
                      f"{c['outside_depths']} ({c['outside_fraction']:.0%})"])
     return {"caption": "confirmation by simulation: each member of the set run at its fitted value on the seeds; chi2 "
                        "interpolated -> simulated; RMSE of the baseline -> of the confirmed curve; depths outside the "
-                       "confirmed envelope (mean +- 2 sd)",
+                       "confirmed envelope (95 % band of one fresh specimen)",
             "columns": ["name", "what", "how", "chi2", "RMSE %", "improves on the baseline", "depths outside"],
             "rows": rows}

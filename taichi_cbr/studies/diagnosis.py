@@ -27,8 +27,9 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    evidence (exp(-BIC / 2); the discrepancy's exact for its Gaussian prior), equal prior mass per
    class; the verdict is the smallest set holding 90 %: ``explained`` (one candidate alone),
    ``within`` (the baseline in the set), ``unexplained`` (the discrepancy most probable) or
-   ``ambiguous``. A recording outside the seeds' 2-sd band at half of the counted depths or more
-   rules the baseline out. The **threshold criterion** is kept beside it (``threshold_verdict``):
+   ``ambiguous``. A recording outside the band of one fresh effect-free specimen (95 % per depth, from
+   the seeds and null seeds: :func:`~taichi_cbr.studies.signatures.prediction_half_width`) at half
+   of the counted depths or more rules the baseline out. The **threshold criterion** is kept beside it (``threshold_verdict``):
    a candidate passes when its BIC is lower than the baseline's by at least
    ``accept_delta_bic`` (6: "strong") and by more than it reaches on any held-out seed (S >= 3:
    each seed's baseline curve as an effect-free recording against the other seeds; or, with
@@ -342,13 +343,16 @@ def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction:
     out = {"kind": "null seeds" if null_model is not None else "leave-one-seed-out",
            "baseline_chi2": [], "baseline_rmse_percent": [], "delta_bic": {name: [] for name in cands_fits},
            "misfit_cut": {name: [] for name in cands_fits}}
+    # (seeds in the mean, the trial's curve, the other effect-free specimens the band also learns from)
     if null_model is None:
-        trials = [([i for i in range(n_seeds) if i != h], base_model.per_seed[h]) for h in range(n_seeds)]
+        trials = [([i for i in range(n_seeds) if i != h], base_model.per_seed[h], None) for h in range(n_seeds)]
     else:
-        trials = [(list(range(n_seeds)), y) for y in null_model.per_seed]
+        nulls = null_model.per_seed
+        trials = [(list(range(n_seeds)), y, np.delete(nulls, j, axis=0) if nulls.shape[0] > 1 else None)
+                  for j, y in enumerate(nulls)]
     fitted_trials = []
-    for keep, y in trials:
-        env = sig.seed_envelope(at_mm, base_model.per_seed[keep])
+    for keep, y, others in trials:
+        env = sig.seed_envelope(at_mm, base_model.per_seed[keep], null_kN=others)
         noise, _ = sig.recording_noise(at_mm, y, None, noise_fraction)
         scorer = _Scorer(y, env, noise)
         chi_base = scorer.misfit(env.mean_kN, False)[0]
@@ -378,7 +382,7 @@ def effect_free_check(held_out: dict, at_mm, inflation: float, n_null: int) -> d
     on its few trials (a held-out seed meets a band of S - 1 seeds: a harder test than the recording's)."""
     rows = []
     for scorer, env, n_seeds, trial_fits in held_out["_fitted"]:
-        band = expl.band_check(at_mm, scorer.y, env.mean_kN, env.band_kN)
+        band = expl.band_check(at_mm, scorer.y, env.mean_kN, env.band_half_kN)
         scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(n_seeds, n_null),
                              ev.force_factor_prior_sd(env.level_sd))
         hyps = [{"name": "baseline", "log_evidence": float(scatter.log_density(scorer.y - env.mean_kN)),
@@ -748,7 +752,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         null_model = _model_from_results(res, "null", null_seeds, at, cfg.window_mm) if null_seeds else None
         if isinstance(null_model, Exception):
             raise DiagnosisError(f"a null seed cannot be run: {null_model}") from null_model
-        env = sig.seed_envelope(at, base_model.per_seed)
+        env = sig.seed_envelope(at, base_model.per_seed, null_kN=None if null_model is None else null_model.per_seed)
         problem = sig.level_problem(y, env.mean_kN)
         if problem:
             raise DiagnosisError(f"{', '.join(map(str, lab.paths)) or 'the recording'}: {problem}")
@@ -940,7 +944,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                    f"the residual looks like: {looks}")
 
     # the verdict: the smallest set of hypotheses holding SET_MASS of the posterior (explanations.py)
-    band = expl.band_check(at, y, env.mean_kN, env.band_kN)
+    band = expl.band_check(at, y, env.mean_kN, env.band_half_kN)
     n_null = 0 if null_model is None else int(null_model.per_seed.shape[0])
     scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(len(seeds), n_null),
                          ev.force_factor_prior_sd(env.level_sd))
@@ -1066,7 +1070,8 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         "set_mass": expl.SET_MASS, "interval_level": expl.INTERVAL_LEVEL,
         "verdicts": "explained: one candidate holds >= set_mass; within: the baseline is in the set; unexplained: the "
                     "discrepancy is the most probable; ambiguous: otherwise",
-        "band_rule": "the baseline is ruled out (probability 0) when the recording lies outside the seeds' 2-sd band "
+        "band_rule": "the baseline is ruled out (probability 0) when the recording lies outside the 95 % band of one fresh "
+                     "effect-free specimen (Student t over the seeds and null seeds) "
                      "at half of the counted depths or more"}
     data["summary"]["explanations"] = said
     data["tables"].insert(0, {
@@ -1129,16 +1134,16 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                 "fitted": {} if drawn["name"] == "discrepancy" else drawn["fitted"], "model_kN": drawn["model_kN"]}
             _plot(out / "diagnosis.png", lab, env, shown, None if shown is None else shown["model_kN"], verdict,
                   spec.name)
-            data["figures"] = [{"file": "diagnosis.png", "caption": "recording, baseline envelope (mean and 2 sd over "
-                                                                     "the seeds), the most probable explanation other than the baseline; "
+            data["figures"] = [{"file": "diagnosis.png", "caption": "recording, baseline envelope (mean and the 95 % "
+                                                                     "band of one fresh specimen), the most probable explanation other than the baseline; "
                                                                      "residuals before and after"}]
             files["diagnosis_png"] = str(out / "diagnosis.png")
             if any(c.get("simulated") and "failed" not in c for c in confirmations.values()):
                 plot_confirmations(out / "confirmation.png", lab, env, confirmations,
                                    labels, spec.name)
                 data["figures"].append({"file": "confirmation.png", "caption": "the recording, the baseline envelope "
-                                        "and each explanation simulated at its fitted value (mean and 2 sd over the "
-                                        "seeds, times its force factor)"})
+                                        "and each explanation simulated at its fitted value (mean and the 95 % band of "
+                                        "one fresh specimen, times its force factor)"})
                 files["confirmation_png"] = str(out / "confirmation.png")
         files["diagnosis_json"] = str(write_diagnosis_json(out, data))
     return DiagnosisResult(verdict, message, best, rows, data, files)

@@ -26,6 +26,12 @@ DIAGNOSIS_NAME = "diagnosis.json"
 DIAGNOSIS_FORMAT = "taichi_cbr.diagnosis-result/1"
 
 
+
+def _band_label(env: sig.SeedEnvelope) -> str:
+    nulls = env.band_specimens - env.n_seeds
+    return (f"baseline, 95 % band of one fresh specimen ({env.n_seeds} seeds"
+            f"{f' + {nulls} null seeds' if nulls else ''})")
+
 def write_diagnosis_json(out_dir, data: dict) -> Path:
     """Write ``out_dir/diagnosis.json``, the diagnosis' study record (:func:`taichi_cbr.studies.study_record.write_record`:
     what ``data`` holds; a field of the wrong type raises its RecordError), and return its path."""
@@ -127,8 +133,8 @@ def plot_diagnosis(path: Path, lab: LabCurve, env: sig.SeedEnvelope, best, model
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7.0, 6.4), dpi=110, sharex=True,
                                   gridspec_kw={"height_ratios": [2.2, 1]})
     d = env.depth_mm
-    lo, hi = np.maximum(env.mean_kN - 2 * env.band_kN, 0.0), env.mean_kN + 2 * env.band_kN  # forces >= 0
-    ax.fill_between(d, lo, hi, color="#9ecae1", alpha=0.5, lw=0, label=f"baseline, 2 sd over {env.n_seeds} seeds")
+    lo, hi = np.maximum(env.mean_kN - env.band_half_kN, 0.0), env.mean_kN + env.band_half_kN  # forces >= 0
+    ax.fill_between(d, lo, hi, color="#9ecae1", alpha=0.5, lw=0, label=_band_label(env))
     for f in env.per_seed_kN:
         ax.plot(d, f, color="#3182bd", lw=0.6, alpha=0.6)
     ax.plot(d, env.mean_kN, color="#08519c", lw=1.8, label="baseline mean")
@@ -142,7 +148,7 @@ def plot_diagnosis(path: Path, lab: LabCurve, env: sig.SeedEnvelope, best, model
     y = lab.counted_force_kN
     scale = max(float(np.mean(np.abs(y))), 1e-12)
     ax2.axhline(0, color="gray", lw=0.8)
-    ax2.fill_between(d, -2 * env.band_kN / scale * 100, 2 * env.band_kN / scale * 100, color="#9ecae1", alpha=0.5, lw=0)
+    ax2.fill_between(d, -env.band_half_kN / scale * 100, env.band_half_kN / scale * 100, color="#9ecae1", alpha=0.5, lw=0)
     ax2.plot(d, (y - env.mean_kN) / scale * 100, "o-", color="#08519c", ms=3, lw=1, label="recording - baseline")
     if best is not None:
         ax2.plot(d, (y - np.asarray(model_after)) / scale * 100, "s-", color="#c0392b", ms=3, lw=1,
@@ -159,8 +165,9 @@ def plot_diagnosis(path: Path, lab: LabCurve, env: sig.SeedEnvelope, best, model
 
 def plot_confirmations(path: Path, lab: LabCurve, env: sig.SeedEnvelope, confirmations: dict, labels: dict,
                        name: str) -> None:
-    """The recording, the baseline envelope and every confirmed envelope (mean +- 2 sd over the
-    seeds run at the fitted value, times the force factor), with each one's RMSE before and after."""
+    """The recording, the baseline envelope and every confirmed envelope (the 95 % band of one fresh
+    specimen from the seeds run at the fitted value, times the force factor), with each one's RMSE
+    before and after."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -171,8 +178,8 @@ def plot_confirmations(path: Path, lab: LabCurve, env: sig.SeedEnvelope, confirm
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(7.0, 4.6), dpi=110)
     d = env.depth_mm
-    lo, hi = np.maximum(env.mean_kN - 2 * env.band_kN, 0.0), env.mean_kN + 2 * env.band_kN
-    ax.fill_between(d, lo, hi, color="#9ecae1", alpha=0.5, lw=0, label=f"baseline, 2 sd over {env.n_seeds} seeds")
+    lo, hi = np.maximum(env.mean_kN - env.band_half_kN, 0.0), env.mean_kN + env.band_half_kN
+    ax.fill_between(d, lo, hi, color="#9ecae1", alpha=0.5, lw=0, label=_band_label(env))
     ax.plot(d, env.mean_kN, color="#08519c", lw=1.6, label="baseline mean")
     colours = ("#c0392b", "#27ae60", "#8e44ad", "#d35400", "#16a085")
     k = 0
@@ -181,8 +188,8 @@ def plot_confirmations(path: Path, lab: LabCurve, env: sig.SeedEnvelope, confirm
             continue
         col = colours[k % len(colours)]
         k += 1
-        m, sd = np.asarray(c["model_kN"]), np.asarray(c["band_kN"])
-        ax.fill_between(d, np.maximum(m - 2 * sd, 0.0), m + 2 * sd, color=col, alpha=0.15, lw=0)
+        m, half = np.asarray(c["model_kN"]), np.asarray(c["band_half_kN"])
+        ax.fill_between(d, np.maximum(m - half, 0.0), m + half, color=col, alpha=0.15, lw=0)
         ax.plot(d, m, color=col, lw=1.8, label=f"{labels.get(cname, cname)} at its fitted value: RMSE "
                                                f"{c['rmse_baseline_percent']:.1f} -> {c['rmse_percent']:.1f} %"
                                                f"{'' if c['improved'] else ' (no better)'}")
@@ -207,7 +214,7 @@ def summary_lines(result) -> list[str]:
         lines.append("  explanations (posterior, smallest set holding 90 %): " + d["summary"]["explanations"])
     band = d.get("band_check")
     if band and band["outside_depths"]:
-        lines.append(f"  outside the seeds' 2-sd band at {band['outside_depths']}/{band['counted_depths']} counted depths"
+        lines.append(f"  outside the band of one fresh specimen at {band['outside_depths']}/{band['counted_depths']} counted depths"
                      + (": the baseline alone is ruled out" if band["baseline_excluded"] else ""))
     lines.append(f"  RMSE {d['rmse_before_percent']:.1f} % -> {d['rmse_after_percent']:.1f} % of the recording's mean force")
     porosity = d["baseline"].get("porosity_per_seed") or []

@@ -16,8 +16,9 @@ scatter's level: the S seeds' level variance has S - 1, each null seed adds one 
 at least ``MIN_DOF`` so that the scatter has a finite variance. With 3 seeds the tails are heavy:
 one specimen far from the seeds' band is not by itself proof of an effect.
 
-**The log density** (the formula of ``scipy.stats.multivariate_t``; scipy is no dependency of the
-package):
+**The log density** (``scipy.stats.multivariate_t``'s, written out here because the force factor's
+rank-one update changes its determinant and quadratic form per curve; tests/test_evidence.py checks
+it against scipy):
 
     ln p(r) = lnG((nu + n)/2) - lnG(nu/2) - (n/2) ln(nu pi) - (1/2) ln det Sigma - ((nu + n)/2) ln(1 + r' Sigma^-1 r / nu),
 

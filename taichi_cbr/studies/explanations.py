@@ -66,7 +66,6 @@ UNITS = {"shear_modulus_Pa": " Pa", "sigma0_Pa": " Pa", "speed_m_s": " m/s", "sh
 
 
 
-# scipy is no dependency of the package (pyproject.toml): the quantile comes from the standard library
 def normal_quantile(p: float) -> float:
     """The standard normal quantile (``statistics.NormalDist``)."""
     return NormalDist().inv_cdf(p)
@@ -74,9 +73,10 @@ def normal_quantile(p: float) -> float:
 
 
 # ----------------------------------------------------------------------------- the band
-def band_check(depth_mm, lab_kN, mean_kN, band_sd_kN, min_fraction: float = 0.5) -> dict:
-    """Where the recording leaves the seeds' band, the envelope the report draws: mean +- 2 sd over
-    the seeds (ddof 1) at each counted depth, its lower edge at 0 kN.
+def band_check(depth_mm, lab_kN, mean_kN, half_width_kN, min_fraction: float = 0.5) -> dict:
+    """Where the recording leaves the band the report draws: mean +- ``half_width_kN`` at each counted
+    depth, its lower edge at 0 kN; the half-width is the prediction band of one fresh effect-free
+    specimen (:func:`~taichi_cbr.studies.signatures.prediction_half_width`).
 
     Returns ``{"outside_depths", "counted_depths", "outside_fraction", "outside_ranges": [{"from_mm",
     "to_mm", "side", "mean_relative_percent"}], "baseline_excluded"}``; ``baseline_excluded`` when
@@ -86,8 +86,8 @@ def band_check(depth_mm, lab_kN, mean_kN, band_sd_kN, min_fraction: float = 0.5)
     d = np.asarray(depth_mm, float)
     y = np.asarray(lab_kN, float)
     m = np.asarray(mean_kN, float)
-    sd = np.asarray(band_sd_kN, float)
-    lo, hi = np.maximum(m - 2 * sd, 0.0), m + 2 * sd
+    half = np.asarray(half_width_kN, float)
+    lo, hi = np.maximum(m - half, 0.0), m + half
     side = np.where(y > hi, 1, np.where(y < lo, -1, 0))
     ranges = []
     k = 0
@@ -104,7 +104,8 @@ def band_check(depth_mm, lab_kN, mean_kN, band_sd_kN, min_fraction: float = 0.5)
         k = j + 1
     outside = int(np.count_nonzero(side))
     frac = outside / max(d.size, 1)
-    return {"band": "seed mean +- 2 sd (ddof 1) at each counted depth, lower edge 0 kN",
+    return {"band": "seed mean +- the 95 % prediction half-width of one fresh effect-free specimen "
+                    "(Student t over the seeds and null seeds) at each counted depth, lower edge 0 kN",
             "outside_depths": outside, "counted_depths": int(d.size), "outside_fraction": float(frac),
             "outside_ranges": ranges, "min_fraction": float(min_fraction),
             "baseline_excluded": bool(d.size > 0 and frac >= min_fraction)}
@@ -116,7 +117,7 @@ def describe_band(check: dict) -> str:
                       if r["from_mm"] != r["to_mm"] else
                       f"{r['side']} at {r['from_mm']:g} mm, {r['mean_relative_percent']:+.0f} %"
                       for r in check["outside_ranges"])
-    return (f"the recording lies outside the seeds' 2-sd band at {check['outside_depths']} of "
+    return (f"the recording lies outside the band of one fresh effect-free specimen at {check['outside_depths']} of "
             f"{check['counted_depths']} counted depths ({where})")
 
 

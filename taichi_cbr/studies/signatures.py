@@ -77,7 +77,10 @@ class SeedEnvelope:
 
     depth_mm: the n counted depths [mm]; per_seed_kN: (S, n) forces [kN]; mean_kN: m(d) [kN];
     level_sd: tau, the standard deviation over seeds of the level factor o_s [-];
-    jitter_sd_kN: sigma_j(d) [kN]; band_kN: standard deviation over the seeds at each depth [kN].
+    jitter_sd_kN: sigma_j(d) [kN]; band_kN: standard deviation over the seeds at each depth [kN];
+    band_half_kN: half-width of the band one fresh effect-free specimen falls in at each depth
+    (:func:`prediction_half_width`) [kN]; band_specimens: the effect-free specimens it is from
+    (the S seeds and the null seeds).
     """
 
     depth_mm: np.ndarray
@@ -87,14 +90,44 @@ class SeedEnvelope:
     jitter_sd_kN: np.ndarray
     band_kN: np.ndarray
     sample_cov_kN2: np.ndarray | None = None
+    band_half_kN: np.ndarray | None = None
+    band_specimens: int = 0
 
     @property
     def n_seeds(self) -> int:
         return int(self.per_seed_kN.shape[0])
 
 
-def seed_envelope(depth_mm, per_seed_kN, min_fraction: float = 0.01) -> SeedEnvelope:
-    """:class:`SeedEnvelope` of (S, n) seed forces at depths ``depth_mm``; S >= 2.
+#: per-depth probability that one fresh effect-free specimen lies inside the band (the band rule's)
+BAND_COVERAGE = 0.95
+
+
+def prediction_half_width(per_specimen_kN, n_mean: int, coverage: float = BAND_COVERAGE,
+                          min_fraction: float = 0.01) -> np.ndarray:
+    """Half-width [kN], at each depth, of the band around the mean of ``n_mean`` seed curves that one
+    fresh effect-free specimen falls in with probability ``coverage``: the Student-t prediction
+    interval t_{K-1,(1+c)/2} s sqrt(1 + 1/n_mean), s the standard deviation (ddof 1) over the K
+    effect-free specimens ``per_specimen_kN`` (K, n) (the seeds, and null seeds where there are),
+    at least ``min_fraction`` x the largest mean force. With K = 3 the factor on s is 4.97, with
+    K = 6 (3 seeds and 3 null seeds) 2.78: a band of 2 s over three seeds holds a fresh specimen
+    at a depth about 70 % of the time, not 95 %."""
+    from scipy.stats import t as student_t
+
+    f = np.atleast_2d(np.asarray(per_specimen_kN, dtype=float))
+    k = f.shape[0]
+    if k < 2:
+        raise ValueError(f"the prediction band needs at least 2 effect-free specimens, got {k}")
+    if not 0.0 < coverage < 1.0:
+        raise ValueError(f"coverage must be in (0, 1), got {coverage!r}")
+    floor = min_fraction * max(float(np.max(np.abs(f.mean(axis=0)))), 1e-12)
+    sd = np.maximum(f.std(axis=0, ddof=1), floor)
+    return float(student_t.ppf(0.5 + 0.5 * coverage, k - 1)) * math.sqrt(1.0 + 1.0 / int(n_mean)) * sd
+
+
+def seed_envelope(depth_mm, per_seed_kN, min_fraction: float = 0.01, null_kN=None) -> SeedEnvelope:
+    """:class:`SeedEnvelope` of (S, n) seed forces at depths ``depth_mm``; S >= 2. ``null_kN``:
+    (N, n) forces of null seeds (effect-free specimens not in the mean), which widen the prediction
+    band's sample (``band_half_kN``).
 
     Floors: tau >= ``min_fraction`` and sigma_j >= ``min_fraction`` x the largest mean force
     (two seeds that happen to agree must not make the scatter zero).
@@ -118,7 +151,9 @@ def seed_envelope(depth_mm, per_seed_kN, min_fraction: float = 0.01) -> SeedEnve
     rel = np.sqrt(0.5 * local + 0.5 * float(local.mean()))
     jitter = np.maximum(rel * scale, floor)
     band = f.std(axis=0, ddof=1)
-    return SeedEnvelope(d, f, m, tau, jitter, band, (r.T @ r) / (s - 1))
+    specimens = f if null_kN is None else np.vstack([f, np.atleast_2d(np.asarray(null_kN, dtype=float))])
+    half = prediction_half_width(specimens, s, min_fraction=min_fraction)
+    return SeedEnvelope(d, f, m, tau, jitter, band, (r.T @ r) / (s - 1), half, int(specimens.shape[0]))
 
 
 def recording_noise(depth_mm, force_kN, replicate_sd_kN=None, default_fraction: float = DEFAULT_NOISE_FRACTION):
