@@ -1071,13 +1071,16 @@ def _shipped_library(args, spec, protocol, params, pen) -> None:
     read instead of simulating, confirmations off unless --confirm; --no-library simulates."""
     from taichi_cbr.lab.lab_facts import combined_porosity, read_lab_facts
     from taichi_cbr.studies.candidates import BaseSetup, get_candidates
+    from taichi_cbr.studies.lab_knowledge import penetration_from_facts
     from taichi_cbr.studies.library import library_settings, shipped_library_for
 
     if args.library is not None or not args.use_shipped or args.recorded_porosity is not None:
         return
     try:
-        if combined_porosity([read_lab_facts(r) for r in args.recording]) is not None:
+        facts = [read_lab_facts(r) for r in args.recording]
+        if combined_porosity(facts) is not None:
             return
+        pen, _ = penetration_from_facts(pen, facts)  # the lab's piston and surcharge: the library's must match
     except (OSError, ValueError):
         return  # the diagnosis reads the recording again and says what is wrong with it
     settings = library_settings(BaseSetup(spec, protocol, params, pen), args.seeds, args.null_seeds)

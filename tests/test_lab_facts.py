@@ -69,3 +69,75 @@ def test_diagnose_refuses_a_bad_fact_before_any_simulation(tmp_path, capsys):
     line = cli_error_line(capsys, ["diagnose", "--recording", str(path), "--specimen", "single-9.5", "--preset",
                                    "tiny", "--workers", "0", "--out", str(tmp_path / "o")])
     assert "porosity = '1.5'" in line
+
+
+# --------------------------------------------------------------------------- what the facts change
+def test_the_stated_piston_and_surcharge_set_the_virtual_test_up():
+    from taichi_cbr.lab.penetration import PenetrationConfig
+    from taichi_cbr.studies.lab_knowledge import LabFactsConflict, penetration_from_facts
+
+    pen = PenetrationConfig()
+    facts = [read_lab_facts_of({"piston_diameter_mm": "49.64", "surcharge_mass_kg": "4.5"})]
+    lab, notes = penetration_from_facts(pen, facts)
+    assert lab.indenter_diameter_m == pytest.approx(0.04964) and lab.surcharge_mass_kg == 4.5
+    assert len(notes) == 2 and "49.64 mm piston" in notes[0] and "4.5 kg" in notes[1]
+    same, none = penetration_from_facts(pen, [read_lab_facts_of({"piston_diameter_mm": "50", "surcharge_mass_kg": "5"})])
+    assert same == pen and none == []  # the simulator's own piston and surcharge change nothing
+    with pytest.raises(LabFactsConflict, match="must pass the surcharge ring's 52 mm hole"):
+        penetration_from_facts(pen, [read_lab_facts_of({"piston_diameter_mm": "60"})])
+    with pytest.raises(LabFactsConflict, match="different surcharge_mass_kg"):
+        penetration_from_facts(pen, [read_lab_facts_of({"surcharge_mass_kg": "4.5"}),
+                                     read_lab_facts_of({"surcharge_mass_kg": "5.5"})])
+
+
+def read_lab_facts_of(values: dict):
+    from taichi_cbr.lab.lab_facts import LabFacts, parse_fact
+
+    return LabFacts({k: parse_fact(k, v, "test") for k, v in values.items()}, {k: "test" for k in values})
+
+
+def test_a_lubricated_mould_narrows_the_wall_friction_prior_and_not_the_others():
+    from taichi_cbr.studies.candidates import get_candidates
+    from taichi_cbr.studies.evidence import FACT_PRIOR_MASS
+    from taichi_cbr.studies.lab_knowledge import LUBRICATED_WALL_FRICTION, candidates_from_facts
+
+    table = get_candidates(("wall_friction", "rolling"))
+    greased, notes = candidates_from_facts(table, [read_lab_facts_of({"lubricated": "yes"})])
+    wall = next(c for c in greased if c.name == "wall_friction")
+    assert wall.prior_favoured == LUBRICATED_WALL_FRICTION and "was lubricated" in notes[0]
+    assert next(c for c in greased if c.name == "rolling").prior_favoured is None
+    values = np.linspace(wall.low, wall.high, 61)
+    w = wall.prior_weights(values)
+    inside = (values >= LUBRICATED_WALL_FRICTION[0]) & (values <= LUBRICATED_WALL_FRICTION[1])
+    assert w.sum() == pytest.approx(1.0) and w[inside].sum() == pytest.approx(FACT_PRIOR_MASS, abs=0.02)
+    plain = next(c for c in table if c.name == "wall_friction").prior_weights(values)
+    assert plain[inside].sum() == pytest.approx((0.3 - 0.1) / (1.0 - 0.1), abs=0.02)  # uniform without the fact
+    dry, _ = candidates_from_facts(table, [read_lab_facts_of({"lubricated": "no"})])
+    assert next(c for c in dry if c.name == "wall_friction").prior_favoured == (0.3, 1.0)
+    split, notes = candidates_from_facts(table, [read_lab_facts_of({"lubricated": "yes"}),
+                                                 read_lab_facts_of({"lubricated": "no"})])
+    assert all(c.prior_favoured is None for c in split) and "no prior from it" in notes[0]
+
+
+def test_a_favoured_range_moves_the_evidence_of_a_family_that_fits_outside_it():
+    """Two families that fit a recording equally well at opposite ends of the range: the fact makes
+    the one inside its favoured range more probable, by about the prior's ratio."""
+    from taichi_cbr.studies import evidence as ev
+
+    d = np.linspace(0.5, 8, 16)
+    y = 2.0 * d
+    scatter = ev.Scatter(np.diag((0.05 * y) ** 2), dof=5)
+    values = np.linspace(0.1, 1.0, 61)
+    means = np.array([y * (1 + 0.5 * (v - 0.2) ** 2 / 0.01 * 0.01) for v in values])  # best at 0.2
+    uniform = ev.family_evidence(scatter, y, means, ev.grid_prior_weights(values, (0.1, 1.0)))
+    favoured = ev.family_evidence(scatter, y, means, ev.grid_prior_weights(values, (0.1, 1.0), (0.1, 0.3)))
+    assert favoured["log_evidence"] > uniform["log_evidence"]
+    disfavoured = ev.family_evidence(scatter, y, means, ev.grid_prior_weights(values, (0.1, 1.0), (0.5, 1.0)))
+    assert disfavoured["log_evidence"] < uniform["log_evidence"]
+
+
+def test_diagnose_refuses_a_piston_the_virtual_test_cannot_hold_before_any_simulation(tmp_path, capsys):
+    path = recording(tmp_path, header=("piston_diameter_mm: 60",))
+    line = cli_error_line(capsys, ["diagnose", "--recording", str(path), "--specimen", "single-9.5", "--preset",
+                                   "tiny", "--workers", "0", "--out", str(tmp_path / "o")])
+    assert "piston_diameter_mm = 60 mm" in line and "52 mm hole" in line

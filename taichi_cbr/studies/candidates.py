@@ -107,10 +107,24 @@ class Candidate:
     fitted_as: str | None = None  # the key of the fitted value in the results (default: parameter)
     transforms_for: Callable | None = field(default=None, repr=False, compare=False)
     default: bool = True
+    # a sub-range of (low, high) a lab's fact favours, and the fact (:func:`with_lab_facts`)
+    prior_favoured: tuple | None = field(default=None, compare=False)
+    prior_reason: str = field(default="", compare=False)
 
     @property
     def fitted_name(self) -> str:
         return self.fitted_as or self.parameter
+
+    def prior_weights(self, values) -> np.ndarray:
+        """The prior mass of each of the sorted ``values`` of its parameter: uniform on (low, high),
+        in the log where it is searched in log scale, with :data:`~taichi_cbr.studies.evidence.FACT_PRIOR_MASS`
+        on ``prior_favoured`` where a lab's fact favours a sub-range
+        (:func:`~taichi_cbr.studies.evidence.grid_prior_weights`)."""
+        from taichi_cbr.studies.evidence import grid_prior_weights
+
+        to_u = (lambda v: np.log(np.asarray(v, float))) if self.log else (lambda v: np.asarray(v, float))
+        favoured = None if self.prior_favoured is None else tuple(float(x) for x in to_u(self.prior_favoured))
+        return grid_prior_weights(to_u(values), (float(to_u(self.low)), float(to_u(self.high))), favoured)
 
     def __post_init__(self):
         if self.stage not in ("penetration", "forming", "post-processing"):

@@ -63,6 +63,7 @@ from typing import Callable
 import numpy as np
 
 from taichi_cbr.lab.lab_facts import combined_porosity, read_lab_facts
+from taichi_cbr.studies import lab_knowledge as knowledge
 from taichi_cbr.studies import confirmation as conf
 from taichi_cbr.studies import deciding
 from taichi_cbr.studies import evidence as ev
@@ -484,7 +485,7 @@ def family_of(c: Candidate, fit: dict) -> tuple:
     grid spans its range evenly)."""
     if "profile" in fit:
         vals = np.array([v for v, _ in fit["profile"]])
-        weights = ev.grid_prior_weights(_u(c, vals), (float(_u(c, c.low)), float(_u(c, c.high))))
+        weights = c.prior_weights(vals)
         return [{c.fitted_name: float(v)} for v in vals], fit["means"], weights
     points = [vals for vals, _ in fit["points"]]
     return points, fit["means"], np.full(len(points), 1.0 / len(points))
@@ -700,6 +701,13 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         cfg = replace(cfg, recorded_porosity=stated)
         say(f"diagnose: the recording states porosity {stated:.3f}: the baseline is formed to it (density is no "
             "candidate)")
+    try:
+        penetration, fact_notes = knowledge.penetration_from_facts(penetration or PenetrationConfig(), facts)
+    except knowledge.LabFactsConflict as exc:
+        raise DiagnosisError(str(exc)) from None
+    fact_notes += knowledge.said_facts(facts)
+    for note in fact_notes:
+        say(f"diagnose: {note}")
     if library is not None and cfg.recorded_porosity is not None:
         raise DiagnosisError(f"a recorded porosity ({cfg.recorded_porosity:g}) forms the baseline to it, and a library "
                              "holds runs of the specimen's own target: diagnose without --library (or build a "
@@ -789,7 +797,11 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
                     f"z {b['z']:+.1f}){'  <- leaves the band' if b['departs'] else ''}")
         # 3. candidates, best-matching signature first
         table = get_candidates(cfg.candidates) if candidate_table is None else tuple(candidate_table)
-        cands = [c for c in table if not (porosity_match and c.name == "density")]
+        cands, prior_notes = knowledge.candidates_from_facts(
+            [c for c in table if not (porosity_match and c.name == "density")], facts)
+        fact_notes += prior_notes
+        for note in prior_notes:
+            say(f"diagnose: {note}")
         match = {c.name: sig.signature_match(bands, c.signature, c.two_sided) for c in cands}
         cands.sort(key=lambda c: -match[c.name])
         simulated = [c for c in cands if c.simulated]
@@ -1112,6 +1124,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     data["threshold_message"] = t_message
     data["threshold_best"] = None if t_best is None else t_best["name"]
     data["lab_facts"] = [f.to_dict() for f in facts]
+    data["lab_facts_used"] = fact_notes
     data["baseline"]["porosity_per_seed"] = base_model.porosity
     if porosity_match is not None:
         data["baseline"]["recorded_porosity"] = {**porosity_match, "formed_mean": float(np.mean(base_model.porosity))}

@@ -128,11 +128,18 @@ class Scatter:
         return float(self._density(float(b @ b), 2.0 * float(np.sum(np.log(np.diag(chol))))))
 
 
-def grid_prior_weights(points_u, range_u: tuple[float, float]) -> np.ndarray:
+#: the prior mass a lab's fact puts on the range it favours (the rest stays on the remainder of the
+#: candidate's range: a fact narrows the prior, it does not forbid the other values)
+FACT_PRIOR_MASS = 0.9
+
+
+def grid_prior_weights(points_u, range_u: tuple[float, float], favoured_u: tuple[float, float] | None = None,
+                       favoured_mass: float = FACT_PRIOR_MASS) -> np.ndarray:
     """The prior mass of each point of a sorted 1-D grid ``points_u`` (the value, or its log) under
     a uniform prior on ``range_u``: each point holds the interval half-way to its neighbours, the
     end points the rest of the range beyond them (the likelihood there is taken as theirs); points
-    outside the range hold 0. Sums to 1."""
+    outside the range hold 0. Sums to 1. With ``favoured_u`` (a sub-range a lab's fact favours) the
+    prior is piecewise uniform: ``favoured_mass`` on the favoured range, the rest on the remainder."""
     u = np.asarray(points_u, float)
     lo, hi = float(range_u[0]), float(range_u[1])
     if u.size == 1:
@@ -140,6 +147,12 @@ def grid_prior_weights(points_u, range_u: tuple[float, float]) -> np.ndarray:
     edges = np.concatenate([[lo], 0.5 * (u[1:] + u[:-1]), [hi]])
     edges = np.clip(edges, lo, hi)
     w = np.maximum(np.diff(edges), 0.0)
+    if favoured_u is not None:
+        f_lo, f_hi = max(lo, float(favoured_u[0])), min(hi, float(favoured_u[1]))
+        inside = np.maximum(np.minimum(edges[1:], f_hi) - np.maximum(edges[:-1], f_lo), 0.0)
+        f_len, rest_len = max(f_hi - f_lo, 0.0), max((hi - lo) - max(f_hi - f_lo, 0.0), 0.0)
+        if f_len > 0 and rest_len > 0:
+            w = favoured_mass * inside / f_len + (1.0 - favoured_mass) * (w - inside) / rest_len
     w[(u < lo - 1e-12) | (u > hi + 1e-12)] = 0.0
     total = w.sum()
     if total <= 0:

@@ -96,8 +96,7 @@ def _fine(candidate, nodes, n_fine: int):
         t = 0.0 if u[j + 1] == u[j] else (x - u[j]) / (u[j + 1] - u[j])
         out.append((1 - t) * stacks[j] + t * stacks[j + 1])
     values = np.exp(fine) if candidate.log else fine
-    span = (math.log(candidate.low), math.log(candidate.high)) if candidate.log else (candidate.low, candidate.high)
-    return values, np.stack(out), ev.grid_prior_weights(fine, span)
+    return values, np.stack(out), candidate.prior_weights(values)
 
 
 def fit_pairs(fits: dict, base_per_seed, scorer, scatter, n_fine: int = N_FINE) -> dict | None:
