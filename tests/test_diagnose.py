@@ -45,6 +45,13 @@ def test_seed_envelope_separates_a_common_level_from_per_depth_jitter():
     assert np.all(env.jitter_sd_kN < 0.01)
     with pytest.raises(ValueError, match="at least 2 seeds"):
         sig.seed_envelope(d, seeds[:1])
+    # three seeds that happen to agree, and null seeds that do not: the scatter is all six's
+    agree = np.array([(1 + o) * m for o in (-0.01, 0.0, 0.01)])
+    nulls = np.array([(1 + o) * m for o in (-0.3, 0.25, 0.05)])
+    narrow, wide = sig.seed_envelope(d, agree), sig.seed_envelope(d, agree, null_kN=nulls)
+    assert narrow.level_sd < 0.02 and wide.level_sd > 0.15
+    np.testing.assert_array_equal(wide.mean_kN, narrow.mean_kN)  # the model is still the seeds' mean
+    assert wide.n_seeds == 3 and wide.band_specimens == 6
 
 
 def test_recording_noise_from_the_high_frequency_residual_or_the_default():

@@ -126,9 +126,14 @@ def prediction_half_width(per_specimen_kN, n_mean: int, coverage: float = BAND_C
 
 def seed_envelope(depth_mm, per_seed_kN, min_fraction: float = 0.01, null_kN=None) -> SeedEnvelope:
     """:class:`SeedEnvelope` of (S, n) seed forces at depths ``depth_mm``; S >= 2. ``null_kN``:
-    (N, n) forces of null seeds (effect-free specimens not in the mean), which widen the prediction
-    band's sample (``band_half_kN``).
+    (N, n) forces of null seeds: effect-free specimens that are not in the model's mean (the
+    candidates are simulated on the S seeds only) but are in the scatter's sample.
 
+    The mean m is the S seeds'; the scatter of one specimen (tau, sigma_j, the sample covariance,
+    the prediction band) is estimated from all K = S + N effect-free specimens around their own
+    mean, K - 1 degrees of freedom: three seeds that happen to agree (measured: `fast` single-9.5
+    seeds 1-3, level sd 2.5 %, where 44 effect-free specimens of that specimen give 24 %) must not
+    make the scatter that narrow when null seeds say otherwise.
     Floors: tau >= ``min_fraction`` and sigma_j >= ``min_fraction`` x the largest mean force
     (two seeds that happen to agree must not make the scatter zero).
     """
@@ -139,21 +144,25 @@ def seed_envelope(depth_mm, per_seed_kN, min_fraction: float = 0.01, null_kN=Non
         raise ValueError(f"the seed envelope needs at least 2 seeds, got {s}")
     if n != d.size:
         raise ValueError(f"{n} forces per seed for {d.size} depths")
-    m = f.mean(axis=0)
-    r = f - m
-    mm = float(m @ m)
-    o = (r @ m) / mm if mm > 0 else np.zeros(s)
-    tau = max(float(np.sqrt(np.sum(o ** 2) / (s - 1))), min_fraction)
-    e = r - np.outer(o, m)
-    floor = min_fraction * max(float(np.max(np.abs(m))), 1e-12)
-    scale = np.maximum(np.abs(m), floor)
-    local = np.sum((e / scale) ** 2, axis=0) / (s - 1)  # relative to the force at the depth
-    rel = np.sqrt(0.5 * local + 0.5 * float(local.mean()))
-    jitter = np.maximum(rel * scale, floor)
-    band = f.std(axis=0, ddof=1)
     specimens = f if null_kN is None else np.vstack([f, np.atleast_2d(np.asarray(null_kN, dtype=float))])
+    if specimens.shape[1] != n:
+        raise ValueError(f"{specimens.shape[1]} forces per null seed for {n} depths")
+    k = specimens.shape[0]
+    m = f.mean(axis=0)
+    m_all = specimens.mean(axis=0)
+    r = specimens - m_all
+    mm = float(m_all @ m_all)
+    o = (r @ m_all) / mm if mm > 0 else np.zeros(k)
+    tau = max(float(np.sqrt(np.sum(o ** 2) / (k - 1))), min_fraction)
+    e = r - np.outer(o, m_all)
+    floor = min_fraction * max(float(np.max(np.abs(m))), 1e-12)
+    scale = np.maximum(np.abs(m_all), floor)
+    local = np.sum((e / scale) ** 2, axis=0) / (k - 1)  # relative to the force at the depth
+    rel = np.sqrt(0.5 * local + 0.5 * float(local.mean()))
+    jitter = np.maximum(rel * np.maximum(np.abs(m), floor), floor)
+    band = f.std(axis=0, ddof=1)
     half = prediction_half_width(specimens, s, min_fraction=min_fraction)
-    return SeedEnvelope(d, f, m, tau, jitter, band, (r.T @ r) / (s - 1), half, int(specimens.shape[0]))
+    return SeedEnvelope(d, f, m, tau, jitter, band, (r.T @ r) / (k - 1), half, int(k))
 
 
 def recording_noise(depth_mm, force_kN, replicate_sd_kN=None, default_fraction: float = DEFAULT_NOISE_FRACTION):
