@@ -955,12 +955,14 @@ def _add_diagnose_parser(subparsers) -> None:
             "(zero offset, initial curvature and slope, level, F(5)/F(2.5), late curvature, load drops), each against "
             "the seeds' band. (3) Candidates (by default %s; --candidate all adds the registry's others) are fitted, best-matching signature "
             "first, by simulation on the baseline's formed specimens (forming candidates re-form them) or by curve "
-            "transforms (seating, frame compliance: no simulation). (4) They are ranked by BIC = chi2 + k ln n with "
-            "the seed scatter and the recording noise as the covariance; a candidate explains the mismatch when it "
-            "beats the baseline by 6 and by more than it does on any held-out seed (each seed as an effect-free "
-            "recording against the others, with 3 or more seeds; with --null-seeds, every null seed's specimen against all "
-            "the seeds), a force factor alone by 2, and the baseline on "
-            "most seeds (paired). Writes "
+            "transforms (seating, frame compliance: no simulation). (4) Every hypothesis (the baseline, each "
+            "candidate, two effects together where no single one fits, a smooth discrepancy: 'none of my candidates') "
+            "gets a posterior probability: its family integrated over the prior on its range under a Student-t "
+            "scatter of one specimen (from the seeds and the --null-seeds, scaled by the null or held-out seeds), "
+            "the lab's facts narrowing the priors; the verdict is the smallest set holding 90 %%, the baseline ruled "
+            "out for a recording outside the 95 %% band of one fresh specimen at half the depths or more. (5) Each "
+            "simulated member of the set is run at its fitted value (--no-confirm skips it) and the set read again. "
+            "The earlier threshold criterion (BIC against the held-out seeds) is reported beside it. Writes "
             "diagnosis.json, diagnosis.png and report.html into --out; every simulation is kept in the run store "
             "(--store, default OUT/store), so a rerun resumes. Exit status: 0 explained or within the scatter, 1 unexplained, "
             "2 bad input." % "the default set of the candidate table, docs/diagnosis.md section 3"),
@@ -980,8 +982,9 @@ def _add_diagnose_parser(subparsers) -> None:
     p.add_argument("--max-simulated", type=int, metavar="N",
                    help="simulate only the N simulated candidates whose signature matches best (default all)")
     p.add_argument("--null-seeds", type=int, nargs="*", default=[], metavar="SEED",
-                   help="seeds of effect-free baseline specimens, each diagnosed like the recording against the "
-                        "envelope of all --seeds, that set the thresholds in place of the held-out seeds (one "
+                   help="seeds of effect-free baseline specimens: with the --seeds they are the sample of the "
+                        "scatter of one specimen and of its band, and each, diagnosed like the recording against the "
+                        "envelope of all --seeds, sets the scatter's scale in place of the held-out seeds (one "
                         "forming and one penetration each)")
     p.add_argument("--held-out-rule", default="max", choices=HELD_OUT_RULES,
                    help="how the held-out (or null) seeds set a candidate's thresholds: max = the largest dBIC and "
