@@ -55,11 +55,17 @@ def main(argv=None) -> int:
     ap.add_argument("--held-out-rule", default="max", choices=HELD_OUT_RULES,
                     help="how the held-out seeds set the threshold (DiagnosisConfig.held_out_rule); "
                          "'scaled' writes into <out>/diagnosis-scaled and shares the simulations")
-    ap.add_argument("--null-seeds", type=int, nargs="*", default=[],
-                    help="effect-free seeds that set the thresholds in place of the held-out seeds "
-                         "(DiagnosisConfig.null_seeds); writes into <out>/diagnosis[-rule]-null")
+    ap.add_argument("--null-seeds", type=int, nargs="*", default=None,
+                    help="effect-free seeds: with the seeds, the sample of the scatter of one specimen "
+                         "(DiagnosisConfig.null_seeds; default the six seeds after the largest seed, as "
+                         "'taichi-cbr diagnose'; --null-seeds alone: none, and the output goes to "
+                         "<out>/diagnosis[-rule]-held-out)")
     ap.add_argument("--out", default="runs/standard_curve")
     args = ap.parse_args(argv)
+    from taichi_cbr.studies.diagnosis import default_null_seeds
+
+    if args.null_seeds is None:
+        args.null_seeds = list(default_null_seeds(args.seeds))
 
     from taichi_cbr.lab.gradation import named_specimen
     from taichi_cbr.lab.specimen import default_porosity
@@ -69,7 +75,7 @@ def main(argv=None) -> int:
 
     out = Path(args.out)
     diagnosis_dir = ("diagnosis" if args.held_out_rule == "max" else f"diagnosis-{args.held_out_rule}") + (
-        "-null" if args.null_seeds else "")
+        "" if args.null_seeds else "-held-out")
     recording = write_standard_curve(out / "standard_curve.csv")
     spec = named_specimen(args.specimen, porosity=default_porosity(args.specimen, args.preset))
     executor = get_executor(None, args.workers, threads_per_task=1)

@@ -942,7 +942,7 @@ def _cmd_validate(args) -> int:
 
 
 def _add_diagnose_parser(subparsers) -> None:
-    from taichi_cbr.studies.diagnosis import HELD_OUT_RULES
+    from taichi_cbr.studies.diagnosis import DEFAULT_NULL_SEEDS, HELD_OUT_RULES
 
     p = subparsers.add_parser(
         "diagnose",
@@ -981,11 +981,12 @@ def _add_diagnose_parser(subparsers) -> None:
                         "docs/diagnosis.md section 3)")
     p.add_argument("--max-simulated", type=int, metavar="N",
                    help="simulate only the N simulated candidates whose signature matches best (default all)")
-    p.add_argument("--null-seeds", type=int, nargs="*", default=[], metavar="SEED",
+    p.add_argument("--null-seeds", type=int, nargs="*", default=None, metavar="SEED",
                    help="seeds of effect-free baseline specimens: with the --seeds they are the sample of the "
                         "scatter of one specimen and of its band, and each, diagnosed like the recording against the "
                         "envelope of all --seeds, sets the scatter's scale in place of the held-out seeds (one "
-                        "forming and one penetration each)")
+                        "forming and one penetration each; default the %d seeds after the largest of --seeds, or "
+                        "the library's; --null-seeds alone: none, the held-out seeds instead)" % DEFAULT_NULL_SEEDS)
     p.add_argument("--held-out-rule", default="max", choices=HELD_OUT_RULES,
                    help="how the held-out (or null) seeds set a candidate's thresholds: max = the largest dBIC and "
                         "RMSE cut they reach, median_cut = the largest dBIC and the median cut, median = the medians, "
@@ -1042,14 +1043,19 @@ def _library_defaults(args) -> None:
     and the contact model not given are the library's, and confirmations are off unless --confirm
     (without it: preset fast, seeds 1 2 3, confirmations on)."""
     from taichi_cbr.lab.gradation import NAMED_SPECIMENS
+    from taichi_cbr.studies.diagnosis import default_null_seeds
     from taichi_cbr.studies.library import open_library
 
     if args.library is None:
         args.preset = args.preset or "fast"
         args.seeds = args.seeds or [1, 2, 3]
+        if args.null_seeds is None:
+            args.null_seeds = list(default_null_seeds(args.seeds))
         return
     lib = open_library(args.library)
     m = lib.manifest
+    if args.null_seeds is None:
+        args.null_seeds = list(m["settings"].get("null_seeds") or [])
     if args.specimen is None and args.gradation_file is None and m.get("specimen_name") in NAMED_SPECIMENS:
         args.specimen = m["specimen_name"]
     args.preset = args.preset or m.get("preset_name") or "fast"
@@ -1168,8 +1174,9 @@ def _add_library_parser(subparsers) -> None:
                                    "first, and write its manifest library.json.")
     _add_specimen_args(b, None)
     b.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="replicate seeds of the virtual specimen")
-    b.add_argument("--null-seeds", type=int, nargs="*", default=[], metavar="SEED",
-                   help="seeds of effect-free baseline specimens (diagnose --null-seeds)")
+    b.add_argument("--null-seeds", type=int, nargs="*", default=None, metavar="SEED",
+                   help="seeds of effect-free baseline specimens (diagnose --null-seeds; the same default: the "
+                        "seeds after the largest of --seeds; --null-seeds alone: none)")
     b.add_argument("--params", nargs="+", metavar="JSON",
                    help="baseline parameters: calibration.json files or a JSON of MicroParameters fields")
     b.add_argument("--candidate", action="append", type=_candidate_name, default=None, metavar="NAME",
@@ -1202,6 +1209,7 @@ def _add_library_parser(subparsers) -> None:
 
 def _cmd_library_build(args) -> int:
     from taichi_cbr.studies.candidates import BaseSetup, get_candidates
+    from taichi_cbr.studies.diagnosis import default_null_seeds
     from taichi_cbr.studies.executor import ExecutorError, get_executor
     from taichi_cbr.studies.library import build_library, pack_library
 
@@ -1209,6 +1217,8 @@ def _cmd_library_build(args) -> int:
         spec, protocol, params, pen = _diagnosis_baseline(args)
         if len(args.seeds) < 2 or len(set(args.seeds)) != len(args.seeds):
             raise ValueError(f"--seeds: a diagnosis needs at least 2 distinct seeds, got {args.seeds}")
+        if args.null_seeds is None:
+            args.null_seeds = list(default_null_seeds(args.seeds))
         if set(args.null_seeds) & set(args.seeds):
             raise ValueError(f"--null-seeds must not be among the seeds {args.seeds}")
         if args.threads < 1:

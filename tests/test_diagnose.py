@@ -439,7 +439,7 @@ def test_cli_diagnose_reads_the_cache_and_prints_the_verdict(planted, tmp_path, 
     _, cache, recs, _ = planted
     args = ["diagnose", "--recording", recs["seating"], "--specimen", "single-4.75", "--porosity", "0.56", "--preset",
             "tiny", "--contact-model", "linear", "--seeds", *map(str, SEEDS), "--speed", "50", "--workers", "0",
-            "--cache", str(cache), "--out",
+            "--null-seeds", "--cache", str(cache), "--out",
             str(tmp_path / "cli"), "--quiet"]
     for name in CANDIDATES_TESTED:
         args += ["--candidate", name]
@@ -485,7 +485,7 @@ def test_cli_diagnose_forms_the_baseline_to_the_recorded_porosity(planted, tmp_p
     args = ["diagnose", "--recording", recs["none"], "--specimen", "single-4.75", "--porosity", "0.56", "--preset",
             "tiny", "--contact-model", "linear", "--seeds", *map(str, SEEDS), "--speed", "50", "--workers", "0",
             "--recorded-porosity", str(recorded), "--candidate", "seating", "--candidate", "density",
-            "--cache", str(cache), "--out", str(tmp_path / "cli"), "--quiet"]
+            "--null-seeds", "--cache", str(cache), "--out", str(tmp_path / "cli"), "--quiet"]
     assert main(args) in (0, 1)
     assert f"for the recorded {recorded:.3f}" in capsys.readouterr().out
     data = json.loads((tmp_path / "cli" / "diagnosis.json").read_text())
@@ -501,6 +501,19 @@ def test_cli_diagnose_forms_the_baseline_to_the_recorded_porosity(planted, tmp_p
     assert counts["simulations_run"] + counts["simulations_from_disk"] == len(SEEDS) + (
         confirming["simulations_run"] + confirming["simulations_from_disk"])
     assert counts["specimens_formed"] == len(SEEDS) and counts["specimens_from_disk"] >= len(SEEDS)
+
+
+def test_the_command_line_runs_six_null_seeds_unless_told_otherwise(tmp_path):
+    from taichi_cbr.cli import _library_defaults, build_parser
+
+    def parsed(*extra):
+        args = build_parser().parse_args(["diagnose", "--recording", str(tmp_path / "lab.csv"), *extra])
+        _library_defaults(args)
+        return args
+
+    assert parsed().seeds == [1, 2, 3] and parsed().null_seeds == [4, 5, 6, 7, 8, 9]
+    assert parsed("--seeds", "3", "7").null_seeds == [8, 9, 10, 11, 12, 13]
+    assert parsed("--null-seeds").null_seeds == [] and parsed("--null-seeds", "20").null_seeds == [20]
 
 
 def test_cli_diagnose_bad_input_exits_2(tmp_path, capsys):

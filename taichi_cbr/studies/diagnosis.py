@@ -194,6 +194,17 @@ class DiagnosisResult:
     files: dict
 
 
+#: null seeds a diagnosis from the command line runs unless told otherwise: with three seeds they
+#: make nine effect-free specimens for the scatter of one specimen (docs/diagnosis.md, draw 9)
+DEFAULT_NULL_SEEDS = 6
+
+
+def default_null_seeds(seeds, count: int = DEFAULT_NULL_SEEDS) -> tuple:
+    """The ``count`` seeds after the largest of ``seeds``: the command line's null seeds."""
+    top = max(int(s) for s in seeds)
+    return tuple(range(top + 1, top + 1 + int(count)))
+
+
 def rmse_percent(lab_kN, model_kN) -> float:
     """Root-mean-square force difference over the counted depths, in % of the recording's mean force."""
     lab = np.asarray(lab_kN, dtype=float)
