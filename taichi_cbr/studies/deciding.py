@@ -137,7 +137,7 @@ def proposal(seps: list[dict], labels: dict) -> dict | None:
             + ("a hold, an unload and a reload after the push would separate them" if separates else
                "not beyond the seeds' scatter: this measurement would not decide"))
     return {"measure": best["measure"], "words": words, "min_z": best["min_z"], "separates": separates,
-            "text": text}
+            "text": text, "values": said}
 
 
 def virtual_segments(recorded, lab_rate_mm_per_min: float, sim_speed_m_s: float):

@@ -1068,12 +1068,15 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     if confirmations and verdict != verdict_interpolated:
         message += f" (before the confirmations: {verdict_interpolated})"
     if deciding_record.get("proposal"):
-        message += f"; to decide, measure {deciding_record['proposal']['text']}"
+        prop = deciding_record["proposal"]
+        message += (f"; to decide, measure {prop['text']}" if prop["separates"] else
+                    f"; no segment of the probe decides between them (the best, {prop['words']}: {prop['values']}, "
+                    f"the closest pair {prop['min_z']:.1f} sd apart, within the seeds' scatter)")
     if deciding_record.get("set_before"):
         message += (f"; the recording's segments moved the set from {' or '.join(deciding_record['set_before'])} "
                     f"to {' or '.join(h['name'] for h in members)}")
     drawn = next((h for h in members if h["name"] != "baseline"), None)  # the curve the figure draws
-    say(f"diagnose: {verdict}: {message}")
+    say(f"diagnose: {message}" if message.startswith(f"{verdict}:") else f"diagnose: {verdict}: {message}")
     wall = time.perf_counter() - t0
     data = _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base,
                    located, bands, rows, ranked, scale_row, verdict, message, best, rmse_after, runs.counts, wall,
