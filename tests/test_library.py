@@ -171,20 +171,23 @@ def test_cli_library_info_list_and_diagnose_from_it(built, capsys):
 def test_the_shipped_library_answers_a_gradation_one_diagnosis_without_simulating(tmp_path, capsys):
     """The package ships gradation one's library with the fast preset (docs/diagnosis.md, "The shipped
     library"): it opens, holds the default diagnosis' runs (the default set, seeds 1 2 3), and
-    ``diagnose --specimen gradation-one`` reads it instead of simulating. The recording is the
-    library's own baseline seed 1 read like a lab."""
+    ``diagnose --specimen gradation-one`` reads it instead of simulating (the default null seeds
+    4-9 included). The recording is the library's own baseline seed 1 read like a lab."""
     from taichi_cbr.cli import main
     from taichi_cbr.lab.specimen import default_porosity
+    from taichi_cbr.studies.diagnosis import default_null_seeds
     from taichi_cbr.studies.library import library_settings, shipped_libraries, shipped_library_for
 
     paths = [p for p in shipped_libraries() if p.name == "gradation-one-fast.json.gz"]
     assert paths, "taichi_cbr/data/libraries/gradation-one-fast.json.gz is missing"
     lib = open_library(paths[0])
     spec = named_specimen("gradation-one", porosity=default_porosity("gradation-one", "fast"))
-    settings = library_settings(BaseSetup(spec, get_protocol("fast"), MicroParameters(), PenetrationConfig()), (1, 2, 3))
+    settings = library_settings(BaseSetup(spec, get_protocol("fast"), MicroParameters(), PenetrationConfig()), (1, 2, 3),
+                                default_null_seeds((1, 2, 3)))
     assert shipped_library_for(settings, get_candidates()) is not None
     # another seed set is not held: no shipped library, the diagnosis would simulate
     assert shipped_library_for({**settings, "seeds": [1, 2]}, get_candidates()) is None
+    assert shipped_library_for({**settings, "null_seeds": []}, get_candidates()) is None
     base = next(r for r in lib.manifest["runs"] if r["label"] == "baseline" and r["seed"] == 1)
     got = lib.result(base["key"])
     depth, force = lab_like_recording(np.asarray(got["depth_mm"]), np.asarray(got["force_kN"]))
