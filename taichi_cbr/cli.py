@@ -1488,8 +1488,11 @@ def main(argv=None) -> int:
         _say_aliases(2)
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         interrupts.delivered()
+        if isinstance(exc, interrupts.Terminated):
+            print(f"{PROG}: stopped (SIGTERM). {_what_is_kept(args)}", file=sys.stderr)
+            return 143
         print(f"{PROG}: interrupted (Ctrl-C). {_what_is_kept(args)}", file=sys.stderr)
         return 130
 

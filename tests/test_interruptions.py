@@ -164,4 +164,26 @@ def test_a_ctrl_c_swallowed_by_a_library_is_raised_again():
         interrupts.raise_if_swallowed()  # raised once: nothing pending any more
     finally:
         signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        interrupts._STATE["installed"] = False
+
+
+def test_a_sigterm_takes_the_ctrl_c_path():
+    """SIGTERM raises Terminated, a KeyboardInterrupt: the pool is stopped and what is finished
+    kept, as for Ctrl-C (the default action would leave a pool's workers running)."""
+    import signal
+
+    from taichi_cbr.core import interrupts
+
+    previous = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        interrupts.install()
+        with pytest.raises(interrupts.Terminated):
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(100000):
+                pass
+        assert issubclass(interrupts.Terminated, KeyboardInterrupt)
+    finally:
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
         interrupts._STATE["installed"] = False
