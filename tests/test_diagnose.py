@@ -51,7 +51,7 @@ def test_seed_envelope_separates_a_common_level_from_per_depth_jitter():
     narrow, wide = sig.seed_envelope(d, agree), sig.seed_envelope(d, agree, null_kN=nulls)
     assert narrow.level_sd < 0.02 and wide.level_sd > 0.15
     np.testing.assert_array_equal(wide.mean_kN, narrow.mean_kN)  # the model is still the seeds' mean
-    assert wide.n_seeds == 3 and wide.band_specimens == 6
+    assert wide.n_seeds == 3 and wide.n_specimens == 6
 
 
 def test_recording_noise_from_the_high_frequency_residual_or_the_default():
@@ -609,7 +609,7 @@ def _synthetic_verdict(lab, base, nodes_of, inflation=1.0, names=("rolling",), n
                      "model_kN": (fit["scale"] * fit["per_seed"].mean(axis=0)).tolist()})
         profiles[name] = (c, fit)
     band = expl.band_check(d, lab, env.mean_kN, env.band_half_kN)
-    scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(base.shape[0], 0 if nulls is None else len(nulls)),
+    scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(env.n_seeds, env.n_specimens - env.n_seeds),
                          ev.force_factor_prior_sd(env.level_sd))
     ranked = expl.posterior(_hypotheses(rows, profiles, env, scorer, d, scatter, band))
     members = expl.explanation_set(ranked)
@@ -628,7 +628,7 @@ def test_the_band_is_the_prediction_interval_of_one_fresh_specimen():
     np.testing.assert_allclose(sig.prediction_half_width(six, 3, min_fraction=0.0), 2.5706 * math.sqrt(4 / 3) * six.std(axis=0, ddof=1),
                                rtol=1e-4)
     env = sig.seed_envelope(d, three, null_kN=six[3:])
-    assert env.band_specimens == 6 and np.allclose(env.band_half_kN, sig.prediction_half_width(six, 3))
+    assert env.n_specimens == 6 and np.allclose(env.band_half_kN, sig.prediction_half_width(six, 3))
     with pytest.raises(ValueError, match="at least 2 effect-free"):
         sig.prediction_half_width(three[:1], 1)
     # its coverage: a fresh specimen drawn like the K effect-free ones lies inside at a depth 95 % of

@@ -107,9 +107,8 @@ class Candidate:
     fitted_as: str | None = None  # the key of the fitted value in the results (default: parameter)
     transforms_for: Callable | None = field(default=None, repr=False, compare=False)
     default: bool = True
-    # a sub-range of (low, high) a lab's fact favours, and the fact (:func:`with_lab_facts`)
+    # a sub-range of (low, high) a lab's fact favours (studies/lab_knowledge.py candidates_from_facts)
     prior_favoured: tuple | None = field(default=None, compare=False)
-    prior_reason: str = field(default="", compare=False)
 
     @property
     def fitted_name(self) -> str:

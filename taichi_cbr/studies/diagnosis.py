@@ -381,21 +381,21 @@ def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction:
             out["delta_bic"][name].append(chi_base - (fit["chi2"] + c.k * math.log(n)))
             rmse_fit = rmse_percent(y, fit["scale"] * fit["per_seed"].mean(axis=0))
             out["misfit_cut"][name].append(rmse_base / max(rmse_fit, 1e-12))
-        fitted_trials.append((scorer, env, len(keep), trial_fits))
+        fitted_trials.append((scorer, env, trial_fits))
     out["_fitted"] = fitted_trials  # for effect_free_check; not recorded
     return out
 
 
-def effect_free_check(held_out: dict, at_mm, inflation: float, n_null: int) -> dict:
+def effect_free_check(held_out: dict, at_mm, inflation: float) -> dict:
     """The posterior each effect-free trial of :func:`_held_out_seeds` gets, as a recording would
     (the same hypotheses, priors and scatter, the band rule included): the baseline's probability
     and whether the verdict's set holds it. Effect-free specimens must keep the baseline in the set
     about as often as the set's mass says (``SET_MASS``); this is the diagnosis' own check of that,
     on its few trials (a held-out seed meets a band of S - 1 seeds: a harder test than the recording's)."""
     rows = []
-    for scorer, env, n_seeds, trial_fits in held_out["_fitted"]:
+    for scorer, env, trial_fits in held_out["_fitted"]:
         band = expl.band_check(at_mm, scorer.y, env.mean_kN, env.band_half_kN)
-        scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(n_seeds, n_null),
+        scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(env.n_seeds, env.n_specimens - env.n_seeds),
                              ev.force_factor_prior_sd(env.level_sd))
         hyps = [{"name": "baseline", "log_evidence": float(scatter.log_density(scorer.y - env.mean_kN)),
                  "excluded": bool(band["baseline_excluded"])}]
@@ -968,11 +968,10 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
 
     # the verdict: the smallest set of hypotheses holding SET_MASS of the posterior (explanations.py)
     band = expl.band_check(at, y, env.mean_kN, env.band_half_kN)
-    n_null = 0 if null_model is None else int(null_model.per_seed.shape[0])
-    scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(len(seeds), n_null),
+    scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(env.n_seeds, env.n_specimens - env.n_seeds),
                          ev.force_factor_prior_sd(env.level_sd))
     hypotheses = _hypotheses(rows, profiles, env, scorer, at, scatter, band)
-    free_check = None if held_out is None else effect_free_check(held_out, at, inflation, n_null)
+    free_check = None if held_out is None else effect_free_check(held_out, at, inflation)
     if free_check is not None:
         say(f"diagnose: the {trials} as effect-free recordings: the baseline in the 90 % set on "
             f"{free_check['baseline_in_set']} of {free_check['of']} (mean probability "
@@ -1048,7 +1047,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         message = (f"none of my candidates explains it: {said} (baseline chi2 {chi_base:.1f} over {n} depths, "
                    f"P = {p_base:.2g}{scaled}); the residual looks like: {looks}")
     else:
-        message = f"ambiguous: {said}; the recording does not tell them apart"
+        message = f"{said}; the recording does not tell them apart"  # the verdict, "ambiguous", is said before it
     if band["baseline_excluded"]:
         message += f"; {expl.describe_band(band)}: the baseline alone is ruled out"
     if t_verdict == "explained" and (best is None or t_best["name"] != best["name"]):
@@ -1076,7 +1075,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         message += (f"; the recording's segments moved the set from {' or '.join(deciding_record['set_before'])} "
                     f"to {' or '.join(h['name'] for h in members)}")
     drawn = next((h for h in members if h["name"] != "baseline"), None)  # the curve the figure draws
-    say(f"diagnose: {message}" if message.startswith(f"{verdict}:") else f"diagnose: {verdict}: {message}")
+    say(f"diagnose: {verdict}: {message}")
     wall = time.perf_counter() - t0
     data = _record(lab, spec, protocol, base, cfg, seeds, env, noise, noise_info, chi_base, p_base, rmse_base,
                    located, bands, rows, ranked, scale_row, verdict, message, best, rmse_after, runs.counts, wall,

@@ -26,11 +26,11 @@ DIAGNOSIS_NAME = "diagnosis.json"
 DIAGNOSIS_FORMAT = "taichi_cbr.diagnosis-result/1"
 
 
-
 def _band_label(env: sig.SeedEnvelope) -> str:
-    nulls = env.band_specimens - env.n_seeds
+    nulls = env.n_specimens - env.n_seeds
     return (f"baseline, 95 % band of one fresh specimen ({env.n_seeds} seeds"
             f"{f' + {nulls} null seeds' if nulls else ''})")
+
 
 def write_diagnosis_json(out_dir, data: dict) -> Path:
     """Write ``out_dir/diagnosis.json``, the diagnosis' study record (:func:`taichi_cbr.studies.study_record.write_record`:
@@ -208,8 +208,7 @@ def plot_confirmations(path: Path, lab: LabCurve, env: sig.SeedEnvelope, confirm
 def summary_lines(result) -> list[str]:
     """The terminal summary of a diagnosis."""
     d = result.data
-    said = result.message  # an ambiguous verdict's message says so itself
-    lines = [said if said.startswith(f"{result.verdict}:") else f"{result.verdict}: {said}"]
+    lines = [f"{result.verdict}: {result.message}"]
     if d.get("explanations"):
         lines.append("  explanations (posterior, smallest set holding 90 %): " + d["summary"]["explanations"])
     band = d.get("band_check")

@@ -91,7 +91,7 @@ def candidates_from_facts(candidates, facts: list[LabFacts]) -> tuple[list, list
             lo, hi = max(c.low, favoured[0]), min(c.high, favoured[1])
             if lo < hi:
                 why = f"the mould {'was' if lubricated else 'was not'} lubricated"
-                c = replace(c, prior_favoured=(lo, hi), prior_reason=why)
+                c = replace(c, prior_favoured=(lo, hi))
                 notes.append(f"{why}: the prior of {c.effect} holds {FACT_PRIOR_MASS:g} on {lo:g}-{hi:g}")
         out.append(c)
     return out, notes

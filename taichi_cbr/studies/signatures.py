@@ -79,8 +79,8 @@ class SeedEnvelope:
     level_sd: tau, the standard deviation over seeds of the level factor o_s [-];
     jitter_sd_kN: sigma_j(d) [kN]; band_kN: standard deviation over the seeds at each depth [kN];
     band_half_kN: half-width of the band one fresh effect-free specimen falls in at each depth
-    (:func:`prediction_half_width`) [kN]; band_specimens: the effect-free specimens it is from
-    (the S seeds and the null seeds).
+    (:func:`prediction_half_width`) [kN]; n_specimens: K, the effect-free specimens the scatter
+    is estimated from (the S seeds and the null seeds).
     """
 
     depth_mm: np.ndarray
@@ -91,7 +91,7 @@ class SeedEnvelope:
     band_kN: np.ndarray
     sample_cov_kN2: np.ndarray | None = None
     band_half_kN: np.ndarray | None = None
-    band_specimens: int = 0
+    n_specimens: int = 0
 
     @property
     def n_seeds(self) -> int:
