@@ -358,6 +358,9 @@ def _parser():
     ap.add_argument("--threads", type=int, default=1, help="CPU threads per simulation")
     ap.add_argument("--held-out-rule", default="max", choices=HELD_OUT_RULES,
                     help="how the held-out seeds set the threshold (DiagnosisConfig.held_out_rule)")
+    ap.add_argument("--baseline-prior", type=float, default=None, metavar="P",
+                    help="the baseline's prior mass among the hypothesis classes (DiagnosisConfig.baseline_prior; "
+                         "default: the diagnosis' default)")
     ap.add_argument("--null-seeds", type=int, nargs="*", default=[],
                     help="seeds of effect-free specimens that set the thresholds (DiagnosisConfig.null_seeds)")
     ap.add_argument("--twins", action="store_true",
@@ -411,7 +414,7 @@ def main(argv=None) -> int:
              "cases": planned_cases, "replicates": args.replicates, "diagnosis_seeds": args.seeds,
              "settings": {"speed_mm_s": args.speed, "candidates": args.candidates, "confirm": not args.no_confirm,
                           "held_out_rule": args.held_out_rule, "null_seeds": args.null_seeds, "twins": args.twins,
-                          "with_porosity": args.with_porosity},
+                          "with_porosity": args.with_porosity, "baseline_prior": args.baseline_prior},
              "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%MZ"), "commit": _commit(),
              "out": args.out, "status": "started", "note": args.note}
     refusal, same = check_draw(entry, draws)
@@ -432,6 +435,7 @@ def main(argv=None) -> int:
     variant += "-twins" if args.twins else ""
     variant += "-porosity" if args.with_porosity else ""
     variant += f"-r{args.replicates}" if args.replicates > 1 else ""
+    variant += "" if args.baseline_prior is None else f"-b{args.baseline_prior:g}"
     out = os.path.abspath(args.out)
     os.makedirs(os.path.join(out, "recordings"), exist_ok=True)
     cache = os.path.join(out, "cache")
@@ -492,7 +496,8 @@ def main(argv=None) -> int:
         t_plant = time.perf_counter() - t0
         diagnoses = {}
         config = dict(seeds=tuple(args.seeds), held_out_rule=args.held_out_rule, null_seeds=tuple(args.null_seeds),
-                      candidates=tuple(args.candidates) if args.candidates else None, confirm=not args.no_confirm)
+                      candidates=tuple(args.candidates) if args.candidates else None, confirm=not args.no_confirm,
+                      baseline_prior=args.baseline_prior)
         for name, paths in recordings:
             t1 = time.perf_counter()
             try:

@@ -564,6 +564,30 @@ def test_posterior_probabilities_sum_to_one_and_the_set_is_the_smallest_holding_
         expl.posterior([_hyp("baseline", 0.0, excluded=True)])
 
 
+def test_the_baselines_prior_mass_weighs_its_evidence_and_the_others_share_the_rest():
+    from taichi_cbr.studies import explanations as expl
+
+    hyps = [_hyp("baseline", 10.0), _hyp("rolling", 10.0), _hyp("speed", 10.0), _hyp("discrepancy", 10.0)]
+    equal = expl.posterior(expl.with_class_priors(hyps))
+    assert {h["name"]: h["probability"] for h in equal} == pytest.approx(dict.fromkeys(
+        ("baseline", "rolling", "speed", "discrepancy"), 0.25))
+    half = {h["name"]: h for h in expl.posterior(expl.with_class_priors(hyps, 0.5))}
+    assert half["baseline"]["probability"] == pytest.approx(0.5)  # equal evidence: the prior
+    assert half["rolling"]["prior"] == pytest.approx(0.5 / 3) and half["speed"]["probability"] == pytest.approx(0.5 / 3)
+    # the prior odds times the evidence ratio: the baseline 1/2 against rolling 1/6, rolling 4 BIC better
+    ranked = {h["name"]: h["probability"] for h in expl.posterior(expl.with_class_priors(
+        [_hyp("baseline", 14.0), _hyp("rolling", 10.0), _hyp("speed", 30.0)], 0.5))}
+    assert ranked["baseline"] / ranked["rolling"] == pytest.approx(0.5 / 0.25 * np.exp(-2.0))
+    # the baseline ruled out by the band: the others share all, whatever its prior
+    out = expl.posterior(expl.with_class_priors([_hyp("baseline", 0.0, excluded=True), _hyp("rolling", 10.0),
+                                                 _hyp("speed", 10.0)], 0.9))
+    assert {h["name"]: h["probability"] for h in out} == pytest.approx({"rolling": 0.5, "speed": 0.5, "baseline": 0.0})
+    with pytest.raises(ValueError, match=r"baseline_mass must be in \(0, 1\)"):
+        expl.with_class_priors(hyps, 1.0)
+    with pytest.raises(DiagnosisError, match=r"baseline_prior must be in \(0, 1\)"):
+        DiagnosisConfig(baseline_prior=0.0)
+
+
 def test_the_verdict_names_the_set():
     from taichi_cbr.studies import explanations as expl
 

@@ -24,8 +24,8 @@ Steps (``taichi-cbr diagnose``; docs/diagnosis.md):
    (their mean baseline chi^2 / n, at least 1); BIC = chi^2 + k ln n (n counted depths, k fitted
    parameters; the baseline has k = 0). Every hypothesis (the baseline, each candidate, a smooth
    discrepancy in depth that no candidate has) gets a posterior probability from its approximate
-   evidence (exp(-BIC / 2); the discrepancy's exact for its Gaussian prior), equal prior mass per
-   class; the verdict is the smallest set holding 90 %: ``explained`` (one candidate alone),
+   evidence (exp(-BIC / 2); the discrepancy's exact for its Gaussian prior) and its class's prior
+   mass (``DiagnosisConfig.baseline_prior`` for the baseline, the rest shared); the verdict is the smallest set holding 90 %: ``explained`` (one candidate alone),
    ``within`` (the baseline in the set), ``unexplained`` (the discrepancy most probable) or
    ``ambiguous``. A recording outside the band of one fresh effect-free specimen (95 % per depth, from
    the seeds and null seeds: :func:`~taichi_cbr.studies.signatures.prediction_half_width`) at half
@@ -130,7 +130,10 @@ class DiagnosisConfig:
     probe: append a hold, an unload and a reload (:data:`~taichi_cbr.studies.deciding.PROBE_SEGMENTS`)
     to those runs and, when the set holds more than one explanation, say which measurement would
     separate them (:mod:`~taichi_cbr.studies.deciding`); a recording with segments is compared on
-    its own segments whatever this says.
+    its own segments whatever this says;
+    baseline_prior: the prior mass of the baseline ("nothing to add") among the hypothesis classes,
+    in (0, 1), the other classes sharing the rest equally, or None: every class the same mass
+    (:func:`~taichi_cbr.studies.explanations.with_class_priors`).
     """
 
     seeds: tuple = (1, 2, 3)
@@ -146,6 +149,7 @@ class DiagnosisConfig:
     recorded_porosity: float | None = None
     confirm: bool = True
     probe: bool = True
+    baseline_prior: float | None = None
 
     def __post_init__(self):
         seeds = tuple(int(s) for s in self.seeds)
@@ -180,6 +184,10 @@ class DiagnosisConfig:
         if self.recorded_porosity is not None and not 0.2 < float(self.recorded_porosity) < 0.8:
             raise DiagnosisError(f"recorded_porosity must be in (0.2, 0.8) (a porosity, not a percentage), "
                                  f"got {self.recorded_porosity!r}")
+        if self.baseline_prior is not None:
+            if not 0.0 < float(self.baseline_prior) < 1.0:
+                raise DiagnosisError(f"baseline_prior must be in (0, 1) (a prior probability), got {self.baseline_prior!r}")
+            object.__setattr__(self, "baseline_prior", float(self.baseline_prior))
         if self.max_simulated_candidates is not None and int(self.max_simulated_candidates) < 0:
             raise DiagnosisError(f"max_simulated_candidates must be >= 0, got {self.max_simulated_candidates!r}")
 
@@ -386,7 +394,7 @@ def _held_out_seeds(cands_fits: dict, base_model: _Model, at_mm, noise_fraction:
     return out
 
 
-def effect_free_check(held_out: dict, at_mm, inflation: float) -> dict:
+def effect_free_check(held_out: dict, at_mm, inflation: float, baseline_prior: float | None = None) -> dict:
     """The posterior each effect-free trial of :func:`_held_out_seeds` gets, as a recording would
     (the same hypotheses, priors and scatter, the band rule included): the baseline's probability
     and whether the verdict's set holds it. Effect-free specimens must keep the baseline in the set
@@ -405,7 +413,7 @@ def effect_free_check(held_out: dict, at_mm, inflation: float) -> dict:
                                                                           c.free_scale)["log_evidence"]})
         hyps.append({"name": "discrepancy",
                      "log_evidence": expl.discrepancy_fit(at_mm, scorer.y, env.mean_kN, scatter)["log_evidence"]})
-        ranked = expl.posterior(hyps)
+        ranked = expl.posterior(expl.with_class_priors(hyps, baseline_prior))
         members = expl.explanation_set(ranked)
         p_base = next(h["probability"] for h in ranked if h["name"] == "baseline")
         rows.append({"baseline_probability": float(p_base), "baseline_in_set": any(h["name"] == "baseline" for h in members),
@@ -971,7 +979,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     scatter = ev.Scatter(scorer.cov, inflation, ev.degrees_of_freedom(env.n_seeds, env.n_specimens - env.n_seeds),
                          ev.force_factor_prior_sd(env.level_sd))
     hypotheses = _hypotheses(rows, profiles, env, scorer, at, scatter, band)
-    free_check = None if held_out is None else effect_free_check(held_out, at, inflation)
+    free_check = None if held_out is None else effect_free_check(held_out, at, inflation, cfg.baseline_prior)
     if free_check is not None:
         say(f"diagnose: the {trials} as effect-free recordings: the baseline in the 90 % set on "
             f"{free_check['baseline_in_set']} of {free_check['of']} (mean probability "
@@ -984,6 +992,7 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         say(f"diagnose: no single hypothesis fits within the scatter (best {asked['best_single']}: chi2/lambda "
             f"{asked['chi2_scaled']:.1f} > {asked['quantile']:.1f}): {len(pair['pairs'])} pairs tried, the best "
             f"{pair['name']} (chi2 {pair['chi2']:.1f})")
+    hypotheses = expl.with_class_priors(hypotheses, cfg.baseline_prior)
     ranked_h = expl.posterior(hypotheses)
     members = expl.explanation_set(ranked_h)
     verdict_interpolated = expl.verdict_of(members)
@@ -1088,9 +1097,11 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         "evidence": "marginal likelihood: each candidate's interpolated family integrated over the uniform prior "
                     "on its range (log-uniform where searched in log scale), the force factor over N(1, s_a^2), s_a "
                     "the seeds' level scatter; the recording's residual a multivariate Student t with scale "
-                    "lambda C, lambda the scatter scaling of the held-out or null seeds (1 without them); equal prior "
-                    f"mass per hypothesis class (the discrepancy's orders 1-{expl.DISCREPANCY_MAX_TERMS} and the pairs "
-                    "share theirs)",
+                    "lambda C, lambda the scatter scaling of the held-out or null seeds (1 without them); prior "
+                    + ("mass equal per hypothesis class" if cfg.baseline_prior is None else
+                       f"mass {cfg.baseline_prior:g} for the baseline, the rest equal per other hypothesis class")
+                    + f" (the discrepancy's orders 1-{expl.DISCREPANCY_MAX_TERMS} and the pairs share theirs)",
+        "baseline_prior": cfg.baseline_prior,
         "scatter": scatter.describe(),
         "set_mass": expl.SET_MASS, "interval_level": expl.INTERVAL_LEVEL,
         "verdicts": "explained: one candidate holds >= set_mass; within: the baseline is in the set; unexplained: the "

@@ -6,11 +6,12 @@ Every hypothesis h (the baseline and each fitted candidate; the smooth **discrep
 the candidates", below; the best pair of candidates where the data ask for one) has a log evidence
 ln E_h, its marginal likelihood (:mod:`taichi_cbr.studies.evidence`: each candidate's family
 integrated over the prior on its range and on its force factor, the recording's residual a
-multivariate Student t with scale lambda C). Every hypothesis **class** carries the same prior
-mass; the discrepancy class spreads its mass equally over its orders, so its evidence is the mean
-of its orders' evidences. The posterior is
+multivariate Student t with scale lambda C). Each hypothesis **class** has a prior mass pi_h
+(:func:`with_class_priors`): the baseline ``baseline_mass`` b and every other class (1 - b) / (H - 1),
+or every one of the H classes the same mass when b is None; the discrepancy class spreads its mass
+equally over its orders, so its evidence is the mean of its orders' evidences. The posterior is
 
-    P(h | recording) = E_h / sum_g E_g,
+    P(h | recording) = pi_h E_h / sum_g pi_g E_g,
 
 0 for a hypothesis ruled out (the baseline, when the recording leaves the seeds' band over at
 least half of the counted depths: :func:`band_check`). The verdict is the smallest set of
@@ -42,7 +43,7 @@ from numpy.polynomial import legendre
 from taichi_cbr.studies.evidence import logsumexp
 
 __all__ = ["normal_quantile", "SET_MASS", "DISCREPANCY_MAX_TERMS", "DISCREPANCY_PRIOR_SD", "INTERVAL_LEVEL", "VERDICTS", "band_check", "discrepancy_fit",
-           "posterior", "explanation_set", "verdict_of", "describe_member", "describe_set",
+           "with_class_priors", "posterior", "explanation_set", "verdict_of", "describe_member", "describe_set",
            "SYMBOLS"]
 
 #: the verdict's set holds at least this much of the posterior
@@ -168,11 +169,31 @@ def discrepancy_fit(depth_mm, lab_kN, mean_kN, scatter, max_terms: int = DISCREP
 
 
 # ----------------------------------------------------------------------------- the posterior and the set
+def with_class_priors(hypotheses: list[dict], baseline_mass: float | None = None) -> list[dict]:
+    """Copies of ``hypotheses`` with each class's prior mass as ``prior`` and its log as ``log_prior``:
+    the baseline ``baseline_mass``, the other classes an equal share of the rest (None: every class
+    the same mass). A prior mass for the baseline says how often a recording of this specimen is
+    expected to need nothing added before it is read; the alternatives share the rest evenly, so that
+    adding a candidate to the table does not lower the baseline's prior."""
+    n = len(hypotheses)
+    names = [h["name"] for h in hypotheses]
+    if baseline_mass is not None and not 0.0 < float(baseline_mass) < 1.0:
+        raise ValueError(f"baseline_mass must be in (0, 1), got {baseline_mass!r}")
+    if baseline_mass is None or "baseline" not in names or n == 1:
+        masses = [1.0 / n] * n
+    else:
+        b = float(baseline_mass)
+        masses = [b if name == "baseline" else (1.0 - b) / (n - 1) for name in names]
+    return [{**h, "prior": float(m), "log_prior": float(math.log(m))} for h, m in zip(hypotheses, masses)]
+
+
 def posterior(hypotheses: list[dict]) -> list[dict]:
-    """Posterior probabilities of ``hypotheses`` (``{"name", "log_evidence", "excluded"?, ...}``, each
-    a class of equal prior mass): exp(log_evidence) normalised over those not ``excluded`` (these
-    get 0). Returns copies with ``probability``, sorted most probable first (ties: input order)."""
-    le = np.array([h["log_evidence"] if not h.get("excluded") else -np.inf for h in hypotheses], float)
+    """Posterior probabilities of ``hypotheses`` (``{"name", "log_evidence", "log_prior"?,
+    "excluded"?, ...}``; without ``log_prior`` a class of equal prior mass): prior times evidence,
+    normalised over those not ``excluded`` (these get 0). Returns copies with ``probability``, sorted
+    most probable first (ties: input order)."""
+    le = np.array([h["log_evidence"] + h.get("log_prior", 0.0) if not h.get("excluded") else -np.inf
+                   for h in hypotheses], float)
     if not np.any(np.isfinite(le)):
         raise ValueError("every hypothesis is excluded: no posterior")
     p = np.exp(le - logsumexp(le[np.isfinite(le)]))
