@@ -399,5 +399,7 @@ def test_a_recording_a_thousand_times_the_model_names_the_unit():
 
     d = np.arange(0.5, 8.01, 0.5)
     assert "newtons read as kN" in level_problem(1000.0 * 2.0 * d, 2.0 * d)
-    assert "another unit or another test" in level_problem(100.0 * 2.0 * d, 2.0 * d)
+    assert "another unit or another test" in level_problem(250.0 * 2.0 * d, 2.0 * d)
+    assert "another unit or another test" in level_problem(2.0 * d / 250.0, 2.0 * d)
     assert level_problem(2.5 * d, 2.0 * d) is None
+    assert level_problem(0.03 * d, 2.0 * d) is None  # a crushed or soft-contact specimen: the candidates' to explain

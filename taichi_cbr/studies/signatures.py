@@ -392,13 +392,16 @@ def signature_match(bands: dict, signature: dict, two_sided: bool = False) -> fl
 
 # ----------------------------------------------------------------------------- is it a penetration curve?
 #: a swing counts as an oscillation when the force turns back by more than this fraction of the
-#: curve's largest force (load drops of a granular packing are 5-30 % of it)
-OSCILLATION_SWING = 0.25
+#: curve's largest force (load drops of a granular packing are 5-30 % of it; a specimen crushed down
+#: to a low plateau swings by up to about 40 % of its largest force there)
+OSCILLATION_SWING = 0.5
 #: reversals of direction (each by at least OSCILLATION_SWING) above which a curve oscillates
 OSCILLATION_REVERSALS = 4
 #: a recording whose force level is this many times the model's, or 1 / this, is another unit or
-#: another test: the candidates' force factor spans 1/3-3, density 10-60 x on loose spheres
-LEVEL_FACTOR_LIMIT = 30.0
+#: another test: beyond the candidates' reach, their force factor (1/3-3) times what a grid alone
+#: moves the level by (density 10-60 x on loose spheres; crushing or soft Hertz contacts down to
+#: a few per cent of the force)
+LEVEL_FACTOR_LIMIT = 200.0
 
 
 def penetration_curve_problem(depth_mm, force_kN) -> str | None:
