@@ -893,8 +893,12 @@ def test_a_recordings_hold_lasts_as_far_as_the_piston_would_travel_in_the_virtua
     unload = RecordedSegment("2", "unload", np.array([8.0, 7.5, 7.0]), np.array([9.0, 3.0, 0.0]))
     segs, notes = deciding.virtual_segments((hold, unload), 1.0, 0.019)
     # 5 s at 1 mm/min is 0.083 mm of travel: 4.4 ms at 19 mm/s
-    assert segs[0].kind == "hold" and segs[0].time_s == pytest.approx(5.0 * (1.0 / 60.0) / 19.0)
+    assert segs[0].kind == "hold" and segs[0].time_s == pytest.approx(5.0 * (1.0 / 60.0) / 19.0, rel=1e-3)
     assert segs[1].kind == "unload" and "4.39 ms" in notes[0]
+    # a recording of the probe's hold (0.02 s at 19 mm/s, read to the lab's clock) is the probe's hold to the bit
+    probe = RecordedSegment("1", "hold", np.full(3, 8.0), np.array([10.0, 9.8, 9.7]),
+                            np.array([0.0, 11.0, 0.02 * 19.0 * 60.0 - 1e-3]))
+    assert deciding.virtual_segments((probe,), 1.0, 0.019)[0][0] == deciding.probe_segments()[0]
 
 
 def test_confirmation_runs_carry_the_probe_segments_where_two_simulated_members_share_the_set():

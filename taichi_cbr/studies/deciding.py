@@ -143,7 +143,7 @@ def proposal(seps: list[dict], labels: dict) -> dict | None:
 def virtual_segments(recorded, lab_rate_mm_per_min: float, sim_speed_m_s: float):
     """The recording's segments as the virtual test runs them (:class:`~taichi_cbr.lab.segments.
     Segment` each; module docstring): a hold of T lasts T v_lab / v_sim (at least 1 ms, at most the
-    longest hold); an unload to contact lost; a reload to where the unload started; a push to its
+    longest hold, to three significant digits); an unload to contact lost; a reload to where the unload started; a push to its
     recorded depth. Returns ``(segments, notes)``."""
     from taichi_cbr.lab.segments import MAX_HOLD_S, Segment
 
@@ -157,7 +157,8 @@ def virtual_segments(recorded, lab_rate_mm_per_min: float, sim_speed_m_s: float)
                 notes.append(f"segment {seg.label} (hold): no time column, held {t * 1e3:g} ms as the probe's")
             else:
                 t_lab = float(seg.time_s[-1] - seg.time_s[0])
-                t = min(max(t_lab * ratio, 1e-3), MAX_HOLD_S)
+                # three significant digits: recordings of the same hold share the virtual test's runs
+                t = float(f"{min(max(t_lab * ratio, 1e-3), MAX_HOLD_S):.3g}")
                 notes.append(f"segment {seg.label} (hold): {t_lab:g} s at {lab_rate_mm_per_min:g} mm/min is "
                              f"{t * 1e3:.3g} ms at the virtual test's {sim_speed_m_s * 1e3:.3g} mm/s")
             out.append(Segment("hold", time_s=t))
