@@ -133,7 +133,8 @@ class DiagnosisConfig:
     its own segments whatever this says;
     baseline_prior: the prior mass of the baseline ("nothing to add") among the hypothesis classes,
     in (0, 1), the other classes sharing the rest equally, or None: every class the same mass
-    (:func:`~taichi_cbr.studies.explanations.with_class_priors`).
+    (:func:`~taichi_cbr.studies.explanations.with_class_priors`); 0.75 chosen on draw 11 of the
+    concealed-effect suite by a rule fixed before it (docs/diagnosis.md).
     """
 
     seeds: tuple = (1, 2, 3)
@@ -149,7 +150,7 @@ class DiagnosisConfig:
     recorded_porosity: float | None = None
     confirm: bool = True
     probe: bool = True
-    baseline_prior: float | None = None
+    baseline_prior: float | None = 0.75
 
     def __post_init__(self):
         seeds = tuple(int(s) for s in self.seeds)
