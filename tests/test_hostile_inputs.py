@@ -394,6 +394,15 @@ def test_a_recording_that_is_no_penetration_curve_is_said_before_any_simulation(
     assert "not a CBR penetration curve" in line and expected in line
 
 
+def test_a_specimen_that_gives_way_at_its_first_reading_is_a_penetration_curve():
+    from taichi_cbr.studies.signatures import penetration_curve_problem
+
+    d = np.arange(0.0, 8.01, 0.5)
+    crushed = np.concatenate([[0.0], 0.62 * np.exp(-d[1:] / 8.0)])  # read from (0, 0): rises, then gives way
+    assert penetration_curve_problem(d, crushed) is None
+    assert "falls from its first reading" in penetration_curve_problem(d[1:], crushed[1:])  # no zero reading
+
+
 def test_a_recording_a_thousand_times_the_model_names_the_unit():
     from taichi_cbr.studies.signatures import level_problem
 

@@ -711,7 +711,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
         lab = load_lab_curve(recording, cfg.depth_range_mm, require_positive=False)
     for note in _segment_notes(lab.paths):
         say(f"diagnose: {note}")
-    problem = sig.penetration_curve_problem(lab.counted_depths_mm, lab.counted_force_kN)
+    # every recorded depth, the zero reading too: a curve recorded from (0, 0) that peaks at its
+    # first reading after it (a specimen that gives way at once) rises from zero
+    problem = sig.penetration_curve_problem(lab.depth_mm, lab.force_kN)
     if problem:  # before any simulation: no candidate explains what is not a penetration curve
         raise DiagnosisError(f"{', '.join(map(str, lab.paths)) or 'the recording'}: not a CBR penetration curve: {problem}")
     # what the lab knows (lab/lab_facts.py): a stated porosity is the recorded porosity unless one is given
