@@ -118,8 +118,18 @@ def main(argv=None) -> int:
     from taichi_cbr.studies.executor import get_executor
     from taichi_cbr.studies.tasks import virtual_test_folder_task
 
+    out = os.path.abspath(args.out)
+    os.makedirs(out, exist_ok=True)
     draws = suite.read_ledger()
-    draw_seed, first = suite.fresh_seeds(draws)
+    draw_file = os.path.join(out, "draw.json")
+    earlier = None
+    if os.path.isfile(draw_file):  # a rerun into the same folder: the same recordings, no new draw
+        with open(draw_file) as fh:
+            earlier = json.load(fh)
+        if earlier["cases"] != [f"{c} with the probe's segments" for c in args.cases]:
+            ap.error(f"{args.out} holds draw {earlier['draw_id']} of other cases: give another --out")
+    draw_seed, first = suite.fresh_seeds(draws) if earlier is None else (earlier["draw_seed"],
+                                                                         earlier["recording_seeds"][0])
     seeds = list(range(first, first + len(args.cases)))
     entry = {"draw_id": f"draw-{len(draws) + 1:04d}", "purpose": args.purpose, "draw_seed": draw_seed,
              "recording_seeds": seeds, "preset": "fast", "specimen": "single-9.5",
@@ -130,18 +140,23 @@ def main(argv=None) -> int:
                           "values": {c: CASES[c][1] for c in args.cases}},
              "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%MZ"), "commit": suite._commit(),
              "out": args.out, "status": "started", "note": args.note or "benchmarks/deciding_segments.py"}
-    refusal, _same = suite.check_draw(entry, draws)
-    if refusal:
-        print(f"deciding_segments: {refusal}", file=sys.stderr)
-        return 2
+    if earlier is not None:
+        entry["rerun_of"] = earlier["draw_id"]
+        print(f"deciding: WARNING: a rerun of {earlier['draw_id']} ({earlier['purpose']}, {earlier['date']}, "
+              f"commit {earlier['commit']}) on its recordings: no new draw", flush=True)
+    else:
+        refusal, _same = suite.check_draw(entry, draws)
+        if refusal:
+            print(f"deciding_segments: {refusal}", file=sys.stderr)
+            return 2
+        with open(draw_file, "w") as fh:
+            json.dump(entry, fh, indent=1)
     draws.append(entry)
     suite.write_ledger(draws)
     print(f"deciding: {entry['draw_id']} ({args.purpose}): draw seed {draw_seed}, recording seeds "
           f"{suite._ranges(seeds)}", flush=True)
 
-    out = os.path.abspath(args.out)
     store = os.path.abspath(args.store) if args.store else os.path.join(out, "cache")
-    os.makedirs(out, exist_ok=True)
     spec = named_specimen("single-9.5", porosity=default_porosity("single-9.5", "fast"))
     plain_pen = PenetrationConfig()
     base = BaseSetup(spec, get_protocol("fast"), MicroParameters(), plain_pen)

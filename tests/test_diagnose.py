@@ -885,6 +885,30 @@ def test_the_measurement_that_separates_two_explanations_is_proposed():
     assert next(h for h in after if h["name"] == "discrepancy")["segment_log_likelihood"] == 0.0
 
 
+def test_an_explanation_the_segments_bring_into_the_set_is_simulated_with_them():
+    """Pure: the push leaves a and b in the set; the recording's hold fits neither, a much less
+    than b, so c (just outside the push's set, no prediction of the hold) comes in with b; c is then
+    simulated with the segments (a fake ``confirm``), predicts the hold, and holds the set alone."""
+    from taichi_cbr.studies.diagnosis import _weigh_recorded_segments
+
+    key = "1:hold:force_kept_percent"
+    ranked = expl.posterior([_hyp("a", 0.0), _hyp("b", 0.35), _hyp("c", 3.6), _hyp("discrepancy", 20.0)])
+    measures = {"a": {key: [90.0, 91.0, 89.0]}, "b": {key: [80.0, 81.0, 79.0]}}
+    asked = []
+
+    def confirm(push_ranked, members):
+        asked.append([h["name"] for h in members])
+        return push_ranked, members, {"c": {"simulated": True}}, {"c": {key: [70.0, 71.0, 69.5]}}
+
+    confirmations = {}
+    after, members, record = _weigh_recorded_segments(ranked, expl.explanation_set(ranked), {key: 70.2},
+                                                      measures, confirmations, confirm, lambda m: None)
+    assert asked and "c" in asked[0] and "c" in measures and "c" in confirmations
+    assert [h["name"] for h in members] == ["c"] and record["set_before"] == ["a", "b"]
+    assert record["log_likelihoods"]["c"]["log_likelihood"] > record["log_likelihoods"]["b"]["log_likelihood"]
+    assert sum(h["probability"] for h in after) == pytest.approx(1.0)
+
+
 def test_a_recordings_hold_lasts_as_far_as_the_piston_would_travel_in_the_virtual_test():
     from taichi_cbr.lab.recording import RecordedSegment
     from taichi_cbr.studies import deciding

@@ -625,6 +625,41 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
     return ranked, members, confirmations, measures
 
 
+def _weigh_recorded_segments(ranked, members, recorded_meas: dict, measures: dict, confirmations: dict, confirm,
+                             say) -> tuple:
+    """The posterior after the recording's segments (:func:`~taichi_cbr.studies.deciding.update_posterior`
+    on the push's posterior ``ranked``). A hypothesis the segments bring into the set without a
+    prediction of them (it was outside the set the push left) is simulated with them too
+    (``confirm(ranked, members)``: :func:`_confirm_members` with the recording's segments) and the
+    segments weighed again, up to ``MAX_ROUNDS`` times. ``measures`` and ``confirmations`` grow in
+    place. Returns ``(ranked, members, record)``, ``record`` for diagnosis.json's
+    ``deciding_measurement``."""
+    before = [h["name"] for h in members]
+    push_ranked = ranked
+    for _round in range(conf.MAX_ROUNDS):
+        lls = deciding.log_likelihoods(recorded_meas, measures)
+        ranked = deciding.update_posterior(push_ranked, lls)
+        members = expl.explanation_set(ranked)
+        unmeasured = [h for h in members if h["name"] not in measures and h["name"] != "discrepancy"]
+        if not unmeasured:
+            break
+        say(f"diagnose: the segments bring {', '.join(h['name'] for h in unmeasured)} into the set: simulated with them")
+        push_ranked, _members, more_confirmed, more_measures = confirm(push_ranked, members)
+        new = {k: v for k, v in more_measures.items() if k not in measures}
+        for k, v in more_confirmed.items():
+            confirmations.setdefault(k, v)
+        if not new:  # nothing more could be simulated (post-processing explanations predict no segment)
+            break
+        measures.update(new)
+    else:
+        lls = deciding.log_likelihoods(recorded_meas, measures)
+        ranked = deciding.update_posterior(push_ranked, lls)
+        members = expl.explanation_set(ranked)
+    say(f"diagnose: the recording's segments ({', '.join(sorted(recorded_meas))}) against the explanations': "
+        f"the set {' or '.join(before)} -> {' or '.join(h['name'] for h in members)}")
+    return ranked, members, {"recorded_measures": recorded_meas, "log_likelihoods": lls, "set_before": before}
+
+
 def _describe_confirmations(confirmations: dict, labels: dict) -> str:
     parts = []
     for name, c in confirmations.items():
@@ -1003,25 +1038,25 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     # segments after the push: the recording's own (compared), or the probe (to propose a measurement)
     recorded_segments, segment_notes, recorded_meas = _recorded_segments(lab, facts, base)
     segments = recorded_segments or (deciding.probe_segments() if cfg.probe else ())
+    seg_record = None
     try:
         if cfg.confirm:  # 5. the set's members simulated at their fitted values (studies/confirmation.py)
-            ranked_h, members, confirmations, measures = _confirm_members(
-                ranked_h, members, cands, base, seeds, runs, scorer, at, cfg.window_mm, chi_base, rmse_base,
-                scatter, say, segments, bool(recorded_segments))
+            def confirm(ranked, members, segs=segments, always=bool(recorded_segments)):
+                return _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at, cfg.window_mm, chi_base,
+                                        rmse_base, scatter, say, segs, always)
+
+            ranked_h, members, confirmations, measures = confirm(ranked_h, members)
+            if recorded_meas and measures:  # the recording's segments against each explanation's
+                ranked_h, members, seg_record = _weigh_recorded_segments(ranked_h, members, recorded_meas, measures,
+                                                                         confirmations, confirm, say)
     finally:
         if own:
             executor.close()
     labels = {r["name"]: r["effect"] for r in rows} | {"baseline": "the baseline"}
     deciding_record = {"segments": [seg.label for seg in segments], "recorded": bool(recorded_segments),
                        "notes": segment_notes, "measures": dict(measures)}
-    if recorded_meas and measures:  # the recording's segments against each explanation's
-        lls = deciding.log_likelihoods(recorded_meas, measures)
-        before = [h["name"] for h in members]
-        ranked_h = deciding.update_posterior(ranked_h, lls)
-        members = expl.explanation_set(ranked_h)
-        deciding_record.update(recorded_measures=recorded_meas, log_likelihoods=lls, set_before=before)
-        say(f"diagnose: the recording's segments ({', '.join(sorted(recorded_meas))}) against the explanations': "
-            f"the set {' or '.join(before)} -> {' or '.join(h['name'] for h in members)}")
+    if seg_record is not None:
+        deciding_record.update(seg_record)
     elif len(members) > 1 and measures:
         seps = deciding.separations({h["name"]: measures[h["name"]] for h in members if h["name"] in measures})
         prop = deciding.proposal(seps, labels)
