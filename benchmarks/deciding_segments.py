@@ -3,8 +3,9 @@
     python benchmarks/deciding_segments.py --purpose scoring --store runs/suite-fast-c11/cache \
         --out runs/deciding-segments --workers 2
 
-For each case (a candidate's own effect at a fixed magnitude inside its grid, on a fresh specimen
-seed; by default rolling resistance, Hertz contacts, crushing and a denser specimen: the effects
+For each case (a candidate's own effect at a magnitude inside its grid, ``CASES``' or given as
+``--cases rolling=0.22``, on a fresh specimen seed; by default rolling resistance, Hertz contacts,
+crushing and a denser specimen: the effects
 whose explanations the curve confuses with indenter speed, crushing, Hertz and rolling) the
 virtual test is run once with the diagnosis' probe segments after the push (a hold of 20 ms, an
 unload, a reload: ``studies/deciding.py``, ``PROBE_SEGMENTS``), and read like a lab:
@@ -95,7 +96,9 @@ def pair_table(measures: dict, names: list[str]) -> list[dict]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--purpose", required=True, choices=("choosing", "scoring"))
-    ap.add_argument("--cases", nargs="+", choices=sorted(CASES), default=list(CASES))
+    ap.add_argument("--cases", nargs="+", type=_case, default=list(CASES), metavar="CASE[=VALUE]",
+                    help=f"cases ({', '.join(CASES)}), each at its default magnitude or at VALUE (rolling=0.22); "
+                         "a case may come more than once at other values")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--null-seeds", type=int, nargs="*", default=[4, 5, 6, 7, 8, 9])
     ap.add_argument("--baseline-prior", type=float, default=None, metavar="P",
@@ -105,6 +108,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
+    args.cases = [_case(c) for c in args.cases]
+    if len(set(args.cases)) != len(args.cases):
+        ap.error("every case and value once")
 
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     from taichi_cbr.lab.gradation import named_specimen
@@ -137,7 +143,7 @@ def main(argv=None) -> int:
              "diagnosis_seeds": args.seeds,
              "settings": {"speed_mm_s": 0.0, "candidates": None, "confirm": True, "null_seeds": args.null_seeds,
                           "baseline_prior": args.baseline_prior, "segments": [list(s) for s in deciding.PROBE_SEGMENTS],
-                          "values": {c: CASES[c][1] for c in args.cases}},
+                          "values": {c: _split(c)[1] for c in args.cases}},
              "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%MZ"), "commit": suite._commit(),
              "out": args.out, "status": "started", "note": args.note or "benchmarks/deciding_segments.py"}
     if earlier is not None:
@@ -168,7 +174,8 @@ def main(argv=None) -> int:
     try:
         futures = {}
         for case, seed in zip(args.cases, seeds):
-            cand, value, _partner = CASES[case]
+            name, value = _split(case)
+            cand, _default, _partner = CASES[name]
             setup = get_candidates([cand])[0].setup(value, probe_base)
             kw = {"preset": setup.protocol, "params": setup.params, "penetration": setup.penetration,
                   "crushing": setup.crushing, "snapshots": False}
@@ -182,7 +189,8 @@ def main(argv=None) -> int:
         rng = np.random.default_rng(draw_seed)
         rows = []
         for case, seed in zip(args.cases, seeds):
-            cand, value, partner = CASES[case]
+            name, value = _split(case)
+            cand, _default, partner = CASES[name]
             shift = float(rng.uniform(*suite.NUISANCE_SHIFT_MM))
             _d, _f, rec = lab_recording(os.path.join(out, "planted", case, "curve.csv"), shift, rng, v_sim)
             path = os.path.join(out, "recordings", f"{case}.csv")
@@ -233,6 +241,21 @@ def main(argv=None) -> int:
           f"{summary['truth_alone_after']}, in the set after on {summary['truth_in_set_after']} of {len(rows)}; "
           f"planting {t_plant:.0f} s, all {summary['total_s']:.0f} s", flush=True)
     return 0
+
+
+def _case(text: str) -> str:
+    name, _, value = text.partition("=")
+    if name not in CASES:
+        raise argparse.ArgumentTypeError(f"{name!r} is no case: one of {', '.join(CASES)}")
+    try:
+        return f"{name}={float(value) if value else CASES[name][1]:g}"
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the value after '=' must be a number") from None
+
+
+def _split(case: str) -> tuple[str, float]:
+    name, _, value = case.partition("=")
+    return name, float(value) if value else CASES[name][1]
 
 
 def cand_pair(p: dict, row: dict) -> bool:
