@@ -13,7 +13,8 @@ unload, a reload: ``studies/deciding.py``, ``PROBE_SEGMENTS``), and read like a 
 * the push as the concealed-effect suite reads it (``diagnosis_suite.read_like_a_lab``: every 0.5 mm,
   a seating offset of 0-0.15 mm, 2 % multiplicative noise);
 * the segments' rows with the same depth offset, 0.5 % noise on every force and the times of a lab
-  at 1 mm/min (the virtual test's times times v_sim / v_lab: the piston would travel as far);
+  at 1 mm/min (the virtual test's times times v_sim / v_lab: the piston would travel as far; a
+  hold's rows stretched to the hold's whole duration, which its binned rows span less of);
 * in one CSV with a ``segment`` column, and the push alone in a second one.
 
 Each recording with segments is diagnosed once (confirmation on: every member of the set runs at
@@ -61,6 +62,8 @@ def lab_recording(curve_csv: str, shift_mm: float, rng, sim_speed_m_s: float):
     from taichi_cbr.lab.recording import read_recording
 
     rec = read_recording(curve_csv)
+    with open(os.path.join(os.path.dirname(curve_csv), "result.json")) as fh:
+        durations = [seg.get("duration_s") for seg in json.load(fh)["penetration"]["segments"]]
     d_push, f_push = suite.read_like_a_lab((np.asarray(rec.depth_mm), np.asarray(rec.force_kN)), shift_mm, rng)
     k = sim_speed_m_s * 1e3 / (LAB_RATE_MM_PER_MIN / 60.0)  # lab seconds per simulated second
     t_push = d_push / (LAB_RATE_MM_PER_MIN / 60.0)
@@ -69,7 +72,10 @@ def lab_recording(curve_csv: str, shift_mm: float, rng, sim_speed_m_s: float):
     for i, s in enumerate(rec.segments, start=1):
         depth.append(np.asarray(s.depth_mm) + shift_mm)
         force.append(np.maximum(np.asarray(s.force_kN) * (1 + rng.normal(0, SEGMENT_NOISE, len(s.force_kN))), 0.0))
-        t.append(t_push[-1] + (np.asarray(s.time_s) - t0) * k)
+        ts = np.asarray(s.time_s, float)
+        if s.kind == "hold" and durations[i - 1] and ts[-1] > ts[0]:  # the binned rows span less than the hold
+            ts = ts[0] + (ts - ts[0]) * durations[i - 1] / (ts[-1] - ts[0])
+        t.append(t_push[-1] + (ts - t0) * k)
         seg.append(np.full(len(s.depth_mm), i, int))
     kinds = " ".join(f"{i}={kind}" for i, kind in enumerate(["push"] + [s.kind for s in rec.segments]))
     return d_push, f_push, {"depth": np.concatenate(depth), "force": np.concatenate(force),
