@@ -909,6 +909,26 @@ def test_an_explanation_the_segments_bring_into_the_set_is_simulated_with_them()
     assert sum(h["probability"] for h in after) == pytest.approx(1.0)
 
 
+def test_seating_and_frame_compliance_predict_the_segments_from_the_baselines_runs():
+    from taichi_cbr.studies import deciding
+
+    def run(force_kept, rebound, stiffness, f0):
+        return {"penetration": {"segments": [
+            {"segment": 1, "kind": "hold", "force_kept_percent": force_kept},
+            {"segment": 2, "kind": "unload", "rebound_mm": rebound, "from_force_kN": f0, "to_force_kN": 0.0},
+            {"segment": 3, "kind": "reload", "stiffness_kN_per_mm": stiffness, "force_ratio": 0.9}]}}
+
+    runs = [run(95.0, 0.30, 20.0, 10.0), run(96.0, 0.32, 22.0, 12.0)]
+    seated = deciding.post_processed_measures("seating", {"shift_mm": 1.0}, runs)
+    assert seated == deciding.member_measures(runs)
+    framed = deciding.post_processed_measures("frame_compliance", {"compliance_mm_per_kN": 0.05}, runs)
+    # the frame's stretch C F comes back in the unload; the reload reads the specimen and frame in series
+    assert framed["2:unload:rebound_mm"] == pytest.approx([0.30 + 0.5, 0.32 + 0.6])
+    assert framed["3:reload:stiffness_kN_per_mm"] == pytest.approx([1 / (1 / 20.0 + 0.05), 1 / (1 / 22.0 + 0.05)])
+    assert framed["1:hold:force_kept_percent"] == [95.0, 96.0] and framed["3:reload:force_ratio"] == [0.9, 0.9]
+    assert deciding.post_processed_measures("rolling", {}, runs) is None
+
+
 def test_a_recordings_hold_lasts_as_far_as_the_piston_would_travel_in_the_virtual_test():
     from taichi_cbr.lab.recording import RecordedSegment
     from taichi_cbr.studies import deciding

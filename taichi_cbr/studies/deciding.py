@@ -24,9 +24,10 @@ as recorded), and every member with a prediction gets the log likelihood of the 
 
     ln L_h = sum_m ln N(x_m; mean_h,m, sd_h,m^2 + e_m^2),
 
-e_m the reading error of measure m (``READING_ERROR``: relative and absolute parts). Hypotheses
-without a prediction (the discrepancy, members not simulated, hypotheses outside the set) get the
-largest ln L of those with one: they cannot gain from a measurement they do not predict, and the
+e_m the reading error of measure m (``READING_ERROR``: relative and absolute parts). A
+post-processing explanation (seating, frame compliance) predicts the segments from the baseline's
+runs (:func:`post_processed_measures`). Hypotheses without a prediction (the discrepancy, members
+not simulated, hypotheses outside the set) get the largest ln L of those with one: they cannot gain from a measurement they do not predict, and the
 ones that predict it badly lose against them. The posterior is renormalised and the set read again.
 """
 
@@ -37,7 +38,7 @@ import math
 import numpy as np
 
 __all__ = ["PROBE_SEGMENTS", "MEASURES", "SEPARATES_Z", "READING_ERROR", "LAB_RATE_MM_PER_MIN",
-           "member_measures", "separations", "proposal", "virtual_segments", "recorded_measures",
+           "member_measures", "post_processed_measures", "separations", "proposal", "virtual_segments", "recorded_measures",
            "log_likelihoods", "update_posterior"]
 
 #: the segments a diagnosis appends to its confirmation runs to propose a deciding measurement:
@@ -87,6 +88,32 @@ def member_measures(results_per_seed: list[dict]) -> dict:
     for p in per[1:]:
         keys &= set(p)
     return {k: [p[k] for p in per] for k in sorted(keys)}
+
+
+def post_processed_measures(name: str, fitted: dict, baseline_results: list[dict]) -> dict | None:
+    """``{measure key: [value per seed]}`` of a post-processing explanation, from the baseline's
+    runs with the segments (one per seed), or None for an explanation that is no such transform.
+
+    ``seating`` moves the depth zero only: the baseline's measures. ``frame_compliance`` C [mm/kN]
+    adds C F to every recorded displacement (:class:`~taichi_cbr.lab.transforms.FrameCompliance`;
+    Oliver & Pharr 1992, eq. 1): an unload from F0 to F1 rebounds C (F0 - F1) more, and a reload's
+    stiffness k is read as 1 / (1/k + C); a hold's force kept and the reload's force ratio are
+    the baseline's."""
+    if name not in ("seating", "frame_compliance") or not baseline_results:
+        return None
+    c = float((fitted or {}).get("compliance_mm_per_kN", 0.0)) if name == "frame_compliance" else 0.0
+    per = []
+    for result in baseline_results:
+        m = measures_of_run(result)
+        for seg in (result.get("penetration") or {}).get("segments") or ():
+            kind, i = seg["kind"], int(seg["segment"])
+            if kind == "unload" and _key(i, kind, "rebound_mm") in m:
+                m[_key(i, kind, "rebound_mm")] += c * (float(seg.get("from_force_kN", 0.0)) - float(seg.get("to_force_kN", 0.0)))
+            if kind == "reload" and m.get(_key(i, kind, "stiffness_kN_per_mm"), 0.0) > 0.0:
+                m[_key(i, kind, "stiffness_kN_per_mm")] = 1.0 / (1.0 / m[_key(i, kind, "stiffness_kN_per_mm")] + c)
+        per.append(m)
+    keys = set.intersection(*(set(p) for p in per))
+    return {k: [p[k] for p in per] for k in sorted(keys)} or None
 
 
 def _stats(values) -> tuple[float, float]:

@@ -564,21 +564,27 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
                      scatter, say, segments=(), always_segments: bool = False) -> tuple:
     """Confirm the set's members by simulation (:mod:`~taichi_cbr.studies.confirmation`), up to
     ``MAX_ROUNDS`` rounds, the runs with ``segments`` appended after the push where the set holds
-    two or more simulated members (or ``always_segments``, a recording's own), the baseline too when it
-    shares the set (for its measures only; a member confirmed without them runs again with them).
+    two or more members that predict them (or ``always_segments``, a recording's own), the baseline
+    too when it or a post-processing member (seating, frame compliance: their measures are the
+    baseline's, transformed, :func:`~taichi_cbr.studies.deciding.post_processed_measures`) shares
+    the set (for its measures only; a member confirmed without them runs again with them).
     Returns the revised ``(ranked, members, confirmations, measures)``, ``measures``: name -> the
     segments' measures per seed (:func:`~taichi_cbr.studies.deciding.member_measures`)."""
     by_name = {c.name: c for c in cands}
     confirmations: dict = {}
     measures: dict = {}
+    baseline_runs: list = []
     for _round in range(conf.MAX_ROUNDS):
         names = [h["name"] for h in members]
         # the segments go on where they can tell members apart: two or more that are simulated
-        measurable = [h for h in members if h["name"] == "baseline" or conf.plan(h, by_name, base) is not None]
+        measurable = [h for h in members if h["name"] == "baseline" or conf.plan(h, by_name, base) is not None
+                      or (h["name"] in by_name and not by_name[h["name"]].simulated)]
         segs = segments if (always_segments or len(measurable) > 1) else ()
         todo = [h for h in members if h["name"] not in confirmations and h["name"] not in ("baseline", "discrepancy")]
+        post = [h for h in members if segs and h["name"] in by_name and not by_name[h["name"]].simulated
+                and h["name"] not in measures]
         plans = {}
-        if segs and "baseline" in names and "baseline" not in measures:
+        if segs and ("baseline" in names or post) and "baseline" not in measures:  # post-processing: from its runs
             plans["baseline"] = (conf.LABEL_PREFIX + "baseline", RunSetup(base.spec, base.protocol, base.params,
                                                                           base.penetration, base.crushing, True),
                                  False, {})
@@ -594,16 +600,23 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
             elif h["name"] in by_name:  # post-processing: exact
                 confirmations[h["name"]] = conf.exact_confirmation(h, rmse_percent(scorer.y, h["model_kN"]), rmse_base,
                                                                    chi_base)
-        if not plans:
+        if not plans and not post:
             break
         jobs = [(p[0], _with_segments(p[1], segs), int(s)) for p in plans.values() for s in seeds]
-        say(f"diagnose: confirming {len(plans)} explanation(s) by simulation at the fitted values: "
-            f"{', '.join(p[0][len(conf.LABEL_PREFIX):] for p in plans.values())} x {len(seeds)} seeds")
-        res = runs.run(jobs)
+        if jobs:
+            say(f"diagnose: confirming {len(plans)} explanation(s) by simulation at the fitted values: "
+                f"{', '.join(p[0][len(conf.LABEL_PREFIX):] for p in plans.values())} x {len(seeds)} seeds")
+        res = runs.run(jobs) if jobs else {}
         for name, (label, _setup, _free, _values) in plans.items():
             got = [res.get((label, int(s))) for s in seeds]
             if segs and all(isinstance(r, dict) for r in got):
                 measures[name] = deciding.member_measures(got)
+                if name == "baseline":
+                    baseline_runs = got
+        for h in post:  # seating and frame compliance predict the segments from the baseline's runs
+            m = deciding.post_processed_measures(h["name"], h.get("fitted") or {}, baseline_runs)
+            if m:
+                measures[h["name"]] = m
         for h in todo:
             if h["name"] not in plans:
                 continue
