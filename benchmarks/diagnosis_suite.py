@@ -328,6 +328,16 @@ def planted_change(result, planted, twin, window_mm: float) -> dict:
 
 
 # ----------------------------------------------------------------------------- main
+def _baseline_prior(text: str):
+    """``--baseline-prior``: a number, or ``equal`` (every hypothesis class the same mass)."""
+    if text == "equal":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: a prior mass in (0, 1) or 'equal'") from None
+
+
 def _parser():
     from taichi_cbr.lab.gradation import NAMED_SPECIMENS
     from taichi_cbr.studies.candidates import candidate_names
@@ -358,9 +368,9 @@ def _parser():
     ap.add_argument("--threads", type=int, default=1, help="CPU threads per simulation")
     ap.add_argument("--held-out-rule", default="max", choices=HELD_OUT_RULES,
                     help="how the held-out seeds set the threshold (DiagnosisConfig.held_out_rule)")
-    ap.add_argument("--baseline-prior", type=float, default=None, metavar="P",
+    ap.add_argument("--baseline-prior", type=_baseline_prior, default=None, metavar="P",
                     help="the baseline's prior mass among the hypothesis classes (DiagnosisConfig.baseline_prior; "
-                         "default: the diagnosis' default)")
+                         "default: the diagnosis' default; 'equal': every class the same mass, as draws 7-10)")
     ap.add_argument("--null-seeds", type=int, nargs="*", default=[],
                     help="seeds of effect-free specimens that set the thresholds (DiagnosisConfig.null_seeds)")
     ap.add_argument("--twins", action="store_true",
@@ -435,7 +445,7 @@ def main(argv=None) -> int:
     variant += "-twins" if args.twins else ""
     variant += "-porosity" if args.with_porosity else ""
     variant += f"-r{args.replicates}" if args.replicates > 1 else ""
-    variant += "" if args.baseline_prior is None else f"-b{args.baseline_prior:g}"
+    variant += "" if args.baseline_prior is None else f"-b{args.baseline_prior}"
     out = os.path.abspath(args.out)
     os.makedirs(os.path.join(out, "recordings"), exist_ok=True)
     cache = os.path.join(out, "cache")
@@ -497,7 +507,8 @@ def main(argv=None) -> int:
         diagnoses = {}
         config = dict(seeds=tuple(args.seeds), held_out_rule=args.held_out_rule, null_seeds=tuple(args.null_seeds),
                       candidates=tuple(args.candidates) if args.candidates else None, confirm=not args.no_confirm,
-                      baseline_prior=args.baseline_prior)
+                      **({} if args.baseline_prior is None else
+                         {"baseline_prior": None if args.baseline_prior == "equal" else args.baseline_prior}))
         for name, paths in recordings:
             t1 = time.perf_counter()
             try:

@@ -987,11 +987,9 @@ def _add_diagnose_parser(subparsers) -> None:
                         "envelope of all --seeds, sets the scatter's scale in place of the held-out seeds (one "
                         "forming and one penetration each; default the %d seeds after the largest of --seeds, or "
                         "the library's; --null-seeds alone: none, the held-out seeds instead)" % DEFAULT_NULL_SEEDS)
-    p.add_argument("--baseline-prior", type=float, default=None, metavar="P",
+    p.add_argument("--baseline-prior", type=float, default=DiagnosisConfig.baseline_prior, metavar="P",
                    help="prior probability of the baseline (\"nothing to add\") among the hypothesis classes, in "
-                        "(0, 1); the other classes share the rest equally (default %s)"
-                        % ("every class the same" if DiagnosisConfig.baseline_prior is None
-                           else f"{DiagnosisConfig.baseline_prior:g}"))
+                        "(0, 1); the other classes share the rest equally (default %(default)g)")
     p.add_argument("--held-out-rule", default="max", choices=HELD_OUT_RULES,
                    help="how the held-out (or null) seeds set a candidate's thresholds: max = the largest dBIC and "
                         "RMSE cut they reach, median_cut = the largest dBIC and the median cut, median = the medians, "
@@ -1129,8 +1127,7 @@ def _cmd_diagnose(args) -> int:
                                  noise_fraction=args.noise / 100.0, max_simulated_candidates=args.max_simulated,
                                  null_seeds=tuple(args.null_seeds), held_out_rule=args.held_out_rule,
                                  recorded_porosity=args.recorded_porosity, confirm=confirm,
-                                 probe=args.probe, **({} if args.baseline_prior is None
-                                                      else {"baseline_prior": args.baseline_prior}))
+                                 probe=args.probe, baseline_prior=args.baseline_prior)
         if args.library is not None and not confirm:
             executor = SerialExecutor()  # nothing is simulated: no pool to start
         else:

@@ -26,9 +26,10 @@ as recorded), and every member with a prediction gets the log likelihood of the 
 
 e_m the reading error of measure m (``READING_ERROR``: relative and absolute parts). A
 post-processing explanation (seating, frame compliance) predicts the segments from the baseline's
-runs (:func:`post_processed_measures`). Hypotheses without a prediction (the discrepancy, members
-not simulated, hypotheses outside the set) get the largest ln L of those with one: they cannot gain from a measurement they do not predict, and the
-ones that predict it badly lose against them. The posterior is renormalised and the set read again.
+runs (:func:`post_processed_measures`). Hypotheses without a prediction (the discrepancy,
+members not simulated, hypotheses outside the set) get the largest ln L of those with one: they
+cannot gain from a measurement they do not predict, and the ones that predict it badly lose
+against them. The posterior is renormalised and the set read again.
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ import math
 import numpy as np
 
 __all__ = ["PROBE_SEGMENTS", "MEASURES", "SEPARATES_Z", "READING_ERROR", "LAB_RATE_MM_PER_MIN",
-           "member_measures", "post_processed_measures", "separations", "proposal", "virtual_segments", "recorded_measures",
-           "log_likelihoods", "update_posterior"]
+           "member_measures", "post_processed_measures", "separations", "proposal", "virtual_segments",
+           "recorded_measures", "log_likelihoods", "update_posterior"]
 
 #: the segments a diagnosis appends to its confirmation runs to propose a deciding measurement:
 #: hold 20 ms (at `fast`'s 19 mm/s the piston would travel 0.4 mm in that time), unload to contact
@@ -108,7 +109,8 @@ def post_processed_measures(name: str, fitted: dict, baseline_results: list[dict
         for seg in (result.get("penetration") or {}).get("segments") or ():
             kind, i = seg["kind"], int(seg["segment"])
             if kind == "unload" and _key(i, kind, "rebound_mm") in m:
-                m[_key(i, kind, "rebound_mm")] += c * (float(seg.get("from_force_kN", 0.0)) - float(seg.get("to_force_kN", 0.0)))
+                drop = float(seg.get("from_force_kN", 0.0)) - float(seg.get("to_force_kN", 0.0))
+                m[_key(i, kind, "rebound_mm")] += c * drop
             if kind == "reload" and m.get(_key(i, kind, "stiffness_kN_per_mm"), 0.0) > 0.0:
                 m[_key(i, kind, "stiffness_kN_per_mm")] = 1.0 / (1.0 / m[_key(i, kind, "stiffness_kN_per_mm")] + c)
         per.append(m)
@@ -170,8 +172,8 @@ def proposal(seps: list[dict], labels: dict) -> dict | None:
 def virtual_segments(recorded, lab_rate_mm_per_min: float, sim_speed_m_s: float):
     """The recording's segments as the virtual test runs them (:class:`~taichi_cbr.lab.segments.
     Segment` each; module docstring): a hold of T lasts T v_lab / v_sim (at least 1 ms, at most the
-    longest hold, to three significant digits); an unload to contact lost; a reload to where the unload started; a push to its
-    recorded depth. Returns ``(segments, notes)``."""
+    longest hold, to three significant digits); an unload to contact lost; a reload to where the
+    unload started; a push to its recorded depth. Returns ``(segments, notes)``."""
     from taichi_cbr.lab.segments import MAX_HOLD_S, Segment
 
     ratio = (lab_rate_mm_per_min / 60.0) / (sim_speed_m_s * 1e3)

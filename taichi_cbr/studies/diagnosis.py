@@ -576,7 +576,7 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
     baseline_runs: list = []
     for _round in range(conf.MAX_ROUNDS):
         names = [h["name"] for h in members]
-        # the segments go on where they can tell members apart: two or more that are simulated
+        # the segments go on where they can tell members apart: two or more members that predict them
         measurable = [h for h in members if h["name"] == "baseline" or conf.plan(h, by_name, base) is not None
                       or (h["name"] in by_name and not by_name[h["name"]].simulated)]
         segs = segments if (always_segments or len(measurable) > 1) else ()
@@ -661,7 +661,7 @@ def _weigh_recorded_segments(ranked, members, recorded_meas: dict, measures: dic
         new = {k: v for k, v in more_measures.items() if k not in measures}
         for k, v in more_confirmed.items():
             confirmations.setdefault(k, v)
-        if not new:  # nothing more could be simulated (post-processing explanations predict no segment)
+        if not new:  # nothing more could be simulated
             break
         measures.update(new)
     else:
