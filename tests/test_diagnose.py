@@ -876,13 +876,43 @@ def test_the_measurement_that_separates_two_explanations_is_proposed():
     assert deciding.proposal([], {}) is None
     # a recorded rebound of 0.52 mm: wall friction's; the others keep their evidence relative to it
     lls = deciding.log_likelihoods({"2:unload:rebound_mm": 0.52}, {"rolling": rolling, "wall_friction": wall})
-    assert lls["wall_friction"]["log_likelihood"] > lls["rolling"]["log_likelihood"] + 10
+    # rolling 8 scales off: Student's t with 2 degrees of freedom, -1.5 ln(1 + z^2 / 2) = -5.3 against -0.1
+    assert lls["wall_friction"]["log_likelihood"] > lls["rolling"]["log_likelihood"] + 5
     ranked = expl.posterior([{"name": "rolling", "log_evidence": -5.0}, {"name": "wall_friction", "log_evidence": -5.5},
                              {"name": "discrepancy", "log_evidence": -9.0}])
     assert expl.explanation_set(ranked)[0]["name"] == "rolling"
     after = deciding.update_posterior(ranked, lls)
     assert [h["name"] for h in expl.explanation_set(after)] == ["wall_friction"]
     assert next(h for h in after if h["name"] == "discrepancy")["segment_log_likelihood"] == 0.0
+
+
+def test_the_segments_likelihood_is_the_t_of_one_more_specimen_and_kN_measures_follow_the_force_factor():
+    """Pure: three seeds predict the recorded measure through Student's t with 2 degrees of freedom,
+    scale sd sqrt(1 + 1/3) widened by the reading error; a reload stiffness (kN/mm) is predicted at
+    the member's fitted force factor, a rebound (mm) as simulated."""
+    from scipy import stats
+
+    from taichi_cbr.studies import deciding
+
+    key = "2:unload:rebound_mm"
+    seeds = [1.00, 1.05, 0.95]
+    got = deciding.log_likelihoods({key: 1.3}, {"a": {key: seeds}})["a"]
+    scale = math.sqrt(0.05 ** 2 * (1 + 1 / 3) + (0.02 * 1.3) ** 2 + 0.01 ** 2)
+    assert got["log_likelihood"] == pytest.approx(stats.t.logpdf(1.3, 2, 1.0, scale))
+    assert got["measures"][key] == pytest.approx((1.3, 1.0, scale))
+    # six sd off costs a few nats, not the normal's eighteen: three seeds' sd is itself uncertain
+    assert -8.0 < got["log_likelihood"] - deciding.log_likelihoods({key: 1.0}, {"a": {key: seeds}})["a"]["log_likelihood"]
+    one = deciding.log_likelihoods({key: 1.3}, {"a": {key: [1.0]}})["a"]["log_likelihood"]
+    assert one == pytest.approx(stats.norm.logpdf(1.3, 1.0, math.sqrt((0.02 * 1.3) ** 2 + 0.01 ** 2)))
+    measures = {"wall_friction": deciding.member_measures([_seg_result(97, 0.5, 5.0, 0.8), _seg_result(95, 0.6, 6.0, 0.8)]),
+                "baseline": deciding.member_measures([_seg_result(97, 0.5, 5.0, 0.8), _seg_result(95, 0.6, 6.0, 0.8)])}
+    hyps = [{"name": "wall_friction", "fitted": {"wall_friction": 0.3, "force_factor": 0.7}},
+            {"name": "baseline", "fitted": {}}]
+    predicted = deciding.predictions(measures, hyps)
+    assert predicted["wall_friction"]["3:reload:stiffness_kN_per_mm"] == pytest.approx([3.5, 4.2])
+    assert predicted["wall_friction"]["2:unload:rebound_mm"] == [0.5, 0.6]
+    assert predicted["wall_friction"]["1:hold:force_kept_percent"] == [97.0, 95.0]
+    assert predicted["baseline"] == measures["baseline"]
 
 
 def test_an_explanation_the_segments_bring_into_the_set_is_simulated_with_them():

@@ -1,6 +1,6 @@
 """The measurement that would decide between the explanations of a set, and its use when recorded.
 
-Pure numpy and the standard library (no Taichi), used by :mod:`taichi_cbr.studies.diagnosis`.
+Pure numpy, scipy.stats and the standard library (no Taichi), used by :mod:`taichi_cbr.studies.diagnosis`.
 
 When a diagnosis ends with more than one explanation, the force-depth push alone does not tell
 them apart. A test can go on after the push (:mod:`taichi_cbr.lab.segments`): hold the piston,
@@ -22,9 +22,16 @@ set beyond the seeds' scatter when that z is at least ``SEPARATES_Z``.
 test, so that the piston would have travelled the same distance at either rate; unload and reload
 as recorded), and every member with a prediction gets the log likelihood of the recorded measures
 
-    ln L_h = sum_m ln N(x_m; mean_h,m, sd_h,m^2 + e_m^2),
+    ln L_h = sum_m ln t_(n-1)(x_m; mean_h,m, sqrt(sd_h,m^2 (1 + 1/n) + e_m^2)),
 
-e_m the reading error of measure m (``READING_ERROR``: relative and absolute parts). A
+the predictive distribution of one more specimen from n seeds of unknown mean and scatter (Student's
+t with n - 1 degrees of freedom, scale sd sqrt(1 + 1/n); Gelman et al., Bayesian Data Analysis,
+3rd ed., sec. 3.2), widened by e_m, the reading error of measure m (``READING_ERROR``: relative and
+absolute parts; with one seed, a normal of e_m alone). Three seeds' sd is itself uncertain: the t's
+tails keep a member whose seeds happen to agree closely from being ruled out by one reading.
+A measure in kN (the reload stiffness) is predicted at the member's fitted force factor
+(:func:`predictions`): the push fitted the recording as that factor times the member's curve, so
+its reload is that factor times the simulated one; lengths and ratios are the simulated ones. A
 post-processing explanation (seating, frame compliance) predicts the segments from the baseline's
 runs (:func:`post_processed_measures`). Hypotheses without a prediction (the discrepancy,
 members not simulated, hypotheses outside the set) get the largest ln L of those with one: they
@@ -39,7 +46,7 @@ import math
 import numpy as np
 
 __all__ = ["PROBE_SEGMENTS", "MEASURES", "SEPARATES_Z", "READING_ERROR", "LAB_RATE_MM_PER_MIN",
-           "member_measures", "post_processed_measures", "separations", "proposal", "virtual_segments",
+           "member_measures", "post_processed_measures", "predictions", "separations", "proposal", "virtual_segments",
            "recorded_measures", "log_likelihoods", "update_posterior"]
 
 #: the segments a diagnosis appends to its confirmation runs to propose a deciding measurement:
@@ -116,6 +123,20 @@ def post_processed_measures(name: str, fitted: dict, baseline_results: list[dict
         per.append(m)
     keys = set.intersection(*(set(p) for p in per))
     return {k: [p[k] for p in per] for k in sorted(keys)} or None
+
+
+def _in_kN(key: str) -> bool:
+    _seg, kind, name = key.split(":")
+    return any(n == name and unit.startswith("kN") for n, unit, _w in MEASURES.get(kind, ()))
+
+
+def predictions(measures: dict, hypotheses: list[dict]) -> dict:
+    """``{name: {measure key: [value per seed]}}``: each member's simulated ``measures`` as it predicts
+    them for the recording, a measure in kN times the force factor the member's push was fitted with
+    (``fitted["force_factor"]`` of its hypothesis in ``hypotheses``; 1 without one)."""
+    factor = {h["name"]: float((h.get("fitted") or {}).get("force_factor") or 1.0) for h in hypotheses}
+    return {name: {k: ([v * factor.get(name, 1.0) for v in vals] if _in_kN(k) else list(vals))
+                   for k, vals in m.items()} for name, m in measures.items()}
 
 
 def _stats(values) -> tuple[float, float]:
@@ -215,19 +236,22 @@ def recorded_measures(recording) -> dict:
 
 
 def log_likelihoods(recorded: dict, by_member: dict) -> dict:
-    """``{member: {"log_likelihood", "measures": {key: (x, mean, sd total)}}}`` of the recorded
-    measures under each member's prediction (module docstring); measures a member lacks are skipped."""
+    """``{member: {"log_likelihood", "measures": {key: (x, mean, scale)}}}`` of the recorded measures
+    under each member's prediction (:func:`predictions`; module docstring); measures a member lacks
+    are skipped."""
+    from scipy import stats
+
     out = {}
     for name, pred in by_member.items():
         total, used = 0.0, {}
         for key, x in recorded.items():
             if key not in pred:
                 continue
+            n = len(pred[key])
             mean, sd = _stats(pred[key])
             rel, absolute = READING_ERROR.get(key.split(":")[2], (0.05, 0.0))
-            s = math.sqrt(sd * sd + (rel * abs(x)) ** 2 + absolute ** 2)
-            s = max(s, 1e-12)
-            total += -0.5 * ((x - mean) / s) ** 2 - math.log(s * math.sqrt(2 * math.pi))
+            s = max(math.sqrt(sd * sd * (1.0 + 1.0 / n) + (rel * abs(x)) ** 2 + absolute ** 2), 1e-12)
+            total += float(stats.t.logpdf(x, n - 1, mean, s) if n > 1 else stats.norm.logpdf(x, mean, s))
             used[key] = (x, mean, s)
         if used:
             out[name] = {"log_likelihood": total, "measures": used}

@@ -650,7 +650,7 @@ def _weigh_recorded_segments(ranked, members, recorded_meas: dict, measures: dic
     before = [h["name"] for h in members]
     push_ranked = ranked
     for _round in range(conf.MAX_ROUNDS):
-        lls = deciding.log_likelihoods(recorded_meas, measures)
+        lls = deciding.log_likelihoods(recorded_meas, deciding.predictions(measures, push_ranked))
         ranked = deciding.update_posterior(push_ranked, lls)
         members = expl.explanation_set(ranked)
         unmeasured = [h for h in members if h["name"] not in measures and h["name"] != "discrepancy"]
@@ -665,12 +665,13 @@ def _weigh_recorded_segments(ranked, members, recorded_meas: dict, measures: dic
             break
         measures.update(new)
     else:
-        lls = deciding.log_likelihoods(recorded_meas, measures)
+        lls = deciding.log_likelihoods(recorded_meas, deciding.predictions(measures, push_ranked))
         ranked = deciding.update_posterior(push_ranked, lls)
         members = expl.explanation_set(ranked)
     say(f"diagnose: the recording's segments ({', '.join(sorted(recorded_meas))}) against the explanations': "
         f"the set {' or '.join(before)} -> {' or '.join(h['name'] for h in members)}")
-    return ranked, members, {"recorded_measures": recorded_meas, "log_likelihoods": lls, "set_before": before}
+    return ranked, members, {"recorded_measures": recorded_meas, "log_likelihoods": lls, "set_before": before,
+                             "predictions": deciding.predictions(measures, push_ranked)}
 
 
 def _describe_confirmations(confirmations: dict, labels: dict) -> str:
@@ -1071,7 +1072,9 @@ def diagnose(recording, spec, *, preset="fast", params=None, config: DiagnosisCo
     if seg_record is not None:
         deciding_record.update(seg_record)
     elif len(members) > 1 and measures:
-        seps = deciding.separations({h["name"]: measures[h["name"]] for h in members if h["name"] in measures})
+        predicted = deciding.predictions(measures, ranked_h)
+        deciding_record["predictions"] = predicted
+        seps = deciding.separations({h["name"]: predicted[h["name"]] for h in members if h["name"] in predicted})
         prop = deciding.proposal(seps, labels)
         deciding_record.update(separations=seps, proposal=prop)
         if prop is not None:
