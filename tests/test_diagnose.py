@@ -273,7 +273,9 @@ RECORDING_SEED = 3       # the 'lab' specimen: a seed the diagnosis does not use
 BASELINE = MicroParameters(contact_model="linear")
 PLANTED_MU_R = 0.15      # between the rolling grid's values 0.08 and 0.2
 PLANTED_SEATING = (1.5, 1.0)  # shift d0, toe L (mm): the tangent meets zero at d0 + L/2 = 2.0 mm
-CANDIDATES_TESTED = ("ball_stiffness", "rolling", "seating", "frame_compliance")
+# one simulated candidate (rolling's grid: 8 runs) and two post-processing ones (no run) against the
+# baseline and the discrepancy; the other candidates' grids are the suites' (benchmarks/)
+CANDIDATES_TESTED = ("rolling", "seating", "frame_compliance")
 
 
 def _recording(path, curves, rng, transform=None):

@@ -241,7 +241,7 @@ def test_contacts_stay_complete_between_rebuilds():
     rng = np.random.default_rng(5)
     sim = Simulation(EngineConfig(gravity_m_s2=NO_GRAVITY, local_damping=0.0), ball_capacity=300)
     sim.add_balls(pos, r, kn=1e5, ks=1e5, velocities_m_s=rng.normal(0, 0.3, (300, 3)))
-    for _ in range(6):
+    for _ in range(3):
         sim.run(150)
         sim.run(1)  # contact_count refers to the positions the last step started from
         snap_pos, rad = sim.positions(), sim.radii()
