@@ -917,6 +917,35 @@ def test_the_segments_likelihood_is_the_t_of_one_more_specimen_and_kN_measures_f
     assert predicted["baseline"] == measures["baseline"]
 
 
+def test_a_members_segments_weigh_its_credible_interval_not_only_its_fitted_value():
+    """Pure: the fitted value predicts a rebound of 0.30 mm, the recording has 0.50 mm, the high end of
+    the member's interval predicts 0.50: the mixture (1/6, 2/3, 1/6) keeps the member far above its
+    fitted value alone, and below a member that predicts it at its fitted value."""
+    from scipy.special import logsumexp
+
+    from taichi_cbr.studies import deciding
+
+    key = "2:unload:rebound_mm"
+    fitted = {"a": {key: [0.30, 0.31, 0.29]}, "b": {key: [0.50, 0.51, 0.49]}}
+    confirmations = {"a": {"segments_at_interval_ends": [
+        {"value": 0.1, "force_factor": 1.0, "measures": {key: [0.20, 0.21, 0.19]}},
+        {"value": 0.4, "force_factor": 0.8, "measures": {key: [0.50, 0.51, 0.49]}}]}}
+    ends = deciding.interval_end_predictions(confirmations)
+    assert list(ends) == ["a"] and ends["a"][1][key] == [0.50, 0.51, 0.49]
+    lls = deciding.log_likelihoods({key: 0.5}, fitted, ends)
+    a, b = lls["a"], lls["b"]
+    assert a["log_likelihood"] == pytest.approx(logsumexp([a["at_interval_ends"][0], a["at_fitted_value"],
+                                                           a["at_interval_ends"][1]], b=deciding.INTERVAL_WEIGHTS))
+    assert a["at_fitted_value"] + 3 < a["log_likelihood"] < b["log_likelihood"]
+    assert b["log_likelihood"] == pytest.approx(a["at_interval_ends"][1]) and "at_fitted_value" not in b
+    # a kN measure at each end's own force factor
+    k = "3:reload:stiffness_kN_per_mm"
+    scaled = deciding.interval_end_predictions({"a": {"segments_at_interval_ends": [
+        {"value": 0.1, "force_factor": None, "measures": {k: [2.0]}},
+        {"value": 0.4, "force_factor": 0.5, "measures": {k: [2.0]}}]}})
+    assert scaled["a"][0][k] == [2.0] and scaled["a"][1][k] == [1.0]
+
+
 def test_an_explanation_the_segments_bring_into_the_set_is_simulated_with_them():
     """Pure: the push leaves a and b in the set; the recording's hold fits neither, a much less
     than b, so c (just outside the push's set, no prediction of the hold) comes in with b; c is then
@@ -1028,3 +1057,16 @@ def test_confirmation_runs_carry_the_probe_segments_where_two_simulated_members_
     assert measures["baseline"]["1:hold:force_kept_percent"] == [98.0, 99.0]
     seps = deciding.separations({n: measures[n] for n in ("rolling", "wall_friction")})
     assert seps[0]["measure"] == "1:hold:force_kept_percent"
+    # a recording's own segments: each simulated member also runs them at its credible interval's ends
+    asked.clear()
+    hyps[0]["intervals"] = {"rolling_friction": [0.05, 0.2], "force_factor": [0.9, 1.1]}
+    ranked = expl.posterior(hyps)
+    _r, _m, confirmations, _measures = _confirm_members(
+        ranked, expl.explanation_set(ranked), cands, base, (1, 2), FakeRuns(), scorer, at, 0.5, 20.0, 30.0,
+        ev.Scatter(scorer.cov, 1.0, ev.degrees_of_freedom(2), ev.force_factor_prior_sd(env.level_sd)), lambda _m: None,
+        deciding.probe_segments(), True)
+    assert {label for label, _s, _seed in asked} == labels | {"confirm:rolling=0.05", "confirm:rolling=0.2"}
+    ends = confirmations["rolling"]["segments_at_interval_ends"]
+    assert [e["value"] for e in ends] == [0.05, 0.2] and ends[0]["measures"]["1:hold:force_kept_percent"] == [91.0, 92.0]
+    assert ends[0]["force_factor"] == pytest.approx(1.0)  # re-fitted on the end's own push (here the recording's)
+    assert "segments_at_interval_ends" not in confirmations["wall_friction"]  # no interval given

@@ -46,7 +46,7 @@ import numpy as np
 from taichi_cbr.studies import explanations as expl
 from taichi_cbr.studies import signatures as sig
 
-__all__ = ["LABEL_PREFIX", "MAX_ROUNDS", "fitted_value", "confirmation_label", "plan",
+__all__ = ["LABEL_PREFIX", "MAX_ROUNDS", "fitted_value", "confirmation_label", "plan", "interval_plans",
            "score_confirmation", "exact_confirmation", "failed_confirmation", "revise", "public",
            "confirmation_table"]
 
@@ -85,6 +85,22 @@ def plan(member: dict, candidates: dict, base):
     if v is None:
         return None
     return confirmation_label(c, v), c.setup(v, base), bool(c.free_scale), {c.fitted_name: v}
+
+
+def interval_plans(member: dict, candidates: dict, base) -> list:
+    """The runs at the ends of ``member``'s credible interval of its own parameter, as :func:`plan`'s
+    ``(label, setup, free_scale, values)`` each, for a single simulated candidate (a pair, the
+    baseline, the discrepancy and a post-processing candidate: none); an end equal to the fitted
+    value is left out."""
+    c = candidates.get(member["name"])
+    if member.get("class") == "pair" or c is None or not c.simulated:
+        return []
+    v = fitted_value(member, c)
+    ends = (member.get("intervals") or {}).get(c.fitted_name)
+    if v is None or ends is None:
+        return []
+    return [(confirmation_label(c, float(e)), c.setup(float(e), base), bool(c.free_scale), {c.fitted_name: float(e)})
+            for e in ends if e is not None and math.isfinite(float(e)) and float(e) != v]
 
 
 def score_confirmation(member: dict, free_scale: bool, values: dict, per_seed, scorer, at_mm, chi_base: float,

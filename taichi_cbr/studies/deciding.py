@@ -45,8 +45,8 @@ import math
 
 import numpy as np
 
-__all__ = ["PROBE_SEGMENTS", "MEASURES", "SEPARATES_Z", "READING_ERROR", "LAB_RATE_MM_PER_MIN",
-           "member_measures", "post_processed_measures", "predictions", "separations", "proposal", "virtual_segments",
+__all__ = ["PROBE_SEGMENTS", "MEASURES", "SEPARATES_Z", "READING_ERROR", "INTERVAL_WEIGHTS", "LAB_RATE_MM_PER_MIN",
+           "member_measures", "post_processed_measures", "at_force_factor", "predictions", "interval_end_predictions", "separations", "proposal", "virtual_segments",
            "recorded_measures", "log_likelihoods", "update_posterior"]
 
 #: the segments a diagnosis appends to its confirmation runs to propose a deciding measurement:
@@ -63,6 +63,11 @@ SEPARATES_Z = 2.0
 #: measure -> (relative, absolute) reading error of a lab's measure
 READING_ERROR = {"force_kept_percent": (0.0, 1.0), "rebound_mm": (0.02, 0.01), "stiffness_kN_per_mm": (0.05, 0.0),
                  "force_ratio": (0.0, 0.02)}
+#: weights of the low end, the fitted value and the high end of a member's 95 % credible interval
+#: (explanations.INTERVAL_LEVEL) in its segments' likelihood: three-point Gauss-Hermite quadrature
+#: (nodes at the mean and +-sqrt(3) sd, weights 1/6, 2/3, 1/6), the interval's ends (+-1.96 sd of a
+#: normal) standing in for the outer nodes
+INTERVAL_WEIGHTS = (1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0)
 #: a lab's penetration rate when the recording states none (GB/T 50123, ASTM D1883: 1 mm/min)
 LAB_RATE_MM_PER_MIN = 1.0
 
@@ -130,13 +135,31 @@ def _in_kN(key: str) -> bool:
     return any(n == name and unit.startswith("kN") for n, unit, _w in MEASURES.get(kind, ()))
 
 
+def at_force_factor(measures: dict, factor: float | None) -> dict:
+    """``measures`` (measure key -> values per seed) with every measure in kN times ``factor``
+    (None: 1)."""
+    f = 1.0 if factor is None else float(factor)
+    return {k: ([v * f for v in vals] if _in_kN(k) else list(vals)) for k, vals in measures.items()}
+
+
 def predictions(measures: dict, hypotheses: list[dict]) -> dict:
     """``{name: {measure key: [value per seed]}}``: each member's simulated ``measures`` as it predicts
     them for the recording, a measure in kN times the force factor the member's push was fitted with
     (``fitted["force_factor"]`` of its hypothesis in ``hypotheses``; 1 without one)."""
-    factor = {h["name"]: float((h.get("fitted") or {}).get("force_factor") or 1.0) for h in hypotheses}
-    return {name: {k: ([v * factor.get(name, 1.0) for v in vals] if _in_kN(k) else list(vals))
-                   for k, vals in m.items()} for name, m in measures.items()}
+    factor = {h["name"]: (h.get("fitted") or {}).get("force_factor") for h in hypotheses}
+    return {name: at_force_factor(m, factor.get(name)) for name, m in measures.items()}
+
+
+def interval_end_predictions(confirmations: dict) -> dict:
+    """``{name: [low end's prediction, high end's]}`` of the members whose confirmation carries the
+    segments at both ends of its credible interval (``segments_at_interval_ends``, each end's
+    measures at the force factor its own push was fitted with)."""
+    out = {}
+    for name, c in confirmations.items():
+        ends = c.get("segments_at_interval_ends") or []
+        if len(ends) == 2:
+            out[name] = [at_force_factor(e["measures"], e.get("force_factor")) for e in ends]
+    return out
 
 
 def _stats(values) -> tuple[float, float]:
@@ -235,26 +258,42 @@ def recorded_measures(recording) -> dict:
     return out
 
 
-def log_likelihoods(recorded: dict, by_member: dict) -> dict:
+def _log_likelihood(recorded: dict, pred: dict) -> tuple[float, dict]:
+    from scipy import stats
+
+    total, used = 0.0, {}
+    for key, x in recorded.items():
+        if key not in pred:
+            continue
+        n = len(pred[key])
+        mean, sd = _stats(pred[key])
+        rel, absolute = READING_ERROR.get(key.split(":")[2], (0.05, 0.0))
+        s = max(math.sqrt(sd * sd * (1.0 + 1.0 / n) + (rel * abs(x)) ** 2 + absolute ** 2), 1e-12)
+        total += float(stats.t.logpdf(x, n - 1, mean, s) if n > 1 else stats.norm.logpdf(x, mean, s))
+        used[key] = (x, mean, s)
+    return total, used
+
+
+def log_likelihoods(recorded: dict, by_member: dict, interval_ends: dict | None = None) -> dict:
     """``{member: {"log_likelihood", "measures": {key: (x, mean, scale)}}}`` of the recorded measures
     under each member's prediction (:func:`predictions`; module docstring); measures a member lacks
-    are skipped."""
-    from scipy import stats
+    are skipped. ``interval_ends``: name -> the predictions at the low and high ends of the member's
+    credible interval (:func:`interval_end_predictions`); the member's likelihood is then the mixture
+    of the three values with :data:`INTERVAL_WEIGHTS` (``at_fitted_value`` and ``at_interval_ends``
+    keep the parts)."""
+    from scipy.special import logsumexp
 
     out = {}
     for name, pred in by_member.items():
-        total, used = 0.0, {}
-        for key, x in recorded.items():
-            if key not in pred:
-                continue
-            n = len(pred[key])
-            mean, sd = _stats(pred[key])
-            rel, absolute = READING_ERROR.get(key.split(":")[2], (0.05, 0.0))
-            s = max(math.sqrt(sd * sd * (1.0 + 1.0 / n) + (rel * abs(x)) ** 2 + absolute ** 2), 1e-12)
-            total += float(stats.t.logpdf(x, n - 1, mean, s) if n > 1 else stats.norm.logpdf(x, mean, s))
-            used[key] = (x, mean, s)
-        if used:
-            out[name] = {"log_likelihood": total, "measures": used}
+        total, used = _log_likelihood(recorded, pred)
+        if not used:
+            continue
+        out[name] = {"log_likelihood": total, "measures": used}
+        ends = [_log_likelihood(recorded, e) for e in (interval_ends or {}).get(name, ())]
+        if len(ends) == 2 and all(set(u) == set(used) for _t, u in ends):
+            lo, hi = ends[0][0], ends[1][0]
+            out[name].update(log_likelihood=float(logsumexp([lo, total, hi], b=INTERVAL_WEIGHTS)),
+                             at_fitted_value=total, at_interval_ends=[lo, hi])
     return out
 
 

@@ -600,9 +600,14 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
             elif h["name"] in by_name:  # post-processing: exact
                 confirmations[h["name"]] = conf.exact_confirmation(h, rmse_percent(scorer.y, h["model_kN"]), rmse_base,
                                                                    chi_base)
+        # a recording's own segments: each simulated member also at its credible interval's ends
+        ends = {name: conf.interval_plans(h, by_name, base) for name in plans for h in members
+                if h["name"] == name and name != "baseline"} if (segs and always_segments) else {}
+        ends = {name: e for name, e in ends.items() if len(e) == 2}
         if not plans and not post:
             break
-        jobs = [(p[0], _with_segments(p[1], segs), int(s)) for p in plans.values() for s in seeds]
+        jobs = [(p[0], _with_segments(p[1], segs), int(s)) for p in [*plans.values(), *(e for es in ends.values()
+                                                                                         for e in es)] for s in seeds]
         if jobs:
             say(f"diagnose: confirming {len(plans)} explanation(s) by simulation at the fitted values: "
                 f"{', '.join(p[0][len(conf.LABEL_PREFIX):] for p in plans.values())} x {len(seeds)} seeds")
@@ -633,6 +638,18 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
                 f"interpolated -> {rec['chi2']:.1f} simulated, RMSE {rmse_base:.1f} -> {rec['rmse_percent']:.1f} % "
                 f"({'improves on' if rec['improved'] else 'no better than'} the baseline); outside its envelope at "
                 f"{rec['outside_depths']} of {len(at_mm)} depths")
+        for name, es in ends.items():  # the segments at the interval's ends, each at its own force factor
+            at_ends = []
+            for label, _setup, free, values in es:
+                got = [res.get((label, int(s))) for s in seeds]
+                m = _model_from_results(res, label, seeds, at_mm, window_mm)
+                if isinstance(m, Exception) or not all(isinstance(r, dict) for r in got):
+                    break
+                _chi, a = scorer.misfit(m.per_seed.mean(axis=0), free)
+                at_ends.append({"value": next(iter(values.values())), "force_factor": float(a) if free else None,
+                                "measures": deciding.member_measures(got)})
+            if len(at_ends) == 2 and name in confirmations:
+                confirmations[name]["segments_at_interval_ends"] = at_ends
         ranked = conf.revise(ranked, confirmations)
         members = expl.explanation_set(ranked)
     return ranked, members, confirmations, measures
@@ -650,7 +667,8 @@ def _weigh_recorded_segments(ranked, members, recorded_meas: dict, measures: dic
     before = [h["name"] for h in members]
     push_ranked = ranked
     for _round in range(conf.MAX_ROUNDS):
-        lls = deciding.log_likelihoods(recorded_meas, deciding.predictions(measures, push_ranked))
+        lls = deciding.log_likelihoods(recorded_meas, deciding.predictions(measures, push_ranked),
+                                       deciding.interval_end_predictions(confirmations))
         ranked = deciding.update_posterior(push_ranked, lls)
         members = expl.explanation_set(ranked)
         unmeasured = [h for h in members if h["name"] not in measures and h["name"] != "discrepancy"]
@@ -661,11 +679,14 @@ def _weigh_recorded_segments(ranked, members, recorded_meas: dict, measures: dic
         new = {k: v for k, v in more_measures.items() if k not in measures}
         for k, v in more_confirmed.items():
             confirmations.setdefault(k, v)
+            if "segments_at_interval_ends" in v:
+                confirmations[k].setdefault("segments_at_interval_ends", v["segments_at_interval_ends"])
         if not new:  # nothing more could be simulated
             break
         measures.update(new)
     else:
-        lls = deciding.log_likelihoods(recorded_meas, deciding.predictions(measures, push_ranked))
+        lls = deciding.log_likelihoods(recorded_meas, deciding.predictions(measures, push_ranked),
+                                       deciding.interval_end_predictions(confirmations))
         ranked = deciding.update_posterior(push_ranked, lls)
         members = expl.explanation_set(ranked)
     say(f"diagnose: the recording's segments ({', '.join(sorted(recorded_meas))}) against the explanations': "
