@@ -1060,13 +1060,18 @@ def test_confirmation_runs_carry_the_probe_segments_where_two_simulated_members_
     # a recording's own segments: each simulated member also runs them at its credible interval's ends
     asked.clear()
     hyps[0]["intervals"] = {"rolling_friction": [0.05, 0.2], "force_factor": [0.9, 1.1]}
+    hyps[1]["intervals"] = {"wall_friction": [0.3, 0.6]}  # fitted at its interval's high end
     ranked = expl.posterior(hyps)
     _r, _m, confirmations, _measures = _confirm_members(
         ranked, expl.explanation_set(ranked), cands, base, (1, 2), FakeRuns(), scorer, at, 0.5, 20.0, 30.0,
         ev.Scatter(scorer.cov, 1.0, ev.degrees_of_freedom(2), ev.force_factor_prior_sd(env.level_sd)), lambda _m: None,
         deciding.probe_segments(), True)
-    assert {label for label, _s, _seed in asked} == labels | {"confirm:rolling=0.05", "confirm:rolling=0.2"}
+    assert {label for label, _s, _seed in asked} == labels | {"confirm:rolling=0.05", "confirm:rolling=0.2",
+                                                              "confirm:wall_friction=0.3"}
     ends = confirmations["rolling"]["segments_at_interval_ends"]
     assert [e["value"] for e in ends] == [0.05, 0.2] and ends[0]["measures"]["1:hold:force_kept_percent"] == [91.0, 92.0]
     assert ends[0]["force_factor"] == pytest.approx(1.0)  # re-fitted on the end's own push (here the recording's)
-    assert "segments_at_interval_ends" not in confirmations["wall_friction"]  # no interval given
+    # an end at the fitted value is the fitted run itself; the other end is run
+    walls = confirmations["wall_friction"]["segments_at_interval_ends"]
+    assert [e["value"] for e in walls] == [0.3, 0.6] and walls[1]["is_fitted_value"]
+    assert walls[1]["measures"] == _measures["wall_friction"]

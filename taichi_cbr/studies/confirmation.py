@@ -88,19 +88,20 @@ def plan(member: dict, candidates: dict, base):
 
 
 def interval_plans(member: dict, candidates: dict, base) -> list:
-    """The runs at the ends of ``member``'s credible interval of its own parameter, as :func:`plan`'s
-    ``(label, setup, free_scale, values)`` each, for a single simulated candidate (a pair, the
-    baseline, the discrepancy and a post-processing candidate: none); an end equal to the fitted
-    value is left out."""
+    """The two ends of ``member``'s credible interval of its own parameter, low then high, each as
+    :func:`plan`'s ``(label, setup, free_scale, values)``, or None for an end at the fitted value (a
+    posterior whose mode is at its grid's end: that end is the fitted run). Empty for a pair, the
+    baseline, the discrepancy, a post-processing candidate and an interval that is the fitted value."""
     c = candidates.get(member["name"])
     if member.get("class") == "pair" or c is None or not c.simulated:
         return []
     v = fitted_value(member, c)
     ends = (member.get("intervals") or {}).get(c.fitted_name)
-    if v is None or ends is None:
+    if v is None or ends is None or len(ends) != 2 or not all(e is not None and math.isfinite(float(e)) for e in ends):
         return []
-    return [(confirmation_label(c, float(e)), c.setup(float(e), base), bool(c.free_scale), {c.fitted_name: float(e)})
-            for e in ends if e is not None and math.isfinite(float(e)) and float(e) != v]
+    out = [None if float(e) == v else (confirmation_label(c, float(e)), c.setup(float(e), base), bool(c.free_scale),
+                                       {c.fitted_name: float(e)}) for e in ends]
+    return out if any(p is not None for p in out) else []
 
 
 def score_confirmation(member: dict, free_scale: bool, values: dict, per_seed, scorer, at_mm, chi_base: float,

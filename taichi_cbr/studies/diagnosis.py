@@ -603,11 +603,11 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
         # a recording's own segments: each simulated member also at its credible interval's ends
         ends = {name: conf.interval_plans(h, by_name, base) for name in plans for h in members
                 if h["name"] == name and name != "baseline"} if (segs and always_segments) else {}
-        ends = {name: e for name, e in ends.items() if len(e) == 2}
         if not plans and not post:
             break
         jobs = [(p[0], _with_segments(p[1], segs), int(s)) for p in [*plans.values(), *(e for es in ends.values()
-                                                                                         for e in es)] for s in seeds]
+                                                                                         for e in es if e is not None)]
+                for s in seeds]
         if jobs:
             say(f"diagnose: confirming {len(plans)} explanation(s) by simulation at the fitted values: "
                 f"{', '.join(p[0][len(conf.LABEL_PREFIX):] for p in plans.values())} x {len(seeds)} seeds")
@@ -640,7 +640,16 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
                 f"{rec['outside_depths']} of {len(at_mm)} depths")
         for name, es in ends.items():  # the segments at the interval's ends, each at its own force factor
             at_ends = []
-            for label, _setup, free, values in es:
+            for end in es:
+                if end is None:  # the fitted value is this end: its own run
+                    if name not in measures or name not in confirmations:
+                        break
+                    at_ends.append({"value": conf.fitted_value(next(h for h in members if h["name"] == name),
+                                                               by_name[name]),
+                                    "force_factor": confirmations[name].get("force_factor"),
+                                    "measures": measures[name], "is_fitted_value": True})
+                    continue
+                label, _setup, free, values = end
                 got = [res.get((label, int(s))) for s in seeds]
                 m = _model_from_results(res, label, seeds, at_mm, window_mm)
                 if isinstance(m, Exception) or not all(isinstance(r, dict) for r in got):
