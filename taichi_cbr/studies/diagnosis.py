@@ -567,9 +567,13 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
     two or more members that predict them (or ``always_segments``, a recording's own), the baseline
     too when it or a post-processing member (seating, frame compliance: their measures are the
     baseline's, transformed, :func:`~taichi_cbr.studies.deciding.post_processed_measures`) shares
-    the set (for its measures only; a member confirmed without them runs again with them).
-    Returns the revised ``(ranked, members, confirmations, measures)``, ``measures``: name -> the
-    segments' measures per seed (:func:`~taichi_cbr.studies.deciding.member_measures`)."""
+    the set (for its measures only; a member confirmed without them runs again with them). With a
+    recording's own segments (``always_segments``) each simulated single member also runs them at
+    the ends of its credible interval (:func:`~taichi_cbr.studies.confirmation.interval_plans`),
+    recorded in its confirmation as ``segments_at_interval_ends`` (each end's measures and the force
+    factor its push fits). Returns the revised ``(ranked, members, confirmations, measures)``,
+    ``measures``: name -> the segments' measures per seed at the fitted value
+    (:func:`~taichi_cbr.studies.deciding.member_measures`)."""
     by_name = {c.name: c for c in cands}
     confirmations: dict = {}
     measures: dict = {}
