@@ -98,7 +98,7 @@ def test_halving_the_penetration_speed_changes_force_less_than_seed_scatter():
     docs/validation.md."""
     spec = named_specimen("single-9.5", porosity=0.55)
     forces, snaps = [], []
-    for seed in (1, 2):
+    for seed in (1, 2, 3):
         sim, res = form_specimen(spec, "tiny", seed=seed, progress=False)
         snaps.append(sim.snapshot())
         pen, done = penetrate(snaps[-1], None, res.mould_radius_m, with_sim=True)

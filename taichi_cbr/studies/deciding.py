@@ -46,8 +46,8 @@ import math
 import numpy as np
 
 __all__ = ["PROBE_SEGMENTS", "MEASURES", "SEPARATES_Z", "READING_ERROR", "INTERVAL_WEIGHTS", "LAB_RATE_MM_PER_MIN",
-           "member_measures", "post_processed_measures", "at_force_factor", "predictions", "interval_end_predictions", "separations", "proposal", "virtual_segments",
-           "recorded_measures", "log_likelihoods", "update_posterior"]
+           "member_measures", "post_processed_measures", "at_force_factor", "predictions", "interval_end_predictions",
+           "separations", "proposal", "virtual_segments", "recorded_measures", "log_likelihoods", "update_posterior"]
 
 #: the segments a diagnosis appends to its confirmation runs to propose a deciding measurement:
 #: hold 20 ms (at `fast`'s 19 mm/s the piston would travel 0.4 mm in that time), unload to contact

@@ -605,16 +605,16 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
                 confirmations[h["name"]] = conf.exact_confirmation(h, rmse_percent(scorer.y, h["model_kN"]), rmse_base,
                                                                    chi_base)
         # a recording's own segments: each simulated member also at its credible interval's ends
-        ends = {name: conf.interval_plans(h, by_name, base) for name in plans for h in members
-                if h["name"] == name and name != "baseline"} if (segs and always_segments) else {}
+        ends = {h["name"]: (h, conf.interval_plans(h, by_name, base)) for h in members
+                if h["name"] in plans} if (segs and always_segments) else {}
+        end_runs = [e for _h, es in ends.values() for e in es if e is not None]
         if not plans and not post:
             break
-        jobs = [(p[0], _with_segments(p[1], segs), int(s)) for p in [*plans.values(), *(e for es in ends.values()
-                                                                                         for e in es if e is not None)]
-                for s in seeds]
+        jobs = [(p[0], _with_segments(p[1], segs), int(s)) for p in [*plans.values(), *end_runs] for s in seeds]
         if jobs:
             say(f"diagnose: confirming {len(plans)} explanation(s) by simulation at the fitted values: "
-                f"{', '.join(p[0][len(conf.LABEL_PREFIX):] for p in plans.values())} x {len(seeds)} seeds")
+                f"{', '.join(p[0][len(conf.LABEL_PREFIX):] for p in plans.values())}"
+                + (f", and {len(end_runs)} credible-interval end(s)" if end_runs else "") + f" x {len(seeds)} seeds")
         res = runs.run(jobs) if jobs else {}
         for name, (label, _setup, _free, _values) in plans.items():
             got = [res.get((label, int(s))) for s in seeds]
@@ -642,14 +642,13 @@ def _confirm_members(ranked, members, cands, base, seeds, runs, scorer, at_mm, w
                 f"interpolated -> {rec['chi2']:.1f} simulated, RMSE {rmse_base:.1f} -> {rec['rmse_percent']:.1f} % "
                 f"({'improves on' if rec['improved'] else 'no better than'} the baseline); outside its envelope at "
                 f"{rec['outside_depths']} of {len(at_mm)} depths")
-        for name, es in ends.items():  # the segments at the interval's ends, each at its own force factor
+        for name, (h, es) in ends.items():  # the segments at the interval's ends, each at its own force factor
             at_ends = []
             for end in es:
                 if end is None:  # the fitted value is this end: its own run
                     if name not in measures or name not in confirmations:
                         break
-                    at_ends.append({"value": conf.fitted_value(next(h for h in members if h["name"] == name),
-                                                               by_name[name]),
+                    at_ends.append({"value": conf.fitted_value(h, by_name[name]),
                                     "force_factor": confirmations[name].get("force_factor"),
                                     "measures": measures[name], "is_fitted_value": True})
                     continue
